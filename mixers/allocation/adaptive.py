@@ -1,0 +1,121 @@
+"""The discrete adaptive allocator of Sisson et al., eqs. (4) and (10)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..design import check_effectiveness_matrix, check_square
+from ..errors import DesignError
+
+
+class AdaptiveAllocator:
+    """``u(k) = (M^+ + theta_hat(k)) v_d(k)`` with the normalised update law (10)::
+
+        theta_hat(k+1) = theta_hat(k)
+            - eta0 M^T B^-1 (e(k+1) - A_r e(k)) v_d(k)^T / (1 + e(k)^T P e(k))
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, l)
+        Effectiveness matrix, full row rank.
+    B : ndarray, shape (n, n)
+        Discrete input matrix of the plant (7); invertible.
+    A_r : ndarray, shape (n, n)
+        Reference-model state matrix (8).
+    P : ndarray, shape (n, n)
+        Solution of ``A_r^T P A_r - P + R = 0``.
+    eta0 : float
+        Learning rate; must satisfy (19), which :func:`mixers.design.check_learning_rate`
+        enforces before an allocator is built by the controller factory.
+    theta_bound : float, optional
+        Projection radius: after each update ``||theta_hat||_F`` is scaled back to at most
+        this value (none by default, as in the paper).
+
+    Notes
+    -----
+    ``e(k+1) - A_r e(k) = x(k+1) - A x(k) - B v_d(k)`` is the one-step prediction
+    error of the plant given the virtual command, so the law needs no knowledge
+    of Lambda. The update costs two small mat-vecs and one rank-1 update; all
+    buffers are allocated once.
+    """
+
+    def __init__(
+        self,
+        M: np.ndarray,
+        *,
+        B: np.ndarray,
+        A_r: np.ndarray,
+        P: np.ndarray,
+        eta0: float,
+        theta_bound: float | None = None,
+    ) -> None:
+        M = check_effectiveness_matrix(M)
+        n, l = M.shape
+        B = check_square(B, "B", n)
+        A_r = check_square(A_r, "A_r", n)
+        P = check_square(P, "P", n)
+        if not np.isfinite(eta0) or eta0 <= 0.0:
+            raise DesignError(f"eta0: learning rate must be a finite number > 0, found {eta0!r}")
+        if theta_bound is not None and (not np.isfinite(theta_bound) or theta_bound <= 0.0):
+            raise DesignError(f"theta_bound: must be a finite number > 0, found {theta_bound!r}")
+        try:
+            B_inv = np.linalg.inv(B)
+        except np.linalg.LinAlgError as exc:
+            raise DesignError(f"B: singular input matrix {B.tolist()}") from exc
+        self.eta0 = float(eta0)
+        self.theta_bound = theta_bound
+        self._pinv = np.linalg.pinv(M)
+        self._gain = self.eta0 * M.T @ B_inv  # (l, n): eta0 M^T B^-1
+        self._A_r = A_r.copy()
+        self._P = P.copy()
+        self._theta = np.zeros((l, n))
+        self._work_n = np.empty(n)
+        self._work_l = np.empty(l)
+        self._rank1 = np.empty((l, n))
+        self._effective = np.empty((l, n))
+
+    @property
+    def axis_count(self) -> int:
+        return self._theta.shape[1]
+
+    @property
+    def motor_count(self) -> int:
+        return self._theta.shape[0]
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        return self._theta.copy()
+
+    def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Eq. (4)."""
+        np.add(self._pinv, self._theta, out=self._effective)
+        return np.matmul(self._effective, v_d, out=out)
+
+    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
+        """Eq. (10) with ``e(k) = e_prev``, ``e(k+1) = e_now``, ``v_d(k) = v_d_prev``."""
+        prediction_error = self._work_n
+        np.matmul(self._A_r, e_prev, out=prediction_error)
+        np.subtract(e_now, prediction_error, out=prediction_error)
+        normaliser = 1.0 + float(e_prev @ self._P @ e_prev)
+        direction = np.matmul(self._gain, prediction_error, out=self._work_l)
+        direction /= normaliser
+        np.multiply.outer(direction, v_d_prev, out=self._rank1)
+        self._theta -= self._rank1
+        if self.theta_bound is not None:
+            norm = float(np.linalg.norm(self._theta))
+            if norm > self.theta_bound:
+                self._theta *= self.theta_bound / norm
+
+    def reset(self) -> None:
+        self._theta[...] = 0.0
+
+    def restore(self, theta_hat: np.ndarray) -> None:
+        theta_hat = np.asarray(theta_hat, dtype=float)
+        if theta_hat.shape != self._theta.shape:
+            raise DesignError(
+                f"theta_hat: expected shape {self._theta.shape[0]} x {self._theta.shape[1]}, "
+                f"found {' x '.join(map(str, theta_hat.shape))}"
+            )
+        if not np.all(np.isfinite(theta_hat)):
+            raise DesignError("theta_hat: contains non-finite values")
+        self._theta[...] = theta_hat

@@ -1,0 +1,47 @@
+"""The allocator interface shared by the static and the adaptive allocators."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class Allocator(Protocol):
+    """Maps a desired virtual command ``v_d`` (n) to actuator commands ``u`` (l).
+
+    ``u = (M^+ + theta_hat) v_d`` (eq. (4)); a static allocator keeps
+    ``theta_hat = 0``. Arrays passed in are never modified.
+    """
+
+    @property
+    def axis_count(self) -> int:
+        """n, the number of virtual inputs (rows of M)."""
+        ...
+
+    @property
+    def motor_count(self) -> int:
+        """l, the number of actuators (columns of M)."""
+        ...
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Current estimate, shape (l, n); a copy."""
+        ...
+
+    def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write ``u`` (shape (l,)) for ``v_d`` (shape (n,)) into ``out`` and return it."""
+        ...
+
+    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
+        """Learn from one step: ``e(k)``, ``e(k+1)`` and ``v_d(k)`` (no-op for static allocators)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget everything learnt."""
+        ...
+
+    def restore(self, theta_hat: np.ndarray) -> None:
+        """Continue from a saved estimate (shape (l, n))."""
+        ...

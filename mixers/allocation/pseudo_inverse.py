@@ -1,0 +1,46 @@
+"""Static pseudo-inverse allocation, ``u = M^+ v`` (the baseline, eq. (4) with theta_hat = 0)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..design import check_effectiveness_matrix
+
+
+class PseudoInverseAllocator:
+    """Least-norm allocation ``u = M^+ v``.
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, l)
+        Effectiveness matrix, full row rank.
+    """
+
+    def __init__(self, M: np.ndarray) -> None:
+        M = check_effectiveness_matrix(M)
+        self._pinv = np.linalg.pinv(M)
+        self._zeros = np.zeros_like(self._pinv)
+
+    @property
+    def axis_count(self) -> int:
+        return self._pinv.shape[1]
+
+    @property
+    def motor_count(self) -> int:
+        return self._pinv.shape[0]
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        return self._zeros.copy()
+
+    def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
+        return np.matmul(self._pinv, v_d, out=out)
+
+    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
+        """The baseline does not learn."""
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def restore(self, theta_hat: np.ndarray) -> None:
+        """A static allocator has no estimate; a saved one is ignored."""

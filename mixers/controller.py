@@ -1,0 +1,161 @@
+"""The rate controller that the offline simulator and the live service both run.
+
+One :meth:`RateController.step` per control period k, given the measured rates
+x(k) and the command r(k):
+
+1. ``e(k) = x(k) - x_r(k)`` (11);
+2. adapt ``theta_hat`` with (10) from the previous step's ``e(k-1)``, ``v_d(k-1)``
+   (skipped after a saturated step, after :meth:`resync`, or when ``adapt=False``);
+3. ``v_d(k) = -K1 x(k) + K2 r(k)`` (9);
+4. ``u(k) = (M^+ + theta_hat(k)) v_d(k)`` (4), clipped to the motor limits;
+5. ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8).
+
+It knows nothing of clocks or sockets: time enters only through k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .allocation import AdaptiveAllocator, Allocator, PseudoInverseAllocator
+from .design import Design, check_learning_rate
+from .errors import DesignError
+
+
+@dataclass(slots=True)
+class ControlOutput:
+    """Result of one step. The arrays are the controller's own buffers, overwritten by
+    the next step: copy what you keep.
+
+    Attributes
+    ----------
+    u : (l,)      actuator command, (rad/s)^2 about hover, after clipping
+    v_d : (n,)    desired virtual command, N m
+    e : (n,)      tracking error x(k) - x_r(k), rad/s
+    x_r : (n,)    reference-model state x_r(k), rad/s
+    saturated : bool  some motor was clipped (adaptation is skipped at the next step)
+    adapted : bool    theta_hat was updated in this step
+    """
+
+    u: np.ndarray
+    v_d: np.ndarray
+    e: np.ndarray
+    x_r: np.ndarray
+    saturated: bool = False
+    adapted: bool = False
+
+
+class RateController:
+    """Model-reference rate controller with a pluggable allocator.
+
+    Parameters
+    ----------
+    design : Design
+    allocator : Allocator
+    u_min, u_max : ndarray, shape (l,), optional
+        Motor limits on ``u`` (see :class:`mixers.actuation.MotorCommandMap`).
+    """
+
+    def __init__(
+        self,
+        design: Design,
+        allocator: Allocator,
+        *,
+        u_min: np.ndarray | None = None,
+        u_max: np.ndarray | None = None,
+    ) -> None:
+        n, l = design.M.shape
+        if (allocator.axis_count, allocator.motor_count) != (n, l):
+            raise DesignError(
+                f"allocator: built for {allocator.axis_count} x {allocator.motor_count}, the design is {n} x {l}"
+            )
+        self.design = design
+        self.allocator = allocator
+        self._u_min = None if u_min is None else np.asarray(u_min, dtype=float).copy()
+        self._u_max = None if u_max is None else np.asarray(u_max, dtype=float).copy()
+        self._K1 = design.K1
+        self._K2 = design.K2
+        self._A_r = design.A_r
+        self._B_r = design.B_r
+        self._x_r = np.zeros(n)
+        self._x_r_next = np.zeros(n)
+        self._e_prev = np.zeros(n)
+        self._v_d_prev = np.zeros(n)
+        self._have_prev = False
+        self._prev_saturated = False
+        self._work_n = np.empty(n)
+        self._unclipped = np.empty(l)
+        self.output = ControlOutput(u=np.zeros(l), v_d=np.zeros(n), e=np.zeros(n), x_r=np.zeros(n))
+
+    @property
+    def x_r(self) -> np.ndarray:
+        """Reference-model state for the *next* step, x_r(k+1); a copy."""
+        return self._x_r.copy()
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        return self.allocator.theta_hat
+
+    def step(self, x: np.ndarray, r: np.ndarray, *, adapt: bool = True) -> ControlOutput:
+        """Advance one control period. ``x`` and ``r`` have shape (n,), rad/s."""
+        out = self.output
+        np.copyto(out.x_r, self._x_r)
+        np.subtract(x, self._x_r, out=out.e)
+        out.adapted = adapt and self._have_prev and not self._prev_saturated
+        if out.adapted:
+            self.allocator.adapt(self._e_prev, out.e, self._v_d_prev)
+        np.matmul(self._K2, r, out=out.v_d)
+        out.v_d -= np.matmul(self._K1, x, out=self._work_n)
+        self.allocator.allocate(out.v_d, out.u)
+        out.saturated = False
+        if self._u_min is not None:
+            np.copyto(self._unclipped, out.u)
+            np.clip(out.u, self._u_min, self._u_max, out=out.u)
+            out.saturated = not np.array_equal(self._unclipped, out.u)
+        np.copyto(self._e_prev, out.e)
+        np.copyto(self._v_d_prev, out.v_d)
+        self._have_prev = True
+        self._prev_saturated = out.saturated
+        np.matmul(self._A_r, self._x_r, out=self._x_r_next)
+        self._x_r_next += np.matmul(self._B_r, r, out=self._work_n)
+        self._x_r, self._x_r_next = self._x_r_next, self._x_r
+        return out
+
+    def resync(self, x: np.ndarray) -> None:
+        """Restart tracking from the measured state after a gap (x_r = x, no adaptation
+        across the gap); ``theta_hat`` is kept, so a resume causes no jump in it."""
+        self._x_r[...] = x
+        self._have_prev = False
+
+    def reset(self) -> None:
+        """Back to k = 0: x_r = 0 and theta_hat = 0."""
+        self._x_r[...] = 0.0
+        self._have_prev = False
+        self._prev_saturated = False
+        self.allocator.reset()
+
+
+def make_controller(
+    design: Design,
+    *,
+    adaptive: bool,
+    eta0: float | None = None,
+    eta0_override: bool = False,
+    theta_bound: float | None = None,
+    u_min: np.ndarray | None = None,
+    u_max: np.ndarray | None = None,
+) -> RateController:
+    """A controller with the adaptive allocator (checked against bound (19)) or the
+    static pseudo-inverse baseline."""
+    if adaptive:
+        if eta0 is None:
+            raise DesignError("eta0: required for the adaptive allocator")
+        check_learning_rate(eta0, design.eta0_max, override=eta0_override)
+        allocator: Allocator = AdaptiveAllocator(
+            design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=eta0, theta_bound=theta_bound
+        )
+    else:
+        allocator = PseudoInverseAllocator(design.M)
+    return RateController(design, allocator, u_min=u_min, u_max=u_max)

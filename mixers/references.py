@@ -1,0 +1,65 @@
+"""Reference commands r(t) for the rate loop (rad/s), as scenario files describe them.
+
+Each reference is a small frozen dataclass with ``value_at(t_s, out)``, which
+writes r(t) into a caller-owned buffer so the control loop allocates nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+class Reference(Protocol):
+    def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
+        """Write r(t_s) (shape (n,), rad/s) into ``out`` and return it."""
+        ...
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ConstantReference:
+    value_rad_s: np.ndarray
+
+    def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
+        out[...] = self.value_rad_s
+        return out
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SineReference:
+    """``r_i(t) = A_i sin(2 pi f_i t + phi_i)``."""
+
+    amplitude_rad_s: np.ndarray
+    frequency_hz: np.ndarray
+    phase_rad: np.ndarray
+
+    def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
+        np.multiply(self.frequency_hz, 2.0 * math.pi * t_s, out=out)
+        out += self.phase_rad
+        np.sin(out, out=out)
+        out *= self.amplitude_rad_s
+        return out
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SquareReference:
+    """``r_i(t) = +A_i`` while ``floor(2 f_i t)`` is even, else ``-A_i``."""
+
+    amplitude_rad_s: np.ndarray
+    frequency_hz: np.ndarray
+
+    def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
+        for i, (amplitude, frequency) in enumerate(zip(self.amplitude_rad_s, self.frequency_hz)):
+            out[i] = amplitude if math.floor(2.0 * frequency * t_s) % 2 == 0 else -amplitude
+        return out
+
+
+def sample(reference: Reference, times_s: np.ndarray, n: int) -> np.ndarray:
+    """r at each time, shape (len(times_s), n)."""
+    values = np.empty((len(times_s), n))
+    for row, t_s in zip(values, times_s):
+        reference.value_at(float(t_s), row)
+    return values

@@ -1,0 +1,306 @@
+"""Scenario files: vehicle, model, rates, reference, degradation, faults and adaptation.
+
+A scenario is a YAML file, looked up by name among those installed with the
+package (``paper`` -> ``scenarios/paper.yaml``) or by path. Degrees appear only
+in the file (keys ending ``_deg_s``); everything here is SI. Unknown keys and bad
+values are errors naming the key::
+
+    vehicle: paper_hexacopter          # frame name or path (relative to this file)
+    model: linear                      # linear (eq. (20)) | rigid_body (SITL stub)
+    rate_hz: 10
+    duration_s: 60
+    reference_model:
+      continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
+    reference:
+      type: constant                   # constant | sine | square
+      value_deg_s: [5, 5, 5]
+    effectiveness: [1, 0.8, 0.7, 0.9, 1, 0.9]
+    faults:
+      - {time_s: 30.0, motor: 3, effectiveness: 0.5}          # step
+      - {time_s: 40.0, motor: 1, effectiveness: 0.0, ramp_s: 2.0}  # ramp, full loss
+    adaptation:
+      enabled: true
+      eta0: 8.3585e5                   # or "max": just under the bound (19)
+      eta0_override: false             # allow eta0 at or above the bound
+      R: 1.0                           # scalar (times identity) or n x n
+      theta_bound: 1.0e6               # optional projection radius (Frobenius)
+    simulation:                        # optional, SITL stub only
+      physics_rate_hz: 1000
+      gyro_noise_deg_s: 0.0
+      gyro_bias_deg_s: [0, 0, 0]
+      seed: 0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .actuation import MotorCommandMap
+from .controller import RateController, make_controller
+from .design import ETA0_MAX_FRACTION, Design, check_effectiveness, make_design
+from .errors import ConfigError, DesignError
+from .fields import Section, check_number, load_yaml_mapping
+from .geometry import Frame, effectiveness_matrix, load_frame
+from .references import ConstantReference, Reference, SineReference, SquareReference, sample
+
+MODELS = ("linear", "rigid_body")
+REFERENCE_TYPES = ("constant", "sine", "square")
+AXES = 3
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Fault:
+    """From ``time_s`` on, motor ``motor`` (1-based) has ``effectiveness``; with
+    ``ramp_s > 0`` it moves there linearly over that many seconds."""
+
+    time_s: float
+    motor: int
+    effectiveness: float
+    ramp_s: float = 0.0
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Adaptation:
+    enabled: bool
+    eta0: float | None  # None means "max": just under the bound (19)
+    eta0_override: bool
+    R: np.ndarray
+    theta_bound: float | None
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SimulationSettings:
+    """SITL-stub settings; the offline linear simulator ignores them."""
+
+    physics_rate_hz: float = 1000.0
+    gyro_noise_rad_s: float = 0.0
+    gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(AXES))
+    seed: int = 0
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Scenario:
+    name: str
+    vehicle: str
+    frame: Frame
+    model: str
+    rate_hz: float
+    duration_s: float
+    continuous_A: np.ndarray
+    reference: Reference
+    effectiveness: np.ndarray
+    faults: tuple[Fault, ...]
+    adaptation: Adaptation
+    simulation: SimulationSettings
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def step_count(self) -> int:
+        """N control steps, k = 0..N-1, at t = k / rate_hz."""
+        return int(round(self.duration_s * self.rate_hz))
+
+    def times_s(self) -> np.ndarray:
+        return np.arange(self.step_count) / self.rate_hz
+
+    def reference_samples(self) -> np.ndarray:
+        """r(k) for k = 0..N-1, shape (N, 3), rad/s."""
+        return sample(self.reference, self.times_s(), AXES)
+
+    def design(self) -> Design:
+        """The control design for this scenario, with the envelope of its own reference."""
+        return make_design(
+            M=effectiveness_matrix(self.frame),
+            inertia_kg_m2=self.frame.inertia_kg_m2,
+            period_s=self.period_s,
+            continuous_A=self.continuous_A,
+            R=self.adaptation.R,
+            reference_r=self.reference_samples(),
+        )
+
+    def learning_rate(self, design: Design) -> float:
+        """eta0 to use: the file's value, or just under the bound for ``max``."""
+        if self.adaptation.eta0 is None:
+            return ETA0_MAX_FRACTION * design.eta0_max
+        return self.adaptation.eta0
+
+    def command_map(self) -> MotorCommandMap | None:
+        """Normalised-command mapping, or None for a frame without mass (no trim known)."""
+        return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
+
+    def controller(self, design: Design) -> RateController:
+        """The controller this scenario flies: adaptive or baseline, clipped to motor limits."""
+        command_map = self.command_map()
+        return make_controller(
+            design,
+            adaptive=self.adaptation.enabled,
+            eta0=self.learning_rate(design),
+            eta0_override=self.adaptation.eta0_override,
+            theta_bound=self.adaptation.theta_bound,
+            u_min=None if command_map is None else command_map.u_min,
+            u_max=None if command_map is None else command_map.u_max,
+        )
+
+    def fault_schedule(self) -> FaultSchedule:
+        return FaultSchedule(self.effectiveness, self.faults)
+
+
+class FaultSchedule:
+    """Diagonal of Lambda as a function of time: initial values, then steps and ramps."""
+
+    def __init__(self, initial: np.ndarray, faults: tuple[Fault, ...]) -> None:
+        self.initial = np.asarray(initial, dtype=float).copy()
+        self.faults = tuple(sorted(faults, key=lambda f: f.time_s))
+
+    def effectiveness_at(self, t_s: float) -> np.ndarray:
+        """Lambda diagonal in effect at ``t_s`` (faults apply from ``t_s >= time_s``)."""
+        values = self.initial.copy()
+        for fault in self.faults:
+            if t_s < fault.time_s:
+                break
+            i = fault.motor - 1
+            if fault.ramp_s > 0.0 and t_s < fault.time_s + fault.ramp_s:
+                fraction = (t_s - fault.time_s) / fault.ramp_s
+                values[i] += fraction * (fault.effectiveness - values[i])
+            else:
+                values[i] = fault.effectiveness
+        return values
+
+
+def shipped_scenarios() -> list[str]:
+    folder = resources.files("mixers.scenarios")
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given if it exists, else a scenario shipped with the package."""
+    text = str(name_or_path)
+    if Path(text).is_file():
+        return Path(text)
+    if not text.endswith((".yaml", ".yml")) and "/" not in text:
+        resource = resources.files("mixers.scenarios") / f"{text}.yaml"
+        if resource.is_file():
+            return Path(str(resource))
+    raise ConfigError(
+        f"scenario '{text}': no such file and no such shipped scenario (known: {', '.join(shipped_scenarios())})"
+    )
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    path = resolve_scenario_path(name_or_path)
+    return scenario_from_mapping(load_yaml_mapping(path, "scenario"), name=path.stem, base_dir=path.parent)
+
+
+def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Path | None = None) -> Scenario:
+    """Build and validate a :class:`Scenario` from a parsed scenario file."""
+    s = Section(mapping, "scenario")
+    vehicle = s.string("vehicle")
+    frame = load_frame(_vehicle_path(vehicle, base_dir))
+    l = frame.motor_count
+    model = s.string("model", "linear", choices=MODELS)
+    rate_hz = s.number("rate_hz", positive=True)
+    duration_s = s.number("duration_s", positive=True)
+    ref_model = s.section("reference_model")
+    continuous_A = ref_model.matrix("continuous_A", shape=(AXES, AXES))
+    ref_model.finish()
+    reference = _reference(s.section("reference"))
+    effectiveness = s.vector("effectiveness", np.ones(l))
+    try:
+        effectiveness = check_effectiveness(effectiveness, l, "scenario.effectiveness")
+    except DesignError as exc:
+        raise ConfigError(str(exc)) from exc
+    faults = tuple(_fault(item, f"scenario.faults[{i}]", l) for i, item in enumerate(s.sequence("faults", [])))
+    adaptation = _adaptation(s.section("adaptation"))
+    simulation = _simulation(s.section("simulation", {}))
+    s.finish()
+    return Scenario(
+        name=name, vehicle=vehicle, frame=frame, model=model, rate_hz=rate_hz, duration_s=duration_s,
+        continuous_A=continuous_A, reference=reference, effectiveness=effectiveness, faults=faults,
+        adaptation=adaptation, simulation=simulation,
+    )
+
+
+def _vehicle_path(vehicle: str, base_dir: Path | None) -> str:
+    if base_dir is not None and vehicle.endswith((".yaml", ".yml")):
+        candidate = base_dir / vehicle
+        if candidate.is_file():
+            return str(candidate)
+    return vehicle
+
+
+def _reference(s: Section) -> Reference:
+    kind = s.string("type", choices=REFERENCE_TYPES)
+    if kind == "constant":
+        reference: Reference = ConstantReference(value_rad_s=np.deg2rad(s.vector("value_deg_s", length=AXES)))
+    elif kind == "sine":
+        reference = SineReference(
+            amplitude_rad_s=np.deg2rad(s.vector("amplitude_deg_s", length=AXES)),
+            frequency_hz=_frequencies(s),
+            phase_rad=s.vector("phase_rad", np.zeros(AXES), length=AXES),
+        )
+    else:
+        reference = SquareReference(
+            amplitude_rad_s=np.deg2rad(s.vector("amplitude_deg_s", length=AXES)),
+            frequency_hz=_frequencies(s),
+        )
+    s.finish()
+    return reference
+
+
+def _frequencies(s: Section) -> np.ndarray:
+    values = s.vector("frequency_hz", length=AXES)
+    for i, value in enumerate(values):
+        check_number(value, f"scenario.reference.frequency_hz[{i}]", minimum=0.0)
+    return values
+
+
+def _fault(item: object, where: str, motor_count: int) -> Fault:
+    s = Section(item, where)
+    fault = Fault(
+        time_s=s.number("time_s", minimum=0.0),
+        motor=s.number("motor", integer=True, minimum=1, maximum=motor_count),
+        effectiveness=s.number("effectiveness", minimum=0.0, maximum=1.0),
+        ramp_s=s.number("ramp_s", 0.0, minimum=0.0),
+    )
+    s.finish()
+    return fault
+
+
+def _adaptation(s: Section) -> Adaptation:
+    enabled = s.boolean("enabled", True)
+    raw_eta0 = s.raw("eta0", "max")
+    if raw_eta0 == "max":
+        eta0 = None
+    else:
+        eta0 = check_number(raw_eta0, "scenario.adaptation.eta0", positive=True)
+    raw_R = s.raw("R", 1.0)
+    if isinstance(raw_R, list):
+        R = s.matrix("R", shape=(AXES, AXES))
+    else:
+        R = check_number(raw_R, "scenario.adaptation.R", positive=True) * np.eye(AXES)
+    adaptation = Adaptation(
+        enabled=enabled,
+        eta0=eta0,
+        eta0_override=s.boolean("eta0_override", False),
+        R=R,
+        theta_bound=s.number("theta_bound", None, positive=True),
+    )
+    s.finish()
+    return adaptation
+
+
+def _simulation(s: Section) -> SimulationSettings:
+    settings = SimulationSettings(
+        physics_rate_hz=s.number("physics_rate_hz", 1000.0, positive=True),
+        gyro_noise_rad_s=np.deg2rad(s.number("gyro_noise_deg_s", 0.0, minimum=0.0)),
+        gyro_bias_rad_s=np.deg2rad(s.vector("gyro_bias_deg_s", np.zeros(AXES), length=AXES)),
+        seed=s.number("seed", 0, integer=True, minimum=0),
+    )
+    s.finish()
+    return settings

@@ -1,0 +1,43 @@
+"""Plant models of the rate loop, selected by a scenario's ``model`` key.
+
+Every plant has the same small interface (:class:`RatePlant`): it advances one
+control period for a command ``u`` (squared rotor speeds about hover, (rad/s)^2,
+as the allocator produces) under per-motor effectiveness Lambda, and reports the
+measured body rates. No clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from mixers.design import plant_matrices
+from mixers.geometry import effectiveness_matrix
+from mixers.scenario import Scenario
+
+from .linear import LinearRatePlant
+
+
+class RatePlant(Protocol):
+    @property
+    def rates_rad_s(self) -> np.ndarray:
+        """Measured body rates [p, q, r] (rad/s), shape (3,); a copy."""
+        ...
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+        """Advance one control period with command ``u`` (l,) and Lambda diagonal (l,)."""
+        ...
+
+
+def make_plant(scenario: Scenario) -> RatePlant:
+    """The plant a scenario asks for (``linear`` or ``rigid_body``)."""
+    if scenario.model == "linear":
+        A, B = plant_matrices(scenario.frame.inertia_kg_m2, scenario.period_s)
+        return LinearRatePlant(A=A, B=B, M=effectiveness_matrix(scenario.frame))
+    from .rigid_body import RigidBodyPlant
+
+    return RigidBodyPlant.from_scenario(scenario)
+
+
+__all__ = ["LinearRatePlant", "RatePlant", "make_plant"]

@@ -1,0 +1,90 @@
+"""`companion design` and `companion simulate` as a user runs them (subprocess, installed script)."""
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+
+@pytest.fixture
+def companion(run_cli):
+    return lambda *args, cwd=None: run_cli("companion", *args, cwd=cwd)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("target", ["paper", "paper_hexacopter"])
+def test_design_json_keys_and_values(companion, target):
+    result = companion("design", target, "--json")
+    assert result.returncode == 0, result.stderr
+    data = json.loads(result.stdout)
+    for key in ("M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max"):
+        assert key in data
+    assert np.array(data["M"]).shape == (3, 6)
+    assert_allclose(data["K1"], [[6.7732, 18.8980, 0], [-18.8980, 6.7732, 0], [0, 0, 1.3930]], atol=1e-3)
+    assert_allclose(data["eta0_max"], 8.3585e5, rtol=5e-3)
+
+
+@pytest.mark.timeout(120)
+def test_design_text_output(companion):
+    result = companion("design", "hex_x")
+    assert result.returncode == 0, result.stderr
+    assert "eta0_max" in result.stdout and "K1 =" in result.stdout
+
+
+@pytest.mark.timeout(120)
+def test_simulate_from_any_directory_with_outputs(companion, tmp_path):
+    csv_path, png_path = tmp_path / "t.csv", tmp_path / "t.png"
+    result = companion("simulate", "paper", "--json", "--trajectory", str(csv_path), "--plot", str(png_path),
+                       cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    for key in ("eta0", "eta0_max", "rms_error_rad_s", "final_error_rad_s", "theta_hat"):
+        assert key in summary
+    assert summary["eta0"] == 8.3585e5
+    assert summary["final_error_rad_s"] < 1e-3
+    assert np.array(summary["theta_hat"]).shape == (6, 3)
+    assert "at or above the bound" in result.stderr  # the override is logged
+    assert csv_path.read_text().splitlines()[0].startswith("t,x_1,x_2,x_3,xr_1")
+    assert png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n"
+         "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: 1.0e9}\n",
+         "eta0: 1e+09 is at or above the learning-rate bound"),
+        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n"
+         "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\nspeed: 3\n",
+         "scenario: unknown key 'speed'"),
+        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n"
+         "referense: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\n",
+         "scenario.reference: missing (required) (found unknown key 'referense': a typo?)"),
+        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[1,0,0],[0,-1,0],[0,0,-1]]}\n"
+         "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\n", "A_r: not Schur"),
+    ],
+)
+def test_simulate_bad_input_exits_2_naming_the_problem(companion, tmp_path, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    result = companion("simulate", str(path))
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.timeout(120)
+def test_simulate_eta0_max_runs_below_the_bound(companion, tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 60\n"
+                    "reference_model: {continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]}\n"
+                    "reference: {type: constant, value_deg_s: [5, 5, 5]}\neffectiveness: [1, 0.8, 0.7, 0.9, 1, 0.9]\n"
+                    "adaptation: {eta0: max}\n")
+    result = companion("simulate", str(path), "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["eta0"] < summary["eta0_max"]
+    assert_allclose(summary["eta0"], 8.349e5, rtol=2e-4)
+    assert summary["final_error_rad_s"] < 1e-3

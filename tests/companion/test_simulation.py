@@ -1,0 +1,115 @@
+"""The offline closed loop (companion.simulation) against the paper's claims."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from companion.simulation import read_trajectory_csv, simulate
+from mixers.scenario import load_scenario
+
+
+def with_adaptation(scenario, **changes):
+    return dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, **changes))
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    scenario = load_scenario("paper")
+    design = scenario.design()
+    return scenario, design, simulate(scenario, design=design)
+
+
+def test_paper_error_converges(paper_run):
+    _, _, trajectory = paper_run
+    # Section IV / Figs. 1-3: ||e|| -> 0; the issue asks for < 1e-3 rad/s at 60 s.
+    assert trajectory.error_norm_rad_s[-1] < 1e-3
+    assert trajectory.t_s[-1] == pytest.approx(59.9)
+
+
+def test_paper_theta_rows_mirror(paper_run):
+    _, _, trajectory = paper_run
+    theta = trajectory.theta_hat[-1]
+    assert np.abs(theta).max() > 1.0, "theta_hat must have learnt something"
+    # Figs. 4-5: rows 4-6 = -(rows 1-3), to 1e-9 relative (columns 4-6 of M = -columns 1-3).
+    assert_allclose(theta[3:], -theta[:3], rtol=1e-9, atol=1e-9 * np.abs(theta).max())
+    for theta_k in trajectory.theta_hat[::50]:
+        assert_allclose(theta_k[3:], -theta_k[:3], rtol=1e-9, atol=1e-9 * max(1.0, np.abs(theta_k).max()))
+
+
+def test_paper_states_track_reference_model(paper_run):
+    _, _, trajectory = paper_run
+    # x_r converges to r = 5 deg/s on each axis (unit DC gain, B_r = I - A_r); yaw is the slow axis.
+    assert_allclose(trajectory.x_r[-1, :2], np.deg2rad([5.0, 5.0]), rtol=1e-3)
+    assert_allclose(trajectory.x[-1], trajectory.x_r[-1], atol=1e-3)
+
+
+def rms(values):
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def test_adaptation_halves_error_on_square_wave_with_fault():
+    scenario = load_scenario("square_fault")
+    assert scenario.faults and scenario.faults[0].time_s == 100.0
+    adaptive = simulate(scenario)
+    baseline = simulate(with_adaptation(scenario, enabled=False))
+    assert np.all(baseline.theta_hat == 0)
+    ratio = rms(adaptive.error_norm_rad_s) / rms(baseline.error_norm_rad_s)
+    assert ratio <= 0.5, f"adaptive RMS error is {ratio:.3f} of the baseline's"
+    # After the fault too (t >= 100 s): adaptation must recover from it.
+    after = adaptive.t_s >= 100.0
+    assert rms(adaptive.error_norm_rad_s[after]) <= 0.5 * rms(baseline.error_norm_rad_s[after])
+
+
+def test_fault_changes_lambda_at_the_scheduled_step():
+    scenario = load_scenario("square_fault")
+    trajectory = simulate(scenario)
+    k = int(np.argmax(trajectory.t_s >= 100.0))
+    assert trajectory.effectiveness[k - 1, 2] == pytest.approx(0.7)
+    assert trajectory.effectiveness[k, 2] == pytest.approx(0.4)
+
+
+def lyapunov_values(scenario, trajectory, design, eta0, gamma):
+    """V(k) of eq. (15) with the true theta = (M Lambda)^+ - M^+ known in simulation."""
+    M, P, B = design.M, design.P, design.B
+    lam = np.diag(scenario.effectiveness)
+    theta = np.linalg.pinv(M @ lam) - np.linalg.pinv(M)
+    lambda_max_mmt = np.linalg.eigvalsh(M @ M.T).max()
+    xi = (1.0 / gamma + np.linalg.eigvalsh(B.T @ P @ B).max()) / (2.0 - eta0 * lambda_max_mmt * design.m_star)
+    assert xi > 0
+    e = trajectory.x - trajectory.x_r
+    values = []
+    for e_k, theta_hat_k in zip(e, trajectory.theta_hat):
+        tilde = theta_hat_k - theta
+        values.append(np.log1p(e_k @ P @ e_k) + xi / eta0 * np.trace(tilde.T @ lam @ tilde))
+    return np.array(values)
+
+
+@pytest.mark.parametrize("name", ["paper", "square_fault", "sine"])
+@pytest.mark.parametrize("gamma", [0.1, 1.0, 5.0])
+def test_lyapunov_function_never_increases(name, gamma):
+    scenario = load_scenario(name)
+    scenario = dataclasses.replace(scenario, faults=())  # (15) assumes a constant Lambda
+    scenario = with_adaptation(scenario, eta0=None, eta0_override=False)  # just under the bound (19)
+    design = scenario.design()
+    eta0 = scenario.learning_rate(design)
+    trajectory = simulate(scenario, design=design)
+    V = lyapunov_values(scenario, trajectory, design, eta0, gamma)
+    increase = np.diff(V)
+    # Floating-point noise on V ~ 1e2: allow 1e-12 relative, nothing more.
+    assert increase.max() <= 1e-12 * np.abs(V).max(), f"V rose by {increase.max():.3g}"
+    assert V[-1] < V[0]
+
+
+def test_csv_has_the_documented_columns(tmp_path, paper_run):
+    _, _, trajectory = paper_run
+    path = tmp_path / "out.csv"
+    trajectory.write_csv(path)
+    columns = read_trajectory_csv(path)
+    assert list(columns) == ["t", "x_1", "x_2", "x_3", "xr_1", "xr_2", "xr_3", *(f"u_{i}" for i in range(1, 7))]
+    assert len(columns["t"]) == 600
+    assert_allclose(columns["t"], np.arange(600) / 10.0, rtol=0, atol=0)
+    assert_allclose(columns["x_2"], trajectory.x[:, 1], rtol=0, atol=0)  # repr() round-trips exactly
+    assert_allclose(columns["u_6"], trajectory.u[:, 5], rtol=0, atol=0)
+    assert not list(tmp_path.glob(".*.tmp")), "no temporary file left behind"

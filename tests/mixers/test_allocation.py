@@ -1,0 +1,148 @@
+"""Allocators and the rate controller (mixers.allocation, mixers.controller)."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from mixers.actuation import MotorCommandMap
+from mixers.allocation import AdaptiveAllocator, Allocator, PseudoInverseAllocator
+from mixers.controller import RateController, make_controller
+from mixers.design import make_design
+from mixers.errors import DesignError
+from mixers.geometry import effectiveness_matrix, load_frame, shipped_frames
+
+PAPER_A_C = np.array([[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]])
+
+
+def design_for(name, rate_hz=10.0):
+    frame = load_frame(name)
+    return frame, make_design(M=effectiveness_matrix(frame), inertia_kg_m2=frame.inertia_kg_m2,
+                              period_s=1.0 / rate_hz, continuous_A=PAPER_A_C, R=np.eye(3), r_star=0.1)
+
+
+def adaptive_for(design, eta0_fraction=0.5, **kwargs):
+    return AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P,
+                             eta0=eta0_fraction * design.eta0_max, **kwargs)
+
+
+@pytest.mark.parametrize("name", shipped_frames())
+def test_allocators_satisfy_protocol_and_reproduce_v(name):
+    _, design = design_for(name)
+    rng = np.random.default_rng(0)
+    for allocator in (PseudoInverseAllocator(design.M), adaptive_for(design)):
+        assert isinstance(allocator, Allocator)
+        assert (allocator.axis_count, allocator.motor_count) == design.M.shape
+        v = rng.normal(size=3)
+        v_copy = v.copy()
+        u = allocator.allocate(v, np.empty(design.M.shape[1]))
+        # theta_hat = 0: M u = v exactly up to rounding (M M^+ = I for full row rank).
+        assert_allclose(design.M @ u, v, rtol=1e-10, atol=1e-14)
+        assert np.array_equal(v, v_copy), "inputs are never modified"
+
+
+def test_adaptive_update_is_eq_10_by_hand():
+    _, design = design_for("paper_hexacopter")
+    allocator = adaptive_for(design)
+    e0, e1, vd = np.array([0.01, -0.02, 0.03]), np.array([0.02, 0.01, -0.01]), np.array([1.0, 2.0, -0.5])
+    allocator.adapt(e0, e1, vd)
+    eta0 = allocator.eta0
+    expected = -eta0 * design.M.T @ np.linalg.inv(design.B) @ (e1 - design.A_r @ e0)[:, None] @ vd[None, :] / (
+        1.0 + e0 @ design.P @ e0)
+    assert_allclose(allocator.theta_hat, expected, rtol=1e-13)
+    u = allocator.allocate(vd, np.empty(6))
+    assert_allclose(u, (np.linalg.pinv(design.M) + expected) @ vd, rtol=1e-12)
+
+
+def test_reset_save_restore_and_projection():
+    _, design = design_for("hex_x")
+    allocator = adaptive_for(design)
+    allocator.adapt(np.full(3, 0.1), np.full(3, -0.1), np.ones(3))
+    saved = allocator.theta_hat
+    assert np.abs(saved).max() > 0
+    allocator.reset()
+    assert np.all(allocator.theta_hat == 0)
+    allocator.restore(saved)
+    assert np.array_equal(allocator.theta_hat, saved)
+    with pytest.raises(DesignError, match=r"theta_hat: expected shape 6 x 3, found 3 x 6"):
+        allocator.restore(saved.T)
+    with pytest.raises(DesignError, match="theta_hat: contains non-finite"):
+        allocator.restore(np.full((6, 3), np.nan))
+    bounded = adaptive_for(design, theta_bound=1.0)
+    for _ in range(5):
+        bounded.adapt(np.full(3, 0.1), np.full(3, -0.1), np.ones(3))
+    assert_allclose(np.linalg.norm(bounded.theta_hat), 1.0, rtol=1e-12)
+
+
+def test_adaptive_allocator_rejects_bad_parameters():
+    _, design = design_for("quad_x")
+    with pytest.raises(DesignError, match="eta0: learning rate must be a finite number > 0, found -1.0"):
+        AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=-1.0)
+    with pytest.raises(DesignError, match=r"B: expected shape 3 x 3, found 2 x 2"):
+        AdaptiveAllocator(design.M, B=np.eye(2), A_r=design.A_r, P=design.P, eta0=1.0)
+    with pytest.raises(DesignError, match="B: singular"):
+        AdaptiveAllocator(design.M, B=np.zeros((3, 3)), A_r=design.A_r, P=design.P, eta0=1.0)
+    with pytest.raises(DesignError, match="theta_bound: must be a finite number > 0"):
+        AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=1.0, theta_bound=0.0)
+
+
+def test_controller_step_follows_eqs_8_9():
+    _, design = design_for("paper_hexacopter")
+    controller = make_controller(design, adaptive=False)
+    x, r = np.array([0.01, 0.02, -0.01]), np.array([0.1, 0.0, 0.05])
+    out = controller.step(x, r)
+    assert_allclose(out.v_d, -design.K1 @ x + design.K2 @ r, rtol=1e-14)
+    assert_allclose(out.e, x, rtol=0)  # x_r(0) = 0
+    assert_allclose(controller.x_r, design.B_r @ r, rtol=1e-14)
+    assert not out.adapted
+
+
+def test_controller_clips_to_motor_limits_and_freezes_adaptation():
+    frame, design = design_for("hex_x", rate_hz=100.0)
+    command_map = MotorCommandMap.for_frame(frame)
+    controller = make_controller(design, adaptive=True, eta0=0.5 * design.eta0_max,
+                                 u_min=command_map.u_min, u_max=command_map.u_max)
+    huge = np.array([50.0, -50.0, 30.0])  # rad/s: far beyond what the motors can do
+    first = controller.step(np.zeros(3), huge)
+    assert first.saturated
+    assert np.all(first.u >= command_map.u_min) and np.all(first.u <= command_map.u_max)
+    theta_before = controller.theta_hat
+    second = controller.step(np.full(3, 0.1), huge)
+    assert not second.adapted, "no update from a step whose command was clipped"
+    assert np.array_equal(controller.theta_hat, theta_before)
+    commands = command_map.to_normalised(second.u, np.empty(6))
+    assert np.all((commands >= 0.0) & (commands <= 1.0))
+
+
+def test_controller_resync_keeps_theta_and_skips_the_gap():
+    _, design = design_for("paper_hexacopter")
+    controller = make_controller(design, adaptive=True, eta0=0.5 * design.eta0_max)
+    r = np.full(3, 0.05)
+    for k in range(5):
+        out = controller.step(np.full(3, 0.01 * k), r)
+    assert out.adapted
+    theta = controller.theta_hat
+    controller.resync(np.array([0.3, 0.2, 0.1]))
+    out = controller.step(np.array([0.3, 0.2, 0.1]), r)
+    assert not out.adapted
+    assert np.array_equal(controller.theta_hat, theta)
+    assert_allclose(out.e, 0.0, atol=0)
+
+
+def test_controller_rejects_mismatched_allocator():
+    _, hex_design = design_for("hex_x")
+    _, quad_design = design_for("quad_x")
+    with pytest.raises(DesignError, match="allocator: built for 3 x 4, the design is 3 x 6"):
+        RateController(hex_design, PseudoInverseAllocator(quad_design.M))
+    with pytest.raises(DesignError, match="eta0: required"):
+        make_controller(hex_design, adaptive=True)
+
+
+def test_command_map_round_trip():
+    frame = load_frame("hex_x")
+    command_map = MotorCommandMap.for_frame(frame)
+    u = np.linspace(-1e5, 1e5, 6)
+    c = command_map.to_normalised(u, np.empty(6))
+    assert_allclose(command_map.from_normalised(c), u, rtol=1e-12, atol=1e-9)
+    # c = 0 stops a rotor, c = 1 is full speed, NaN is treated as off.
+    assert_allclose(command_map.speed_squared([0.0, 1.0, np.nan, 2.0, -1.0, 0.5]),
+                    np.array([0, 1, 0, 1, 0, 0.5]) * 838.0**2, rtol=1e-15)
