@@ -1,0 +1,582 @@
+"""Asyncio MAVLink endpoints and a thin pymavlink codec.
+
+A :class:`Link` moves raw bytes; it never parses MAVLink.  Received bytes are
+handed synchronously to the ``on_bytes(data, source)`` callback from inside the
+transport's receive path, so a caller can parse and answer (``link.send``)
+without a task switch: a 1 kHz control loop replies from inside
+``datagram_received``.  ``send`` never blocks and nothing queues without
+bound: packets that cannot be sent are dropped and counted.
+
+``source`` keys passed to ``on_bytes``:
+
+* UDP: the sender's socket address as reported by the OS, ``(host, port)``
+  for IPv4 and ``(host, port, flowinfo, scope_id)`` for IPv6;
+* TCP: an ``int`` connection id, unique per accepted/opened connection;
+* serial: the device path.
+
+:class:`MavlinkCodec` wraps one pymavlink ``MAVLink`` object for encoding and
+for parsing received bytes without ever raising on malformed input.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib
+import itertools
+import logging
+import os
+import socket
+from collections.abc import Callable
+from types import ModuleType, TracebackType
+from typing import cast
+
+import serial
+from pymavlink.dialects.v20.common import MAVLink_message
+
+from mavio.errors import LinkClosedError, LinkConfigError
+from mavio.url import LinkAddress, parse_url
+
+__all__ = [
+    "WRITE_BUFFER_LIMIT_BYTES",
+    "Link",
+    "MavlinkCodec",
+    "Receiver",
+    "load_dialect",
+    "open_link",
+]
+
+_log = logging.getLogger(__name__)
+
+#: Per-destination bytes a socket transport may buffer before packets are dropped.
+WRITE_BUFFER_LIMIT_BYTES = 256 * 1024
+_SERIAL_READ_CHUNK_BYTES = 4096
+
+Receiver = Callable[[bytes, object], None]
+
+
+def _discard(data: bytes, source: object) -> None:
+    """Default receiver: drop received bytes (saves a ``None`` check per packet)."""
+
+
+class Link:
+    """An open MAVLink byte link; create it with :func:`open_link`.
+
+    Attributes
+    ----------
+    address : LinkAddress
+        What the link was opened on.
+    bytes_in, bytes_out : int
+        Bytes received, and bytes accepted for sending (once per destination).
+    packets_out : int
+        ``send`` calls that reached at least one destination.
+    dropped_no_peer : int
+        ``send`` calls dropped because there was no destination (udpin before
+        any datagram, tcpin without clients, connection or device lost).
+    dropped_backpressure : int
+        Packets (per destination) dropped because the OS/transport could not
+        take them without unbounded buffering.
+    """
+
+    def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
+        self.address = address
+        self.bytes_in = 0
+        self.bytes_out = 0
+        self.packets_out = 0
+        self.dropped_no_peer = 0
+        self.dropped_backpressure = 0
+        self._receiver: Receiver = on_bytes or _discard
+        self._closing = False
+        self._closed_event = asyncio.Event()
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else "open"
+        return f"<{type(self).__name__} {self.address} {state} peer={self.peer!r}>"
+
+    def set_receiver(self, on_bytes: Receiver | None) -> None:
+        """Set or replace the ``on_bytes(data, source)`` callback (``None`` discards)."""
+        self._receiver = on_bytes or _discard
+
+    def send(self, data: bytes) -> None:
+        """Write one encoded packet to the current destination(s) without blocking.
+
+        Raises
+        ------
+        LinkClosedError
+            If :meth:`close` was called.
+        """
+        raise NotImplementedError
+
+    @property
+    def peer(self) -> object | None:
+        """Current destination: socket address (UDP, TCP client), tuple of
+        connection ids (tcpin), device path (serial), or ``None`` if there is none."""
+        return None
+
+    @property
+    def locked(self) -> bool:
+        """Whether the destination can no longer change (see :meth:`lock_peer`)."""
+        return False
+
+    def lock_peer(self, source: object) -> None:
+        """Send only to ``source`` from now on (udpin links only).
+
+        Raises
+        ------
+        LinkConfigError
+            If the link is not a ``udpin`` link.
+        """
+        raise LinkConfigError(f"lock_peer needs a udpin link, not {self.address.scheme!r} ({self.address})")
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """Bound ``(host, port)`` of a socket link (``None`` for serial)."""
+        return None
+
+    @property
+    def closed(self) -> bool:
+        """True once the link was closed or its connection/device was lost."""
+        return self._closed_event.is_set()
+
+    async def wait_closed(self) -> None:
+        """Wait until :attr:`closed` becomes true."""
+        await self._closed_event.wait()
+
+    async def close(self) -> None:
+        """Release the OS resources; further ``send`` calls raise :class:`LinkClosedError`."""
+        if self._closing:
+            await self._closed_event.wait()
+            return
+        self._closing = True
+        await self._close_resources()
+        self._closed_event.set()
+        _log.info("closed %s", self.address)
+
+    async def _close_resources(self) -> None:
+        raise NotImplementedError
+
+    def _closed_error(self) -> LinkClosedError:
+        return LinkClosedError(f"link {self.address} is closed")
+
+    async def __aenter__(self) -> Link:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+
+def _shut(transport: asyncio.WriteTransport | asyncio.DatagramTransport) -> None:
+    """Close a transport now: a graceful close would wait for a peer that
+    may never read its buffered data."""
+    if transport.get_write_buffer_size():
+        transport.abort()
+    else:
+        transport.close()
+
+
+# --------------------------------------------------------------------- UDP
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    """Feeds datagrams straight into the owning link (kept minimal: hot path)."""
+
+    def __init__(self, link: _UdpLink) -> None:
+        self.link = link
+        self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        link = self.link
+        link.bytes_in += len(data)
+        if not link._locked:
+            link._peer = addr
+        link._receiver(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP errors (e.g. peer not listening yet) are normal on UDP; the next
+        # datagram simply tries again.
+        pass
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link._transport = None
+        self.link._closed_event.set()
+        self.lost.set_result(None)
+
+
+class _UdpLink(Link):
+    """udpin (learn/lock the peer) or udpout (fixed peer) endpoint."""
+
+    def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
+        super().__init__(address, on_bytes)
+        self._transport: asyncio.DatagramTransport | None = None
+        self._protocol: _UdpProtocol | None = None
+        self._peer: tuple | None = None
+        # udpout never learns its destination from received datagrams.
+        self._locked = address.scheme == "udpout"
+        self._local: tuple[str, int] | None = None
+
+    async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
+        host, port = self.address.host, self.address.port
+        if self.address.scheme == "udpin":
+            kwargs: dict[str, object] = {"local_addr": (host, port)}
+        else:
+            infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+            family, _, _, _, self._peer = infos[0]
+            wildcard = "::" if family == socket.AF_INET6 else "0.0.0.0"
+            # Unconnected socket: no ICMP "refused" errors while the peer is down.
+            kwargs = {"local_addr": (wildcard, 0), "family": family}
+        self._transport, self._protocol = await loop.create_datagram_endpoint(
+            lambda: _UdpProtocol(self), **kwargs
+        )
+        self._local = self._transport.get_extra_info("sockname")[:2]
+
+    def send(self, data: bytes) -> None:
+        if self._closing:
+            raise self._closed_error()
+        peer = self._peer
+        transport = self._transport
+        if peer is None or transport is None:
+            self.dropped_no_peer += 1
+            return
+        if transport.get_write_buffer_size() > WRITE_BUFFER_LIMIT_BYTES:
+            self.dropped_backpressure += 1
+            return
+        transport.sendto(data, peer)
+        self.packets_out += 1
+        self.bytes_out += len(data)
+
+    @property
+    def peer(self) -> tuple | None:
+        return self._peer
+
+    @property
+    def locked(self) -> bool:
+        return self._locked
+
+    def lock_peer(self, source: object) -> None:
+        if self.address.scheme != "udpin":
+            super().lock_peer(source)  # raises: udpout's destination is fixed
+        self._peer = cast(tuple, source)
+        self._locked = True
+        _log.info("%s: peer locked to %s", self.address, source)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return self._local
+
+    async def _close_resources(self) -> None:
+        if self._transport is not None and self._protocol is not None:
+            _shut(self._transport)
+            await self._protocol.lost
+
+
+# --------------------------------------------------------------------- TCP
+
+
+class _StreamProtocol(asyncio.Protocol):
+    """One TCP connection of a client or server link."""
+
+    def __init__(self, link: _TcpLink, conn_id: int) -> None:
+        self.link = link
+        self.conn_id = conn_id
+        self.transport: asyncio.Transport  # set by connection_made, before any use
+        self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.Transport, transport)
+        self.link._on_connect(self)
+
+    def data_received(self, data: bytes) -> None:
+        link = self.link
+        link.bytes_in += len(data)
+        link._receiver(data, self.conn_id)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.link._on_disconnect(self, exc)
+        self.lost.set_result(None)
+
+
+class _TcpLink(Link):
+    """tcp client (one connection) or tcpin server (any number of clients)."""
+
+    def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
+        super().__init__(address, on_bytes)
+        self._connections: dict[int, _StreamProtocol] = {}
+        self._transports: list[asyncio.Transport] = []  # snapshot for the send loop
+        self._server: asyncio.Server | None = None
+        self._ids = itertools.count(1)
+        self._local: tuple[str, int] | None = None
+
+    async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
+        host, port = self.address.host, self.address.port
+        if self.address.scheme == "tcp":
+            transport, _ = await loop.create_connection(lambda: _StreamProtocol(self, next(self._ids)), host, port)
+            self._local = transport.get_extra_info("sockname")[:2]
+        else:
+            self._server = await loop.create_server(lambda: _StreamProtocol(self, next(self._ids)), host, port)
+            self._local = self._server.sockets[0].getsockname()[:2]
+
+    def _on_connect(self, protocol: _StreamProtocol) -> None:
+        self._connections[protocol.conn_id] = protocol
+        self._transports = [p.transport for p in self._connections.values()]
+        _log.info(
+            "%s: connection %d up (peer %s)",
+            self.address,
+            protocol.conn_id,
+            protocol.transport.get_extra_info("peername"),
+        )
+
+    def _on_disconnect(self, protocol: _StreamProtocol, exc: Exception | None) -> None:
+        del self._connections[protocol.conn_id]
+        self._transports = [p.transport for p in self._connections.values()]
+        _log.info("%s: connection %d closed (%s)", self.address, protocol.conn_id, exc or "EOF")
+        if self._server is None:
+            # A client link does not reconnect; the caller decides what to do.
+            self._closed_event.set()
+
+    def send(self, data: bytes) -> None:
+        if self._closing:
+            raise self._closed_error()
+        transports = self._transports
+        if not transports:
+            self.dropped_no_peer += 1
+            return
+        written = 0
+        for transport in transports:
+            if transport.get_write_buffer_size() > WRITE_BUFFER_LIMIT_BYTES:
+                self.dropped_backpressure += 1
+            else:
+                transport.write(data)
+                written += 1
+        if written:
+            self.packets_out += 1
+            self.bytes_out += written * len(data)
+
+    @property
+    def peer(self) -> object | None:
+        if not self._connections:
+            return None
+        if self._server is None:
+            return next(iter(self._connections.values())).transport.get_extra_info("peername")
+        return tuple(self._connections)
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        return self._local
+
+    async def _close_resources(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        protocols = list(self._connections.values())
+        for protocol in protocols:
+            _shut(protocol.transport)
+        # Wait for connection_lost so the sockets are really closed on return.
+        await asyncio.gather(*(p.lost for p in protocols))
+        if self._server is not None:
+            await self._server.wait_closed()
+
+
+# ------------------------------------------------------------------ serial
+
+
+class _SerialLink(Link):
+    """Serial device read via ``loop.add_reader`` and written with ``os.write``."""
+
+    def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
+        super().__init__(address, on_bytes)
+        self._loop = asyncio.get_running_loop()
+        self._serial: serial.Serial | None = None
+        self._fd = -1  # -1: device not open (never opened, closed or lost)
+        # Unsent tail of a partially written packet; never more than one packet,
+        # so framing survives a full OS buffer and memory stays bounded.
+        self._pending = b""
+
+    async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._serial = serial.Serial(self.address.device, self.address.baud, timeout=0)
+        self._fd = self._serial.fileno()
+        os.set_blocking(self._fd, False)
+        loop.add_reader(self._fd, self._on_readable)
+
+    def _on_readable(self) -> None:
+        try:
+            data = os.read(self._fd, _SERIAL_READ_CHUNK_BYTES)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self._lose_device(exc)
+            return
+        if not data:
+            self._lose_device(None)
+            return
+        self.bytes_in += len(data)
+        self._receiver(data, self.address.device)
+
+    def send(self, data: bytes) -> None:
+        if self._closing:
+            raise self._closed_error()
+        fd = self._fd
+        if fd < 0:
+            self.dropped_no_peer += 1
+            return
+        if self._pending:
+            self.dropped_backpressure += 1
+            return
+        try:
+            n_written = os.write(fd, data)
+        except BlockingIOError:
+            self.dropped_backpressure += 1
+            return
+        except OSError as exc:
+            self._lose_device(exc)
+            self.dropped_no_peer += 1
+            return
+        if n_written < len(data):
+            self._pending = data[n_written:]
+            self._loop.add_writer(fd, self._on_writable)
+        self.packets_out += 1
+        self.bytes_out += len(data)
+
+    def _on_writable(self) -> None:
+        try:
+            n_written = os.write(self._fd, self._pending)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            self._lose_device(exc)
+            return
+        self._pending = self._pending[n_written:]
+        if not self._pending:
+            self._loop.remove_writer(self._fd)
+
+    def _release(self) -> None:
+        if self._fd < 0 or self._serial is None:
+            return
+        self._loop.remove_reader(self._fd)
+        self._loop.remove_writer(self._fd)
+        self._serial.close()
+        self._fd = -1
+        self._pending = b""
+
+    def _lose_device(self, exc: Exception | None) -> None:
+        _log.warning("%s: device lost (%s)", self.address, exc or "EOF")
+        self._release()
+        self._closed_event.set()
+
+    @property
+    def peer(self) -> str | None:
+        return self.address.device if self._fd >= 0 else None
+
+    async def _close_resources(self) -> None:
+        self._release()
+
+
+# ----------------------------------------------------------------- factory
+
+_LINK_TYPES: dict[str, type[_UdpLink | _TcpLink | _SerialLink]] = {
+    "udpin": _UdpLink,
+    "udpout": _UdpLink,
+    "tcp": _TcpLink,
+    "tcpin": _TcpLink,
+    "serial": _SerialLink,
+}
+
+
+async def open_link(address: LinkAddress | str, *, on_bytes: Receiver | None = None) -> Link:
+    """Open a link on a connection URL (see :mod:`mavio.url`).
+
+    Parameters
+    ----------
+    address : LinkAddress or str
+        Parsed address or URL text.
+    on_bytes : callable, optional
+        ``on_bytes(data, source)`` called synchronously for every chunk of
+        received bytes; replace later with :meth:`Link.set_receiver`.
+
+    Returns
+    -------
+    Link
+        Open link; close it with ``await link.close()`` or ``async with``.
+
+    Raises
+    ------
+    LinkConfigError
+        If the URL text is invalid.
+    OSError
+        If the socket or device cannot be opened (e.g. connection refused).
+    """
+    if isinstance(address, str):
+        address = parse_url(address)
+    loop = asyncio.get_running_loop()
+    link = _LINK_TYPES[address.scheme](address, on_bytes)
+    await link._open(loop)
+    _log.info("opened %s (local %s)", address, link.local_address)
+    return link
+
+
+# ------------------------------------------------------------------- codec
+
+
+def load_dialect(name: str) -> ModuleType:
+    """Import ``pymavlink.dialects.v20.<name>``.
+
+    Raises
+    ------
+    LinkConfigError
+        If there is no such dialect.
+    """
+    if not name.isidentifier():
+        raise LinkConfigError(f"MAVLink dialect {name!r} is not a module name")
+    try:
+        return importlib.import_module(f"pymavlink.dialects.v20.{name}")
+    except ModuleNotFoundError:
+        raise LinkConfigError(f"unknown MAVLink dialect {name!r}") from None
+
+
+class MavlinkCodec:
+    """MAVLink 2 encoder/parser for one local system/component.
+
+    Parameters
+    ----------
+    system_id, component_id : int
+        Source ids written into encoded packets (0-255).
+    dialect : str
+        Name of a ``pymavlink.dialects.v20`` module.
+
+    Attributes
+    ----------
+    mav : pymavlink MAVLink object
+        Use it to build messages, e.g. ``codec.mav.heartbeat_encode(...)``.
+    bad_packets : int
+        Malformed chunks or packets with a bad CRC seen by :meth:`parse`.
+    """
+
+    def __init__(self, system_id: int, component_id: int, dialect: str = "common") -> None:
+        for name, value in (("system_id", system_id), ("component_id", component_id)):
+            if not 0 <= value <= 255:
+                raise LinkConfigError(f"{name} {value!r} out of range 0-255")
+        module = load_dialect(dialect)
+        self.mav = module.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        # Robust mode returns BAD_DATA pseudo-messages instead of raising.
+        self.mav.robust_parsing = True
+        self._bad_data_type = module.MAVLink_bad_data
+        self.bad_packets = 0
+
+    def encode(self, msg: MAVLink_message) -> bytes:
+        """Pack ``msg`` into a MAVLink 2 packet and advance the sequence number."""
+        data = msg.pack(self.mav)
+        # pack() alone does not advance seq (MAVLink.send would); receivers use
+        # seq gaps to measure packet loss.
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
+
+    def parse(self, data: bytes) -> list[MAVLink_message]:
+        """Feed received bytes; return the complete valid messages (possibly none)."""
+        msgs = self.mav.parse_buffer(data)
+        if msgs is None:
+            return []
+        good = [m for m in msgs if not isinstance(m, self._bad_data_type)]
+        self.bad_packets += len(msgs) - len(good)
+        return good
