@@ -17,6 +17,7 @@ from mixers.geometry import effectiveness_matrix
 from mixers.scenario import Scenario
 
 from .linear import LinearRatePlant
+from .rigid_body import RigidBodyPlant
 
 
 class RatePlant(Protocol):
@@ -35,9 +36,7 @@ def make_plant(scenario: Scenario) -> RatePlant:
     if scenario.model == "linear":
         A, B = plant_matrices(scenario.frame.inertia_kg_m2, scenario.period_s)
         return LinearRatePlant(A=A, B=B, M=effectiveness_matrix(scenario.frame))
-    from .rigid_body import RigidBodyPlant
-
     return RigidBodyPlant.from_scenario(scenario)
 
 
-__all__ = ["LinearRatePlant", "RatePlant", "make_plant"]
+__all__ = ["LinearRatePlant", "RatePlant", "RigidBodyPlant", "make_plant"]

@@ -1,0 +1,315 @@
+"""Nonlinear rotational dynamics of a multirotor: rigid body, rotor thrust and drag, motor lag.
+
+Model (body frame FRD, see :mod:`mixers.geometry` for the sign convention)
+--------------------------------------------------------------------------
+State: body rates ``w`` (rad/s, shape (3,)), attitude quaternion ``q``
+(scalar first, body -> NED, shape (4,)) and rotor speeds ``omega`` (rad/s,
+shape (l,)).
+
+- Rotors: rotor ``i`` pushes ``Lambda_i k_l omega_i^2`` (N) and its drag
+  torque is ``Lambda_i k_d omega_i^2`` (N m), so the body moment is
+  ``tau = M (Lambda * omega^2)`` with ``M = effectiveness_matrix(frame)``
+  (N m / (rad/s)^2, shape (3, l)); using M itself keeps the plant and the
+  allocator's model in agreement by construction.
+- Motors: ``omega' = (omega_cmd - omega) / T_m`` with ``T_m =
+  frame.motor_time_constant_s``; ``omega_cmd^2 = clip(w_h^2 + u, 0,
+  omega_max^2)`` for the allocator's ``u`` (squared speeds about hover trim
+  ``w_h^2``, as in :mod:`mixers.actuation`).
+- Rigid body: ``I w' = tau - w x (I w)`` and ``q' = 0.5 q (x) [0, w]``.
+
+Integration
+-----------
+``omega_cmd`` is held over a control period, so the motor equation is linear
+with constant input and is solved in closed form:
+``omega(t) = c + (omega_0 - c) exp(-t / T_m)``. That is exact, stays inside
+``[0, omega_max]`` (a convex combination of two speeds that are) and is stable
+for any ``T_m``, where RK4 would diverge once ``T_m`` < h / 2.8.
+
+``(w, q)`` is integrated with fixed-step RK4 at the physics rate, ``q``
+renormalised after each substep. RK4 samples the rotor moment at the start,
+middle and end of a substep with weights 1/6, 4/6, 1/6. Start and end use the
+exact moment; the middle value is set so that the weighted sum equals the
+exact mean over the substep (``omega^2(t)`` is a sum of exponentials). For a
+smooth moment that middle value differs from the midpoint sample by O(h^4), so
+RK4 keeps its order; for a motor transient shorter than ``h`` the impulse stays
+exact, where point samples would bias it by up to h/6.
+
+Translational motion is not simulated; the total thrust is reported for
+telemetry. The substep loop works on Python floats, not NumPy: for 3- and
+4-vectors each NumPy call costs about a microsecond, a whole RK4 substep in
+floats about 3.5 us.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from mixers.geometry import Frame, effectiveness_matrix, hover_speed_squared, thrust_vector
+from mixers.scenario import Scenario
+
+_Derivative = Callable[..., tuple[float, float, float, float, float, float, float]]
+
+
+def _rigid_body_derivative(inertia: np.ndarray) -> _Derivative:
+    """``f(p, q, r, a, b, c, d, tx, ty, tz) -> (w', q')`` for inertia ``I`` (kg m^2, shape (3, 3)).
+
+    ``w' = I^-1 (tau - w x I w)``, ``q' = 0.5 q (x) [0, w]`` with ``q = a + b i + c j + d k``.
+    """
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inertia.tolist()
+    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = np.linalg.inv(inertia).tolist()
+
+    def derivative(p: float, q: float, r: float, a: float, b: float, c: float, d: float,
+                   tx: float, ty: float, tz: float) -> tuple[float, float, float, float, float, float, float]:
+        hx = i00 * p + i01 * q + i02 * r
+        hy = i10 * p + i11 * q + i12 * r
+        hz = i20 * p + i21 * q + i22 * r
+        mx = tx - (q * hz - r * hy)
+        my = ty - (r * hx - p * hz)
+        mz = tz - (p * hy - q * hx)
+        x, y, z = 0.5 * p, 0.5 * q, 0.5 * r
+        return (
+            j00 * mx + j01 * my + j02 * mz,
+            j10 * mx + j11 * my + j12 * mz,
+            j20 * mx + j21 * my + j22 * mz,
+            -b * x - c * y - d * z,
+            a * x + c * z - d * y,
+            a * y - b * z + d * x,
+            a * z + b * y - c * x,
+        )
+
+    return derivative
+
+
+class RigidBodyPlant:
+    """Multirotor rate plant: nonlinear rigid body with rotor lag, effectiveness and a noisy gyro.
+
+    Implements :class:`sitl_stub.dynamics.RatePlant`. See the module docstring for the
+    equations and the integration scheme.
+
+    Parameters
+    ----------
+    frame : Frame
+        Airframe; ``mass_kg`` must be set (hover trim).
+    control_period_s : float
+        Time one :meth:`step` advances (s).
+    physics_rate_hz : float
+        Internal RK4 rate; ``round(control_period_s * physics_rate_hz)`` (at least 1)
+        substeps of equal length per control period.
+    gyro_noise_rad_s : float
+        Standard deviation of the white gyro noise per axis (rad/s).
+    gyro_bias_rad_s : array_like, shape (3,)
+        Constant gyro bias (rad/s).
+    seed : int
+        Seed of the gyro noise generator.
+    initial_rates_rad_s : array_like, shape (3,), optional
+        Initial body rates (rad/s), zero by default. The plant starts level at hover trim.
+
+    Attributes
+    ----------
+    substeps : int
+        RK4 substeps per control period, each ``substep_s`` long (s).
+    inertia_kg_m2 : ndarray, shape (3, 3)
+    hover_speed_squared : ndarray, shape (l,)
+        Trim ``w_h^2`` ((rad/s)^2) that ``u`` is measured from.
+    """
+
+    def __init__(
+        self,
+        frame: Frame,
+        *,
+        control_period_s: float,
+        physics_rate_hz: float = 1000.0,
+        gyro_noise_rad_s: float = 0.0,
+        gyro_bias_rad_s: ArrayLike = (0.0, 0.0, 0.0),
+        seed: int = 0,
+        initial_rates_rad_s: ArrayLike | None = None,
+    ) -> None:
+        if not (math.isfinite(control_period_s) and control_period_s > 0.0):
+            raise ValueError(f"control_period_s: must be a finite number > 0, found {control_period_s!r}")
+        if not (math.isfinite(physics_rate_hz) and physics_rate_hz > 0.0):
+            raise ValueError(f"physics_rate_hz: must be a finite number > 0, found {physics_rate_hz!r}")
+        if not (math.isfinite(gyro_noise_rad_s) and gyro_noise_rad_s >= 0.0):
+            raise ValueError(f"gyro_noise_rad_s: must be a finite number >= 0, found {gyro_noise_rad_s!r}")
+        self.frame = frame
+        self.control_period_s = float(control_period_s)
+        self.substeps = max(1, round(control_period_s * physics_rate_hz))
+        self.substep_s = self.control_period_s / self.substeps
+        self.inertia_kg_m2 = np.array(frame.inertia_kg_m2, dtype=float)
+        self.motor_count = frame.motor_count
+        self.gyro_noise_rad_s = float(gyro_noise_rad_s)
+        self.gyro_bias_rad_s = _vector3(gyro_bias_rad_s, "gyro_bias_rad_s")
+        self.hover_speed_squared = hover_speed_squared(frame)
+        self._max_speed = float(frame.max_rotor_speed_rad_s)
+        self.max_speed_squared = self._max_speed**2
+
+        # Rows: thrust (N), roll, pitch, yaw moment (N m), per squared rotor speed.
+        self._wrench_matrix = np.vstack([thrust_vector(frame), effectiveness_matrix(frame)])
+        self._derivative = _rigid_body_derivative(self.inertia_kg_m2)
+
+        # omega^2(t) = c^2 + 2 c (omega_0 - c) e + (omega_0 - c)^2 e^2 with e = exp(-t / T_m) from the
+        # period start, so every stage moment is [1, e, e^2]-weights times per-period coefficients.
+        # _stage_basis rows: substep boundaries (even rows) and RK4 middle values (odd rows).
+        n, h, tm = self.substeps, self.substep_s, frame.motor_time_constant_s
+        e = np.exp(-np.arange(n + 1) * h / tm)
+        boundary = np.column_stack([np.ones(n + 1), e, e * e])
+        mean = boundary[:-1] * [1.0, -math.expm1(-h / tm) * tm / h, -math.expm1(-2.0 * h / tm) * tm / (2.0 * h)]
+        middle = (6.0 * mean - boundary[:-1] - boundary[1:]) / 4.0
+        self._stage_basis = np.empty((2 * n + 1, 3))
+        self._stage_basis[0::2] = boundary
+        self._stage_basis[1::2] = middle
+        self._decay_per_period = math.exp(-self.control_period_s / tm)
+        self._speed_terms = np.empty((3, self.motor_count))
+
+        w0 = np.zeros(3) if initial_rates_rad_s is None else _vector3(initial_rates_rad_s, "initial_rates_rad_s")
+        self._w = tuple(w0.tolist())
+        self._q = (1.0, 0.0, 0.0, 0.0)
+        self._omega = np.sqrt(self.hover_speed_squared)
+        self._effectiveness = np.ones(self.motor_count)
+        self._rng = np.random.default_rng(seed)
+        self._measured = self._measure()
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> RigidBodyPlant:
+        """The plant for ``scenario``: its frame, control period and simulation settings."""
+        sim = scenario.simulation
+        return cls(
+            scenario.frame,
+            control_period_s=scenario.period_s,
+            physics_rate_hz=sim.physics_rate_hz,
+            gyro_noise_rad_s=sim.gyro_noise_rad_s,
+            gyro_bias_rad_s=sim.gyro_bias_rad_s,
+            seed=sim.seed,
+        )
+
+    @property
+    def rates_rad_s(self) -> np.ndarray:
+        """Measured rates ``w + bias + noise`` (rad/s), shape (3,); one noise sample per step."""
+        return self._measured.copy()
+
+    @property
+    def true_rates_rad_s(self) -> np.ndarray:
+        """True body rates [p, q, r] (rad/s), shape (3,)."""
+        return np.array(self._w)
+
+    @property
+    def attitude_quaternion(self) -> np.ndarray:
+        """Attitude [qw, qx, qy, qz] (body -> NED, unit norm), shape (4,)."""
+        return np.array(self._q)
+
+    @property
+    def euler_rad(self) -> np.ndarray:
+        """[roll, pitch, yaw] (rad), ZYX (yaw-pitch-roll) angles of the attitude, shape (3,)."""
+        a, b, c, d = self._q
+        roll = math.atan2(2.0 * (a * b + c * d), 1.0 - 2.0 * (b * b + c * c))
+        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (a * c - d * b))))
+        yaw = math.atan2(2.0 * (a * d + b * c), 1.0 - 2.0 * (c * c + d * d))
+        return np.array([roll, pitch, yaw])
+
+    @property
+    def rotor_speeds_rad_s(self) -> np.ndarray:
+        """Rotor speeds omega (rad/s), shape (l,), each in [0, max_rotor_speed_rad_s]."""
+        return self._omega.copy()
+
+    @property
+    def thrust_N(self) -> float:
+        """Total thrust ``sum(Lambda k_l omega^2)`` (N, upwards) at the current rotor speeds."""
+        return float(self._wrench_matrix[0] @ (self._effectiveness * self._omega**2))
+
+    def rotation_matrix(self) -> np.ndarray:
+        """R(q), shape (3, 3): maps body (FRD) vectors to NED."""
+        a, b, c, d = self._q
+        return np.array([
+            [1.0 - 2.0 * (c * c + d * d), 2.0 * (b * c - a * d), 2.0 * (b * d + a * c)],
+            [2.0 * (b * c + a * d), 1.0 - 2.0 * (b * b + d * d), 2.0 * (c * d - a * b)],
+            [2.0 * (b * d - a * c), 2.0 * (c * d + a * b), 1.0 - 2.0 * (b * b + c * c)],
+        ])
+
+    def angular_momentum_body(self) -> np.ndarray:
+        """``I w`` (kg m^2 / s, body axes), shape (3,)."""
+        return self.inertia_kg_m2 @ np.array(self._w)
+
+    def angular_momentum_world(self) -> np.ndarray:
+        """``R(q) I w`` (kg m^2 / s, NED axes), shape (3,); constant without external moment."""
+        return self.rotation_matrix() @ self.angular_momentum_body()
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+        """Advance one control period.
+
+        Parameters
+        ----------
+        u : ndarray, shape (l,)
+            Squared rotor speeds about hover trim ((rad/s)^2); the command is clipped to
+            ``[0, omega_max^2]`` after adding trim, NaN stops the rotor.
+        effectiveness : ndarray, shape (l,)
+            Lambda diagonal, scaling each rotor's thrust and drag torque (0: rotor lost).
+        """
+        u = np.asarray(u, dtype=float)
+        lam = np.asarray(effectiveness, dtype=float)
+        if u.shape != (self.motor_count,) or lam.shape != (self.motor_count,):
+            raise ValueError(
+                f"u and effectiveness: expected shape ({self.motor_count},), found {u.shape} and {lam.shape}"
+            )
+        # fmax/fmin (not clip) map NaN to 0: a garbage command stops the rotor.
+        cmd_sq = np.fmin(np.fmax(self.hover_speed_squared + u, 0.0), self.max_speed_squared)
+        cmd = np.sqrt(cmd_sq)
+        gap = self._omega - cmd
+        terms = self._speed_terms
+        terms[0] = cmd_sq  # not cmd**2: steady state reproduces the command exactly
+        np.multiply(cmd, gap, out=terms[1])
+        terms[1] *= 2.0
+        np.multiply(gap, gap, out=terms[2])
+        terms *= lam
+        # Stage moments (N m), shape (2 substeps + 1, 3): boundary, middle, boundary, ...
+        self._integrate((self._stage_basis @ (terms @ self._wrench_matrix[1:].T)).tolist())
+        # Clamp only the rounding of a convex combination; np.minimum/maximum skip np.clip's overhead.
+        self._omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
+        self._effectiveness = lam.copy()
+        self._measured = self._measure()
+
+    def _integrate(self, moments: list[list[float]]) -> None:
+        """RK4 over ``(w, q)``; ``moments`` (N m) alternates substep boundaries and middles.
+
+        Locals: ``p, q, r`` are the body rates, ``a, b, c, d`` the quaternion.
+        """
+        f = self._derivative
+        h = self.substep_s
+        half, sixth = 0.5 * h, h / 6.0
+        p, q, r = self._w
+        a, b, c, d = self._q
+        for k in range(self.substeps):
+            (sx, sy, sz), (mx, my, mz), (ex, ey, ez) = moments[2 * k: 2 * k + 3]
+            k1 = f(p, q, r, a, b, c, d, sx, sy, sz)
+            k2 = f(p + half * k1[0], q + half * k1[1], r + half * k1[2],
+                   a + half * k1[3], b + half * k1[4], c + half * k1[5], d + half * k1[6], mx, my, mz)
+            k3 = f(p + half * k2[0], q + half * k2[1], r + half * k2[2],
+                   a + half * k2[3], b + half * k2[4], c + half * k2[5], d + half * k2[6], mx, my, mz)
+            k4 = f(p + h * k3[0], q + h * k3[1], r + h * k3[2],
+                   a + h * k3[3], b + h * k3[4], c + h * k3[5], d + h * k3[6], ex, ey, ez)
+            p += sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+            q += sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+            r += sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+            a += sixth * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
+            b += sixth * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
+            c += sixth * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
+            d += sixth * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6])
+            norm = 1.0 / math.sqrt(a * a + b * b + c * c + d * d)
+            a, b, c, d = a * norm, b * norm, c * norm, d * norm
+        self._w = (p, q, r)
+        self._q = (a, b, c, d)
+
+    def _measure(self) -> np.ndarray:
+        measured = np.array(self._w) + self.gyro_bias_rad_s
+        if self.gyro_noise_rad_s > 0.0:
+            measured += self.gyro_noise_rad_s * self._rng.standard_normal(3)
+        return measured
+
+
+def _vector3(value: ArrayLike, name: str) -> np.ndarray:
+    vector = np.array(value, dtype=float)
+    if vector.shape != (3,) or not np.all(np.isfinite(vector)):
+        raise ValueError(f"{name}: expected 3 finite numbers, found {value!r}")
+    return vector
