@@ -1,4 +1,6 @@
-"""The ``companion`` command line: design, simulate (and the service commands).
+"""companion: MAVLink companion service running discrete adaptive control allocation.
+
+Subcommands: design, simulate (offline), run (the service), replay, demo.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch).
@@ -7,11 +9,15 @@ value), 1 when a check fails (e.g. a replay mismatch).
 from __future__ import annotations
 
 import argparse
+import asyncio
+import dataclasses
 import json
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 
@@ -22,6 +28,8 @@ from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 from mixers.design import make_design
 from mixers.references import ConstantReference, sample
 
+from .checkpoint import write_atomic
+from .config import ServiceConfig, check_connect, load_config
 from .simulation import plot_trajectory, simulate
 
 log = logging.getLogger("companion")
@@ -114,11 +122,92 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _service_config(args: argparse.Namespace) -> ServiceConfig:
+    """Config file (if any), then flags: flags override both the config and the scenario."""
+    config = load_config(args.config) if args.config else ServiceConfig()
+    changes: dict[str, object] = {}
+    if args.scenario:
+        changes["scenario"] = args.scenario
+    if getattr(args, "connect", None):
+        changes["connect"] = check_connect(args.connect, "--connect")
+    if getattr(args, "tlog", None):
+        changes["tlog"] = Path(args.tlog)
+    if getattr(args, "checkpoint", None):
+        changes["checkpoint"] = dataclasses.replace(config.checkpoint, path=Path(args.checkpoint))
+    return config.replace(**changes)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .service import RunLimits, Service
+
+    config = _service_config(args)
+    logging.getLogger().setLevel(args.log_level or config.log_level)
+    scenario = load_scenario(config.scenario)
+    record = bool(args.trajectory or args.plot or args.summary_json)
+    service = Service(config, scenario, limits=RunLimits(max_steps=args.max_steps, duration_s=args.duration),
+                      record=record)
+    _learning_rate_report(scenario, service.eta0, service.design.eta0_max)
+
+    async def main_async() -> None:
+        loop = asyncio.get_running_loop()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(signum, service.stop)
+        await service.run()
+
+    asyncio.run(main_async())
+    trajectory = service.trajectory()
+    if trajectory is not None and args.trajectory:
+        trajectory.write_csv(args.trajectory)
+    if trajectory is not None and args.plot:
+        plot_trajectory(trajectory, args.plot, title=f"scenario {scenario.name} (live, over MAVLink)")
+    summary = service.summary()
+    if args.summary_json:
+        write_atomic(Path(args.summary_json), json.dumps(summary, indent=2))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .replay import replay_tlog
+
+    config = _service_config(args)
+    report = replay_tlog(args.log, config, load_scenario(config.scenario))
+    if args.json:
+        _print_json(report.as_dict())
+    else:
+        print(f"{args.log}: {report.records} records, {report.samples} rate samples, "
+              f"{report.gaps} gaps (max {report.max_gap_s} s)")
+        print(f"commands: {report.commands_recomputed} recomputed, {report.commands_recorded} recorded, "
+              f"{report.commands_compared} compared, {report.mismatches} mismatches")
+        for mismatch in report.first_mismatches:
+            print(f"  mismatch at time_usec {mismatch['time_usec']}: {mismatch['reason']}")
+    return 1 if report.mismatches else 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import DemoError, run_demo
+
+    try:
+        summary = run_demo(args.scenario, trajectory=Path(args.trajectory) if args.trajectory else None,
+                           plot=Path(args.plot) if args.plot else None, tlog=Path(args.tlog) if args.tlog else None)
+    except DemoError as exc:
+        print(f"companion: demo failed: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"demo: {summary['steps']} steps over MAVLink (lockstep SITL stub, real UDP sockets)")
+        print(f"eta0 = {summary['eta0']:.6g} (bound {summary['eta0_max']:.6g})")
+        print(f"rms error = {summary['rms_error_rad_s']:.6g} rad/s, final error = "
+              f"{summary['final_error_rad_s']:.6g} rad/s")
+        print(f"tlog: {summary['tlog']}  plot: {summary['plot']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-                        help="logging level (default WARNING)")
+    parser.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+                        help="logging level (default: the config's log_level for run, else WARNING)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     design = sub.add_parser("design", help="print M, A_r, B_r, K1, K2, P, m* and the eta0 bound")
@@ -136,17 +225,45 @@ def build_parser() -> argparse.ArgumentParser:
     simulate_p.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step")
     simulate_p.add_argument("--plot", metavar="OUT.png", help="plot rates, reference model and theta_hat")
     simulate_p.set_defaults(func=cmd_simulate)
+
+    run = sub.add_parser("run", help="run the service beside an autopilot")
+    run.add_argument("--config", metavar="CONFIG.yaml", help="deployment settings (see companion.config)")
+    run.add_argument("--scenario", metavar="SCENARIO", help="scenario name or path (overrides the config)")
+    run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
+    run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
+    run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
+    run.add_argument("--max-steps", type=int, metavar="N", help="stop after answering N samples")
+    run.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    run.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step at exit")
+    run.add_argument("--plot", metavar="OUT.png", help="plot the run at exit")
+    run.add_argument("--summary-json", metavar="OUT.json", help="write the run's metrics at exit")
+    run.set_defaults(func=cmd_run)
+
+    replay = sub.add_parser("replay", help="feed a .tlog through the controller; exit 1 on any mismatch")
+    replay.add_argument("log", metavar="LOG.tlog")
+    replay.add_argument("--config", metavar="CONFIG.yaml")
+    replay.add_argument("--scenario", metavar="SCENARIO", help="scenario the log was flown with (default: config's)")
+    replay.add_argument("--json", action="store_true", help="print the report as JSON")
+    replay.set_defaults(func=cmd_replay)
+
+    demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback, lockstep")
+    demo.add_argument("--scenario", default="paper", metavar="SCENARIO", help="default: paper")
+    demo.add_argument("--json", action="store_true", help="print the summary as JSON")
+    demo.add_argument("--trajectory", metavar="OUT.csv", help="t, x_i, xr_i, u_i per step")
+    demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
+    demo.add_argument("--tlog", metavar="OUT.tlog", help="default: companion-demo/demo.tlog")
+    demo.set_defaults(func=cmd_demo)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+    logging.basicConfig(level=args.log_level or "WARNING", stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (ConfigError, DesignError) as exc:
+    except (ConfigError, DesignError, OSError) as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
 

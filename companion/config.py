@@ -1,0 +1,161 @@
+"""Service configuration: deployment settings loaded once at start-up.
+
+A scenario alone is enough to fly (vehicle, rates, reference, adaptation); a
+config file adds deployment settings; command-line flags override both. Every
+key, with its unit and default (degrees only in keys ending ``_deg_s``)::
+
+    scenario: paper                  # scenario name or path (relative to this file)
+    connect: udpin://0.0.0.0:14540   # link to the autopilot (mavio URL syntax)
+    component_id: 191                # MAV_COMP_ID_ONBOARD_COMPUTER
+    system_id: null                  # null: the autopilot's system id once seen
+    autopilot:
+      system_id: null                # null: the first autopilot heartbeat seen
+      component_id: 1
+    telemetry: attitude              # attitude (ATTITUDE #30) | highres_imu (HIGHRES_IMU #105)
+    reference_source: scenario       # scenario | mavlink (SET_ATTITUDE_TARGET body rates)
+    max_command_rate_deg_s: 30       # envelope of live commands, for the bound (19)
+    actuator_group: 0                # SET_ACTUATOR_CONTROL_TARGET.group_mlx
+    safety:
+      stale_after_periods: 5         # no valid sample for this many periods -> stop, freeze
+      max_plausible_rate_deg_s: 2000 # samples beyond this are skipped and counted
+      theta_bound: null              # projection radius for theta_hat (Frobenius); null: none
+    health_rate_hz: 2                # NAMED_VALUE_FLOAT / DEBUG_VECT health telemetry
+    checkpoint:
+      path: null                     # theta_hat checkpoint file; null: none
+      interval_s: 10
+    tlog: null                       # .tlog of every packet in and out; null: none
+    health_file: null                # touched by the control loop, for container health checks
+    log_level: INFO
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mavio.errors import LinkConfigError
+from mavio.url import parse_url
+from mixers.errors import ConfigError
+from mixers.fields import Section, load_yaml_mapping
+
+TELEMETRY_SOURCES = ("attitude", "highres_imu")
+REFERENCE_SOURCES = ("scenario", "mavlink")
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class AutopilotSelector:
+    system_id: int | None = None
+    component_id: int = 1
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SafetyConfig:
+    stale_after_periods: float = 5.0
+    max_plausible_rate_rad_s: float = 34.906585039886586  # 2000 deg/s
+    theta_bound: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class CheckpointConfig:
+    path: Path | None = None
+    interval_s: float = 10.0
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ServiceConfig:
+    scenario: str = "paper"
+    connect: str = DEFAULT_CONNECT
+    component_id: int = 191
+    system_id: int | None = None
+    autopilot: AutopilotSelector = AutopilotSelector()
+    telemetry: str = "attitude"
+    reference_source: str = "scenario"
+    max_command_rate_rad_s: float = 0.5235987755982988  # 30 deg/s
+    actuator_group: int = 0
+    safety: SafetyConfig = SafetyConfig()
+    health_rate_hz: float = 2.0
+    checkpoint: CheckpointConfig = CheckpointConfig()
+    tlog: Path | None = None
+    health_file: Path | None = None
+    log_level: str = "INFO"
+
+    def replace(self, **changes: Any) -> ServiceConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def _path(value: Any, name: str, base_dir: Path | None) -> Path | None:
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{name}: expected a file path, found {value!r}")
+    path = Path(value)
+    return path if path.is_absolute() or base_dir is None else base_dir / path
+
+
+def check_connect(url: str, name: str = "connect") -> str:
+    try:
+        parse_url(url)
+    except LinkConfigError as exc:
+        raise ConfigError(f"{name}: {exc}") from exc
+    return url
+
+
+def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: str = "config") -> ServiceConfig:
+    """Validate a parsed config file; relative paths are relative to ``base_dir``."""
+    s = Section(mapping, where)
+    scenario = s.string("scenario", "paper")
+    if base_dir is not None and scenario.endswith((".yaml", ".yml")) and (base_dir / scenario).is_file():
+        scenario = str(base_dir / scenario)
+    autopilot = s.section("autopilot", {})
+    selector = AutopilotSelector(
+        system_id=autopilot.number("system_id", None, integer=True, minimum=1, maximum=255),
+        component_id=autopilot.number("component_id", 1, integer=True, minimum=0, maximum=255),
+    )
+    autopilot.finish()
+    safety = s.section("safety", {})
+    safety_config = SafetyConfig(
+        stale_after_periods=safety.number("stale_after_periods", 5.0, minimum=1.0),
+        max_plausible_rate_rad_s=_deg(safety.number("max_plausible_rate_deg_s", 2000.0, positive=True)),
+        theta_bound=safety.number("theta_bound", None, positive=True),
+    )
+    safety.finish()
+    checkpoint = s.section("checkpoint", {})
+    checkpoint_config = CheckpointConfig(
+        path=_path(checkpoint.raw("path", None), f"{where}.checkpoint.path", base_dir),
+        interval_s=checkpoint.number("interval_s", 10.0, positive=True),
+    )
+    checkpoint.finish()
+    config = ServiceConfig(
+        scenario=scenario,
+        connect=check_connect(s.string("connect", DEFAULT_CONNECT), f"{where}.connect"),
+        component_id=s.number("component_id", 191, integer=True, minimum=1, maximum=255),
+        system_id=s.number("system_id", None, integer=True, minimum=1, maximum=255),
+        autopilot=selector,
+        telemetry=s.string("telemetry", "attitude", choices=TELEMETRY_SOURCES),
+        reference_source=s.string("reference_source", "scenario", choices=REFERENCE_SOURCES),
+        max_command_rate_rad_s=_deg(s.number("max_command_rate_deg_s", 30.0, positive=True)),
+        actuator_group=s.number("actuator_group", 0, integer=True, minimum=0, maximum=255),
+        safety=safety_config,
+        health_rate_hz=s.number("health_rate_hz", 2.0, positive=True, maximum=50.0),
+        checkpoint=checkpoint_config,
+        tlog=_path(s.raw("tlog", None), f"{where}.tlog", base_dir),
+        health_file=_path(s.raw("health_file", None), f"{where}.health_file", base_dir),
+        log_level=s.string("log_level", "INFO", choices=LOG_LEVELS),
+    )
+    s.finish()
+    return config
+
+
+def _deg(value_deg: float) -> float:
+    import math
+
+    return math.radians(value_deg)
+
+
+def load_config(path: str | Path) -> ServiceConfig:
+    path = Path(path)
+    return config_from_mapping(load_yaml_mapping(path, "config"), base_dir=path.parent, where=f"config '{path}'")

@@ -1,0 +1,274 @@
+"""The companion's control loop as a pure message handler (no sockets, no clocks).
+
+:class:`ControlLoop` takes decoded MAVLink messages and the time they arrived
+and returns the message to send back. The live service feeds it from the
+link's receive callback and answers inside that callback; ``companion replay``
+feeds it from a .tlog. Both therefore compute the same commands bit for bit.
+
+Per fresh rate sample from the locked autopilot:
+
+1. validate it: finite, every rate within the plausible limit, newer than the
+   last one (a jump back of more than :data:`REBOOT_JUMP_S` is an autopilot
+   reboot and restarts tracking); rejected samples are skipped and counted;
+2. after a gap of more than ``stale_after_periods`` control periods in the
+   samples' own timestamps, re-synchronise the reference model to the measured
+   state and skip the adaptation across the gap (theta_hat is kept);
+3. one :meth:`mixers.controller.RateController.step` (adaptation (10), v_d (9),
+   u (4), clipping to motor limits);
+4. map u to normalised commands (:class:`mixers.actuation.MotorCommandMap`) and
+   answer with SET_ACTUATOR_CONTROL_TARGET, ``time_usec`` = the sample's time.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mixers.actuation import MotorCommandMap
+from mixers.controller import RateController
+from mixers.estimation import effectiveness_from_theta
+from mixers.scenario import AXES, Scenario
+
+from .config import ServiceConfig
+
+#: A sample timestamp this far behind the last one means the autopilot rebooted.
+REBOOT_JUMP_S = 1.0
+#: Autopilot types that are not vehicles (ground stations, companions, gimbals...).
+_NOT_VEHICLES = {
+    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB,
+    mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_ANTENNA_TRACKER,
+}
+_CONTROLS = 8  # SET_ACTUATOR_CONTROL_TARGET carries 8 floats per group
+
+
+class LoopState(enum.IntEnum):
+    """Reported in HEARTBEAT.system_status and as NAMED_VALUE_FLOAT LOOP_STATE."""
+
+    WAITING = 0  # no autopilot heartbeat yet
+    ACTIVE = 1  # answering every valid sample
+    STALE = 2  # no valid sample for stale_after_periods: no commands, adaptation frozen
+
+
+@dataclass(slots=True)
+class LoopCounters:
+    samples: int = 0
+    commands: int = 0
+    skipped_non_finite: int = 0
+    skipped_implausible: int = 0
+    skipped_not_newer: int = 0
+    reboots: int = 0
+    resyncs: int = 0
+    saturated_steps: int = 0
+    foreign_messages: int = 0
+    operator_commands: int = 0
+    operator_rejected: int = 0
+
+    @property
+    def skipped(self) -> int:
+        return self.skipped_non_finite + self.skipped_implausible + self.skipped_not_newer
+
+
+@dataclass(slots=True)
+class TrajectoryRecorder:
+    """Per-step x, x_r, r, u and theta_hat for --trajectory / --plot (bounded)."""
+
+    max_rows: int
+    t_s: list[float] = field(default_factory=list)
+    rows: list[np.ndarray] = field(default_factory=list)
+    theta: list[np.ndarray] = field(default_factory=list)
+
+    def record(self, t_s: float, x: np.ndarray, x_r: np.ndarray, r: np.ndarray, u: np.ndarray,
+               theta_hat: np.ndarray) -> None:
+        if len(self.t_s) < self.max_rows:
+            self.t_s.append(t_s)
+            self.rows.append(np.concatenate([x, x_r, r, u]))
+            self.theta.append(theta_hat)
+
+
+class ControlLoop:
+    """Validates telemetry, runs the controller and builds the actuator commands.
+
+    Parameters
+    ----------
+    config : ServiceConfig
+    scenario : Scenario
+        Vehicle, rate and (for ``reference_source: scenario``) the reference r(t).
+    controller : RateController
+    command_map : MotorCommandMap
+    mav : pymavlink MAVLink
+        Used only to build message objects (encoding happens at the edge).
+    """
+
+    def __init__(self, *, config: ServiceConfig, scenario: Scenario, controller: RateController,
+                 command_map: MotorCommandMap, mav: mavlink.MAVLink) -> None:
+        self.config = config
+        self.scenario = scenario
+        self.controller = controller
+        self.command_map = command_map
+        self.mav = mav
+        self.state = LoopState.WAITING
+        self.counters = LoopCounters()
+        self.autopilot: tuple[int, int] | None = None
+        self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (MAV_SEVERITY, text) for STATUSTEXT
+        self.recorder: TrajectoryRecorder | None = None
+        self.last_error_norm_rad_s = 0.0
+        self._period_s = scenario.period_s
+        self._gap_s = config.safety.stale_after_periods * scenario.period_s
+        self._max_rate = config.safety.max_plausible_rate_rad_s
+        self._use_highres = config.telemetry == "highres_imu"
+        self._sample_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._use_highres else mavlink.MAVLINK_MSG_ID_ATTITUDE
+        self._reference = scenario.reference if config.reference_source == "scenario" else None
+        self._operator_r = np.zeros(AXES)
+        self._r = np.zeros(AXES)
+        self._x = np.zeros(AXES)
+        self._commands = np.zeros(command_map.motor_count)
+        self._controls = [0.0] * _CONTROLS
+        self._t0_s: float | None = None
+        self._last_sample_s: float | None = None
+        self._last_valid_arrival_s: float | None = None
+
+    # --- message entry point -------------------------------------------------------------
+
+    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float) -> mavlink.MAVLink_message | None:
+        """Process one received message; returns the actuator command to send, if any."""
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        msg_id = msg.get_msgId()
+        if self.autopilot is None:
+            if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self._is_our_autopilot(msg, source):
+                self.autopilot = source
+                if self.config.system_id is None:
+                    self.mav.srcSystem = source[0]  # speak as part of the vehicle we serve
+                self.state = LoopState.ACTIVE
+                self.events.append((mavlink.MAV_SEVERITY_INFO,
+                                    f"companion: locked onto autopilot {source[0]}/{source[1]}"))
+            return None
+        if source != self.autopilot:
+            if msg_id == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET and self._reference is None:
+                self._on_operator_command(msg)
+            else:
+                self.counters.foreign_messages += 1
+            return None
+        if msg_id == self._sample_id:
+            if self._use_highres:
+                return self._on_sample(msg.time_usec * 1e-6, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
+            return self._on_sample(msg.time_boot_ms * 1e-3, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
+        return None
+
+    def _is_our_autopilot(self, msg: mavlink.MAVLink_message, source: tuple[int, int]) -> bool:
+        wanted = self.config.autopilot
+        if wanted.system_id is not None and source[0] != wanted.system_id:
+            return False
+        return (source[1] == wanted.component_id and msg.type not in _NOT_VEHICLES
+                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
+
+    # --- operator rate commands (reference_source: mavlink) --------------------------------
+
+    def _on_operator_command(self, msg: mavlink.MAVLink_message) -> None:
+        ours = self.mav.srcSystem, self.mav.srcComponent
+        if (msg.target_system, msg.target_component) != ours:
+            self.counters.foreign_messages += 1
+            return
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        limit = self.config.max_command_rate_rad_s
+        if not all(math.isfinite(v) and abs(v) <= limit for v in rates):
+            self.counters.operator_rejected += 1
+            self.events.append((mavlink.MAV_SEVERITY_WARNING,
+                                f"companion: rate command {tuple(round(v, 4) for v in rates)} rad/s refused "
+                                f"(limit {limit:.4g} rad/s)"))
+            return
+        self._operator_r[:] = rates
+        self.counters.operator_commands += 1
+
+    # --- the control step ------------------------------------------------------------------
+
+    def _on_sample(self, t_s: float, p: float, q: float, r: float, arrival_s: float) -> mavlink.MAVLink_message | None:
+        counters = self.counters
+        if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
+            counters.skipped_non_finite += 1
+            return None
+        limit = self._max_rate
+        if abs(p) > limit or abs(q) > limit or abs(r) > limit:
+            counters.skipped_implausible += 1
+            return None
+        x = self._x
+        x[0], x[1], x[2] = p, q, r
+        last = self._last_sample_s
+        if last is None:
+            self._t0_s = t_s
+            self.controller.resync(x)
+        elif t_s <= last:
+            if t_s > last - REBOOT_JUMP_S:
+                counters.skipped_not_newer += 1
+                return None
+            counters.reboots += 1
+            self._t0_s = t_s
+            self._resync(x, f"companion: autopilot clock went back {last - t_s:.3f} s (reboot?): tracking restarted")
+        elif t_s - last > self._gap_s:
+            self._resync(x, f"companion: {t_s - last:.3f} s gap in telemetry: tracking re-synchronised")
+        self._last_sample_s = t_s
+        self._last_valid_arrival_s = arrival_s
+        if self.state is LoopState.STALE:
+            self.state = LoopState.ACTIVE
+            self.events.append((mavlink.MAV_SEVERITY_NOTICE, "companion: telemetry resumed, actuator control resumed"))
+        counters.samples += 1
+
+        reference_t_s = t_s - self._t0_s
+        if self._reference is not None:
+            self._reference.value_at(reference_t_s, self._r)
+        else:
+            self._r[:] = self._operator_r
+        output = self.controller.step(x, self._r)
+        if output.saturated:
+            counters.saturated_steps += 1
+        self.last_error_norm_rad_s = math.sqrt(float(output.e @ output.e))
+        commands = self.command_map.to_normalised(output.u, self._commands)
+        controls = self._controls
+        for i, value in enumerate(commands):
+            controls[i] = float(value)
+        if self.recorder is not None:
+            self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat)
+        counters.commands += 1
+        autopilot = self.autopilot
+        return self.mav.set_actuator_control_target_encode(
+            int(round(t_s * 1e6)), self.config.actuator_group, autopilot[0], autopilot[1], controls)
+
+    def _resync(self, x: np.ndarray, text: str) -> None:
+        self.controller.resync(x)
+        self.counters.resyncs += 1
+        self.events.append((mavlink.MAV_SEVERITY_NOTICE, text))
+
+    # --- time-driven checks (called by the service, or by replay with log times) ----------
+
+    def check_stale(self, now_s: float) -> None:
+        """ACTIVE -> STALE when no valid sample arrived for ``stale_after_periods`` periods."""
+        if self.state is not LoopState.ACTIVE:
+            return
+        last = self._last_valid_arrival_s
+        if last is not None and now_s - last > self._gap_s:
+            self.state = LoopState.STALE
+            self.events.append((mavlink.MAV_SEVERITY_WARNING,
+                                f"companion: no valid rate sample for {now_s - last:.3f} s: actuator commands "
+                                f"stopped, adaptation frozen, autopilot has control"))
+
+    # --- health telemetry ------------------------------------------------------------------
+
+    def health_messages(self, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
+        """NAMED_VALUE_FLOAT ERR_NORM, LOOP_STATE, SKIPPED, EFF_i and DEBUG_VECT THETA_i (row i)."""
+        theta = self.controller.theta_hat
+        effectiveness = effectiveness_from_theta(self.controller.design.M, theta)
+        encode_float = self.mav.named_value_float_encode
+        messages = [
+            encode_float(time_boot_ms, b"ERR_NORM", self.last_error_norm_rad_s),
+            encode_float(time_boot_ms, b"LOOP_STATE", float(self.state)),
+            encode_float(time_boot_ms, b"SKIPPED", float(self.counters.skipped)),
+        ]
+        messages += [encode_float(time_boot_ms, f"EFF_{i + 1}".encode(), float(v)) for i, v in enumerate(effectiveness)]
+        usec = time_boot_ms * 1000
+        messages += [self.mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row))
+                     for i, row in enumerate(theta)]
+        return messages

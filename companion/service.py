@@ -1,0 +1,331 @@
+"""The live service: a thin asyncio layer around :class:`companion.loop.ControlLoop`.
+
+Transport, scheduling, timeouts and shutdown only; the control step happens
+inside the link's receive callback (no task switch, no timer: asyncio timers
+wake ~0.6 ms late). Periodic tasks in one TaskGroup:
+
+- ``heartbeat``  1 Hz HEARTBEAT (component 191, MAV_TYPE_ONBOARD_CONTROLLER,
+  autopilot INVALID, system_status from the loop's true state);
+- ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz``;
+- ``supervise``  stale-telemetry check every control period, STATUSTEXT for loop
+  events, theta_hat checkpoints, the health file and the systemd watchdog.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavio.tlog import TlogWriter
+from mavio.transport import Link, MavlinkCodec, open_link
+from mavio.url import parse_url
+from mixers.design import Design, make_design
+from mixers.errors import ConfigError
+from mixers.geometry import effectiveness_matrix
+from mixers.scenario import Scenario
+
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
+from .config import ServiceConfig
+from .loop import ControlLoop, LoopState, TrajectoryRecorder
+from .notify import SystemdNotifier
+from .simulation import Trajectory
+
+log = logging.getLogger(__name__)
+
+_SYSTEM_STATUS = {
+    LoopState.WAITING: mavlink.MAV_STATE_STANDBY,
+    LoopState.ACTIVE: mavlink.MAV_STATE_ACTIVE,
+    LoopState.STALE: mavlink.MAV_STATE_CRITICAL,
+}
+_LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
+              mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
+_STATUSTEXT_BYTES = 50
+_MAX_RECORDED_STEPS = 2_000_000
+
+
+def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
+    """The scenario's own design, or for live operator commands one whose envelope is
+    ``max_command_rate`` on every axis (bound (19) for any command inside it)."""
+    if config.reference_source == "scenario":
+        return scenario.design()
+    return make_design(
+        M=effectiveness_matrix(scenario.frame), inertia_kg_m2=scenario.frame.inertia_kg_m2,
+        period_s=scenario.period_s, continuous_A=scenario.continuous_A, R=scenario.adaptation.R,
+        r_star=math.sqrt(3.0) * config.max_command_rate_rad_s,
+    )
+
+
+def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) -> tuple[ControlLoop, Design]:
+    """The control loop the service and replay run (validates eta0 against (19))."""
+    design = service_design(config, scenario)
+    if config.safety.theta_bound is not None:
+        scenario = scenario_with_theta_bound(scenario, config.safety.theta_bound)
+    command_map = scenario.command_map()
+    if command_map is None:
+        raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
+    controller = scenario.controller(design)
+    return ControlLoop(config=config, scenario=scenario, controller=controller, command_map=command_map,
+                       mav=mav), design
+
+
+def scenario_with_theta_bound(scenario: Scenario, theta_bound: float) -> Scenario:
+    return dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, theta_bound=theta_bound))
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RunLimits:
+    """Optional ends of a run: after ``max_steps`` commands or ``duration_s`` wall seconds."""
+
+    max_steps: int | None = None
+    duration_s: float | None = None
+
+
+class Service:
+    """One companion instance. Construct, then ``await run()``; ``stop()`` ends it cleanly."""
+
+    def __init__(self, config: ServiceConfig, scenario: Scenario, *, limits: RunLimits = RunLimits(),
+                 record: bool = False) -> None:
+        self.config = config
+        self.scenario = scenario
+        self.limits = limits
+        self.codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega")
+        self.loop, self.design = build_loop(config, scenario, self.codec.mav)
+        if record:
+            self.loop.recorder = TrajectoryRecorder(max_rows=limits.max_steps or _MAX_RECORDED_STEPS)
+        self.notifier = SystemdNotifier()
+        self.link: Link | None = None
+        self.tlog: TlogWriter | None = None
+        self.latencies_ns: list[int] | None = None
+        self._stop: asyncio.Event | None = None
+        self._answering = True
+        self._started_s = time.monotonic()
+        self._statustext_id = 0
+        self._ready_sent = False
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        if self._stop is not None:
+            self._stop.set()
+
+    async def run(self) -> None:
+        self._stop = asyncio.Event()
+        self._load_checkpoint()
+        if self.config.tlog is not None:
+            self.tlog = TlogWriter(self.config.tlog)
+        self.link = await open_link(self.config.connect, on_bytes=self._on_bytes)
+        try:
+            self._announce_address()
+            async with asyncio.TaskGroup() as group:
+                tasks = [group.create_task(self._heartbeat(), name="heartbeat"),
+                         group.create_task(self._health(), name="health"),
+                         group.create_task(self._supervise(), name="supervise")]
+                await self._wait_for_end()
+                for task in tasks:
+                    task.cancel()
+        finally:
+            await self._shutdown()
+
+    async def _wait_for_end(self) -> None:
+        assert self._stop is not None
+        if self.limits.duration_s is None:
+            await self._stop.wait()
+            return
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(self.limits.duration_s):
+                await self._stop.wait()
+
+    def _announce_address(self) -> None:
+        address = parse_url(self.config.connect)
+        local = self.link.local_address if self.link is not None else None
+        if local is not None and address.scheme in ("udpin", "tcpin"):
+            host = f"[{local[0]}]" if ":" in local[0] else local[0]
+            print(f"companion: listening on {address.scheme}://{host}:{local[1]}", flush=True)
+        else:
+            print(f"companion: connected to {address}", flush=True)
+        log.info("link %s open; waiting for an autopilot heartbeat", address)
+
+    async def _shutdown(self) -> None:
+        self._answering = False
+        self.notifier.stopping()
+        if self.link is not None and not self.link.closed:
+            self._send_statustext(mavlink.MAV_SEVERITY_NOTICE, "companion: stopping, actuator stream ended")
+        self._save_checkpoint()
+        if self.link is not None:
+            await self.link.close()
+        if self.tlog is not None:
+            self.tlog.close()
+        log.info("stopped after %d commands (%d samples skipped)", self.loop.counters.commands,
+                 self.loop.counters.skipped)
+
+    # --- receive path: the control step runs here -------------------------------------------
+
+    def _on_bytes(self, data: bytes, source: object) -> None:
+        received_ns = time.perf_counter_ns()
+        arrival_s = time.monotonic()
+        loop = self.loop
+        for msg in self.codec.parse(data):
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
+            if not self._answering:
+                continue
+            locked_before = loop.autopilot is not None
+            command = loop.handle(msg, arrival_s)
+            if not locked_before and loop.autopilot is not None:
+                self._on_locked(source)
+            if command is not None:
+                self._send(command)
+                if self.latencies_ns is not None:
+                    self.latencies_ns.append(time.perf_counter_ns() - received_ns)
+                if self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
+                    self._answering = False
+                    self.stop()
+
+    def _on_locked(self, source: object) -> None:
+        assert self.link is not None
+        if parse_url(self.config.connect).scheme == "udpin":
+            self.link.lock_peer(source)
+        log.info("locked onto autopilot %d/%d at %s", *self.loop.autopilot, source)
+        if not self._ready_sent:
+            self.notifier.ready(status="autopilot link up")
+            self._ready_sent = True
+
+    def _send(self, msg: mavlink.MAVLink_message) -> None:
+        assert self.link is not None
+        packet = self.codec.encode(msg)
+        self.link.send(packet)
+        if self.tlog is not None:
+            self.tlog.write(packet)
+
+    def _send_statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT, split into 50-byte chunks (MAVLink 2 id/chunk_seq) when longer."""
+        raw = text.encode("utf-8", "replace")
+        chunks = [raw[i:i + _STATUSTEXT_BYTES] for i in range(0, len(raw), _STATUSTEXT_BYTES)] or [b""]
+        message_id = 0
+        if len(chunks) > 1 or len(raw) == _STATUSTEXT_BYTES:
+            self._statustext_id = self._statustext_id % 65535 + 1
+            message_id = self._statustext_id
+        for seq, chunk in enumerate(chunks):
+            self._send(self.codec.mav.statustext_encode(severity, chunk, message_id, seq))
+
+    # --- periodic tasks ----------------------------------------------------------------------
+
+    async def _heartbeat(self) -> None:
+        while True:
+            self._send(self.codec.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                _SYSTEM_STATUS[self.loop.state]))
+            await asyncio.sleep(1.0)
+
+    async def _health(self) -> None:
+        period_s = 1.0 / self.config.health_rate_hz
+        while True:
+            await asyncio.sleep(period_s)
+            if self.loop.autopilot is None:
+                continue
+            time_boot_ms = int((time.monotonic() - self._started_s) * 1000) & 0xFFFFFFFF
+            for msg in self.loop.health_messages(time_boot_ms):
+                self._send(msg)
+
+    async def _supervise(self) -> None:
+        period_s = self.scenario.period_s
+        checkpoint_s = self.config.checkpoint.interval_s
+        watchdog_s = self.notifier.watchdog_interval_s()
+        next_checkpoint = next_watchdog = next_health_file = time.monotonic()
+        while True:
+            now = time.monotonic()
+            self.loop.check_stale(now)
+            while self.loop.events:
+                severity, text = self.loop.events.popleft()
+                log.log(_LOG_LEVEL.get(severity, logging.INFO), "%s", text)
+                self._send_statustext(severity, text)
+            if now >= next_checkpoint + checkpoint_s:
+                next_checkpoint = now
+                self._save_checkpoint()
+            if watchdog_s is not None and now >= next_watchdog:
+                next_watchdog = now + watchdog_s
+                self.notifier.watchdog()
+            if self.config.health_file is not None and now >= next_health_file:
+                next_health_file = now + 1.0
+                self._write_health_file()
+            await asyncio.sleep(min(period_s, 0.1))
+
+    # --- persistence ---------------------------------------------------------------------------
+
+    def _load_checkpoint(self) -> None:
+        path = self.config.checkpoint.path
+        if path is None or not path.exists():
+            return
+        try:
+            theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.design.M)
+        except CheckpointError as exc:
+            log.warning("%s: ignored, starting from theta_hat = 0", exc)
+            self.loop.events.append((mavlink.MAV_SEVERITY_WARNING, f"companion: checkpoint ignored ({exc})"))
+            return
+        self.loop.controller.allocator.restore(theta)
+        log.info("theta_hat restored from checkpoint %s", path)
+
+    def _save_checkpoint(self) -> None:
+        path = self.config.checkpoint.path
+        if path is None or not self.scenario.adaptation.enabled:
+            return
+        try:
+            save_checkpoint(path, self.loop.controller.theta_hat, frame_name=self.scenario.frame.name,
+                            M=self.design.M, steps=self.loop.counters.commands)
+        except OSError as exc:
+            log.error("checkpoint %s not written: %s", path, exc)
+
+    def _write_health_file(self) -> None:
+        assert self.config.health_file is not None
+        counters = self.loop.counters
+        data = {"state": self.loop.state.name, "unix_s": time.time(), "samples": counters.samples,
+                "commands": counters.commands, "skipped": counters.skipped,
+                "error_norm_rad_s": self.loop.last_error_norm_rad_s}
+        try:
+            write_atomic(self.config.health_file, json.dumps(data))
+        except OSError as exc:
+            log.error("health file %s not written: %s", self.config.health_file, exc)
+
+    # --- results -----------------------------------------------------------------------------
+
+    def trajectory(self) -> Trajectory | None:
+        recorder = self.loop.recorder
+        if recorder is None or not recorder.t_s:
+            return None
+        rows = np.array(recorder.rows)
+        n = 3
+        l = self.loop.command_map.motor_count
+        return Trajectory(
+            t_s=np.array(recorder.t_s), x=rows[:, :n], x_r=rows[:, n:2 * n], r=rows[:, 2 * n:3 * n],
+            u=rows[:, 3 * n:3 * n + l], theta_hat=np.array(recorder.theta),
+            effectiveness=np.full((len(recorder.t_s), l), np.nan),
+        )
+
+    @property
+    def eta0(self) -> float:
+        """The learning rate in use (0 for the pseudo-inverse baseline)."""
+        return self.loop.controller.allocator.eta0 if self.scenario.adaptation.enabled else 0.0
+
+    def summary(self) -> dict[str, object]:
+        counters = self.loop.counters
+        eta0 = self.eta0
+        result: dict[str, object] = {"eta0": eta0, "eta0_max": self.design.eta0_max}
+        trajectory = self.trajectory()
+        if trajectory is not None:
+            result.update(trajectory.summary(eta0=eta0, design=self.design))
+        else:
+            result["theta_hat"] = self.loop.controller.theta_hat.tolist()
+        result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}
+        result["bad_packets"] = self.codec.bad_packets
+        if self.config.tlog is not None:
+            result["tlog"] = str(self.config.tlog)
+        return result
