@@ -31,6 +31,7 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,7 +56,7 @@ class AutopilotSelector:
 @dataclass(frozen=True, kw_only=True, slots=True)
 class SafetyConfig:
     stale_after_periods: float = 5.0
-    max_plausible_rate_rad_s: float = 34.906585039886586  # 2000 deg/s
+    max_plausible_rate_rad_s: float = math.radians(2000.0)
     theta_bound: float | None = None
 
 
@@ -74,7 +75,7 @@ class ServiceConfig:
     autopilot: AutopilotSelector = AutopilotSelector()
     telemetry: str = "attitude"
     reference_source: str = "scenario"
-    max_command_rate_rad_s: float = 0.5235987755982988  # 30 deg/s
+    max_command_rate_rad_s: float = math.radians(30.0)
     actuator_group: int = 0
     safety: SafetyConfig = SafetyConfig()
     health_rate_hz: float = 2.0
@@ -119,7 +120,7 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
     safety = s.section("safety", {})
     safety_config = SafetyConfig(
         stale_after_periods=safety.number("stale_after_periods", 5.0, minimum=1.0),
-        max_plausible_rate_rad_s=_deg(safety.number("max_plausible_rate_deg_s", 2000.0, positive=True)),
+        max_plausible_rate_rad_s=math.radians(safety.number("max_plausible_rate_deg_s", 2000.0, positive=True)),
         theta_bound=safety.number("theta_bound", None, positive=True),
     )
     safety.finish()
@@ -137,7 +138,7 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         autopilot=selector,
         telemetry=s.string("telemetry", "attitude", choices=TELEMETRY_SOURCES),
         reference_source=s.string("reference_source", "scenario", choices=REFERENCE_SOURCES),
-        max_command_rate_rad_s=_deg(s.number("max_command_rate_deg_s", 30.0, positive=True)),
+        max_command_rate_rad_s=math.radians(s.number("max_command_rate_deg_s", 30.0, positive=True)),
         actuator_group=s.number("actuator_group", 0, integer=True, minimum=0, maximum=255),
         safety=safety_config,
         health_rate_hz=s.number("health_rate_hz", 2.0, positive=True, maximum=50.0),
@@ -148,12 +149,6 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
     )
     s.finish()
     return config
-
-
-def _deg(value_deg: float) -> float:
-    import math
-
-    return math.radians(value_deg)
 
 
 def load_config(path: str | Path) -> ServiceConfig:

@@ -110,6 +110,8 @@ class Service:
         self._started_s = time.monotonic()
         self._statustext_id = 0
         self._ready_sent = False
+        self._locked_source: object | None = None
+        self.foreign_packets = 0
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -173,9 +175,13 @@ class Service:
         received_ns = time.perf_counter_ns()
         arrival_s = time.monotonic()
         loop = self.loop
+        from_stranger = self._locked_source is not None and source != self._locked_source
         for msg in self.codec.parse(data):
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
+            if from_stranger:
+                self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
+                continue
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
@@ -194,6 +200,7 @@ class Service:
         assert self.link is not None
         if parse_url(self.config.connect).scheme == "udpin":
             self.link.lock_peer(source)
+            self._locked_source = source
         log.info("locked onto autopilot %d/%d at %s", *self.loop.autopilot, source)
         if not self._ready_sent:
             self.notifier.ready(status="autopilot link up")
@@ -326,6 +333,7 @@ class Service:
             result["theta_hat"] = self.loop.controller.theta_hat.tolist()
         result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}
         result["bad_packets"] = self.codec.bad_packets
+        result["foreign_packets"] = self.foreign_packets
         if self.config.tlog is not None:
             result["tlog"] = str(self.config.tlog)
         return result
