@@ -1,0 +1,150 @@
+"""``sitl-stub``: a simulated multirotor that speaks MAVLink, for flying the companion without hardware.
+
+Exit status: 0 after ``--duration`` or on SIGINT/SIGTERM, 2 for a usage or
+configuration error (the message names the option or scenario key), 1 when the
+link cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import math
+import signal
+import sys
+from collections.abc import Sequence
+
+from mavio.errors import LinkConfigError
+from mixers.errors import ConfigError, DesignError
+from mixers.scenario import load_scenario
+from sitl_stub.endpoint import StubEndpoint
+from sitl_stub.vehicle import FALLBACK_TIMEOUT_RANGE_S, MAX_TELEMETRY_HZ, Vehicle, VehicleConfig
+
+__all__ = ["build_parser", "main"]
+
+_log = logging.getLogger(__name__)
+
+DEFAULT_CONNECT = "udpin://127.0.0.1:14540"
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+
+def _number(text: str, *, low: float, high: float, low_open: bool = False) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, found {text!r}") from None
+    too_low = value <= low if low_open else value < low
+    if not math.isfinite(value) or too_low or value > high:
+        bracket = "(" if low_open else "["
+        raise argparse.ArgumentTypeError(f"expected a number in {bracket}{low:g}, {high:g}], found {text!r}")
+    return value
+
+
+def _duration(text: str) -> float:
+    return _number(text, low=0.0, high=math.inf, low_open=True)
+
+
+def _telemetry_hz(text: str) -> float:
+    return _number(text, low=0.0, high=MAX_TELEMETRY_HZ, low_open=True)
+
+
+def _fallback_timeout(text: str) -> float:
+    return _number(text, low=FALLBACK_TIMEOUT_RANGE_S[0], high=FALLBACK_TIMEOUT_RANGE_S[1])
+
+
+def _system_id(text: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 255:
+        raise argparse.ArgumentTypeError(f"expected an integer in 1..255, found {text!r}")
+    return int(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sitl-stub",
+        description=(
+            "Simulated multirotor (rate plant of a scenario) that speaks MAVLink like a PX4 autopilot: "
+            "ATTITUDE telemetry out, SET_ACTUATOR_CONTROL_TARGET normalised motor commands in, motor "
+            "effectiveness set by the scenario's faults, SIM_MOTi_EFF parameters or MAV_CMD_INJECT_FAILURE."
+        ),
+    )
+    parser.add_argument("--scenario", required=True, metavar="SCENARIO",
+                        help="shipped scenario name (e.g. paper) or path to a scenario YAML file")
+    parser.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
+                        help="link URL: udpin://HOST:PORT (PORT 0 picks a free one), udpout://HOST:PORT, "
+                             "tcp://HOST:PORT, tcpin://HOST:PORT or serial://DEVICE?baud=N "
+                             f"(default {DEFAULT_CONNECT})")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="advance one control period per actuator command and answer with the new "
+                             "ATTITUDE at once (default: real time, one period per period of wall clock)")
+    parser.add_argument("--duration", type=_duration, metavar="S",
+                        help="stop after S seconds: simulated seconds with --lockstep, wall seconds in "
+                             "real time (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--telemetry-hz", type=_telemetry_hz, metavar="N",
+                        help="ATTITUDE rate in real time, at most the scenario's rate_hz and "
+                             f"{MAX_TELEMETRY_HZ:g} Hz (default: rate_hz; lockstep sends one sample per step)")
+    parser.add_argument("--highres-imu", action="store_true",
+                        help="also send HIGHRES_IMU (gyro, rad/s) with every ATTITUDE")
+    parser.add_argument("--fallback-timeout", type=_fallback_timeout, default=0.5, metavar="S",
+                        help="real time only: after S seconds without actuator commands the built-in rate "
+                             "controller takes over (initial SIM_FALLBACK_S; default 0.5)")
+    parser.add_argument("--system-id", type=_system_id, default=1, metavar="N",
+                        help="MAVLink system id of the vehicle (default 1; component id is 1)")
+    parser.add_argument("--start-disarmed", action="store_true",
+                        help="start disarmed: actuator commands are ignored until MAV_CMD_COMPONENT_ARM_DISARM "
+                             "(default: start armed)")
+    parser.add_argument("--log-level", default="WARNING", type=str.upper, choices=_LOG_LEVELS,
+                        help="logging level on stderr (default WARNING)")
+    return parser
+
+
+def _make_vehicle(args: argparse.Namespace) -> Vehicle:
+    scenario = load_scenario(args.scenario)
+    config = VehicleConfig(
+        system_id=args.system_id,
+        lockstep=args.lockstep,
+        telemetry_hz=args.telemetry_hz,
+        highres_imu=args.highres_imu,
+        fallback_timeout_s=args.fallback_timeout,
+        start_armed=not args.start_disarmed,
+    )
+    return Vehicle(scenario, config)
+
+
+async def _serve(vehicle: Vehicle, url: str, duration_s: float | None) -> None:
+    endpoint = await StubEndpoint.open(vehicle, url)
+    async with endpoint:
+        loop = asyncio.get_running_loop()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(signum, endpoint.stop)
+        verb = "listening on" if endpoint.listening else "connected to"
+        print(f"sitl-stub: {verb} {endpoint.local_url}", flush=True)
+        try:
+            await endpoint.run(duration_s)
+        finally:
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(signum)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the stub; returns the exit status (see the module docstring)."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    try:
+        vehicle = _make_vehicle(args)
+    except (ConfigError, DesignError) as exc:
+        print(f"sitl-stub: configuration error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        asyncio.run(_serve(vehicle, args.connect, args.duration))
+    except LinkConfigError as exc:
+        print(f"sitl-stub: --connect: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"sitl-stub: cannot open {args.connect}: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
