@@ -36,6 +36,8 @@ from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
 
+#: STATUSTEXT the service sends the moment it stops answering; replay stops comparing there.
+STREAM_END_TEXT = "companion: stopping, actuator stream ended"
 #: A sample timestamp this far behind the last one means the autopilot rebooted.
 REBOOT_JUMP_S = 1.0
 #: Autopilot types that are not vehicles (ground stations, companions, gimbals...).

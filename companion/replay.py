@@ -21,9 +21,11 @@ from mavio.transport import MavlinkCodec
 from mixers.scenario import Scenario
 
 from .config import ServiceConfig
+from .loop import STREAM_END_TEXT
 from .service import build_loop
 
 _COMMAND_ID = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+_STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 
 
 @dataclass(slots=True)
@@ -61,13 +63,18 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
     sample_times: list[float] = []
     types: Counter[str] = Counter()
     sample_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if config.telemetry == "highres_imu" else mavlink.MAVLINK_MSG_ID_ATTITUDE
+    stream_ended = False
     for time_us, msg in read_tlog(path):
         report.records += 1
         types[msg.get_type()] += 1
         if msg.get_srcComponent() == config.component_id:
             if msg.get_msgId() == _COMMAND_ID:
                 recorded[msg.time_usec] = _float32_bits(msg.controls)
+            elif msg.get_msgId() == _STATUSTEXT_ID and STREAM_END_TEXT.startswith(msg.text):
+                stream_ended = True  # what arrived after this was recorded but never answered
             continue  # our own packets are outputs, not inputs
+        if stream_ended:
+            continue
         arrival_s = time_us * 1e-6
         command = loop.handle(msg, arrival_s)
         loop.check_stale(arrival_s)

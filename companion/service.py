@@ -35,7 +35,7 @@ from mixers.scenario import Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
 from .config import ServiceConfig
-from .loop import ControlLoop, LoopState, TrajectoryRecorder
+from .loop import STREAM_END_TEXT, ControlLoop, LoopState, TrajectoryRecorder
 from .notify import SystemdNotifier
 from .simulation import Trajectory
 
@@ -111,6 +111,7 @@ class Service:
         self._statustext_id = 0
         self._ready_sent = False
         self._locked_source: object | None = None
+        self._datagrams = False
         self.foreign_packets = 0
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -125,6 +126,7 @@ class Service:
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
         self.link = await open_link(self.config.connect, on_bytes=self._on_bytes)
+        self._datagrams = self.link.address.scheme in ("udpin", "udpout")
         try:
             self._announce_address()
             async with asyncio.TaskGroup() as group:
@@ -156,11 +158,17 @@ class Service:
             print(f"companion: connected to {address}", flush=True)
         log.info("link %s open; waiting for an autopilot heartbeat", address)
 
-    async def _shutdown(self) -> None:
+    def _end_actuator_stream(self) -> None:
+        """Stop answering and say so at once, so the log marks where the stream ended."""
+        if not self._answering:
+            return
         self._answering = False
-        self.notifier.stopping()
         if self.link is not None and not self.link.closed:
-            self._send_statustext(mavlink.MAV_SEVERITY_NOTICE, "companion: stopping, actuator stream ended")
+            self._send_statustext(mavlink.MAV_SEVERITY_NOTICE, STREAM_END_TEXT)
+
+    async def _shutdown(self) -> None:
+        self._end_actuator_stream()
+        self.notifier.stopping()
         self._save_checkpoint()
         if self.link is not None:
             await self.link.close()
@@ -176,7 +184,7 @@ class Service:
         arrival_s = time.monotonic()
         loop = self.loop
         from_stranger = self._locked_source is not None and source != self._locked_source
-        for msg in self.codec.parse(data):
+        for msg in self.codec.parse(data, source, datagram=self._datagrams):
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
             if from_stranger:
@@ -193,7 +201,7 @@ class Service:
                 if self.latencies_ns is not None:
                     self.latencies_ns.append(time.perf_counter_ns() - received_ns)
                 if self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
-                    self._answering = False
+                    self._end_actuator_stream()
                     self.stop()
 
     def _on_locked(self, source: object) -> None:

@@ -17,6 +17,9 @@ from .errors import DesignError
 
 #: ``eta0: max`` in a scenario means this fraction of the bound (19), i.e. just under it.
 ETA0_MAX_FRACTION = 1.0 - 1e-6
+#: An explicit override admits eta0 up to this multiple of the bound and no further: enough for
+#: the paper's 8.3585e5 (0.11 % above its recomputed bound), never a 10x larger envelope.
+ETA0_OVERRIDE_MAX_RATIO = 1.01
 
 
 def _finite_array(value: np.ndarray, name: str) -> np.ndarray:
@@ -162,9 +165,16 @@ def learning_rate_bound(M: np.ndarray, m_star_value: float) -> float:
 
 
 def check_learning_rate(eta0: float, eta0_max: float, *, override: bool = False) -> None:
-    """Refuse ``eta0 >= eta0_max`` (bound (19)) unless the user explicitly overrides."""
+    """Refuse ``eta0 >= eta0_max`` (bound (19)) unless the user explicitly overrides, and
+    refuse even then beyond :data:`ETA0_OVERRIDE_MAX_RATIO` times the bound."""
     if not np.isfinite(eta0) or eta0 <= 0.0:
         raise DesignError(f"eta0: learning rate must be a finite number > 0, found {eta0!r}")
+    if override and eta0 > ETA0_OVERRIDE_MAX_RATIO * eta0_max:
+        raise DesignError(
+            f"eta0: {eta0:.6g} is {eta0 / eta0_max:.3g} times the learning-rate bound (19) eta0_max = "
+            f"{eta0_max:.6g} for this command envelope; eta0_override admits at most "
+            f"{ETA0_OVERRIDE_MAX_RATIO:g} times the bound"
+        )
     if eta0 >= eta0_max and not override:
         raise DesignError(
             f"eta0: {eta0:.6g} is at or above the learning-rate bound (19) eta0_max = {eta0_max:.6g} "

@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.config import ServiceConfig, config_from_mapping
 from companion.loop import LoopState
 from companion.service import build_loop
+from mixers.errors import DesignError
 from mixers.scenario import load_scenario
 
 
@@ -30,15 +31,15 @@ class Autopilot:
         return self.stamp(self.mav.attitude_encode(t_ms, 0, 0, 0, p, q, r))
 
 
-def make_loop(**config):
-    scenario = load_scenario("paper")
+def make_loop(scenario_name="paper", **config):
+    scenario = load_scenario(scenario_name)
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     loop, design = build_loop(config_from_mapping(config) if config else ServiceConfig(), scenario, mav)
     return loop, design
 
 
-def locked_loop(**config):
-    loop, design = make_loop(**config)
+def locked_loop(scenario_name="paper", **config):
+    loop, design = make_loop(scenario_name, **config)
     vehicle = Autopilot()
     loop.handle(vehicle.heartbeat(), 0.0)
     return loop, vehicle
@@ -124,7 +125,7 @@ def test_gap_resynchronises_without_touching_theta():
 
 
 def test_operator_rate_commands_drive_the_reference():
-    loop, vehicle = locked_loop(reference_source="mavlink", max_command_rate_deg_s=20)
+    loop, vehicle = locked_loop("sine", reference_source="mavlink", max_command_rate_deg_s=20)
     operator = Autopilot(255, 190)
     target = operator.stamp(operator.mav.set_attitude_target_encode(0, 1, 191, 0, [1, 0, 0, 0], 0.1, -0.2, 0.05, 0.5))
     loop.handle(target, 0.0)
@@ -141,11 +142,14 @@ def test_operator_rate_commands_drive_the_reference():
 
 
 def test_live_envelope_design_checks_the_bound_for_the_command_limit():
-    loop, design = make_loop(reference_source="mavlink", max_command_rate_deg_s=5)
+    loop, design = make_loop("sine", reference_source="mavlink", max_command_rate_deg_s=5)
     # x_r* bounded for *any* command within 5 deg/s per axis exceeds x_r* along the paper's constant
     # command, so the bound (19) for live commands is tighter than the paper's 8.349e5.
     assert design.x_r_star > 0.182673
     assert design.eta0_max < 8.349e5
+    # The paper's override (0.11 % above its own bound) does not stretch to this envelope.
+    with pytest.raises(DesignError, match="eta0_override admits at most 1.01 times the bound"):
+        make_loop("paper", reference_source="mavlink", max_command_rate_deg_s=5)
 
 
 def test_health_messages_have_the_documented_names():

@@ -365,6 +365,38 @@ def test_codec_reassembles_split_packets_and_counts_seq() -> None:
     assert sender.mav.seq == 3
 
 
+def test_codec_truncated_datagram_does_not_swallow_the_next() -> None:
+    sender, receiver = MavlinkCodec(1, 1), MavlinkCodec(2, 2)
+    good = sender.encode(sender.mav.heartbeat_encode(2, 3, 0, 0, 4))
+    assert receiver.parse(good[:7], ("h", 1), datagram=True) == []
+    assert [m.get_type() for m in receiver.parse(good, ("h", 1), datagram=True)] == ["HEARTBEAT"]
+    # Without the datagram reset the same sequence loses the valid packet: the reason for the flag.
+    stream = MavlinkCodec(2, 2)
+    stream.parse(good[:7], ("h", 1))
+    assert [m.get_type() for m in stream.parse(good, ("h", 1))] != ["HEARTBEAT"]
+
+
+def test_codec_keeps_one_parser_per_source() -> None:
+    a, b, receiver = MavlinkCodec(1, 1), MavlinkCodec(5, 1), MavlinkCodec(2, 2)
+    pa = a.encode(a.mav.heartbeat_encode(2, 3, 0, 0, 4))
+    pb = b.encode(b.mav.attitude_encode(10, 0, 0, 0, 0.1, 0.2, 0.3))
+    # Two TCP clients whose packets arrive split and interleaved.
+    assert receiver.parse(pa[:9], 1) == [] and receiver.parse(pb[:5], 2) == []
+    assert [m.get_srcSystem() for m in receiver.parse(pb[5:], 2)] == [5]
+    assert [m.get_type() for m in receiver.parse(pa[9:], 1)] == ["HEARTBEAT"]
+    assert receiver.bad_packets == 0
+
+
+def test_codec_counts_unknown_message_ids() -> None:
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    apm = ardupilotmega.MAVLink(None, srcSystem=1, srcComponent=1)
+    packet = apm.ahrs2_encode(0.1, 0.2, 0.3, 10.0, 1, 2).pack(apm)  # ArduPilot-only message
+    receiver = MavlinkCodec(2, 2, dialect="common")
+    assert receiver.parse(packet, datagram=True) == []
+    assert (receiver.unknown_messages, receiver.bad_packets) == (1, 0)
+
+
 def test_codec_rejects_bad_settings() -> None:
     with pytest.raises(LinkConfigError, match="'nosuchdialect'"):
         MavlinkCodec(1, 1, dialect="nosuchdialect")

@@ -142,6 +142,10 @@ def test_eta0_at_or_above_bound_refused_unless_overridden():
         check_learning_rate(834909.17, 834909.17)
     check_learning_rate(8.3585e5, 834909.17, override=True)
     check_learning_rate(8.3e5, 834909.17)
+    # Even an override does not admit a learning rate far beyond the bound (e.g. the paper's eta0
+    # with a 10x larger command envelope).
+    with pytest.raises(DesignError, match=r"eta0: 835850 is 85.5 times the learning-rate bound .* at most 1.01 times"):
+        check_learning_rate(8.3585e5, 9777.0, override=True)
     with pytest.raises(DesignError, match="eta0: learning rate must be a finite number > 0, found nan"):
         check_learning_rate(float("nan"), 1.0)
 

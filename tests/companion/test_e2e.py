@@ -1,0 +1,399 @@
+"""The companion against the SITL stub over real sockets (separate processes, loopback).
+
+Tolerance for "demo equals offline simulation": the stub receives float32 motor
+commands and the companion float32 rates (the MAVLink fields), each with a
+relative resolution of 2^-24 = 6e-8. Carried around a closed loop with an
+adaptive gain of ~8e5 for 600 steps this gives measured differences of 1e-6 of
+each column's peak; we allow 1e-5 of the peak (10x margin) and nothing more.
+"""
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from numpy.testing import assert_allclose
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.config import ServiceConfig
+from companion.loop import LoopState
+from companion.service import RunLimits, Service
+from companion.simulation import read_trajectory_csv, simulate
+from mavio.tlog import read_tlog
+from mavio.transport import MavlinkCodec, open_link
+from mixers.scenario import load_scenario
+
+PYTHON = sys.executable
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+FLOAT32_TOLERANCE = 1e-5  # of each column's peak; see the module docstring
+
+
+def relative_to_peak(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+
+
+def wait_for_line(process, marker, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if not line:
+            break
+        if marker in line:
+            return line.strip().split(marker, 1)[1]
+    raise AssertionError(f"no '{marker}' from {process.args}")
+
+
+def stop(process, timeout_s=10.0):
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+    code = process.wait(timeout=timeout_s)
+    if process.stdout:
+        process.stdout.close()
+    return code
+
+
+def start_stub(scenario, connect, *args):
+    process = subprocess.Popen([PYTHON, "-m", "sitl_stub", "--scenario", str(scenario), "--connect", connect, *args],
+                               stdout=subprocess.PIPE, text=True, env=ENV)
+    return process
+
+
+def fly_lockstep(tmp_path, scenario, *companion_args, steps=None, router=None):
+    """companion run (udpin, port 0) + sitl-stub --lockstep (udpout); returns (exit code, stderr, summary)."""
+    summary_path = tmp_path / f"summary-{time.monotonic_ns()}.json"
+    steps = steps or load_scenario(scenario).step_count
+    companion = subprocess.Popen(
+        [PYTHON, "-m", "companion", "run", "--scenario", str(scenario), "--connect", "udpin://127.0.0.1:0",
+         "--max-steps", str(steps), "--summary-json", str(summary_path), *companion_args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    stub = None
+    try:
+        port = int(wait_for_line(companion, "listening on ").rsplit(":", 1)[1])
+        target = port if router is None else router(port)
+        stub = start_stub(scenario, f"udpout://127.0.0.1:{target}", "--lockstep")
+        code = companion.wait(timeout=120)
+    finally:
+        if stub is not None:
+            stop(stub)
+        stop(companion)
+    stderr = companion.stderr.read()
+    companion.stderr.close()
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    return code, stderr, summary
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """`companion demo` as a user runs it (README's first command), in a fresh directory."""
+    folder = tmp_path_factory.mktemp("demo")
+    result = subprocess.run([PYTHON, "-m", "companion", "demo", "--json", "--trajectory", "demo.csv"],
+                            capture_output=True, text=True, timeout=300, cwd=folder, env=ENV)
+    assert result.returncode == 0, result.stderr
+    return folder, json.loads(result.stdout)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_demo_trajectory_equals_offline_simulation(demo):
+    folder, summary = demo
+    for key in ("eta0", "eta0_max", "rms_error_rad_s", "final_error_rad_s", "theta_hat", "tlog"):
+        assert key in summary
+    live = read_trajectory_csv(folder / "demo.csv")
+    scenario = load_scenario("paper")
+    offline = simulate(scenario)
+    assert len(live["t"]) == scenario.step_count
+    assert_allclose(live["t"], offline.t_s, rtol=0, atol=1e-12)
+    for i in range(3):
+        assert relative_to_peak(live[f"x_{i + 1}"], offline.x[:, i]) < FLOAT32_TOLERANCE
+        assert relative_to_peak(live[f"xr_{i + 1}"], offline.x_r[:, i]) < FLOAT32_TOLERANCE
+    for i in range(6):
+        assert relative_to_peak(live[f"u_{i + 1}"], offline.u[:, i]) < FLOAT32_TOLERANCE
+    theta = np.array(summary["theta_hat"])
+    assert_allclose(theta[3:], -theta[:3], rtol=1e-9, atol=1e-9 * np.abs(theta).max())
+    assert_allclose(theta, offline.theta_hat[-1], rtol=0, atol=FLOAT32_TOLERANCE * np.abs(theta).max())
+    assert summary["final_error_rad_s"] < 1e-3
+    assert (folder / summary["plot"]).read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_demo_tlog_is_readable_and_replays_bit_for_bit(demo):
+    folder, summary = demo
+    tlog = folder / summary["tlog"]
+    connection = mavutil.mavlink_connection(str(tlog))
+    types = set()
+    while (msg := connection.recv_match()) is not None:
+        types.add(msg.get_type())
+    connection.close()
+    assert {"HEARTBEAT", "ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET"} <= types
+    dump = subprocess.run([PYTHON, str(Path(PYTHON).parent / "mavlogdump.py"), "--types", "ATTITUDE", str(tlog)],
+                          capture_output=True, text=True, timeout=120)
+    assert dump.returncode == 0 and dump.stdout.count("ATTITUDE") >= 600
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(tlog), "--json"], capture_output=True,
+                            text=True, timeout=120)
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    report = json.loads(replay.stdout)
+    assert report["samples"] == 600 and report["commands_compared"] == 600 and report["mismatches"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_replay_with_another_controller_reports_mismatches(demo):
+    folder, summary = demo
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(folder / summary["tlog"]), "--json",
+                             "--scenario", "square_fault"], capture_output=True, text=True, timeout=120)
+    assert replay.returncode == 1
+    report = json.loads(replay.stdout)
+    assert report["commands_compared"] == 600 and report["mismatches"] > 0
+    assert report["first_mismatches"][0]["reason"] == "commands differ"
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("log", ["arducopter-quad-2018-09-17.tlog", "arducopter-quad-2018-09-25.tlog"])
+def test_replay_of_real_arducopter_logs(shared_data, log):
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(shared_data / log), "--json"],
+                            capture_output=True, text=True, timeout=240)
+    assert replay.returncode == 0, replay.stderr
+    report = json.loads(replay.stdout)
+    assert report["autopilot"] == [1, 1]
+    assert report["samples"] > 500 and report["commands_compared"] == 0 and report["mismatches"] == 0
+    assert report["gaps"] > 0, "ATTITUDE at 1-3 Hz is one long series of gaps for a 10 Hz controller"
+    assert len(report["would_command"]["mean"]) == 6
+    assert all(0.0 <= v <= 1.0 for v in report["would_command"]["max"])
+
+
+def scenario_file(tmp_path, **changes):
+    data = {
+        "vehicle": "paper_hexacopter", "model": "linear", "rate_hz": 100, "duration_s": 10,
+        "reference_model": {"continuous_A": [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]},
+        "reference": {"type": "constant", "value_deg_s": [5, 5, 5]},
+        "effectiveness": [1, 0.8, 0.7, 0.9, 1, 0.9],
+        "adaptation": {"enabled": True, "eta0": "max", "R": 1.0},
+    }
+    data.update(changes)
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+async def run_service_with_stub(service, scenario, stub_args, body=None):
+    """Run ``service`` in this process and the stub as a subprocess pointed at it."""
+    task = asyncio.create_task(service.run())
+    while service.link is None or service.link.local_address is None:
+        await asyncio.sleep(0.01)
+    port = service.link.local_address[1]
+    scheme = "udpout" if service.config.connect.startswith("udpin") else "tcpin"
+    stub = await asyncio.create_subprocess_exec(
+        PYTHON, "-m", "sitl_stub", "--scenario", str(scenario), "--connect", f"{scheme}://127.0.0.1:{port}",
+        *stub_args, stdout=asyncio.subprocess.DEVNULL, env=ENV)
+    try:
+        if body is not None:
+            await body()
+        await task
+    finally:
+        if stub.returncode is None:
+            stub.send_signal(signal.SIGTERM)
+        async with asyncio.timeout(10):
+            await stub.wait()
+    return stub.returncode
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_real_time_100_hz_answers_every_sample(tmp_path, capsys):
+    # The paper's yaw pole (-0.1 /s) needs a minute to settle; a faster reference model settles in 10 s.
+    scenario_path = scenario_file(tmp_path, reference_model={"continuous_A": [[-2, -2, 0], [2, -2, 0], [0, 0, -2]]})
+    scenario = load_scenario(scenario_path)
+    tlog = tmp_path / "rt.tlog"
+    config = ServiceConfig(scenario=str(scenario_path), connect="udpin://127.0.0.1:0", tlog=tlog)
+    service = Service(config, scenario, limits=RunLimits(duration_s=10.0), record=True)
+    service.latencies_ns = []
+    asyncio.run(run_service_with_stub(service, scenario_path, ["--duration", "12"]))
+    attitude_after_lock, locked = 0, False
+    for _, msg in read_tlog(tlog):
+        if msg.get_srcComponent() != 1:
+            continue
+        locked = locked or msg.get_type() == "HEARTBEAT"
+        attitude_after_lock += locked and msg.get_type() == "ATTITUDE"
+    counters = service.loop.counters
+    assert counters.commands > 900, "about 10 s at 100 Hz"
+    assert counters.skipped == 0
+    # Every sample after the lock is answered; the one in flight when the run ends may not be.
+    assert attitude_after_lock - 1 <= counters.commands <= attitude_after_lock
+    trajectory = service.trajectory()
+    error = trajectory.error_norm_rad_s
+    # Offline (lockstep) the same scenario ends at ||e|| = 1.4e-8 rad/s after a peak of 7.9e-3.
+    assert error[-100:].max() < 1e-3 * error.max()
+    latencies_us = np.array(service.latencies_ns) / 1e3
+    with capsys.disabled():
+        print(f"\nreal-time 100 Hz: {counters.commands} commands; sample received -> command sent: "
+              f"p50 {np.percentile(latencies_us, 50):.1f} us, p99 {np.percentile(latencies_us, 99):.1f} us, "
+              f"max {latencies_us.max():.1f} us; final ||e|| {error[-1]:.2e} rad/s")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_telemetry_loss_hands_control_back_and_resumes_without_jump(tmp_path):
+    scenario_path = scenario_file(tmp_path, duration_s=30)
+    scenario = load_scenario(scenario_path)
+    # The stub serves TCP so that a ground station (this test) can connect beside the companion and
+    # switch the stub's telemetry off and on with its SIM_TELEM_EN parameter.
+    stub = subprocess.Popen([PYTHON, "-m", "sitl_stub", "--scenario", str(scenario_path), "--connect",
+                             "tcpin://127.0.0.1:0", "--duration", "30"], stdout=subprocess.PIPE, text=True, env=ENV)
+    try:
+        port = int(wait_for_line(stub, "listening on ").rsplit(":", 1)[1])
+        config = ServiceConfig(scenario=str(scenario_path), connect=f"tcp://127.0.0.1:{port}")
+        service = Service(config, scenario, limits=RunLimits(duration_s=25.0), record=True)
+        statustexts: list[str] = []
+
+        async def scenario_body():
+            gcs_codec = MavlinkCodec(255, 190)
+
+            def on_gcs_bytes(data, source):
+                for msg in gcs_codec.parse(data):
+                    if msg.get_type() == "STATUSTEXT" and msg.get_srcComponent() == 1:
+                        statustexts.append(msg.text)
+
+            task = asyncio.create_task(service.run())
+            gcs = await open_link(f"tcp://127.0.0.1:{port}", on_bytes=on_gcs_bytes)
+            try:
+                async with asyncio.timeout(20):
+                    while service.loop.counters.commands < 200:
+                        await asyncio.sleep(0.05)
+                    gcs.send(gcs_codec.encode(gcs_codec.mav.param_set_encode(1, 1, b"SIM_TELEM_EN", 0.0,
+                                                                             mavlink.MAV_PARAM_TYPE_REAL32)))
+                    while service.loop.state is not LoopState.STALE:
+                        await asyncio.sleep(0.01)
+                    commands_at_loss = service.loop.counters.commands
+                    while not any("fallback" in text for text in statustexts):
+                        await asyncio.sleep(0.05)
+                    assert service.loop.counters.commands == commands_at_loss, "no commands while stale"
+                    gcs.send(gcs_codec.encode(gcs_codec.mav.param_set_encode(1, 1, b"SIM_TELEM_EN", 1.0,
+                                                                             mavlink.MAV_PARAM_TYPE_REAL32)))
+                    while service.loop.counters.commands < commands_at_loss + 200:
+                        await asyncio.sleep(0.05)
+            finally:
+                service.stop()
+                await task
+                await gcs.close()
+            return commands_at_loss
+
+        commands_at_loss = asyncio.run(scenario_body())
+    finally:
+        stop(stub)
+    assert service.loop.counters.resyncs == 1
+    trajectory = service.trajectory()
+    k = commands_at_loss  # first step after the outage
+    assert trajectory.t_s[k] - trajectory.t_s[k - 1] > 0.5, "the stub flew on its own fallback meanwhile"
+    assert np.array_equal(trajectory.theta_hat[k], trajectory.theta_hat[k - 1]), "no jump in theta_hat"
+    assert_allclose(trajectory.x[k], trajectory.x_r[k], atol=0), "tracking restarts from the measured state"
+    assert any("resumed" in text or "released" in text or "offboard" in text for text in statustexts[1:])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_restart_continues_from_checkpoint_and_ignores_a_truncated_one(tmp_path):
+    checkpoint = tmp_path / "theta.json"
+    code, stderr, first = fly_lockstep(tmp_path, "paper", "--checkpoint", str(checkpoint), steps=100)
+    assert code == 0, stderr
+    saved = json.loads(checkpoint.read_text())
+    assert saved["theta_hat"] == first["theta_hat"] and saved["steps"] == 100
+    # One step: the first sample only synchronises (no adaptation), so theta_hat is the restored one.
+    code, stderr, second = fly_lockstep(tmp_path, "paper", "--checkpoint", str(checkpoint), steps=1)
+    assert code == 0, stderr
+    assert second["theta_hat"] == saved["theta_hat"]
+    text = checkpoint.read_text()
+    checkpoint.write_text(text[: len(text) // 3])
+    code, stderr, third = fly_lockstep(tmp_path, "paper", "--checkpoint", str(checkpoint), steps=1)
+    assert code == 0, stderr
+    assert "corrupt or truncated" in stderr and "ignored" in stderr
+    assert np.all(np.array(third["theta_hat"]) == 0.0)
+    assert json.loads(checkpoint.read_text())["steps"] == 1, "rewritten whole on shutdown"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_stray_sender_never_redirects_the_actuator_stream(tmp_path):
+    scenario_path = scenario_file(tmp_path, rate_hz=10, duration_s=600)
+    scenario = load_scenario(scenario_path)
+    config = ServiceConfig(scenario=str(scenario_path), connect="udpin://127.0.0.1:0")
+    service = Service(config, scenario, limits=RunLimits(max_steps=6000))
+    received_by_rogue: list[str] = []
+
+    async def rogue():
+        while service.loop.counters.commands < 20:
+            await asyncio.sleep(0.01)
+        codec = MavlinkCodec(1, 1)
+        port = service.link.local_address[1]
+
+        def on_bytes(data, source):
+            received_by_rogue.extend(m.get_type() for m in codec.parse(data))
+
+        link = await open_link(f"udpout://127.0.0.1:{port}", on_bytes=on_bytes)
+        try:
+            for k in range(20):  # pretends to be the autopilot: same ids, newer samples, crazy rates
+                link.send(codec.encode(codec.mav.heartbeat_encode(mavlink.MAV_TYPE_HEXAROTOR,
+                                                                  mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)))
+                link.send(codec.encode(codec.mav.attitude_encode(10_000_000 + k, 0, 0, 0, 1.0, 1.0, 1.0)))
+                await asyncio.sleep(0.002)
+            await asyncio.sleep(0.3)  # time for any (wrong) reply to arrive
+        finally:
+            await link.close()
+
+    asyncio.run(run_service_with_stub(service, scenario_path, ["--lockstep"], body=rogue))
+    assert received_by_rogue == [], "nothing is ever sent to a stray sender"
+    assert service.loop.counters.commands == 6000, "the real vehicle was flown to the end"
+    # The rogue used the autopilot's ids; on udpin the companion listens only to the locked address,
+    # so none of its samples reached the controller (signing will defend the ids on shared links).
+    assert service.foreign_packets == 40
+    counters = service.loop.counters
+    assert (counters.reboots, counters.resyncs, counters.skipped) == (0, 0, 0)
+
+
+def mavproxy_router(tmp_path):
+    processes = []
+
+    def start(companion_port):
+        import socket
+
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            master_port = probe.getsockname()[1]
+        process = subprocess.Popen(
+            [PYTHON, str(Path(PYTHON).parent / "mavproxy.py"), f"--master=udpin:127.0.0.1:{master_port}",
+             f"--out=udpout:127.0.0.1:{companion_port}", "--non-interactive", "--nowait",
+             f"--state-basedir={tmp_path}", "--default-modules=", "--streamrate=-1"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, cwd=tmp_path)
+        processes.append(process)
+        time.sleep(1.5)  # MAVProxy binds its master socket after start-up
+        return master_port
+
+    return start, processes
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_mavproxy_router_does_not_change_the_result(tmp_path, demo):
+    folder, direct = demo
+    start, processes = mavproxy_router(tmp_path)
+    try:
+        code, stderr, routed = fly_lockstep(tmp_path, "paper", router=start)
+    finally:
+        for process in processes:
+            stop(process)
+    assert code == 0, stderr
+    assert routed["steps"] == direct["steps"] == 600
+    assert routed["theta_hat"] == direct["theta_hat"], "bit-identical through the router"
+    assert routed["rms_error_rad_s"] == direct["rms_error_rad_s"]
