@@ -1,0 +1,31 @@
+# Companion behind a MAVLink router (MAVProxy or mavlink-router) that also serves a
+# ground station. The router forwards the autopilot's traffic to UDP 14541, e.g.
+#
+#   mavproxy.py --master=udpin:0.0.0.0:14550 --out=udpout:127.0.0.1:14541 --daemon
+#   mavlink-routerd -e 127.0.0.1:14541 /dev/ttyAMA0:921600
+#
+# (docker-compose.yml's `router` profile runs the first one, with the stub as autopilot.)
+# A router injects other systems' traffic (MAVProxy's own HEARTBEAT is system 255, a
+# ground station's too), so the autopilot is named explicitly instead of "first seen".
+scenario: paper                    # installed scenario name, or a path relative to this file
+connect: udpin://0.0.0.0:14541     # 14540 stays free for a direct link
+component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
+system_id: null
+autopilot:
+  system_id: 1                     # the autopilot's MAV_SYS_ID (SYSID_THISMAV on ArduPilot)
+  component_id: 1
+telemetry: attitude
+reference_source: scenario
+max_command_rate_deg_s: 30
+actuator_group: 0
+safety:
+  stale_after_periods: 5
+  max_plausible_rate_deg_s: 2000
+  theta_bound: null
+health_rate_hz: 2
+checkpoint:
+  path: null
+  interval_s: 10
+tlog: null
+health_file: /tmp/companion.health
+log_level: INFO

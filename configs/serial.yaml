@@ -1,0 +1,36 @@
+# Companion on a real vehicle: autopilot on the companion's UART (Raspberry Pi /dev/ttyAMA0).
+# Installed by deploy/systemd/companion.service as /etc/companion/config.yaml.
+#
+# Before flying, read the README's compatibility table: the companion sends
+# SET_ACTUATOR_CONTROL_TARGET (#139), which only PX4 up to v1.13 accepts. PX4 v1.14+
+# removed it and ArduPilot never had it; they ignore these commands (REFERENCE.md section 3).
+#
+# The scenario names the airframe (frame geometry, inertia, control rate, reference model,
+# adaptation). `sine` flies the paper's 10 kg m^2 hexacopter, a placeholder only: write a
+# scenario for your vehicle, put it beside this file and name it here (e.g. vehicle.yaml).
+# With reference_source: mavlink the scenario's reference is unused and the learning-rate
+# bound (19) is computed for max_command_rate_deg_s on every axis; `eta0: max` (as in `sine`)
+# follows it. `paper` would not do here: its eta0 = 8.3585e5, overridden for the paper's
+# 5 deg/s envelope, is 85 times the bound for a 30 deg/s one.
+scenario: sine
+connect: serial:///dev/ttyAMA0?baud=921600   # the autopilot's TELEM port, MAVLink 2
+component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
+system_id: null                    # share the autopilot's system id once seen
+autopilot:
+  system_id: 1                     # only this autopilot's messages are used
+  component_id: 1
+telemetry: highres_imu             # HIGHRES_IMU #105 gyro (rad/s); or attitude (ATTITUDE #30)
+reference_source: mavlink          # body rates from SET_ATTITUDE_TARGET, not the scenario's
+max_command_rate_deg_s: 30         # envelope of live commands: the bound (19) is computed for it
+actuator_group: 0
+safety:
+  stale_after_periods: 5           # no valid gyro sample for 5 periods -> stop commanding
+  max_plausible_rate_deg_s: 2000   # beyond a typical gyro range: a corrupt sample, skipped
+  theta_bound: null                # or a Frobenius radius for theta_hat, sized from a SITL run
+health_rate_hz: 2
+checkpoint:
+  path: /var/lib/companion/theta_hat.json   # StateDirectory=companion in the systemd unit
+  interval_s: 10
+tlog: /var/log/companion/companion.tlog     # LogsDirectory=companion; every packet in and out
+health_file: null                  # systemd's watchdog (WatchdogSec=) plays this role
+log_level: INFO

@@ -1,0 +1,30 @@
+# Companion against the SITL stub on the same machine or in docker-compose.yml.
+#
+#   sitl-stub --scenario paper --connect udpout://127.0.0.1:14540 --telemetry-hz 10
+#   companion run --config configs/sitl.yaml
+#
+# The stub sends HEARTBEAT and ATTITUDE to UDP 14540 (the offboard/companion port);
+# the companion listens there and answers the peer that sent last. Keys and units:
+# companion/config.py. Both sides must fly the same scenario.
+scenario: paper                    # installed scenario name, or a path relative to this file
+connect: udpin://0.0.0.0:14540     # all interfaces: the stub reaches it as companion:14540 in compose
+component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
+system_id: null                    # share the autopilot's system id once seen
+autopilot:
+  system_id: null                  # the stub's (1 unless changed): first autopilot heartbeat seen
+  component_id: 1
+telemetry: attitude                # ATTITUDE #30 rollspeed/pitchspeed/yawspeed, rad/s
+reference_source: scenario         # the scenario's reference, as in `companion simulate paper`
+max_command_rate_deg_s: 30
+actuator_group: 0
+safety:
+  stale_after_periods: 5           # 0.5 s at the paper's 10 Hz
+  max_plausible_rate_deg_s: 2000
+  theta_bound: null
+health_rate_hz: 2
+checkpoint:
+  path: null                       # every SITL run starts from theta_hat = 0
+  interval_s: 10
+tlog: null                         # e.g. out/sitl.tlog (relative to this file)
+health_file: /tmp/companion.health # the Dockerfile's HEALTHCHECK reads this file's age
+log_level: INFO
