@@ -41,6 +41,17 @@ PAPER_REFERENCE_DEG_S = [5.0, 5.0, 5.0]
 PAPER_DURATION_S = 60.0
 
 
+class JsonLogFormatter(logging.Formatter):
+    """One JSON object per record: ``{"time": ..., "level": ..., "logger": ..., "message": ...}``."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry = {"time": self.formatTime(record, "%Y-%m-%dT%H:%M:%S"), "level": record.levelname,
+                 "logger": record.name, "message": record.getMessage()}
+        if record.exc_info:
+            entry["exception"] = self.formatException(record.exc_info)
+        return json.dumps(entry)
+
+
 def _version() -> str:
     try:
         return metadata.version("adaptive-allocation-companion")
@@ -208,6 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     parser.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
                         help="logging level (default: the config's log_level for run, else WARNING)")
+    parser.add_argument("--log-json", action="store_true",
+                        help="log one JSON object per line (time, level, logger, message) for log collectors")
     sub = parser.add_subparsers(dest="command", required=True)
 
     design = sub.add_parser("design", help="print M, A_r, B_r, K1, K2, P, m* and the eta0 bound")
@@ -259,8 +272,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=args.log_level or "WARNING", stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonLogFormatter() if args.log_json else
+                         logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=args.log_level or "WARNING", handlers=[handler])
     try:
         return args.func(args)
     except (ConfigError, DesignError, OSError) as exc:

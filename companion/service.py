@@ -49,6 +49,9 @@ _SYSTEM_STATUS = {
 _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
               mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
 _STATUSTEXT_BYTES = 50
+#: On udpin, an autopilot silent this long may reappear from a new address (restart, new
+#: router port): its next heartbeat, with the same ids, moves the lock there.
+RELOCK_AFTER_S = 3.0
 _MAX_RECORDED_STEPS = 2_000_000
 
 
@@ -111,6 +114,7 @@ class Service:
         self._statustext_id = 0
         self._ready_sent = False
         self._locked_source: object | None = None
+        self._last_from_autopilot_s = 0.0
         self._datagrams = False
         self.foreign_packets = 0
 
@@ -184,12 +188,16 @@ class Service:
         arrival_s = time.monotonic()
         loop = self.loop
         from_stranger = self._locked_source is not None and source != self._locked_source
+        if not from_stranger and self._locked_source is not None:
+            self._last_from_autopilot_s = arrival_s
         for msg in self.codec.parse(data, source, datagram=self._datagrams):
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
             if from_stranger:
-                self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
-                continue
+                if not self._relock(msg, source, arrival_s):
+                    self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
+                    continue
+                from_stranger = False
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
@@ -209,10 +217,26 @@ class Service:
         if parse_url(self.config.connect).scheme == "udpin":
             self.link.lock_peer(source)
             self._locked_source = source
+            self._last_from_autopilot_s = time.monotonic()
         log.info("locked onto autopilot %d/%d at %s", *self.loop.autopilot, source)
         if not self._ready_sent:
             self.notifier.ready(status="autopilot link up")
             self._ready_sent = True
+
+    def _relock(self, msg: mavlink.MAVLink_message, source: object, arrival_s: float) -> bool:
+        """Follow the autopilot to a new address once its old one has been silent long enough."""
+        if (arrival_s - self._last_from_autopilot_s < RELOCK_AFTER_S
+                or msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HEARTBEAT
+                or (msg.get_srcSystem(), msg.get_srcComponent()) != self.loop.autopilot):
+            return False
+        assert self.link is not None
+        silent_s = arrival_s - self._last_from_autopilot_s
+        self.link.lock_peer(source)
+        self._locked_source = source
+        self._last_from_autopilot_s = arrival_s
+        self.loop.events.append((mavlink.MAV_SEVERITY_NOTICE,
+                                 f"companion: autopilot silent {silent_s:.1f} s, now heard from {source}: re-locked"))
+        return True
 
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         assert self.link is not None
@@ -255,7 +279,7 @@ class Service:
         period_s = self.scenario.period_s
         checkpoint_s = self.config.checkpoint.interval_s
         watchdog_s = self.notifier.watchdog_interval_s()
-        next_checkpoint = next_watchdog = next_health_file = time.monotonic()
+        next_checkpoint = next_watchdog = next_second = time.monotonic()
         while True:
             now = time.monotonic()
             self.loop.check_stale(now)
@@ -269,9 +293,12 @@ class Service:
             if watchdog_s is not None and now >= next_watchdog:
                 next_watchdog = now + watchdog_s
                 self.notifier.watchdog()
-            if self.config.health_file is not None and now >= next_health_file:
-                next_health_file = now + 1.0
-                self._write_health_file()
+            if now >= next_second:
+                next_second = now + 1.0
+                if self.tlog is not None:
+                    self.tlog.flush()  # a crash loses at most the last second, even when traffic stops
+                if self.config.health_file is not None:
+                    self._write_health_file()
             await asyncio.sleep(min(period_s, 0.1))
 
     # --- persistence ---------------------------------------------------------------------------
