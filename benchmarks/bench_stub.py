@@ -12,6 +12,8 @@ Scenario: hex_x, rigid_body model, 250 Hz control and telemetry, 1 kHz physics
   MAVLink 2 header and sends a pre-encoded command, so the figure is the stub's
   (a pymavlink client adds its own parse + encode, ~10 us per step here).
 
+The UDP figure runs on mavio.eventloop (uvloop where installed), as the stub does.
+
 Target: >= 50x real time over UDP. Run: ``python benchmarks/bench_stub.py [--seconds S]``.
 """
 
@@ -25,6 +27,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavio import eventloop
 from mavio.transport import MavlinkCodec, open_link
 from mixers.scenario import Scenario, load_scenario
 from sitl_stub.endpoint import StubEndpoint
@@ -118,7 +121,7 @@ def main() -> None:
     print(f"core (no codec, no sockets): {core:8.1f} x real time ({1e6 / (core * scenario.rate_hz):6.1f} us/step)")
     codec = bench_core(scenario, steps, with_codec=True)
     print(f"core + codec (no sockets):   {codec:8.1f} x real time ({1e6 / (codec * scenario.rate_hz):6.1f} us/step)")
-    udp, bad = asyncio.run(bench_udp(scenario, steps))
+    udp, bad = eventloop.run(bench_udp(scenario, steps))
     verdict = "meets" if udp >= TARGET_REAL_TIME_FACTOR else "MISSES"
     print(f"udp loopback, in-process client: {udp:8.1f} x real time ({1e6 / (udp * scenario.rate_hz):6.1f} us/step), "
           f"{verdict} the {TARGET_REAL_TIME_FACTOR:g}x target; {bad} bad packets")

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mavio import eventloop
 from mixers.errors import ConfigError, DesignError
 from mixers.fields import load_yaml_mapping
 from mixers.geometry import effectiveness_matrix, load_frame
@@ -165,7 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             loop.add_signal_handler(signum, service.stop)
         await service.run()
 
-    asyncio.run(main_async())
+    eventloop.run(main_async())
     trajectory = service.trajectory()
     if trajectory is not None and args.trajectory:
         trajectory.write_csv(args.trajectory)

@@ -15,6 +15,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
+from mavio import eventloop
 from mavio.errors import LinkConfigError
 from mixers.errors import ConfigError, DesignError
 from mixers.scenario import load_scenario
@@ -136,7 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sitl-stub: configuration error: {exc}", file=sys.stderr)
         return 2
     try:
-        asyncio.run(_serve(vehicle, args.connect, args.duration))
+        eventloop.run(_serve(vehicle, args.connect, args.duration))
     except LinkConfigError as exc:
         print(f"sitl-stub: --connect: {exc}", file=sys.stderr)
         return 2

@@ -27,6 +27,7 @@ from companion.config import ServiceConfig
 from companion.loop import LoopState
 from companion.service import RunLimits, Service
 from companion.simulation import read_trajectory_csv, simulate
+from mavio import eventloop
 from mavio.tlog import read_tlog
 from mavio.transport import MavlinkCodec, open_link
 from mixers.scenario import load_scenario
@@ -220,7 +221,7 @@ def test_real_time_100_hz_answers_every_sample(tmp_path, capsys):
     config = ServiceConfig(scenario=str(scenario_path), connect="udpin://127.0.0.1:0", tlog=tlog)
     service = Service(config, scenario, limits=RunLimits(duration_s=10.0), record=True)
     service.latencies_ns = []
-    asyncio.run(run_service_with_stub(service, scenario_path, ["--duration", "12"]))
+    eventloop.run(run_service_with_stub(service, scenario_path, ["--duration", "12"]))  # the CLI's loop
     attitude_after_lock, locked = 0, False
     for _, msg in read_tlog(tlog):
         if msg.get_srcComponent() != 1:

@@ -1,0 +1,27 @@
+"""Run the programs' event loop: uvloop where it is installed (Linux, macOS), else asyncio.
+
+uvloop's libuv-based loop cuts the per-datagram overhead of the receive and send
+path: the SITL stub in lockstep over loopback UDP went from 44.5x to 52x real
+time with it (benchmarks/bench_stub.py), and the companion answers from inside
+the same callbacks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Coroutine
+from typing import Any, TypeVar
+
+try:
+    import uvloop
+except ImportError:  # Windows: uvloop does not build there
+    uvloop = None
+
+T = TypeVar("T")
+
+
+def run(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run(main)`` on the fastest event loop available."""
+    if uvloop is not None:
+        return uvloop.run(main)
+    return asyncio.run(main)
