@@ -4,7 +4,7 @@
 #   companion run --config configs/sitl.yaml
 #
 # The stub sends HEARTBEAT and ATTITUDE to UDP 14540 (the offboard/companion port);
-# the companion listens there and answers the peer that sent last. Keys and units:
+# the companion listens there and locks onto the address of the first autopilot heartbeat. Keys and units:
 # companion/config.py. Both sides must fly the same scenario.
 scenario: paper                    # installed scenario name, or a path relative to this file
 connect: udpin://0.0.0.0:14540     # all interfaces: the stub reaches it as companion:14540 in compose

@@ -52,7 +52,7 @@ class SquareReference:
     frequency_hz: np.ndarray
 
     def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
-        for i, (amplitude, frequency) in enumerate(zip(self.amplitude_rad_s, self.frequency_hz)):
+        for i, (amplitude, frequency) in enumerate(zip(self.amplitude_rad_s, self.frequency_hz, strict=True)):
             out[i] = amplitude if math.floor(2.0 * frequency * t_s) % 2 == 0 else -amplitude
         return out
 
@@ -60,6 +60,6 @@ class SquareReference:
 def sample(reference: Reference, times_s: np.ndarray, n: int) -> np.ndarray:
     """r at each time, shape (len(times_s), n)."""
     values = np.empty((len(times_s), n))
-    for row, t_s in zip(values, times_s):
+    for row, t_s in zip(values, times_s, strict=True):
         reference.value_at(float(t_s), row)
     return values

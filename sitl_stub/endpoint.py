@@ -24,7 +24,7 @@ from collections.abc import Iterable
 from types import TracebackType
 
 from mavio.transport import Link, MavlinkCodec, open_link
-from mavio.url import LISTEN_SCHEMES, LinkAddress, parse_url
+from mavio.url import LISTEN_SCHEMES, LinkAddress
 from sitl_stub.vehicle import Message, Vehicle
 
 __all__ = ["HEARTBEAT_PERIOD_S", "LOCKSTEP_RESEND_S", "StubEndpoint"]

@@ -1,7 +1,9 @@
 """Shared fixtures: the installed console scripts and the shared flight logs."""
 
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -36,3 +38,38 @@ def shared_data() -> Path:
     if not folder.is_dir():
         pytest.fail(f"shared data folder {folder} is missing (it sits beside the repository)")
     return folder
+
+
+class Processes:
+    """Helpers for tests that start the programs as processes (stdout as text pipes)."""
+
+    @staticmethod
+    def wait_for_line(process: subprocess.Popen, marker: str, timeout_s: float = 30.0) -> str:
+        """What follows ``marker`` in the first stdout line containing it."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            line = process.stdout.readline()
+            if not line:
+                break
+            if marker in line:
+                return line.split(marker, 1)[1].strip()
+        raise AssertionError(f"no '{marker}' from {process.args}")
+
+    @staticmethod
+    def stop(process: subprocess.Popen, timeout_s: float = 15.0) -> int:
+        """SIGTERM, then SIGKILL after ``timeout_s``; closes stdout; returns the exit code."""
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+        try:
+            code = process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            code = process.wait(timeout=5)
+        if process.stdout:
+            process.stdout.close()
+        return code
+
+
+@pytest.fixture(scope="session")
+def processes() -> Processes:
+    return Processes()

@@ -37,7 +37,7 @@ def test_the_three_configs_exist():
 def test_config_loads_and_resolves(name):
     path = CONFIGS / name
     config = load_config(path)
-    scenario = load_scenario(config.scenario)
+    load_scenario(config.scenario)  # raises if the config's scenario does not resolve
     parse_url(config.connect)
     assert config.component_id == 191  # MAV_COMP_ID_ONBOARD_COMPUTER (REFERENCE.md section 4)
 

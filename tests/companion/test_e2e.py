@@ -41,37 +41,13 @@ def relative_to_peak(a, b):
     return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
 
 
-def wait_for_line(process, marker, timeout_s=30.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if not line:
-            break
-        if marker in line:
-            return line.strip().split(marker, 1)[1]
-    raise AssertionError(f"no '{marker}' from {process.args}")
-
-
-def stop(process, timeout_s=10.0):
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-    code = process.wait(timeout=timeout_s)
-    if process.stdout:
-        process.stdout.close()
-    return code
-
-
 def start_stub(scenario, connect, *args):
     process = subprocess.Popen([PYTHON, "-m", "sitl_stub", "--scenario", str(scenario), "--connect", connect, *args],
                                stdout=subprocess.PIPE, text=True, env=ENV)
     return process
 
 
-def fly_lockstep(tmp_path, scenario, *companion_args, steps=None, router=None):
+def fly_lockstep(processes, tmp_path, scenario, *companion_args, steps=None, router=None):
     """companion run (udpin, port 0) + sitl-stub --lockstep (udpout); returns (exit code, stderr, summary)."""
     summary_path = tmp_path / f"summary-{time.monotonic_ns()}.json"
     steps = steps or load_scenario(scenario).step_count
@@ -81,14 +57,14 @@ def fly_lockstep(tmp_path, scenario, *companion_args, steps=None, router=None):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
     stub = None
     try:
-        port = int(wait_for_line(companion, "listening on ").rsplit(":", 1)[1])
+        port = int(processes.wait_for_line(companion, "listening on ").rsplit(":", 1)[1])
         target = port if router is None else router(port)
         stub = start_stub(scenario, f"udpout://127.0.0.1:{target}", "--lockstep")
         code = companion.wait(timeout=120)
     finally:
         if stub is not None:
-            stop(stub)
-        stop(companion)
+            processes.stop(stub)
+        processes.stop(companion)
     stderr = companion.stderr.read()
     companion.stderr.close()
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
@@ -246,7 +222,7 @@ def test_real_time_100_hz_answers_every_sample(tmp_path, capsys):
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_telemetry_loss_hands_control_back_and_resumes_without_jump(tmp_path):
+def test_telemetry_loss_hands_control_back_and_resumes_without_jump(processes, tmp_path):
     scenario_path = scenario_file(tmp_path, duration_s=30)
     scenario = load_scenario(scenario_path)
     # The stub serves TCP so that a ground station (this test) can connect beside the companion and
@@ -254,7 +230,7 @@ def test_telemetry_loss_hands_control_back_and_resumes_without_jump(tmp_path):
     stub = subprocess.Popen([PYTHON, "-m", "sitl_stub", "--scenario", str(scenario_path), "--connect",
                              "tcpin://127.0.0.1:0", "--duration", "30"], stdout=subprocess.PIPE, text=True, env=ENV)
     try:
-        port = int(wait_for_line(stub, "listening on ").rsplit(":", 1)[1])
+        port = int(processes.wait_for_line(stub, "listening on ").rsplit(":", 1)[1])
         config = ServiceConfig(scenario=str(scenario_path), connect=f"tcp://127.0.0.1:{port}")
         service = Service(config, scenario, limits=RunLimits(duration_s=25.0), record=True)
         statustexts: list[str] = []
@@ -293,7 +269,7 @@ def test_telemetry_loss_hands_control_back_and_resumes_without_jump(tmp_path):
 
         commands_at_loss = asyncio.run(scenario_body())
     finally:
-        stop(stub)
+        processes.stop(stub)
     assert service.loop.counters.resyncs == 1
     trajectory = service.trajectory()
     k = commands_at_loss  # first step after the outage
@@ -305,19 +281,19 @@ def test_telemetry_loss_hands_control_back_and_resumes_without_jump(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_restart_continues_from_checkpoint_and_ignores_a_truncated_one(tmp_path):
+def test_restart_continues_from_checkpoint_and_ignores_a_truncated_one(processes, tmp_path):
     checkpoint = tmp_path / "theta.json"
-    code, stderr, first = fly_lockstep(tmp_path, "paper", "--checkpoint", str(checkpoint), steps=100)
+    code, stderr, first = fly_lockstep(processes, tmp_path, "paper", "--checkpoint", str(checkpoint), steps=100)
     assert code == 0, stderr
     saved = json.loads(checkpoint.read_text())
     assert saved["theta_hat"] == first["theta_hat"] and saved["steps"] == 100
     # One step: the first sample only synchronises (no adaptation), so theta_hat is the restored one.
-    code, stderr, second = fly_lockstep(tmp_path, "paper", "--checkpoint", str(checkpoint), steps=1)
+    code, stderr, second = fly_lockstep(processes, tmp_path, "paper", "--checkpoint", str(checkpoint), steps=1)
     assert code == 0, stderr
     assert second["theta_hat"] == saved["theta_hat"]
     text = checkpoint.read_text()
     checkpoint.write_text(text[: len(text) // 3])
-    code, stderr, third = fly_lockstep(tmp_path, "paper", "--checkpoint", str(checkpoint), steps=1)
+    code, stderr, third = fly_lockstep(processes, tmp_path, "paper", "--checkpoint", str(checkpoint), steps=1)
     assert code == 0, stderr
     assert "corrupt or truncated" in stderr and "ignored" in stderr
     assert np.all(np.array(third["theta_hat"]) == 0.0)
@@ -364,7 +340,7 @@ def test_stray_sender_never_redirects_the_actuator_stream(tmp_path):
 
 
 def mavproxy_router(tmp_path):
-    processes = []
+    started = []
 
     def start(companion_port):
         import socket
@@ -377,23 +353,23 @@ def mavproxy_router(tmp_path):
              f"--out=udpout:127.0.0.1:{companion_port}", "--non-interactive", "--nowait",
              f"--state-basedir={tmp_path}", "--default-modules=", "--streamrate=-1"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, cwd=tmp_path)
-        processes.append(process)
+        started.append(process)
         time.sleep(1.5)  # MAVProxy binds its master socket after start-up
         return master_port
 
-    return start, processes
+    return start, started
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_mavproxy_router_does_not_change_the_result(tmp_path, demo):
+def test_mavproxy_router_does_not_change_the_result(processes, tmp_path, demo):
     folder, direct = demo
-    start, processes = mavproxy_router(tmp_path)
+    start, routers = mavproxy_router(tmp_path)
     try:
-        code, stderr, routed = fly_lockstep(tmp_path, "paper", router=start)
+        code, stderr, routed = fly_lockstep(processes, tmp_path, "paper", router=start)
     finally:
-        for process in processes:
-            stop(process)
+        for process in routers:
+            processes.stop(process)
     assert code == 0, stderr
     assert routed["steps"] == direct["steps"] == 600
     assert routed["theta_hat"] == direct["theta_hat"], "bit-identical through the router"

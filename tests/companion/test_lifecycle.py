@@ -21,30 +21,9 @@ PYTHON = sys.executable
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
-def read_line_with(process, marker, timeout_s=30.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if not line:
-            break
-        if marker in line:
-            return line.split(marker, 1)[1].strip()
-    raise AssertionError(f"no '{marker}' from {process.args}")
-
-
-def terminate(process):
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-    try:
-        return process.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        return process.wait(timeout=5)
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_sigterm_notifies_systemd_checkpoints_closes_the_log_and_exits_0(tmp_path):
+def test_sigterm_notifies_systemd_checkpoints_closes_the_log_and_exits_0(processes, tmp_path):
     notify_path = tmp_path / "notify.sock"
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(notify_path))
@@ -57,7 +36,7 @@ def test_sigterm_notifies_systemd_checkpoints_closes_the_log_and_exits_0(tmp_pat
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     stub = None
     try:
-        port = read_line_with(companion, "listening on ").rsplit(":", 1)[1]
+        port = processes.wait_for_line(companion, "listening on ").rsplit(":", 1)[1]
         stub = subprocess.Popen([PYTHON, "-m", "sitl_stub", "--scenario", "sine", "--connect",
                                  f"udpout://127.0.0.1:{port}"], stdout=subprocess.DEVNULL, env=ENV)
         messages = []  # READY=1 once locked onto the autopilot; WATCHDOG=1 every 0.2 s meanwhile
@@ -77,9 +56,8 @@ def test_sigterm_notifies_systemd_checkpoints_closes_the_log_and_exits_0(tmp_pat
     finally:
         notify.close()
         if stub is not None:
-            terminate(stub)
-        terminate(companion)
-        companion.stdout.close()
+            processes.stop(stub)
+        processes.stop(companion)
     stderr = companion.stderr.read()
     companion.stderr.close()
     records = [json.loads(line) for line in stderr.splitlines() if line.startswith("{")]
