@@ -116,6 +116,7 @@ class Service:
         self._locked_source: object | None = None
         self._last_from_autopilot_s = 0.0
         self._datagrams = False
+        self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -194,10 +195,12 @@ class Service:
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
             if from_stranger:
-                if not self._relock(msg, source, arrival_s):
+                if self._relock(msg, source, arrival_s):
+                    from_stranger = False
+                elif msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not self._operator_commands:
                     self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
                     continue
-                from_stranger = False
+                # else: an operator's rate command (reference_source: mavlink); the loop checks it
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None

@@ -47,7 +47,7 @@ def start_stub(scenario, connect, *args):
     return process
 
 
-def fly_lockstep(processes, tmp_path, scenario, *companion_args, steps=None, router=None):
+def fly_lockstep(processes, tmp_path, scenario, *companion_args, steps=None, router=None, stub_args=()):
     """companion run (udpin, port 0) + sitl-stub --lockstep (udpout); returns (exit code, stderr, summary)."""
     summary_path = tmp_path / f"summary-{time.monotonic_ns()}.json"
     steps = steps or load_scenario(scenario).step_count
@@ -59,7 +59,7 @@ def fly_lockstep(processes, tmp_path, scenario, *companion_args, steps=None, rou
     try:
         port = int(processes.wait_for_line(companion, "listening on ").rsplit(":", 1)[1])
         target = port if router is None else router(port)
-        stub = start_stub(scenario, f"udpout://127.0.0.1:{target}", "--lockstep")
+        stub = start_stub(scenario, f"udpout://127.0.0.1:{target}", "--lockstep", *stub_args)
         code = companion.wait(timeout=120)
     finally:
         if stub is not None:
@@ -374,3 +374,48 @@ def test_mavproxy_router_does_not_change_the_result(processes, tmp_path, demo):
     assert routed["steps"] == direct["steps"] == 600
     assert routed["theta_hat"] == direct["theta_hat"], "bit-identical through the router"
     assert routed["rms_error_rad_s"] == direct["rms_error_rad_s"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_highres_imu_telemetry_gives_the_same_flight(processes, tmp_path, demo):
+    _, via_attitude = demo
+    config = tmp_path / "highres.yaml"
+    config.write_text("scenario: paper\ntelemetry: highres_imu\n")
+    code, stderr, via_imu = fly_lockstep(processes, tmp_path, "paper", "--config", str(config),
+                                         stub_args=("--highres-imu",))
+    assert code == 0, stderr
+    assert via_imu["steps"] == 600
+    # The same float32 rates in another message: the same commands, the same estimate.
+    assert via_imu["theta_hat"] == via_attitude["theta_hat"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_operator_rate_commands_over_mavlink(tmp_path):
+    scenario = load_scenario("sine")
+    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0", reference_source="mavlink")
+    service = Service(config, scenario, limits=RunLimits(max_steps=3000), record=True)
+    command_rad_s = (0.1, -0.05, 0.02)
+
+    async def operator():
+        while service.loop.counters.commands < 50:
+            await asyncio.sleep(0.001)
+        codec = MavlinkCodec(255, 190)  # a ground station on its own address
+        link = await open_link(f"udpout://127.0.0.1:{service.link.local_address[1]}")
+        try:
+            link.send(codec.encode(codec.mav.set_attitude_target_encode(
+                0, 1, 191, 0b10000000, [1.0, 0.0, 0.0, 0.0], *command_rad_s, 0.5)))
+            await asyncio.sleep(0.2)
+        finally:
+            await link.close()
+
+    asyncio.run(run_service_with_stub(service, "sine", ["--lockstep"], body=operator))
+    assert service.loop.counters.operator_commands == 1
+    trajectory = service.trajectory()
+    assert np.all(trajectory.r[:50] == 0.0), "no command yet: hold zero rates"
+    commanded = np.array(command_rad_s, dtype=np.float32).astype(float)
+    switched = int(np.argmax(np.any(trajectory.r != 0.0, axis=1)))
+    assert np.all(trajectory.r[switched:] == commanded)
+    # 250 s later the vehicle flies the operator's rates (unit DC gain of the reference model).
+    assert_allclose(trajectory.x[-1], commanded, atol=1e-4)
