@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
 from mavio.transport import Link, MavlinkCodec, open_link
 from mavio.url import parse_url
@@ -48,7 +49,6 @@ _SYSTEM_STATUS = {
 }
 _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
               mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
-_STATUSTEXT_BYTES = 50
 #: On udpin, an autopilot silent this long may reappear from a new address (restart, new
 #: router port): its next heartbeat, with the same ids, moves the lock there.
 RELOCK_AFTER_S = 3.0
@@ -108,10 +108,10 @@ class Service:
         self.link: Link | None = None
         self.tlog: TlogWriter | None = None
         self.latencies_ns: list[int] | None = None
-        self._stop: asyncio.Event | None = None
+        self._stop = asyncio.Event()  # binds to the running loop on first wait (Python >= 3.10)
         self._answering = True
         self._started_s = time.monotonic()
-        self._statustext_id = 0
+        self._statustext = StatustextEncoder(mavlink)
         self._ready_sent = False
         self._locked_source: object | None = None
         self._last_from_autopilot_s = 0.0
@@ -122,11 +122,9 @@ class Service:
     # --- lifecycle ---------------------------------------------------------------------------
 
     def stop(self) -> None:
-        if self._stop is not None:
-            self._stop.set()
+        self._stop.set()
 
     async def run(self) -> None:
-        self._stop = asyncio.Event()
         self._load_checkpoint()
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
@@ -145,7 +143,6 @@ class Service:
             await self._shutdown()
 
     async def _wait_for_end(self) -> None:
-        assert self._stop is not None
         if self.limits.duration_s is None:
             await self._stop.wait()
             return
@@ -174,6 +171,7 @@ class Service:
     async def _shutdown(self) -> None:
         self._end_actuator_stream()
         self.notifier.stopping()
+        self.notifier.close()
         self._save_checkpoint()
         if self.link is not None:
             await self.link.close()
@@ -249,15 +247,8 @@ class Service:
             self.tlog.write(packet)
 
     def _send_statustext(self, severity: int, text: str) -> None:
-        """STATUSTEXT, split into 50-byte chunks (MAVLink 2 id/chunk_seq) when longer."""
-        raw = text.encode("utf-8", "replace")
-        chunks = [raw[i:i + _STATUSTEXT_BYTES] for i in range(0, len(raw), _STATUSTEXT_BYTES)] or [b""]
-        message_id = 0
-        if len(chunks) > 1 or len(raw) == _STATUSTEXT_BYTES:
-            self._statustext_id = self._statustext_id % 65535 + 1
-            message_id = self._statustext_id
-        for seq, chunk in enumerate(chunks):
-            self._send(self.codec.mav.statustext_encode(severity, chunk, message_id, seq))
+        for msg in self._statustext.messages(severity, text):
+            self._send(msg)
 
     # --- periodic tasks ----------------------------------------------------------------------
 

@@ -87,6 +87,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavio.statustext import StatustextEncoder
 from mixers.actuation import MotorCommandMap
 from mixers.controller import RateController, make_controller
 from mixers.errors import ConfigError
@@ -109,7 +110,6 @@ Message = mavlink.MAVLink_message
 MAX_TELEMETRY_HZ = 1000.0
 MAX_ACTUATOR_STATUS_HZ = 50.0
 FALLBACK_TIMEOUT_RANGE_S = (0.01, 60.0)
-STATUSTEXT_CHUNK_CHARS = 50
 
 _MAV_TYPES = {4: mavlink.MAV_TYPE_QUADROTOR, 6: mavlink.MAV_TYPE_HEXAROTOR, 8: mavlink.MAV_TYPE_OCTOROTOR}
 # PX4 custom_mode: main mode in bits 16-23 (px4_custom_mode.h).
@@ -270,7 +270,7 @@ class Vehicle:
         # Built up front so that a design problem fails at start, not mid-flight; lockstep
         # never falls back.
         self._fallback: RateController | None = None if config.lockstep else self._make_fallback_controller()
-        self._statustext_id = 0
+        self._statustext = StatustextEncoder(mavlink)
 
         telemetry_hz = scenario.rate_hz if config.telemetry_hz is None else config.telemetry_hz
         self.telemetry_decimation = 1 if config.lockstep else _decimation(scenario.rate_hz, telemetry_hz)
@@ -441,16 +441,7 @@ class Vehicle:
         """STATUSTEXT message(s) for ``text``; longer than 50 characters -> MAVLink 2 chunks."""
         self.counters.statustexts += 1
         _log.info("statustext: %s", text)
-        data = text.encode("ascii", errors="replace")
-        if len(data) <= STATUSTEXT_CHUNK_CHARS:
-            return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
-        self._statustext_id = self._statustext_id % 65535 + 1
-        # A text of an exact multiple of 50 characters ends with an empty chunk.
-        chunks = [data[i:i + STATUSTEXT_CHUNK_CHARS] for i in range(0, len(data) + 1, STATUSTEXT_CHUNK_CHARS)]
-        return [
-            mavlink.MAVLink_statustext_message(severity, chunk, self._statustext_id, seq)
-            for seq, chunk in enumerate(chunks)
-        ]
+        return self._statustext.messages(severity, text)
 
     def _actuator_output_status(self, t_s: float) -> Message:
         actuator = self.applied_commands_norm.tolist() + [0.0] * (32 - self.motor_count)
