@@ -8,8 +8,8 @@
 # Direct:  sitl  --udpout-->  companion:14540 (configs/sitl.yaml, udpin://0.0.0.0:14540)
 # Routed:  sitl-routed --udpout--> router:14550 (MAVProxy --master=udpin)
 #          router --out=udpout--> companion-routed:14541 (configs/routed.yaml, udpin://0.0.0.0:14541)
-# The companion answers the peer that sent last: the stub, or the router, which forwards
-# the actuator commands back to its master. `docker compose ps` shows the companion's
+# The companion locks onto the address its autopilot's heartbeat came from: the stub, or the
+# router, which forwards the actuator commands back to its master. `docker compose ps` shows the companion's
 # health: its control loop touches /tmp/companion.health (config key health_file).
 
 x-image: &image
