@@ -215,6 +215,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive(kind: type) -> object:
+    """argparse type: a finite number > 0 of ``kind`` (int or float), errors naming the value."""
+
+    what = "whole number" if kind is int else "number"
+
+    def parse(text: str) -> float | int:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a {what} > 0, found {text!r}") from None
+        if not (value > 0 and value < float("inf")):
+            raise argparse.ArgumentTypeError(f"expected a {what} > 0, found {text!r}")
+        return value
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
@@ -227,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     design = sub.add_parser("design", help="print M, A_r, B_r, K1, K2, P, m* and the eta0 bound")
     design.add_argument("target", metavar="FRAME_OR_SCENARIO", help="frame name/path or scenario name/path")
     design.add_argument("--json", action="store_true", help="print JSON (matrices as lists of rows, SI units)")
-    design.add_argument("--rate-hz", type=float, default=PAPER_RATE_HZ,
+    design.add_argument("--rate-hz", type=_positive(float), default=PAPER_RATE_HZ,
                         help="control rate for a frame (default 10, the paper's)")
     design.add_argument("--reference-deg-s", type=float, nargs=3, default=PAPER_REFERENCE_DEG_S,
                         metavar=("P", "Q", "R"), help="constant command envelope for a frame (default 5 5 5)")
@@ -246,8 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
-    run.add_argument("--max-steps", type=int, metavar="N", help="stop after answering N samples")
-    run.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    run.add_argument("--max-steps", type=_positive(int), metavar="N", help="stop after answering N samples")
+    run.add_argument("--duration", type=_positive(float), metavar="S", help="stop after S seconds")
     run.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step at exit")
     run.add_argument("--plot", metavar="OUT.png", help="plot the run at exit")
     run.add_argument("--summary-json", metavar="OUT.json", help="write the run's metrics at exit")

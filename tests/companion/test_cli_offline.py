@@ -88,3 +88,31 @@ def test_simulate_eta0_max_runs_below_the_bound(companion, tmp_path):
     assert summary["eta0"] < summary["eta0_max"]
     assert_allclose(summary["eta0"], 8.349e5, rtol=2e-4)
     assert summary["final_error_rad_s"] < 1e-3
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(("args", "message"), [
+    (("design", "hex_x", "--rate-hz", "0"), "argument --rate-hz: expected a number > 0, found '0'"),
+    (("design", "hex_x", "--rate-hz", "nan"), "argument --rate-hz: expected a number > 0, found 'nan'"),
+    (("run", "--max-steps", "-3"), "argument --max-steps: expected a whole number > 0, found '-3'"),
+    (("design", "no_such_frame"), "frame 'no_such_frame': no such shipped frame"),
+])
+def test_bad_options_name_the_option_and_value(companion, args, message):
+    result = companion(*args)
+    assert result.returncode == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.timeout(120)
+def test_simulate_rigid_body_scenario(companion, tmp_path):
+    path = tmp_path / "rb.yaml"
+    path.write_text("vehicle: hex_x\nmodel: rigid_body\nrate_hz: 250\nduration_s: 10\n"
+                    "reference_model: {continuous_A: [[-5, 0, 0], [0, -5, 0], [0, 0, -2]]}\n"
+                    "reference: {type: square, amplitude_deg_s: [10, 10, 5], frequency_hz: [0.2, 0.2, 0.2]}\n"
+                    "adaptation: {eta0: max}\n")
+    result = companion("simulate", str(path), "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["model"] == "rigid_body" and summary["steps"] == 2500
+    # Nonlinear plant with motor lag: tracking stays within a small fraction of the 10 deg/s command.
+    assert summary["rms_error_rad_s"] < 0.1 * np.deg2rad(10.0)
