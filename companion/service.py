@@ -28,7 +28,6 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
 from mavio.transport import Link, MavlinkCodec, open_link
-from mavio.url import parse_url
 from mixers.design import Design, make_design
 from mixers.errors import ConfigError
 from mixers.geometry import effectiveness_matrix
@@ -151,8 +150,8 @@ class Service:
                 await self._stop.wait()
 
     def _announce_address(self) -> None:
-        address = parse_url(self.config.connect)
-        local = self.link.local_address if self.link is not None else None
+        assert self.link is not None
+        address, local = self.link.address, self.link.local_address
         if local is not None and address.scheme in ("udpin", "tcpin"):
             host = f"[{local[0]}]" if ":" in local[0] else local[0]
             print(f"companion: listening on {address.scheme}://{host}:{local[1]}", flush=True)
@@ -215,7 +214,7 @@ class Service:
 
     def _on_locked(self, source: object) -> None:
         assert self.link is not None
-        if parse_url(self.config.connect).scheme == "udpin":
+        if self.link.address.scheme == "udpin":
             self.link.lock_peer(source)
             self._locked_source = source
             self._last_from_autopilot_s = time.monotonic()
