@@ -1,7 +1,9 @@
 """MAVLink I/O layer shared by ``sitl_stub`` and ``companion``.
 
 Connection URLs (:mod:`mavio.url`), non-blocking asyncio links and a pymavlink
-codec (:mod:`mavio.transport`), and .tlog logging (:mod:`mavio.tlog`).
+codec (:mod:`mavio.transport`), .tlog logging (:mod:`mavio.tlog`), STATUSTEXT
+chunking (:mod:`mavio.statustext`) and the event loop both programs run on
+(:mod:`mavio.eventloop`).
 """
 
 from mavio.errors import LinkClosedError, LinkConfigError, TlogPathError

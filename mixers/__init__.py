@@ -9,5 +9,10 @@ or starts an event loop. Layout (after PX4's control allocation):
 - :mod:`mixers.controller` the rate controller (eqs. (4), (8)-(10)) that both the
   offline simulator and the live service run
 - :mod:`mixers.actuation`  normalised motor command <-> squared rotor speed
+- :mod:`mixers.estimation` per-motor effectiveness implied by theta_hat
+- :mod:`mixers.references` reference commands r(t): constant, sine, square
 - :mod:`mixers.scenario`   typed scenario files (vehicle, reference, faults, adaptation)
+- :mod:`mixers.fields`     typed YAML reading with errors that name the key
+
+The only files read here are frame and scenario YAML, at start-up.
 """
