@@ -2,15 +2,13 @@
 
 No Docker engine runs here (REFERENCE.md section 4), so the image is checked statically
 (hadolint) and by replaying its install steps in a fresh virtual environment; the compose
-file is validated against the compose-spec JSON schema shipped in the docker-compose 1.29.2
-wheel (compose/config/compose_spec.json), and by `docker compose config` where the CLI has
+file is validated against the compose-spec JSON schema from the docker-compose 1.29.2
+wheel (kept in tests/data/compose_spec.json), and by `docker compose config` where the CLI has
 the compose plugin.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import os
 import re
@@ -20,7 +18,6 @@ import socket
 import subprocess
 import sys
 import time
-import zipfile
 from configparser import ConfigParser
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,11 +40,8 @@ BIN = Path(sys.executable).parent
 
 HEALTH_FILE = "/tmp/companion.health"
 
-# The compose-spec schema: compose/config/compose_spec.json inside this exact wheel
-# (pinned by hash: the test runs whatever the wheel holds).
-COMPOSE_WHEEL = "docker-compose==1.29.2"
-COMPOSE_WHEEL_SHA256 = "8d5589373b35c8d3b1c8c1182c6e4a4ff14bffa3dd0b605fcd08f73c94cef809"
-COMPOSE_SCHEMA_MEMBER = "compose/config/compose_spec.json"
+# The compose-spec schema, copied from the docker-compose 1.29.2 wheel (tests/data/README.md).
+COMPOSE_SCHEMA = Path(__file__).resolve().parent / "data" / "compose_spec.json"
 
 
 def _clean_env(**extra: str) -> dict[str, str]:
@@ -300,19 +294,9 @@ def test_healthcheck_fails_on_a_stale_or_missing_health_file(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def compose_schema(tmp_path_factory) -> dict:
-    """compose_spec.json from the pinned docker-compose wheel (downloaded, never installed)."""
-    folder = tmp_path_factory.mktemp("compose-schema")
-    requirements = folder / "requirements.txt"
-    requirements.write_text(f"{COMPOSE_WHEEL} --hash=sha256:{COMPOSE_WHEEL_SHA256}\n")
-    _run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:",
-          "--require-hashes", "-r", requirements, "-d", folder], timeout=300, env=_clean_env())
-    wheels = list(folder.glob("docker_compose-*.whl"))
-    assert len(wheels) == 1, wheels
-    data = wheels[0].read_bytes()
-    assert hashlib.sha256(data).hexdigest() == COMPOSE_WHEEL_SHA256
-    with zipfile.ZipFile(io.BytesIO(data)) as wheel:
-        return json.loads(wheel.read(COMPOSE_SCHEMA_MEMBER))
+def compose_schema() -> dict:
+    """The compose-spec JSON schema kept in tests/data (no network in tests)."""
+    return json.loads(COMPOSE_SCHEMA.read_text())
 
 
 def _compose() -> dict:
