@@ -119,7 +119,6 @@ class ControlLoop:
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (MAV_SEVERITY, text) for STATUSTEXT
         self.recorder: TrajectoryRecorder | None = None
         self.last_error_norm_rad_s = 0.0
-        self._period_s = scenario.period_s
         self._gap_s = config.safety.stale_after_periods * scenario.period_s
         self._max_rate = config.safety.max_plausible_rate_rad_s
         self._use_highres = config.telemetry == "highres_imu"
@@ -156,10 +155,17 @@ class ControlLoop:
                 self.counters.foreign_messages += 1
             return None
         if msg_id == self._sample_id:
+            t_s = self.sample_time_s(msg)
             if self._use_highres:
-                return self._on_sample(msg.time_usec * 1e-6, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
-            return self._on_sample(msg.time_boot_ms * 1e-3, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
+                return self._on_sample(t_s, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
+            return self._on_sample(t_s, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
         return None
+
+    def sample_time_s(self, msg: mavlink.MAVLink_message) -> float | None:
+        """Timestamp (s, autopilot clock) of a rate sample from the locked autopilot, else None."""
+        if msg.get_msgId() != self._sample_id or (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot:
+            return None
+        return msg.time_usec * 1e-6 if self._use_highres else msg.time_boot_ms * 1e-3
 
     def _is_our_autopilot(self, msg: mavlink.MAVLink_message, source: tuple[int, int]) -> bool:
         wanted = self.config.autopilot

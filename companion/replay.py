@@ -62,7 +62,6 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
     recomputed: list[tuple[int, np.ndarray]] = []
     sample_times: list[float] = []
     types: Counter[str] = Counter()
-    sample_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if config.telemetry == "highres_imu" else mavlink.MAVLINK_MSG_ID_ATTITUDE
     stream_ended = False
     for time_us, msg in read_tlog(path):
         report.records += 1
@@ -78,9 +77,9 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
         arrival_s = time_us * 1e-6
         command = loop.handle(msg, arrival_s)
         loop.check_stale(arrival_s)
-        if msg.get_msgId() == sample_id and (msg.get_srcSystem(), msg.get_srcComponent()) == loop.autopilot:
-            sample_times.append(msg.time_usec * 1e-6 if sample_id == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
-                                else msg.time_boot_ms * 1e-3)
+        sample_time_s = loop.sample_time_s(msg)
+        if sample_time_s is not None:
+            sample_times.append(sample_time_s)
         if command is not None:
             recomputed.append((command.time_usec, _float32_bits(command.controls)))
     counters = loop.counters

@@ -31,7 +31,7 @@ from mavio.transport import Link, MavlinkCodec, open_link
 from mixers.design import Design, make_design
 from mixers.errors import ConfigError
 from mixers.geometry import effectiveness_matrix
-from mixers.scenario import Scenario
+from mixers.scenario import AXES, Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
 from .config import ServiceConfig
@@ -114,7 +114,6 @@ class Service:
         self._ready_sent = False
         self._locked_source: object | None = None
         self._last_from_autopilot_s = 0.0
-        self._datagrams = False
         self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
 
@@ -128,7 +127,6 @@ class Service:
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
         self.link = await open_link(self.config.connect, on_bytes=self._on_bytes)
-        self._datagrams = self.link.address.scheme in ("udpin", "udpout")
         try:
             self._announce_address()
             async with asyncio.TaskGroup() as group:
@@ -188,7 +186,7 @@ class Service:
         from_stranger = self._locked_source is not None and source != self._locked_source
         if not from_stranger and self._locked_source is not None:
             self._last_from_autopilot_s = arrival_s
-        for msg in self.codec.parse(data, source, datagram=self._datagrams):
+        for msg in self.codec.parse(data, source, datagram=self.link.datagrams):
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
             if from_stranger:
@@ -337,7 +335,7 @@ class Service:
         if recorder is None or not recorder.t_s:
             return None
         rows = np.array(recorder.rows)
-        n = 3
+        n = AXES
         l = self.loop.command_map.motor_count
         return Trajectory(
             t_s=np.array(recorder.t_s), x=rows[:, :n], x_r=rows[:, n:2 * n], r=rows[:, 2 * n:3 * n],

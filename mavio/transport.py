@@ -79,6 +79,8 @@ class Link:
 
     def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
         self.address = address
+        #: UDP: each received chunk holds whole packets (pass to ``MavlinkCodec.parse(datagram=...)``).
+        self.datagrams = address.scheme in ("udpin", "udpout")
         self.bytes_in = 0
         self.bytes_out = 0
         self.packets_out = 0

@@ -61,7 +61,6 @@ class StubEndpoint:
         self.resends = 0
         self.handler_errors = 0
         self._lockstep = vehicle.config.lockstep
-        self._datagrams = link.address.scheme in ("udpin", "udpout")
         self._stop = asyncio.Event()
         self._duration_s: float | None = None
         self._last_sample_wall_s = time.monotonic()
@@ -153,7 +152,7 @@ class StubEndpoint:
 
     def _on_bytes(self, data: bytes, source: object) -> None:
         vehicle = self.vehicle
-        for msg in self.codec.parse(data, source, datagram=self._datagrams):
+        for msg in self.codec.parse(data, source, datagram=self.link.datagrams):
             samples = vehicle.counters.samples
             try:
                 replies = vehicle.receive(msg)
