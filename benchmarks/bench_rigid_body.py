@@ -1,4 +1,4 @@
-"""Speed of :class:`sitl_stub.dynamics.rigid_body.RigidBodyPlant` (a script, not a test).
+"""Speed of :class:`mixers.plants.rigid_body.RigidBodyPlant` (a script, not a test).
 
 Steps the plant at a 250 Hz control rate with a 1 kHz physics rate (4 RK4 substeps per
 step), random commands about hover and gyro noise on, and prints simulated seconds per
@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from mixers.geometry import load_frame
-from sitl_stub.dynamics.rigid_body import RigidBodyPlant
+from mixers.plants.rigid_body import RigidBodyPlant
 
 CONTROL_RATE_HZ = 250.0
 PHYSICS_RATE_HZ = 1000.0

@@ -28,7 +28,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavio import eventloop
-from mavio.transport import MavlinkCodec, open_link
+from mavio.codec import MavlinkCodec
+from mavio.transport import open_link
 from mixers.scenario import Scenario, load_scenario
 from sitl_stub.endpoint import StubEndpoint
 from sitl_stub.vehicle import Vehicle, VehicleConfig

@@ -31,7 +31,8 @@ from mixers.references import ConstantReference, sample
 
 from .checkpoint import write_atomic
 from .config import ServiceConfig, check_connect, load_config
-from .simulation import plot_trajectory, simulate
+from .simulation import simulate
+from .trajectory import plot_trajectory
 
 log = logging.getLogger("companion")
 

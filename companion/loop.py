@@ -21,6 +21,7 @@ Per fresh rate sample from the locked autopilot:
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections import deque
@@ -31,7 +32,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.actuation import MotorCommandMap
 from mixers.controller import RateController
+from mixers.design import Design, make_design
+from mixers.errors import ConfigError
 from mixers.estimation import effectiveness_from_theta
+from mixers.geometry import effectiveness_matrix
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
@@ -280,3 +284,32 @@ class ControlLoop:
         messages += [self.mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row))
                      for i, row in enumerate(theta)]
         return messages
+
+
+def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
+    """The scenario's own design, or for live operator commands one whose envelope is
+    ``max_command_rate`` on every axis (bound (19) for any command inside it)."""
+    if config.reference_source == "scenario":
+        return scenario.design()
+    return make_design(
+        M=effectiveness_matrix(scenario.frame), inertia_kg_m2=scenario.frame.inertia_kg_m2,
+        period_s=scenario.period_s, continuous_A=scenario.continuous_A, R=scenario.adaptation.R,
+        r_star=math.sqrt(3.0) * config.max_command_rate_rad_s,
+    )
+
+
+def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) -> tuple[ControlLoop, Design]:
+    """The control loop the service and replay run (validates eta0 against (19))."""
+    design = service_design(config, scenario)
+    if config.safety.theta_bound is not None:
+        scenario = scenario_with_theta_bound(scenario, config.safety.theta_bound)
+    command_map = scenario.command_map()
+    if command_map is None:
+        raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
+    controller = scenario.controller(design)
+    return ControlLoop(config=config, scenario=scenario, controller=controller, command_map=command_map,
+                       mav=mav), design
+
+
+def scenario_with_theta_bound(scenario: Scenario, theta_bound: float) -> Scenario:
+    return dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, theta_bound=theta_bound))

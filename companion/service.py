@@ -15,10 +15,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass
 
@@ -27,17 +25,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
-from mavio.transport import Link, MavlinkCodec, open_link
-from mixers.design import Design, make_design
-from mixers.errors import ConfigError
-from mixers.geometry import effectiveness_matrix
+from mavio.codec import MavlinkCodec
+from mavio.transport import Link, open_link
 from mixers.scenario import AXES, Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
 from .config import ServiceConfig
-from .loop import STREAM_END_TEXT, ControlLoop, LoopState, TrajectoryRecorder
+from .loop import STREAM_END_TEXT, LoopState, TrajectoryRecorder, build_loop
 from .notify import SystemdNotifier
-from .simulation import Trajectory
+from .trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -52,35 +48,6 @@ _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTI
 #: router port): its next heartbeat, with the same ids, moves the lock there.
 RELOCK_AFTER_S = 3.0
 _MAX_RECORDED_STEPS = 2_000_000
-
-
-def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
-    """The scenario's own design, or for live operator commands one whose envelope is
-    ``max_command_rate`` on every axis (bound (19) for any command inside it)."""
-    if config.reference_source == "scenario":
-        return scenario.design()
-    return make_design(
-        M=effectiveness_matrix(scenario.frame), inertia_kg_m2=scenario.frame.inertia_kg_m2,
-        period_s=scenario.period_s, continuous_A=scenario.continuous_A, R=scenario.adaptation.R,
-        r_star=math.sqrt(3.0) * config.max_command_rate_rad_s,
-    )
-
-
-def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) -> tuple[ControlLoop, Design]:
-    """The control loop the service and replay run (validates eta0 against (19))."""
-    design = service_design(config, scenario)
-    if config.safety.theta_bound is not None:
-        scenario = scenario_with_theta_bound(scenario, config.safety.theta_bound)
-    command_map = scenario.command_map()
-    if command_map is None:
-        raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
-    controller = scenario.controller(design)
-    return ControlLoop(config=config, scenario=scenario, controller=controller, command_map=command_map,
-                       mav=mav), design
-
-
-def scenario_with_theta_bound(scenario: Scenario, theta_bound: float) -> Scenario:
-    return dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, theta_bound=theta_bound))
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

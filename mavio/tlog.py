@@ -18,7 +18,7 @@ from types import TracebackType
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from mavio.errors import TlogPathError
-from mavio.transport import load_dialect
+from mavio.codec import load_dialect
 
 __all__ = ["FLUSH_INTERVAL_S", "TlogWriter", "read_tlog", "read_tlog_raw"]
 

@@ -1,4 +1,4 @@
-"""Asyncio MAVLink endpoints and a thin pymavlink codec.
+"""Asyncio MAVLink endpoints: links that move raw bytes.
 
 A :class:`Link` moves raw bytes; it never parses MAVLink.  Received bytes are
 handed synchronously to the ``on_bytes(data, source)`` callback from inside the
@@ -14,24 +14,21 @@ bound: packets that cannot be sent are dropped and counted.
 * TCP: an ``int`` connection id, unique per accepted/opened connection;
 * serial: the device path.
 
-:class:`MavlinkCodec` wraps one pymavlink ``MAVLink`` object for encoding and
-for parsing received bytes without ever raising on malformed input.
+Parsing and encoding live in :mod:`mavio.codec`.
 """
 
 from __future__ import annotations
 
 import asyncio
-import importlib
 import itertools
 import logging
 import os
 import socket
 from collections.abc import Callable
-from types import ModuleType, TracebackType
+from types import TracebackType
 from typing import cast
 
 import serial
-from pymavlink.dialects.v20.common import MAVLink_message
 
 from mavio.errors import LinkClosedError, LinkConfigError
 from mavio.url import LinkAddress, parse_url
@@ -39,9 +36,7 @@ from mavio.url import LinkAddress, parse_url
 __all__ = [
     "WRITE_BUFFER_LIMIT_BYTES",
     "Link",
-    "MavlinkCodec",
     "Receiver",
-    "load_dialect",
     "open_link",
 ]
 
@@ -516,102 +511,3 @@ async def open_link(address: LinkAddress | str, *, on_bytes: Receiver | None = N
     await link._open(loop)
     _log.info("opened %s (local %s)", address, link.local_address)
     return link
-
-
-# ------------------------------------------------------------------- codec
-
-
-def load_dialect(name: str) -> ModuleType:
-    """Import ``pymavlink.dialects.v20.<name>``.
-
-    Raises
-    ------
-    LinkConfigError
-        If there is no such dialect.
-    """
-    if not name.isidentifier():
-        raise LinkConfigError(f"MAVLink dialect {name!r} is not a module name")
-    try:
-        return importlib.import_module(f"pymavlink.dialects.v20.{name}")
-    except ModuleNotFoundError:
-        raise LinkConfigError(f"unknown MAVLink dialect {name!r}") from None
-
-
-class MavlinkCodec:
-    """MAVLink 2 encoder/parser for one local system/component.
-
-    Parsing keeps one parser state per ``source`` (the key the link passes to
-    ``on_bytes``), so byte streams from several TCP clients never interleave in
-    one half-parsed frame; with ``datagram=True`` (UDP) the state is reset first,
-    because a datagram holds whole packets and a truncated one must not swallow
-    the next.
-
-    Parameters
-    ----------
-    system_id, component_id : int
-        Source ids written into encoded packets (0-255).
-    dialect : str
-        Name of a ``pymavlink.dialects.v20`` module.
-
-    Attributes
-    ----------
-    mav : pymavlink MAVLink object
-        Use it to build messages, e.g. ``codec.mav.heartbeat_encode(...)``.
-    bad_packets : int
-        Malformed chunks or packets with a bad CRC seen by :meth:`parse`.
-    unknown_messages : int
-        Valid packets whose message id the dialect does not know (dropped).
-    """
-
-    #: Parser states kept for distinct sources; the oldest is forgotten beyond this.
-    MAX_SOURCES = 32
-
-    def __init__(self, system_id: int, component_id: int, dialect: str = "common") -> None:
-        for name, value in (("system_id", system_id), ("component_id", component_id)):
-            if not 0 <= value <= 255:
-                raise LinkConfigError(f"{name} {value!r} out of range 0-255")
-        self._module = load_dialect(dialect)
-        self.mav = self._new_mav(system_id, component_id)
-        self._bad_data_type = self._module.MAVLink_bad_data
-        self._unknown_type = self._module.MAVLink_unknown
-        self._parsers: dict[object, object] = {}
-        self.bad_packets = 0
-        self.unknown_messages = 0
-
-    def _new_mav(self, system_id: int, component_id: int):
-        mav = self._module.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        # Robust mode returns BAD_DATA pseudo-messages instead of raising.
-        mav.robust_parsing = True
-        return mav
-
-    def encode(self, msg: MAVLink_message) -> bytes:
-        """Pack ``msg`` into a MAVLink 2 packet and advance the sequence number."""
-        data = msg.pack(self.mav)
-        # pack() alone does not advance seq (MAVLink.send would); receivers use
-        # seq gaps to measure packet loss.
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return data
-
-    def _parser(self, source: object, datagram: bool):
-        parser = self._parsers.get(source)
-        if parser is None:
-            if len(self._parsers) >= self.MAX_SOURCES:
-                del self._parsers[next(iter(self._parsers))]
-            parser = self._parsers[source] = self._new_mav(self.mav.srcSystem, self.mav.srcComponent)
-        elif datagram and (parser.buf_index or parser.buf):
-            parser.buf = bytearray()
-            parser.buf_index = 0
-            parser.expected_length = self._module.HEADER_LEN_V1 + 2
-        return parser
-
-    def parse(self, data: bytes, source: object = None, *, datagram: bool = False) -> list[MAVLink_message]:
-        """Feed bytes received from ``source``; return the complete valid messages (possibly none)."""
-        msgs = self._parser(source, datagram).parse_buffer(data)
-        if msgs is None:
-            return []
-        good = [m for m in msgs if not isinstance(m, (self._bad_data_type, self._unknown_type))]
-        if len(good) != len(msgs):
-            unknown = sum(isinstance(m, self._unknown_type) for m in msgs)
-            self.unknown_messages += unknown
-            self.bad_packets += len(msgs) - len(good) - unknown
-        return good

@@ -8,6 +8,7 @@ or starts an event loop. Layout (after PX4's control allocation):
 - :mod:`mixers.design`     reference model, gains, Lyapunov P, learning-rate bound
 - :mod:`mixers.controller` the rate controller (eqs. (4), (8)-(10)) that both the
   offline simulator and the live service run
+- :mod:`mixers.plants`     plant models of the rate loop (linear (20), rigid body)
 - :mod:`mixers.actuation`  normalised motor command <-> squared rotor speed
 - :mod:`mixers.estimation` per-motor effectiveness implied by theta_hat
 - :mod:`mixers.references` reference commands r(t): constant, sine, square

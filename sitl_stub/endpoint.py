@@ -23,7 +23,8 @@ import time
 from collections.abc import Iterable
 from types import TracebackType
 
-from mavio.transport import Link, MavlinkCodec, open_link
+from mavio.codec import MavlinkCodec
+from mavio.transport import Link, open_link
 from mavio.url import LISTEN_SCHEMES, LinkAddress
 from sitl_stub.vehicle import Message, Vehicle
 

@@ -92,7 +92,7 @@ from mixers.actuation import MotorCommandMap
 from mixers.controller import RateController, make_controller
 from mixers.errors import ConfigError
 from mixers.scenario import Scenario
-from sitl_stub.dynamics import RatePlant, make_plant
+from mixers.plants import RatePlant, make_plant
 
 __all__ = [
     "FALLBACK_TIMEOUT_RANGE_S",
@@ -216,7 +216,7 @@ class Vehicle:
         Frame, model, control rate, initial effectiveness and fault schedule.
     config : VehicleConfig
     plant : RatePlant, optional
-        Defaults to :func:`sitl_stub.dynamics.make_plant` for the scenario.
+        Defaults to :func:`mixers.plants.make_plant` for the scenario.
 
     Raises
     ------

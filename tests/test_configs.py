@@ -9,7 +9,7 @@ import yaml
 
 import companion.config
 from companion.config import load_config
-from companion.service import service_design
+from companion.loop import service_design
 from mavio.url import parse_url
 from mixers.scenario import load_scenario
 

@@ -26,10 +26,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.config import ServiceConfig
 from companion.loop import LoopState
 from companion.service import RunLimits, Service
-from companion.simulation import read_trajectory_csv, simulate
+from companion.simulation import simulate
+from companion.trajectory import read_trajectory_csv
 from mavio import eventloop
 from mavio.tlog import read_tlog
-from mavio.transport import MavlinkCodec, open_link
+from mavio.codec import MavlinkCodec
+from mavio.transport import open_link
 from mixers.scenario import load_scenario
 
 PYTHON = sys.executable

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import ServiceConfig, config_from_mapping
 from companion.loop import LoopState
-from companion.service import build_loop
+from companion.loop import build_loop
 from mixers.errors import DesignError
 from mixers.scenario import load_scenario
 

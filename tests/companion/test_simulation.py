@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from companion.simulation import read_trajectory_csv, simulate
+from companion.simulation import simulate
+from companion.trajectory import read_trajectory_csv
 from mixers.scenario import load_scenario
 
 

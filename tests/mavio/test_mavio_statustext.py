@@ -3,7 +3,7 @@
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavio.statustext import CHUNK_BYTES, StatustextEncoder
-from mavio.transport import MavlinkCodec
+from mavio.codec import MavlinkCodec
 
 
 def test_short_text_is_one_message_with_id_0():

@@ -16,7 +16,7 @@ from pymavlink import mavutil
 import mavio.tlog
 from mavio.errors import TlogPathError
 from mavio.tlog import FLUSH_INTERVAL_S, TlogWriter, read_tlog, read_tlog_raw
-from mavio.transport import MavlinkCodec
+from mavio.codec import MavlinkCodec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # The shared data folder is a sibling of the repository checkout.

@@ -15,7 +15,8 @@ import pytest
 from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavio.transport import Link, MavlinkCodec, open_link
+from mavio.codec import MavlinkCodec
+from mavio.transport import Link, open_link
 from mixers.actuation import MotorCommandMap
 from mixers.design import plant_matrices
 from mixers.geometry import effectiveness_matrix

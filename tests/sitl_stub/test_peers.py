@@ -15,11 +15,12 @@ import pytest
 from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavio.transport import MavlinkCodec, open_link
+from mavio.codec import MavlinkCodec
+from mavio.transport import open_link
 from mixers.design import plant_matrices
 from mixers.geometry import effectiveness_matrix
 from mixers.scenario import load_scenario
-from sitl_stub.dynamics import LinearRatePlant
+from mixers.plants import LinearRatePlant
 from sitl_stub.endpoint import StubEndpoint
 from sitl_stub.vehicle import Vehicle, VehicleConfig
 

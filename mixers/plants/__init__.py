@@ -12,9 +12,9 @@ from typing import Protocol
 
 import numpy as np
 
-from mixers.design import plant_matrices
-from mixers.geometry import effectiveness_matrix
-from mixers.scenario import Scenario
+from ..design import plant_matrices
+from ..geometry import effectiveness_matrix
+from ..scenario import Scenario
 
 from .linear import LinearRatePlant
 from .rigid_body import RigidBodyPlant

@@ -48,8 +48,8 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mixers.geometry import Frame, effectiveness_matrix, hover_speed_squared, thrust_vector
-from mixers.scenario import Scenario
+from ..geometry import Frame, effectiveness_matrix, hover_speed_squared, thrust_vector
+from ..scenario import Scenario
 
 _Derivative = Callable[..., tuple[float, float, float, float, float, float, float]]
 
@@ -87,7 +87,7 @@ def _rigid_body_derivative(inertia: np.ndarray) -> _Derivative:
 class RigidBodyPlant:
     """Multirotor rate plant: nonlinear rigid body with rotor lag, effectiveness and a noisy gyro.
 
-    Implements :class:`sitl_stub.dynamics.RatePlant`. See the module docstring for the
+    Implements :class:`mixers.plants.RatePlant`. See the module docstring for the
     equations and the integration scheme.
 
     Parameters

@@ -13,8 +13,8 @@ from scipy.integrate import solve_ivp
 from mixers.design import plant_matrices
 from mixers.geometry import GRAVITY_M_S2, effectiveness_matrix, hover_speed_squared, load_frame, thrust_vector
 from mixers.scenario import SimulationSettings, load_scenario
-from sitl_stub.dynamics import make_plant
-from sitl_stub.dynamics.rigid_body import RigidBodyPlant
+from mixers.plants import make_plant
+from mixers.plants.rigid_body import RigidBodyPlant
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,116 @@
+"""A closed-loop run as arrays, its summary metrics, CSV and plot.
+
+Shared by the offline simulator, the live service (``--trajectory``) and the
+demo; it imports neither.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mixers.design import Design
+from mixers.scenario import AXES
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Trajectory:
+    """A closed-loop run, one row per control step k = 0..N-1.
+
+    Attributes
+    ----------
+    t_s : (N,)          time k / rate_hz
+    x : (N, n)          measured rates x(k), rad/s
+    x_r : (N, n)        reference-model state x_r(k), rad/s
+    r : (N, n)          command r(k), rad/s
+    u : (N, l)          actuator command u(k), (rad/s)^2 about hover
+    theta_hat : (N, l, n) estimate used for u(k)
+    effectiveness : (N, l) true Lambda diagonal in effect at step k
+    """
+
+    t_s: np.ndarray
+    x: np.ndarray
+    x_r: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    theta_hat: np.ndarray
+    effectiveness: np.ndarray
+
+    @property
+    def error_norm_rad_s(self) -> np.ndarray:
+        """||x(k) - x_r(k)|| for each k, shape (N,)."""
+        return np.linalg.norm(self.x - self.x_r, axis=1)
+
+    def summary(self, *, eta0: float | None, design: Design) -> dict[str, object]:
+        """The metrics ``companion simulate --json`` prints."""
+        error = self.error_norm_rad_s
+        return {
+            "eta0": eta0,
+            "eta0_max": design.eta0_max,
+            "steps": int(len(self.t_s)),
+            "rms_error_rad_s": float(np.sqrt(np.mean(error**2))),
+            "final_error_rad_s": float(error[-1]),
+            "max_error_rad_s": float(error.max()),
+            "theta_hat": self.theta_hat[-1].tolist(),
+        }
+
+    def write_csv(self, path: str | Path) -> None:
+        """Columns ``t, x_1..x_n, xr_1..xr_n, u_1..u_l``; written atomically (temp + rename)."""
+        path = Path(path)
+        n, l = self.x.shape[1], self.u.shape[1]
+        header = ["t", *(f"x_{i + 1}" for i in range(n)), *(f"xr_{i + 1}" for i in range(n)),
+                  *(f"u_{i + 1}" for i in range(l))]
+        temporary = path.with_name(f".{path.name}.tmp")
+        with temporary.open("w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(header)
+            for row in np.column_stack([self.t_s, self.x, self.x_r, self.u]):
+                writer.writerow([repr(float(v)) for v in row])
+        temporary.replace(path)
+
+
+def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a trajectory CSV by name (for comparisons and tests)."""
+    with Path(path).open(newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    data = np.array(rows[1:], dtype=float)
+    return {name: data[:, i] for i, name in enumerate(rows[0])}
+
+
+def plot_trajectory(trajectory: Trajectory, path: str | Path, *, title: str = "") -> None:
+    """Rates against the reference model (like the paper's Figs. 1-3) and the rows of
+    theta_hat (Figs. 4-5), saved as an image."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = ("roll rate p", "pitch rate q", "yaw rate r")
+    l = trajectory.u.shape[1]
+    fig, axes = plt.subplots(AXES + 2, 1, figsize=(9, 13), sharex=True)
+    for i, ax in enumerate(axes[:AXES]):
+        ax.plot(trajectory.t_s, np.rad2deg(trajectory.x[:, i]), label="x (vehicle)")
+        ax.plot(trajectory.t_s, np.rad2deg(trajectory.x_r[:, i]), "--", label="x_r (reference model)")
+        ax.set_ylabel(f"{labels[i]} (deg/s)")
+        ax.legend(loc="lower right")
+        ax.grid(True)
+    half = (l + 1) // 2
+    for ax, rows in ((axes[AXES], range(half)), (axes[AXES + 1], range(half, l))):
+        for i in rows:
+            for j in range(AXES):
+                ax.plot(trajectory.t_s, trajectory.theta_hat[:, i, j], label=f"theta_hat[{i + 1},{j + 1}]")
+        ax.set_ylabel(f"theta_hat rows {rows.start + 1}-{rows.stop}")
+        ax.legend(loc="upper right", ncol=3, fontsize="small")
+        ax.grid(True)
+    axes[-1].set_xlabel("t (s)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    temporary = path.with_name(f".{path.name}.tmp{path.suffix}")
+    fig.savefig(temporary, dpi=90)
+    plt.close(fig)
+    temporary.replace(path)
