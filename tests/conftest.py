@@ -1,4 +1,4 @@
-"""Shared fixtures: the installed console scripts and the shared flight logs."""
+"""Shared fixtures: the installed console scripts and the real flight logs in tests/data."""
 
 import signal
 import subprocess
@@ -32,12 +32,9 @@ def run_cli():
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> Path:
-    """The real flight logs in ../shared/data beside the repository."""
-    folder = REPO.parent / "shared" / "data"
-    if not folder.is_dir():
-        pytest.fail(f"shared data folder {folder} is missing (it sits beside the repository)")
-    return folder
+def flight_logs() -> Path:
+    """Two real ArduCopter flights (provenance in tests/data/README.md)."""
+    return REPO / "tests" / "data" / "flights"
 
 
 class Processes:

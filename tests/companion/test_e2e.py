@@ -141,8 +141,8 @@ def test_replay_with_another_controller_reports_mismatches(demo):
 
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("log", ["arducopter-quad-2018-09-17.tlog", "arducopter-quad-2018-09-25.tlog"])
-def test_replay_of_real_arducopter_logs(shared_data, log):
-    replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(shared_data / log), "--json"],
+def test_replay_of_real_arducopter_logs(flight_logs, log):
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(flight_logs / log), "--json"],
                             capture_output=True, text=True, timeout=240)
     assert replay.returncode == 0, replay.stderr
     report = json.loads(replay.stdout)

@@ -19,8 +19,7 @@ from mavio.tlog import FLUSH_INTERVAL_S, TlogWriter, read_tlog, read_tlog_raw
 from mavio.codec import MavlinkCodec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-# The shared data folder is a sibling of the repository checkout.
-SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
+FLIGHTS = REPO_ROOT / "tests" / "data" / "flights"  # provenance in tests/data/README.md
 ARDUCOPTER_LOGS = ("arducopter-quad-2018-09-17.tlog", "arducopter-quad-2018-09-25.tlog")
 T0_US = 1_700_000_000_123_456
 
@@ -45,10 +44,10 @@ def write_sample(path: Path) -> tuple[list[bytes], list[int]]:
     return packets, times_us
 
 
-def shared_log(name: str) -> Path:
-    path = SHARED_DATA / name
+def flight_log(name: str) -> Path:
+    path = FLIGHTS / name
     if not path.is_file():
-        pytest.fail(f"shared test log {path} is missing: expected shared/data beside the repository {REPO_ROOT}")
+        pytest.fail(f"test log {path} is missing from the checkout")
     return path
 
 
@@ -156,7 +155,7 @@ def test_writer_missing_directory_is_reported(tmp_path: Path) -> None:
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("name", ARDUCOPTER_LOGS)
 def test_arducopter_logs_match_pymavlink(name: str) -> None:
-    path = shared_log(name)
+    path = flight_log(name)
     ours = collections.Counter()
     times_us = []
     for time_us, msg in read_tlog(path):
