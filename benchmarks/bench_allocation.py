@@ -33,11 +33,11 @@ def main() -> None:
         variant = dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, enabled=adaptive))
         controller = variant.controller(design)
         controller.step(x, r)
-        us = time_per_call_us(lambda: controller.step(x, r), 20_000)
+        us = time_per_call_us(lambda c=controller: c.step(x, r), 20_000)
         tracemalloc.start()
         for _ in range(1000):
             controller.step(x, r)
-        current, peak = tracemalloc.get_traced_memory()
+        _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         print(f"controller step, {label:26s}: {us:6.2f} us/step  (traced peak over 1000 steps: {peak} B)")
     long = dataclasses.replace(scenario, duration_s=600.0)
@@ -45,7 +45,8 @@ def main() -> None:
     trajectory = simulate(long, design=design)
     elapsed = time.perf_counter() - start
     steps = len(trajectory.t_s)
-    print(f"offline simulation (linear plant, adaptive): {steps / elapsed:,.0f} steps/s ({steps} steps in {elapsed:.3f} s)")
+    print(f"offline simulation (linear plant, adaptive): {steps / elapsed:,.0f} steps/s "
+          f"({steps} steps in {elapsed:.3f} s)")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ def run(frame_name: str, duration_s: float, physics_rate_hz: float) -> tuple[flo
     start = time.perf_counter()
     for u in commands:
         plant.step(u, effectiveness)
-        plant.rates_rad_s  # a controller reads the gyro every step
+        _ = plant.rates_rad_s  # a controller reads the gyro every step
     return time.perf_counter() - start, steps, plant.substeps
 
 

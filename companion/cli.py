@@ -15,19 +15,19 @@ import json
 import logging
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
 from mavio import eventloop
+from mixers.design import make_design
 from mixers.errors import ConfigError, DesignError
 from mixers.fields import load_yaml_mapping
 from mixers.geometry import effectiveness_matrix, load_frame
-from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
-from mixers.design import make_design
 from mixers.references import ConstantReference, sample
+from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 
 from .checkpoint import write_atomic
 from .config import ServiceConfig, check_connect, load_config
@@ -81,7 +81,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     else:
         frame = load_frame(args.target)
         period_s = 1.0 / args.rate_hz
-        steps = int(round(PAPER_DURATION_S * args.rate_hz))
+        steps = round(PAPER_DURATION_S * args.rate_hz)
         reference = ConstantReference(value_rad_s=np.deg2rad(np.asarray(args.reference_deg_s, dtype=float)))
         design = make_design(
             M=effectiveness_matrix(frame),
@@ -91,7 +91,8 @@ def cmd_design(args: argparse.Namespace) -> int:
             R=np.eye(3),
             reference_r=sample(reference, np.arange(steps) / args.rate_hz, 3),
         )
-        source = f"frame '{frame.name}' at {args.rate_hz:g} Hz, constant {args.reference_deg_s} deg/s for {PAPER_DURATION_S:g} s"
+        source = (f"frame '{frame.name}' at {args.rate_hz:g} Hz, "
+                  f"constant {args.reference_deg_s} deg/s for {PAPER_DURATION_S:g} s")
     if args.json:
         _print_json(design.as_dict())
         return 0
@@ -131,7 +132,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     else:
         print(f"scenario {scenario.name}: {summary['steps']} steps at {scenario.rate_hz:g} Hz, model {scenario.model}")
         print(f"eta0 = {eta0:.6g} (bound {design.eta0_max:.6g})")
-        print(f"rms error = {summary['rms_error_rad_s']:.6g} rad/s, final error = {summary['final_error_rad_s']:.6g} rad/s")
+        print(f"rms error = {summary['rms_error_rad_s']:.6g} rad/s, "
+              f"final error = {summary['final_error_rad_s']:.6g} rad/s")
     return 0
 
 
@@ -216,7 +218,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(kind: type) -> object:
+def _positive(kind: type) -> Callable[[str], float | int]:
     """argparse type: a finite number > 0 of ``kind`` (int or float), errors naming the value."""
 
     what = "whole number" if kind is int else "number"

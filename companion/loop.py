@@ -160,6 +160,7 @@ class ControlLoop:
             return None
         if msg_id == self._sample_id:
             t_s = self.sample_time_s(msg)
+            assert t_s is not None  # a sample from the locked autopilot always has a time
             if self._use_highres:
                 return self._on_sample(t_s, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
             return self._on_sample(t_s, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
@@ -229,6 +230,7 @@ class ControlLoop:
             self.events.append((mavlink.MAV_SEVERITY_NOTICE, "companion: telemetry resumed, actuator control resumed"))
         counters.samples += 1
 
+        assert self._t0_s is not None  # set by the first sample above
         reference_t_s = t_s - self._t0_s
         if self._reference is not None:
             self._reference.value_at(reference_t_s, self._r)
@@ -246,8 +248,9 @@ class ControlLoop:
             self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat)
         counters.commands += 1
         autopilot = self.autopilot
+        assert autopilot is not None  # samples are only taken from the locked autopilot
         return self.mav.set_actuator_control_target_encode(
-            int(round(t_s * 1e6)), self.config.actuator_group, autopilot[0], autopilot[1], controls)
+            round(t_s * 1e6), self.config.actuator_group, autopilot[0], autopilot[1], controls)
 
     def _resync(self, x: np.ndarray, text: str) -> None:
         self.controller.resync(x)

@@ -16,13 +16,12 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavio.tlog import read_tlog
 from mavio.codec import MavlinkCodec
+from mavio.tlog import read_tlog
 from mixers.scenario import Scenario
 
 from .config import ServiceConfig
-from .loop import STREAM_END_TEXT
-from .loop import build_loop
+from .loop import STREAM_END_TEXT, build_loop
 
 _COMMAND_ID = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 _STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT

@@ -23,10 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavio.codec import MavlinkCodec
 from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
-from mavio.codec import MavlinkCodec
 from mavio.transport import Link, open_link
+from mixers.allocation import AdaptiveAllocator
 from mixers.scenario import AXES, Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
@@ -153,6 +154,7 @@ class Service:
         from_stranger = self._locked_source is not None and source != self._locked_source
         if not from_stranger and self._locked_source is not None:
             self._last_from_autopilot_s = arrival_s
+        assert self.link is not None  # bytes arrive only through an open link
         for msg in self.codec.parse(data, source, datagram=self.link.datagrams):
             if self.tlog is not None:
                 self.tlog.write(msg.get_msgbuf())
@@ -183,6 +185,7 @@ class Service:
             self.link.lock_peer(source)
             self._locked_source = source
             self._last_from_autopilot_s = time.monotonic()
+        assert self.loop.autopilot is not None  # called once the loop has locked on
         log.info("locked onto autopilot %d/%d at %s", *self.loop.autopilot, source)
         if not self._ready_sent:
             self.notifier.ready(status="autopilot link up")
@@ -313,7 +316,8 @@ class Service:
     @property
     def eta0(self) -> float:
         """The learning rate in use (0 for the pseudo-inverse baseline)."""
-        return self.loop.controller.allocator.eta0 if self.scenario.adaptation.enabled else 0.0
+        allocator = self.loop.controller.allocator
+        return allocator.eta0 if isinstance(allocator, AdaptiveAllocator) else 0.0
 
     def summary(self) -> dict[str, object]:
         counters = self.loop.counters

@@ -12,8 +12,8 @@ import numpy as np
 
 from mixers.controller import RateController
 from mixers.design import Design
-from mixers.scenario import AXES, Scenario
 from mixers.plants import RatePlant, make_plant
+from mixers.scenario import AXES, Scenario
 
 from .trajectory import Trajectory
 

@@ -50,7 +50,7 @@ class Trajectory:
         return {
             "eta0": eta0,
             "eta0_max": design.eta0_max,
-            "steps": int(len(self.t_s)),
+            "steps": len(self.t_s),
             "rms_error_rad_s": float(np.sqrt(np.mean(error**2))),
             "final_error_rad_s": float(error[-1]),
             "max_error_rad_s": float(error.max()),

@@ -6,9 +6,9 @@ chunking (:mod:`mavio.statustext`) and the event loop both programs run on
 (:mod:`mavio.eventloop`).
 """
 
+from mavio.codec import MavlinkCodec, load_dialect
 from mavio.errors import LinkClosedError, LinkConfigError, TlogPathError
 from mavio.tlog import TlogWriter, read_tlog, read_tlog_raw
-from mavio.codec import MavlinkCodec, load_dialect
 from mavio.transport import Link, open_link
 from mavio.url import LinkAddress, parse_url
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 from types import ModuleType
+from typing import Any
 
 from pymavlink.dialects.v20.common import MAVLink_message
 
@@ -70,7 +71,7 @@ class MavlinkCodec:
         self.mav = self._new_mav(system_id, component_id)
         self._bad_data_type = self._module.MAVLink_bad_data
         self._unknown_type = self._module.MAVLink_unknown
-        self._parsers: dict[object, object] = {}
+        self._parsers: dict[object, Any] = {}  # pymavlink MAVLink objects (untyped)
         self.bad_packets = 0
         self.unknown_messages = 0
 

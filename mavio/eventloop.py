@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Coroutine
+from types import ModuleType
 from typing import Any, TypeVar
 
+uvloop: ModuleType | None
 try:
     import uvloop
 except ImportError:  # Windows: uvloop does not build there

@@ -17,8 +17,8 @@ from types import TracebackType
 
 from pymavlink.dialects.v20.common import MAVLink_message
 
-from mavio.errors import TlogPathError
 from mavio.codec import load_dialect
+from mavio.errors import TlogPathError
 
 __all__ = ["FLUSH_INTERVAL_S", "TlogWriter", "read_tlog", "read_tlog_raw"]
 
@@ -56,7 +56,7 @@ class TlogWriter:
         self.path = Path(path)
         if not self.path.parent.is_dir():
             raise TlogPathError(f"tlog {str(self.path)!r}: directory {str(self.path.parent)!r} does not exist")
-        self._file = open(self.path, "ab")  # noqa: SIM115 - lifetime is the writer's
+        self._file = open(self.path, "ab")
         self._last_flush_s = time.monotonic()
 
     def write(self, packet: bytes, time_us: int | None = None) -> None:

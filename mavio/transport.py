@@ -26,7 +26,7 @@ import os
 import socket
 from collections.abc import Callable
 from types import TracebackType
-from typing import cast
+from typing import Any, cast
 
 import serial
 
@@ -169,7 +169,9 @@ class Link:
 def _shut(transport: asyncio.WriteTransport | asyncio.DatagramTransport) -> None:
     """Close a transport now: a graceful close would wait for a peer that
     may never read its buffered data."""
-    if transport.get_write_buffer_size():
+    # asyncio's and uvloop's datagram transports have get_write_buffer_size();
+    # typeshed declares it on WriteTransport only.
+    if cast(asyncio.WriteTransport, transport).get_write_buffer_size():
         transport.abort()
     else:
         transport.close()
@@ -218,7 +220,7 @@ class _UdpLink(Link):
     async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
         host, port = self.address.host, self.address.port
         if self.address.scheme == "udpin":
-            kwargs: dict[str, object] = {"local_addr": (host, port)}
+            kwargs: dict[str, Any] = {"local_addr": (host, port)}
         else:
             infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
             family, _, _, _, self._peer = infos[0]
@@ -238,7 +240,7 @@ class _UdpLink(Link):
         if peer is None or transport is None:
             self.dropped_no_peer += 1
             return
-        if transport.get_write_buffer_size() > WRITE_BUFFER_LIMIT_BYTES:
+        if cast(asyncio.WriteTransport, transport).get_write_buffer_size() > WRITE_BUFFER_LIMIT_BYTES:  # see _shut
             self.dropped_backpressure += 1
             return
         transport.sendto(data, peer)

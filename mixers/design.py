@@ -182,7 +182,8 @@ def check_learning_rate(eta0: float, eta0_max: float, *, override: bool = False)
         )
 
 
-def reference_envelope(A_r: np.ndarray, B_r: np.ndarray, r: np.ndarray, x_r0: np.ndarray | None = None) -> tuple[float, float]:
+def reference_envelope(A_r: np.ndarray, B_r: np.ndarray, r: np.ndarray,
+                       x_r0: np.ndarray | None = None) -> tuple[float, float]:
     """``r* = max ||r(k)||`` and ``x_r* = max ||x_r(k)||`` along a reference run of (8).
 
     Parameters

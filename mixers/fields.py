@@ -20,7 +20,7 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, TypeVar, overload
 
 import numpy as np
 import yaml
@@ -28,6 +28,10 @@ import yaml
 from .errors import ConfigError
 
 _MISSING: Any = object()
+
+#: The type of a getter's ``default``: a getter returns its checked type or, when the key is
+#: absent, the default as given (``None`` for optional keys).
+D = TypeVar("D")
 
 
 class _Loader(yaml.SafeLoader):
@@ -54,7 +58,7 @@ _Loader.add_implicit_resolver(
 
 def parse_yaml(text: str) -> Any:
     """``yaml.safe_load`` with YAML 1.2 floats."""
-    return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+    return yaml.load(text, Loader=_Loader)
 
 
 def load_yaml_mapping(path: str | Path, what: str) -> dict[str, Any]:
@@ -115,6 +119,19 @@ class Section:
             raise ConfigError(f"{self._name(key)}: missing (required){hint}")
         return default
 
+    @overload
+    def number(self, key: str, *, positive: bool = ..., minimum: float | None = ..., maximum: float | None = ...,
+               integer: Literal[False] = ...) -> float: ...
+    @overload
+    def number(self, key: str, *, positive: bool = ..., minimum: float | None = ..., maximum: float | None = ...,
+               integer: Literal[True]) -> int: ...
+    @overload
+    def number(self, key: str, default: D, *, positive: bool = ..., minimum: float | None = ...,
+               maximum: float | None = ..., integer: Literal[False] = ...) -> float | D: ...
+    @overload
+    def number(self, key: str, default: D, *, positive: bool = ..., minimum: float | None = ...,
+               maximum: float | None = ..., integer: Literal[True]) -> int | D: ...
+
     def number(
         self,
         key: str,
@@ -125,7 +142,7 @@ class Section:
         maximum: float | None = None,
         integer: bool = False,
     ) -> Any:
-        """A finite real number (or ``default`` when absent)."""
+        """A finite real number: ``int`` with ``integer=True``, else ``float`` (or ``default`` when absent)."""
         value = self.raw(key, default)
         if value is default and default is not _MISSING:
             return default
@@ -139,6 +156,11 @@ class Section:
             raise ConfigError(f"{self._name(key)}: expected true or false, found {value!r}")
         return value
 
+    @overload
+    def string(self, key: str, *, choices: Sequence[str] | None = ...) -> str: ...
+    @overload
+    def string(self, key: str, default: D, *, choices: Sequence[str] | None = ...) -> str | D: ...
+
     def string(self, key: str, default: Any = _MISSING, *, choices: Sequence[str] | None = None) -> Any:
         value = self.raw(key, default)
         if value is default and default is not _MISSING:
@@ -149,12 +171,22 @@ class Section:
             raise ConfigError(f"{self._name(key)}: '{value}' is not one of {', '.join(choices)}")
         return value
 
+    @overload
+    def vector(self, key: str, *, length: int | None = ...) -> np.ndarray: ...
+    @overload
+    def vector(self, key: str, default: D, *, length: int | None = ...) -> np.ndarray | D: ...
+
     def vector(self, key: str, default: Any = _MISSING, *, length: int | None = None) -> Any:
         """A 1-D float array of finite numbers, optionally of a given length."""
         value = self.raw(key, default)
         if value is default and default is not _MISSING:
             return default
         return check_vector(value, self._name(key), length=length)
+
+    @overload
+    def matrix(self, key: str, *, shape: tuple[int, int] | None = ...) -> np.ndarray: ...
+    @overload
+    def matrix(self, key: str, default: D, *, shape: tuple[int, int] | None = ...) -> np.ndarray | D: ...
 
     def matrix(self, key: str, default: Any = _MISSING, *, shape: tuple[int, int] | None = None) -> Any:
         """A 2-D float array (list of rows) of finite numbers."""
@@ -179,6 +211,17 @@ class Section:
         if unknown:
             expected = ", ".join(sorted(set(self._known)))
             raise ConfigError(f"{self._where}: unknown key '{unknown[0]}' (expected one of: {expected})")
+
+
+@overload
+def check_number(value: Any, name: str, *, positive: bool = ..., minimum: float | None = ...,
+                 maximum: float | None = ..., integer: Literal[False] = ...) -> float: ...
+@overload
+def check_number(value: Any, name: str, *, positive: bool = ..., minimum: float | None = ...,
+                 maximum: float | None = ..., integer: Literal[True]) -> int: ...
+@overload
+def check_number(value: Any, name: str, *, positive: bool = ..., minimum: float | None = ...,
+                 maximum: float | None = ..., integer: bool) -> float | int: ...
 
 
 def check_number(
@@ -233,5 +276,6 @@ def check_matrix(value: Any, name: str, *, shape: tuple[int, int] | None = None)
         raise ConfigError(f"{name}: rows have different lengths {[len(r) for r in rows]}")
     matrix = np.array(rows, dtype=float)
     if shape is not None and matrix.shape != shape:
-        raise ConfigError(f"{name}: expected shape {shape[0]} x {shape[1]}, found {matrix.shape[0]} x {matrix.shape[1]}")
+        raise ConfigError(f"{name}: expected shape {shape[0]} x {shape[1]}, "
+                          f"found {matrix.shape[0]} x {matrix.shape[1]}")
     return matrix

@@ -162,7 +162,8 @@ def load_frame(name_or_path: str | Path) -> Frame:
         return frame_from_mapping(load_yaml_mapping(text, "frame"), where=f"frame '{text}'")
     resource = resources.files("mixers") / "frames" / f"{text}.yaml"
     if not resource.is_file():
-        raise ConfigError(f"frame '{text}': no such shipped frame (known: {', '.join(shipped_frames())}) and no such file")
+        known = ", ".join(shipped_frames())
+        raise ConfigError(f"frame '{text}': no such shipped frame (known: {known}) and no such file")
     with resources.as_file(resource) as path:
         return frame_from_mapping(load_yaml_mapping(path, "frame"), where=f"frame '{text}'")
 

@@ -104,7 +104,7 @@ class Scenario:
     @property
     def step_count(self) -> int:
         """N control steps, k = 0..N-1, at t = k / rate_hz."""
-        return int(round(self.duration_s * self.rate_hz))
+        return round(self.duration_s * self.rate_hz)
 
     def times_s(self) -> np.ndarray:
         return np.arange(self.step_count) / self.rate_hz

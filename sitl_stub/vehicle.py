@@ -83,6 +83,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -91,8 +92,8 @@ from mavio.statustext import StatustextEncoder
 from mixers.actuation import MotorCommandMap
 from mixers.controller import RateController, make_controller
 from mixers.errors import ConfigError
-from mixers.scenario import Scenario
 from mixers.plants import RatePlant, make_plant
+from mixers.scenario import Scenario
 
 __all__ = [
     "FALLBACK_TIMEOUT_RANGE_S",
@@ -105,7 +106,7 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-Message = mavlink.MAVLink_message
+Message: TypeAlias = mavlink.MAVLink_message
 
 MAX_TELEMETRY_HZ = 1000.0
 MAX_ACTUATOR_STATUS_HZ = 50.0
@@ -166,10 +167,12 @@ class VehicleConfig:
             if not 1 <= value <= 255:
                 raise ConfigError(f"{name}: expected an integer in 1..255, found {value!r}")
         if self.telemetry_hz is not None and not 0.0 < self.telemetry_hz <= MAX_TELEMETRY_HZ:
-            raise ConfigError(f"telemetry_hz: expected a number in (0, {MAX_TELEMETRY_HZ:g}], found {self.telemetry_hz!r}")
+            raise ConfigError(f"telemetry_hz: expected a number in (0, {MAX_TELEMETRY_HZ:g}], "
+                              f"found {self.telemetry_hz!r}")
         low, high = FALLBACK_TIMEOUT_RANGE_S
         if not low <= self.fallback_timeout_s <= high:
-            raise ConfigError(f"fallback_timeout_s: expected a number in [{low}, {high}], found {self.fallback_timeout_s!r}")
+            raise ConfigError(f"fallback_timeout_s: expected a number in [{low}, {high}], "
+                              f"found {self.fallback_timeout_s!r}")
 
 
 @dataclass(slots=True)
@@ -237,7 +240,8 @@ class Vehicle:
                 "(the plant changes once per control period)"
             )
         if scenario.rate_hz > MAX_TELEMETRY_HZ:
-            raise ConfigError(f"scenario.rate_hz: at most {MAX_TELEMETRY_HZ:g} Hz for the stub, found {scenario.rate_hz:g}")
+            raise ConfigError(f"scenario.rate_hz: at most {MAX_TELEMETRY_HZ:g} Hz for the stub, "
+                              f"found {scenario.rate_hz:g}")
         self.scenario = scenario
         self.config = config
         self.motor_count = motor_count
@@ -512,7 +516,7 @@ class Vehicle:
             return []
         handler = self._commands.get(msg.command)
         if handler is None:
-            result, extra = mavlink.MAV_RESULT_UNSUPPORTED, []
+            result, extra = mavlink.MAV_RESULT_UNSUPPORTED, list[Message]()
         else:
             result, extra = handler(params)
         self.counters.commands += 1
@@ -547,7 +551,8 @@ class Vehicle:
             )
         if not (math.isfinite(instance) and instance == int(instance) and 0 <= instance <= self.motor_count):
             return mavlink.MAV_RESULT_DENIED, self.statustext(
-                f"inject failure: motor instance {instance!r} not in 0..{self.motor_count}", mavlink.MAV_SEVERITY_WARNING
+                f"inject failure: motor instance {instance!r} not in 0..{self.motor_count}",
+                mavlink.MAV_SEVERITY_WARNING,
             )
         motors = range(self.motor_count) if instance == 0 else (int(instance) - 1,)
         out: list[Message] = []
@@ -668,7 +673,8 @@ class Vehicle:
         problem, out = self._set_param(index, value)
         if problem is not None:
             self.counters.params_refused += 1
-            out = self.statustext(f"param {name}: {problem}, kept {self._param_value(index):g}", mavlink.MAV_SEVERITY_WARNING)
+            out = self.statustext(f"param {name}: {problem}, kept {self._param_value(index):g}",
+                                  mavlink.MAV_SEVERITY_WARNING)
         return [self._param_message(index), *out]
 
     def _set_param(self, index: int, value: float) -> tuple[str | None, list[Message]]:

@@ -114,7 +114,7 @@ def test_socket_going_away_mid_run(path_socket):
 
 
 def test_full_socket_does_not_block(path_socket):
-    sock, address = path_socket
+    _, address = path_socket
     notifier = SystemdNotifier({"NOTIFY_SOCKET": address})
     # Nobody reads: the receive queue fills and a blocking socket would hang here
     # (the test's timeout catches that); a non-blocking one fails and counts.

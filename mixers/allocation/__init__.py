@@ -8,4 +8,4 @@ from .adaptive import AdaptiveAllocator
 from .base import Allocator
 from .pseudo_inverse import PseudoInverseAllocator
 
-__all__ = ["Allocator", "AdaptiveAllocator", "PseudoInverseAllocator"]
+__all__ = ["AdaptiveAllocator", "Allocator", "PseudoInverseAllocator"]

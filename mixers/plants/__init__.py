@@ -15,7 +15,6 @@ import numpy as np
 from ..design import plant_matrices
 from ..geometry import effectiveness_matrix
 from ..scenario import Scenario
-
 from .linear import LinearRatePlant
 from .rigid_body import RigidBodyPlant
 

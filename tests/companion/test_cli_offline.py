@@ -49,21 +49,27 @@ def test_simulate_from_any_directory_with_outputs(companion, tmp_path):
     assert png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+STABLE_HEADER = ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\n"
+                 "reference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n")
+UNSTABLE_HEADER = ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\n"
+                   "reference_model: {continuous_A: [[1,0,0],[0,-1,0],[0,0,-1]]}\n")
+
+
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n"
-         "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: 1.0e9}\n",
+        (STABLE_HEADER
+         + "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: 1.0e9}\n",
          "eta0: 1e+09 is at or above the learning-rate bound"),
-        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n"
-         "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\nspeed: 3\n",
+        (STABLE_HEADER
+         + "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\nspeed: 3\n",
          "scenario: unknown key 'speed'"),
-        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[-1,0,0],[0,-1,0],[0,0,-1]]}\n"
-         "referense: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\n",
+        (STABLE_HEADER
+         + "referense: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\n",
          "scenario.reference: missing (required) (found unknown key 'referense': a typo?)"),
-        ("vehicle: paper_hexacopter\nrate_hz: 10\nduration_s: 5\nreference_model: {continuous_A: [[1,0,0],[0,-1,0],[0,0,-1]]}\n"
-         "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\n", "A_r: not Schur"),
+        (UNSTABLE_HEADER
+         + "reference: {type: constant, value_deg_s: [5, 5, 5]}\nadaptation: {eta0: max}\n", "A_r: not Schur"),
     ],
 )
 def test_simulate_bad_input_exits_2_naming_the_problem(companion, tmp_path, text, message):

@@ -29,8 +29,8 @@ from companion.service import RunLimits, Service
 from companion.simulation import simulate
 from companion.trajectory import read_trajectory_csv
 from mavio import eventloop
-from mavio.tlog import read_tlog
 from mavio.codec import MavlinkCodec
+from mavio.tlog import read_tlog
 from mavio.transport import open_link
 from mixers.scenario import load_scenario
 
@@ -365,7 +365,7 @@ def mavproxy_router(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_mavproxy_router_does_not_change_the_result(processes, tmp_path, demo):
-    folder, direct = demo
+    _, direct = demo
     start, routers = mavproxy_router(tmp_path)
     try:
         code, stderr, routed = fly_lockstep(processes, tmp_path, "paper", router=start)

@@ -8,8 +8,7 @@ from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import ServiceConfig, config_from_mapping
-from companion.loop import LoopState
-from companion.loop import build_loop
+from companion.loop import LoopState, build_loop
 from mixers.errors import DesignError
 from mixers.scenario import load_scenario
 
@@ -39,7 +38,7 @@ def make_loop(scenario_name="paper", **config):
 
 
 def locked_loop(scenario_name="paper", **config):
-    loop, design = make_loop(scenario_name, **config)
+    loop, _ = make_loop(scenario_name, **config)
     vehicle = Autopilot()
     loop.handle(vehicle.heartbeat(), 0.0)
     return loop, vehicle
@@ -142,13 +141,13 @@ def test_operator_rate_commands_drive_the_reference():
 
 
 def test_live_envelope_design_checks_the_bound_for_the_command_limit():
-    loop, design = make_loop("sine", reference_source="mavlink", max_command_rate_deg_s=5)
+    _, design = make_loop("sine", reference_source="mavlink", max_command_rate_deg_s=5)
     # x_r* bounded for *any* command within 5 deg/s per axis exceeds x_r* along the paper's constant
     # command, so the bound (19) for live commands is tighter than the paper's 8.349e5.
     assert design.x_r_star > 0.182673
     assert design.eta0_max < 8.349e5
     # The paper's override (0.11 % above its own bound) does not stretch to this envelope.
-    with pytest.raises(DesignError, match="eta0_override admits at most 1.01 times the bound"):
+    with pytest.raises(DesignError, match=r"eta0_override admits at most 1.01 times the bound"):
         make_loop("paper", reference_source="mavlink", max_command_rate_deg_s=5)
 
 

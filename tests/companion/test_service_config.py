@@ -74,7 +74,7 @@ def test_checkpoint_errors(tmp_path, paper_M):
         load_checkpoint(path, frame_name="paper_hexacopter", M=paper_M)
     path.write_text(text)
     hex_M = effectiveness_matrix(load_frame("hex_x"))
-    with pytest.raises(CheckpointError, match="learnt on frame 'paper_hexacopter'.*this vehicle is 'hex_x'"):
+    with pytest.raises(CheckpointError, match=r"learnt on frame 'paper_hexacopter'.*this vehicle is 'hex_x'"):
         load_checkpoint(path, frame_name="hex_x", M=hex_M)
     data = json.loads(text)
     data["theta_hat"] = [[1.0, 2.0]]

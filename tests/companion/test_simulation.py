@@ -81,7 +81,7 @@ def lyapunov_values(scenario, trajectory, design, eta0, gamma):
     assert xi > 0
     e = trajectory.x - trajectory.x_r
     values = []
-    for e_k, theta_hat_k in zip(e, trajectory.theta_hat):
+    for e_k, theta_hat_k in zip(e, trajectory.theta_hat, strict=True):
         tilde = theta_hat_k - theta
         values.append(np.log1p(e_k @ P @ e_k) + xi / eta0 * np.trace(tilde.T @ lam @ tilde))
     return np.array(values)

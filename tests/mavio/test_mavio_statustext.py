@@ -2,8 +2,8 @@
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavio.statustext import CHUNK_BYTES, StatustextEncoder
 from mavio.codec import MavlinkCodec
+from mavio.statustext import CHUNK_BYTES, StatustextEncoder
 
 
 def test_short_text_is_one_message_with_id_0():

@@ -14,9 +14,9 @@ import pytest
 from pymavlink import mavutil
 
 import mavio.tlog
+from mavio.codec import MavlinkCodec
 from mavio.errors import TlogPathError
 from mavio.tlog import FLUSH_INTERVAL_S, TlogWriter, read_tlog, read_tlog_raw
-from mavio.codec import MavlinkCodec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FLIGHTS = REPO_ROOT / "tests" / "data" / "flights"  # provenance in tests/data/README.md
@@ -39,7 +39,7 @@ def write_sample(path: Path) -> tuple[list[bytes], list[int]]:
     packets = sample_packets()
     times_us = [T0_US + 20_000 * i for i in range(len(packets))]
     with TlogWriter(path) as writer:
-        for packet, time_us in zip(packets, times_us):
+        for packet, time_us in zip(packets, times_us, strict=True):
             writer.write(packet, time_us)
     return packets, times_us
 
@@ -65,7 +65,7 @@ def test_round_trip_with_read_tlog(tmp_path: Path) -> None:
     assert attitude.time_boot_ms == 1000
     assert attitude.yaw == pytest.approx(1.5)
     assert records[2][1].text == "armed"
-    assert list(read_tlog_raw(path)) == list(zip(times_us, packets))
+    assert list(read_tlog_raw(path)) == list(zip(times_us, packets, strict=True))
 
 
 @pytest.mark.timeout(20)

@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from mavio.errors import LinkClosedError, LinkConfigError
 from mavio.codec import MavlinkCodec
+from mavio.errors import LinkClosedError, LinkConfigError
 from mavio.transport import WRITE_BUFFER_LIMIT_BYTES, Link, open_link
 
 # Per-test bound inside asyncio.run, tighter than the pytest-timeout backstop.

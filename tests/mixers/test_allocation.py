@@ -75,7 +75,7 @@ def test_reset_save_restore_and_projection():
 
 def test_adaptive_allocator_rejects_bad_parameters():
     _, design = design_for("quad_x")
-    with pytest.raises(DesignError, match="eta0: learning rate must be a finite number > 0, found -1.0"):
+    with pytest.raises(DesignError, match=r"eta0: learning rate must be a finite number > 0, found -1.0"):
         AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=-1.0)
     with pytest.raises(DesignError, match=r"B: expected shape 3 x 3, found 2 x 2"):
         AdaptiveAllocator(design.M, B=np.eye(2), A_r=design.A_r, P=design.P, eta0=1.0)

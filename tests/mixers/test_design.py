@@ -6,8 +6,17 @@ import scipy.linalg
 from numpy.testing import assert_allclose
 
 from mixers.design import (
-    check_effectiveness, check_effectiveness_matrix, check_learning_rate, discrete_reference_model,
-    feedback_gains, learning_rate_bound, lyapunov_P, m_star, make_design, plant_matrices, worst_case_envelope,
+    check_effectiveness,
+    check_effectiveness_matrix,
+    check_learning_rate,
+    discrete_reference_model,
+    feedback_gains,
+    learning_rate_bound,
+    lyapunov_P,
+    m_star,
+    make_design,
+    plant_matrices,
+    worst_case_envelope,
 )
 from mixers.errors import DesignError
 from mixers.geometry import effectiveness_matrix, load_frame
@@ -136,7 +145,8 @@ def test_A_r_not_schur():
 
 
 def test_eta0_at_or_above_bound_refused_unless_overridden():
-    with pytest.raises(DesignError, match=r"eta0: 835850 is at or above the learning-rate bound \(19\) eta0_max = 834909"):
+    bound_message = r"eta0: 835850 is at or above the learning-rate bound \(19\) eta0_max = 834909"
+    with pytest.raises(DesignError, match=bound_message):
         check_learning_rate(8.3585e5, 834909.17)
     with pytest.raises(DesignError, match="at or above"):
         check_learning_rate(834909.17, 834909.17)
@@ -178,7 +188,7 @@ def test_shape_mismatches():
         lyapunov_P(np.eye(3) * 0.5, np.eye(2))
     with pytest.raises(DesignError, match="R: must be positive definite"):
         lyapunov_P(np.eye(3) * 0.5, -np.eye(3))
-    with pytest.raises(DesignError, match="period_s: must be a finite number > 0, found 0.0"):
+    with pytest.raises(DesignError, match=r"period_s: must be a finite number > 0, found 0.0"):
         plant_matrices(np.eye(3), 0.0)
     with pytest.raises(DesignError, match="inertia_kg_m2: contains non-finite"):
         plant_matrices(np.diag([1.0, np.nan, 1.0]), 0.1)

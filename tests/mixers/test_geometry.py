@@ -8,7 +8,12 @@ from numpy.testing import assert_allclose
 
 from mixers.errors import ConfigError
 from mixers.geometry import (
-    GRAVITY_M_S2, cos_sin_deg, effectiveness_matrix, frame_from_mapping, hover_speed_squared, load_frame,
+    GRAVITY_M_S2,
+    cos_sin_deg,
+    effectiveness_matrix,
+    frame_from_mapping,
+    hover_speed_squared,
+    load_frame,
     shipped_frames,
 )
 
@@ -135,5 +140,5 @@ def test_frame_errors_name_the_field(change, message):
 
 
 def test_unknown_frame_name_lists_known():
-    with pytest.raises(ConfigError, match="no such shipped frame .*paper_hexacopter"):
+    with pytest.raises(ConfigError, match=r"no such shipped frame .*paper_hexacopter"):
         load_frame("dodecacopter")

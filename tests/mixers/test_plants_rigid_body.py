@@ -12,9 +12,9 @@ from scipy.integrate import solve_ivp
 
 from mixers.design import plant_matrices
 from mixers.geometry import GRAVITY_M_S2, effectiveness_matrix, hover_speed_squared, load_frame, thrust_vector
-from mixers.scenario import SimulationSettings, load_scenario
 from mixers.plants import make_plant
 from mixers.plants.rigid_body import RigidBodyPlant
+from mixers.scenario import SimulationSettings, load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import yaml
 from numpy.testing import assert_allclose
 
 from mixers.errors import ConfigError
-from mixers.scenario import FaultSchedule, Fault, load_scenario, scenario_from_mapping, shipped_scenarios
+from mixers.scenario import Fault, FaultSchedule, load_scenario, scenario_from_mapping, shipped_scenarios
 
 PAPER = {
     "vehicle": "paper_hexacopter",
@@ -49,7 +49,8 @@ def test_scenario_by_path_with_relative_vehicle(tmp_path):
     (tmp_path / "frame.yaml").write_text(
         "name: mine\ninertia_kg_m2: [1, 1, 2]\nmass_kg: 1.0\narm_length_m: 0.2\nthrust_coefficient: 1.0e-5\n"
         "drag_coefficient: 1.0e-7\nmax_rotor_speed_rad_s: 1000\nmotor_time_constant_s: 0.02\nrotors:\n"
-        + "".join(f"  - {{azimuth_deg: {a}, spin: {s}}}\n" for a, s in ((45, "ccw"), (135, "cw"), (225, "ccw"), (315, "cw")))
+        + "".join(f"  - {{azimuth_deg: {a}, spin: {s}}}\n"
+                  for a, s in ((45, "ccw"), (135, "cw"), (225, "ccw"), (315, "cw")))
     )
     data = with_change(("vehicle",), "frame.yaml")
     data["effectiveness"] = [1, 1, 1, 1]
@@ -111,12 +112,17 @@ def test_fault_schedule_steps_and_ramps():
         (("reference", "value_deg_s"), [5, 5], r"scenario.reference.value_deg_s: expected 3 entries, found 2"),
         (("reference", "value_deg_s"), [5, ".nan", 5], r"value_deg_s\[1\]: expected a number"),
         (("effectiveness",), [1, 0.8, 0.7, 0.9, 1], "scenario.effectiveness: has 5 entries, the frame has 6 motors"),
-        (("effectiveness",), [1, 0.8, 0.0, 0.9, 1, 0.9], r"scenario.effectiveness\[2\] \(motor 3\): 0.0 is outside \(0, 1\]"),
+        (("effectiveness",), [1, 0.8, 0.0, 0.9, 1, 0.9],
+         r"scenario.effectiveness\[2\] \(motor 3\): 0.0 is outside \(0, 1\]"),
         (("effectiveness",), [1, 0.8, 1.5, 0.9, 1, 0.9], r"1.5 is outside \(0, 1\]"),
-        (("faults",), [{"time_s": 1.0, "motor": 7, "effectiveness": 0.5}], r"scenario.faults\[0\].motor: must be <= 6, found 7"),
-        (("faults",), [{"time_s": 1.0, "motor": 0, "effectiveness": 0.5}], r"scenario.faults\[0\].motor: must be >= 1, found 0"),
-        (("faults",), [{"time_s": 1.0, "motor": 2, "effectiveness": 1.5}], r"faults\[0\].effectiveness: must be <= 1.0"),
-        (("faults",), [{"time_s": 1.0, "motor": 2, "effect": 0.5}], r"scenario.faults\[0\].effectiveness: missing \(required\) \(found unknown key 'effect'"),
+        (("faults",), [{"time_s": 1.0, "motor": 7, "effectiveness": 0.5}],
+         r"scenario.faults\[0\].motor: must be <= 6, found 7"),
+        (("faults",), [{"time_s": 1.0, "motor": 0, "effectiveness": 0.5}],
+         r"scenario.faults\[0\].motor: must be >= 1, found 0"),
+        (("faults",), [{"time_s": 1.0, "motor": 2, "effectiveness": 1.5}],
+         r"faults\[0\].effectiveness: must be <= 1.0"),
+        (("faults",), [{"time_s": 1.0, "motor": 2, "effect": 0.5}],
+         r"scenario.faults\[0\].effectiveness: missing \(required\) \(found unknown key 'effect'"),
         (("adaptation", "eta0"), "fast", "scenario.adaptation.eta0: expected a number, found 'fast'"),
         (("adaptation", "eta0"), -5.0, "scenario.adaptation.eta0: must be > 0, found -5.0"),
         (("adaptation", "R"), [[1, 0], [0, 1]], r"scenario.adaptation.R: expected shape 3 x 3, found 2 x 2"),
@@ -130,7 +136,7 @@ def test_bad_values_name_the_key(path, value, message):
 
 
 def test_missing_scenario_lists_known():
-    with pytest.raises(ConfigError, match="scenario 'nope': no such file and no such shipped scenario .*paper"):
+    with pytest.raises(ConfigError, match=r"scenario 'nope': no such file and no such shipped scenario .*paper"):
         load_scenario("nope")
 
 

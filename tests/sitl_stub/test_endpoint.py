@@ -120,7 +120,8 @@ class Client:
                                                     mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
 
     def actuator(self, controls: list[float]) -> None:
-        self.send(mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, list(controls) + [0.0] * (8 - len(controls))))
+        padded = list(controls) + [0.0] * (8 - len(controls))
+        self.send(mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, padded))
 
     def command(self, cmd: int, *params: float) -> None:
         values = list(params) + [0.0] * (7 - len(params))
@@ -205,7 +206,8 @@ def test_param_set_and_inject_failure_over_udp() -> None:
         async with serving(vehicle) as (_, client):
             client.param_set("SIM_MOT3_EFF", 0.5)
             reply = await client.take("PARAM_VALUE")
-            assert (reply.param_id, reply.param_value, reply.param_index, reply.param_count) == ("SIM_MOT3_EFF", 0.5, 2, 9)
+            fields = (reply.param_id, reply.param_value, reply.param_index, reply.param_count)
+            assert fields == ("SIM_MOT3_EFF", 0.5, 2, 9)
             assert await client.statustext("motor 3") == "motor 3 effectiveness 0.70 -> 0.50 (param)"
             assert vehicle.effectiveness[2] == 0.5
 

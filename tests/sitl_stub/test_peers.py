@@ -19,8 +19,8 @@ from mavio.codec import MavlinkCodec
 from mavio.transport import open_link
 from mixers.design import plant_matrices
 from mixers.geometry import effectiveness_matrix
-from mixers.scenario import load_scenario
 from mixers.plants import LinearRatePlant
+from mixers.scenario import load_scenario
 from sitl_stub.endpoint import StubEndpoint
 from sitl_stub.vehicle import Vehicle, VehicleConfig
 
@@ -58,8 +58,7 @@ def test_mavsdk_finds_reads_arms_and_injects_a_motor_failure() -> None:
                 telemetry, action, failure = TelemetryAsync(system), ActionAsync(system), FailureAsync(system)
                 try:
                     async with asyncio.timeout(5.0):
-                        async for rates in telemetry.subscribe_attitude_angular_velocity_body():
-                            break
+                        rates = await anext(telemetry.subscribe_attitude_angular_velocity_body())
                     measured = [rates.roll_rad_s, rates.pitch_rad_s, rates.yaw_rad_s]
                     assert_allclose(measured, INITIAL_RATES_RAD_S, rtol=1e-7)  # float32 on the wire
                     assert not vehicle.armed

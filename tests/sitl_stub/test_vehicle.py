@@ -371,7 +371,7 @@ def test_fallback_engages_after_timeout_and_releases_on_commands() -> None:
     engaged = []
     for k in range(40):
         engaged += [(k, t) for t in texts(vehicle.step()) if t.startswith("fallback")]
-    (k, text), = engaged
+    (k, _), = engaged
     assert k == 6  # first step with t_k - t_last > 0.1 s: t_k = 0.12 s
     assert vehicle.mode == "fallback" and vehicle.counters.fallback_engagements == 1
     norms = [np.linalg.norm(vehicle.rates_rad_s)]
