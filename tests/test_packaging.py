@@ -597,6 +597,28 @@ def test_readme_test_command_is_what_ci_runs():
     assert command in readme_fenced_lines(), f"README.md has no fenced line reading exactly:\n{command}"
 
 
+def test_ci_lints_type_checks_and_tests():
+    steps = [p.strip() for p in ci_command().split("&&")]
+    assert steps[-3:] == [".venv/bin/ruff check .", ".venv/bin/mypy", ".venv/bin/pytest"], steps
+
+
+def test_pre_commit_runs_the_checks_ci_runs():
+    config = yaml.safe_load((REPO / ".pre-commit-config.yaml").read_text())
+    entries = [hook["entry"] for repo in config["repos"] for hook in repo["hooks"]]
+    assert [e.split()[0] for e in entries] == [".venv/bin/ruff", ".venv/bin/mypy", ".venv/bin/pytest"], entries
+    assert entries[0].split()[1] == "check"
+
+
+def _mavproxy_pins(text: str) -> set[str]:
+    return set(re.findall(r"MAVProxy==([0-9][^\s\"']*)", text))
+
+
+def test_one_mavproxy_pin():
+    """CI (and so the tests' router) and the image's router stage run the same MAVProxy."""
+    pins = _mavproxy_pins(ci_command()) | _mavproxy_pins(DOCKERFILE.read_text())
+    assert len(pins) == 1 and "*" not in next(iter(pins)), f"MAVProxy pins disagree: {sorted(pins)}"
+
+
 def readme_demo_command() -> tuple[list[str], str]:
     """The README's first fenced command that runs `companion demo`: (install part, demo part)."""
     for line in readme_fenced_lines():
