@@ -68,7 +68,9 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
         if msg.get_srcComponent() == config.component_id:
             if msg.get_msgId() == _COMMAND_ID:
                 recorded[msg.time_usec] = _float32_bits(msg.controls)
-            elif msg.get_msgId() == _STATUSTEXT_ID and STREAM_END_TEXT.startswith(msg.text):
+            elif msg.get_msgId() == _STATUSTEXT_ID and msg.id == 0 and msg.text == STREAM_END_TEXT:
+                # Whole text, one unchunked message (id 0): a chunk of a longer text, such as the
+                # empty last chunk of a 100-byte one, is never the marker.
                 stream_ended = True  # what arrived after this was recorded but never answered
             continue  # our own packets are outputs, not inputs
         if stream_ended:
