@@ -47,7 +47,7 @@ CMD ["run", "--config", "/etc/companion/config.yaml"]
 
 
 # MAVLink router for docker-compose.yml's `router` profile: MAVProxy, headless. A full
-# MAVProxy install pulls GUI stacks (~1.4 GB, REFERENCE.md section 4); without its GUI
+# MAVProxy install pulls GUI stacks (~1.4 GB, docs/reference.md section 4); without its GUI
 # dependencies it needs only these on top of the runtime stage.
 FROM runtime AS router
 USER 0:0

@@ -3,7 +3,7 @@
 #
 # Before flying, read the README's compatibility table: the companion sends
 # SET_ACTUATOR_CONTROL_TARGET (#139), which only PX4 up to v1.13 accepts. PX4 v1.14+
-# removed it and ArduPilot never had it; they ignore these commands (REFERENCE.md section 3).
+# removed it and ArduPilot never had it; they ignore these commands (docs/reference.md section 3).
 #
 # The scenario names the airframe (frame geometry, inertia, control rate, reference model,
 # adaptation). `sine` flies the paper's 10 kg m^2 hexacopter, a placeholder only: write a

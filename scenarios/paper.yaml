@@ -1,7 +1,7 @@
 # Section IV of Sisson et al.: the Table I hexacopter at 10 Hz, constant 5 deg/s on every
 # axis, motors 2, 3, 4 and 6 degraded by 20, 30, 10 and 10 %.
 # The paper's eta0 = 8.3585e5 lies 0.11 % above the bound (19) recomputed with the paper's
-# own conventions (8.349e5, REFERENCE.md section 1), so it needs the explicit override;
+# own conventions (8.349e5, docs/reference.md section 1), so it needs the explicit override;
 # "eta0: max" gives the same behaviour to plotting accuracy without it.
 vehicle: paper_hexacopter
 model: linear

@@ -1,4 +1,4 @@
-# Where adaptation matters (REFERENCE.md section 2): a square-wave command flipping every
+# Where adaptation matters (docs/reference.md section 2): a square-wave command flipping every
 # 20 s and a mid-run fault on motor 3. Compare with adaptation.enabled: false.
 vehicle: paper_hexacopter
 model: linear

@@ -39,14 +39,14 @@ def test_config_loads_and_resolves(name):
     config = load_config(path)
     load_scenario(config.scenario)  # raises if the config's scenario does not resolve
     parse_url(config.connect)
-    assert config.component_id == 191  # MAV_COMP_ID_ONBOARD_COMPUTER (REFERENCE.md section 4)
+    assert config.component_id == 191  # MAV_COMP_ID_ONBOARD_COMPUTER (docs/reference.md section 4)
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_learning_rate_respects_the_bound_for_the_envelope_flown(name):
     # The service recomputes the bound (19) for its command envelope (the scenario's reference,
     # or max_command_rate_deg_s for live commands); a fixed eta0 with a larger envelope can
-    # diverge (REFERENCE.md section 1). Only the paper's own 0.11 % excess, overridden, passes.
+    # diverge (docs/reference.md section 1). Only the paper's own 0.11 % excess, overridden, passes.
     config = load_config(CONFIGS / name)
     scenario = load_scenario(config.scenario)
     design = service_design(config, scenario)

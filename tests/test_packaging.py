@@ -1,6 +1,6 @@
 """Packaging: the Dockerfile, docker-compose.yml, the systemd unit and the README's commands.
 
-No Docker engine runs here (REFERENCE.md section 4), so the image is checked statically
+No Docker engine runs here (docs/reference.md section 4), so the image is checked statically
 (hadolint) and by replaying its install steps in a fresh virtual environment; the compose
 file is validated against the compose-spec JSON schema from the docker-compose 1.29.2
 wheel (kept in tests/data/compose_spec.json), and by `docker compose config` where the CLI has
@@ -646,3 +646,31 @@ def test_readme_demo_runs_in_a_fresh_venv(tmp_path):
         assert key in summary, f"`{demo}` printed no {key!r}: {sorted(summary)}"
     tlog = tree / summary["tlog"]
     assert tlog.is_file() and tlog.stat().st_size > 0, f"no tlog at {tlog}"
+
+
+# --------------------------------------------------------------------------- standing alone
+
+
+def _tracked_text_files() -> list[Path]:
+    listed = _run(["git", "ls-files"], timeout=30, cwd=REPO, check=False)
+    if listed.returncode != 0:  # an exported tree without .git: walk it
+        return [p for p in REPO.rglob("*") if p.is_file() and ".venv" not in p.parts and ".git" not in p.parts]
+    return [REPO / line for line in listed.stdout.splitlines() if (REPO / line).is_file()]
+
+
+def test_the_repository_stands_alone():
+    """No file reads or cites what a clone does not have; cited docs sections exist."""
+    outside = ("REFERENCE" + ".md", ".." + "/shared")
+    reference = (REPO / "docs" / "reference.md").read_text()
+    sections = set(re.findall(r"^## (\d+)\.", reference, re.M))
+    problems = []
+    for path in _tracked_text_files():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (UnicodeDecodeError, OSError):
+            continue
+        name = path.relative_to(REPO)
+        problems += [f"{name}: mentions {word}" for word in outside if word in text]
+        problems += [f"{name}: cites docs/reference.md section {n}, which does not exist"
+                     for n in re.findall(r"docs/reference\.md section (\d+)", text) if n not in sections]
+    assert not problems, "\n".join(problems)

@@ -1,4 +1,4 @@
-# Hexacopter in X configuration with RotorS "firefly" parameters (REFERENCE.md section 6).
+# Hexacopter in X configuration with RotorS "firefly" parameters (docs/reference.md section 6).
 # Rotors numbered clockwise seen from above, starting front-right.
 name: hex_x
 description: Hex X, RotorS firefly parameters (1.5 kg, 0.215 m arms)

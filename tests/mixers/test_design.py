@@ -67,12 +67,12 @@ def test_lyapunov_P(paper_design):
     assert_allclose(A_r.T @ P @ A_r - P + np.eye(3), 0.0, atol=1e-12)
     assert_allclose(P, P.T, atol=0)
     assert np.linalg.eigvalsh(P).min() > 0
-    # REFERENCE.md section 1: P = diag(10.5083, 10.5083, 50.5017).
+    # docs/reference.md section 1: P = diag(10.5083, 10.5083, 50.5017).
     assert_allclose(P, np.diag([10.5083, 10.5083, 50.5017]), atol=5e-5)
 
 
 def test_m_star_and_eta0_bound_match_paper(paper_design):
-    # REFERENCE.md section 1 conventions: r* = 0.151150, x_r* = 0.182673, m* = 124.764.
+    # docs/reference.md section 1 conventions: r* = 0.151150, x_r* = 0.182673, m* = 124.764.
     assert_allclose(paper_design.r_star, 0.151150, rtol=1e-5)
     assert_allclose(paper_design.x_r_star, 0.182673, rtol=1e-5)
     assert_allclose(paper_design.m_star, 124.764, rtol=1e-5)

@@ -38,7 +38,7 @@ def test_paper_hexacopter_gives_eq_21():
 
 def test_paper_M_spectrum_matches_reference():
     M = effectiveness_matrix(load_frame("paper_hexacopter"))
-    # REFERENCE.md section 1: eig(M M^T) = {2.16e-10, 1.92e-8, 1.92e-8}, printed to 3 digits.
+    # docs/reference.md section 1: eig(M M^T) = {2.16e-10, 1.92e-8, 1.92e-8}, printed to 3 digits.
     assert_allclose(np.sort(np.linalg.eigvalsh(M @ M.T)), [2.16e-10, 1.92e-8, 1.92e-8], rtol=5e-3)
 
 
