@@ -1,4 +1,4 @@
-"""Shared fixtures: the installed console scripts and the real flight logs in tests/data."""
+"""Shared fixtures: the installed console scripts, MAVProxy and the real flight logs in tests/data."""
 
 import signal
 import subprocess
@@ -31,6 +31,32 @@ def run_cli():
     return run
 
 
+MAVPROXY = BIN / "mavproxy.py"
+
+
+@pytest.fixture(scope="session")
+def mavproxy() -> list[str]:
+    """The command that starts MAVProxy; fails at once, before any other fixture, if it is missing.
+
+    Session-scoped so that pytest sets it up before module fixtures such as a demo flight.
+    """
+    if not MAVPROXY.exists():
+        pytest.fail(f"MAVProxy is not installed in {BIN}: run the README's test command "
+                    f"(it installs MAVProxy with --no-deps)")
+    return [sys.executable, str(MAVPROXY)]
+
+
+def _udp_ports_bound() -> set[int]:
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        ports.update(int(line.split()[1].rsplit(":", 1)[1], 16) for line in lines)
+    return ports
+
+
 @pytest.fixture(scope="session")
 def flight_logs() -> Path:
     """Two real ArduCopter flights (provenance in tests/data/README.md)."""
@@ -51,6 +77,21 @@ class Processes:
             if marker in line:
                 return line.split(marker, 1)[1].strip()
         raise AssertionError(f"no '{marker}' from {process.args}")
+
+    @staticmethod
+    def wait_for_udp_port(process: subprocess.Popen, port: int, timeout_s: float = 20.0) -> None:
+        """Return once some socket is bound to UDP ``port`` (Linux /proc/net/udp), without touching it.
+
+        For peers that print nothing when their socket is up (MAVProxy's master); fails at once if
+        ``process`` exits first.
+        """
+        deadline = time.monotonic() + timeout_s
+        while port not in _udp_ports_bound():
+            if process.poll() is not None:
+                pytest.fail(f"{process.args} exited with {process.returncode} before binding UDP port {port}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"{process.args} did not bind UDP port {port} within {timeout_s:g} s")
+            time.sleep(0.02)  # polling the kernel's socket table, not waiting a guessed time
 
     @staticmethod
     def stop(process: subprocess.Popen, timeout_s: float = 15.0) -> int:

@@ -483,7 +483,10 @@ def test_image_install_runs_companion(image_venv):
     result = _run([venv / "bin" / "companion", "simulate", "paper", "--json"], timeout=300, cwd=elsewhere, env=env)
     summary = json.loads(result.stdout)
     assert summary["scenario"] == "paper"
-    assert summary["rms_error_rad_s"] >= 0.0
+    # As in the development venv (tests/companion/test_cli_offline.py): measured 5.2931e-3 and
+    # 2.357e-4 rad/s; 1 % covers the numpy/BLAS build a fresh install may resolve.
+    assert summary["rms_error_rad_s"] == pytest.approx(5.2931e-3, rel=1e-2)
+    assert summary["final_error_rad_s"] == pytest.approx(2.357e-4, rel=1e-2)
     _run([venv / "bin" / "sitl-stub", "--help"], timeout=60, cwd=elsewhere, env=env)
     # The image's default /etc/companion/config.yaml (configs/sitl.yaml) loads in the installed package.
     check = "import sys; from companion.config import load_config; print(load_config(sys.argv[1]).connect)"
@@ -642,8 +645,10 @@ def test_readme_demo_runs_in_a_fresh_venv(tmp_path):
         demo += " --json"
     result = _run(["bash", "-c", demo], timeout=600, cwd=tree, env=env)
     summary = json.loads(result.stdout)
-    for key in ("eta0", "rms_error_rad_s", "tlog"):
-        assert key in summary, f"`{demo}` printed no {key!r}: {sorted(summary)}"
+    # The paper scenario flown over MAVLink: the offline figures to float32 rounding of the wire
+    # values (measured RMS 5.2931e-3 rad/s; 1 % as in test_image_install_runs_companion).
+    assert summary["eta0"] == 8.3585e5
+    assert summary["rms_error_rad_s"] == pytest.approx(5.2931e-3, rel=1e-2)
     tlog = tree / summary["tlog"]
     assert tlog.is_file() and tlog.stat().st_size > 0, f"no tlog at {tlog}"
 

@@ -18,11 +18,19 @@ def test_design_json_keys_and_values(companion, target):
     result = companion("design", target, "--json")
     assert result.returncode == 0, result.stderr
     data = json.loads(result.stdout)
-    for key in ("M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max"):
-        assert key in data
+    # The README's keys, spelled exactly (the JSON has more); each is checked by value below.
+    assert {"M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max"} <= set(data)
+    # Values as in docs/reference.md section 1, at the precision printed there (half a unit of
+    # the last digit); the design itself is checked in tests/mixers/test_design.py.
     assert np.array(data["M"]).shape == (3, 6)
-    assert_allclose(data["K1"], [[6.7732, 18.8980, 0], [-18.8980, 6.7732, 0], [0, 0, 1.3930]], atol=1e-3)
-    assert_allclose(data["eta0_max"], 8.3585e5, rtol=5e-3)
+    paper_k = [[6.7732, 18.8980, 0], [-18.8980, 6.7732, 0], [0, 0, 1.3930]]
+    assert_allclose(data["K1"], paper_k, rtol=0, atol=5e-5)
+    assert_allclose(data["K2"], paper_k, rtol=0, atol=5e-5)
+    assert_allclose(data["A_r"], [[0.9323, -0.1890, 0], [0.1890, 0.9323, 0], [0, 0, 0.9900]], rtol=0, atol=5e-5)
+    assert_allclose(data["P"], np.diag([10.5083, 10.5083, 50.5017]), rtol=0, atol=5e-5)
+    assert_allclose(data["B_r"], np.array(data["B"]) @ np.array(data["K2"]), rtol=1e-14)  # B_r = B K2
+    assert_allclose(data["m_star"], 124.764, rtol=0, atol=5e-4)
+    assert_allclose(data["eta0_max"], 8.349e5, rtol=0, atol=50)
 
 
 @pytest.mark.timeout(120)
@@ -39,11 +47,14 @@ def test_simulate_from_any_directory_with_outputs(companion, tmp_path):
                        cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
-    for key in ("eta0", "eta0_max", "rms_error_rad_s", "final_error_rad_s", "theta_hat"):
-        assert key in summary
     assert summary["eta0"] == 8.3585e5
-    assert summary["final_error_rad_s"] < 1e-3
-    assert np.array(summary["theta_hat"]).shape == (6, 3)
+    assert_allclose(summary["eta0_max"], 8.349e5, rtol=0, atol=50)
+    # Measured: RMS 5.2931e-3, final 2.357e-4 rad/s (README: 2.4e-4); 1 % covers other BLAS builds.
+    assert_allclose(summary["rms_error_rad_s"], 5.2931e-3, rtol=1e-2)
+    assert_allclose(summary["final_error_rad_s"], 2.357e-4, rtol=1e-2)
+    theta = np.array(summary["theta_hat"])
+    assert theta.shape == (6, 3) and np.abs(theta).max() > 1.0
+    assert np.array_equal(theta[3:], -theta[:3]), "rows 4-6 are exactly minus rows 1-3 (README)"
     assert "at or above the bound" in result.stderr  # the override is logged
     assert csv_path.read_text().splitlines()[0].startswith("t,x_1,x_2,x_3,xr_1")
     assert png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -92,8 +103,9 @@ def test_simulate_eta0_max_runs_below_the_bound(companion, tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["eta0"] < summary["eta0_max"]
-    assert_allclose(summary["eta0"], 8.349e5, rtol=2e-4)
-    assert summary["final_error_rad_s"] < 1e-3
+    assert_allclose(summary["eta0"], 8.349e5, rtol=0, atol=50)  # 4 printed digits
+    # Measured 2.36e-4 rad/s at 60 s, as with the paper's eta0 (0.11 % apart): 1 % margin.
+    assert_allclose(summary["final_error_rad_s"], 2.357e-4, rtol=1e-2)
 
 
 @pytest.mark.timeout(60)

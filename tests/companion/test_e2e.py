@@ -87,11 +87,16 @@ def demo(tmp_path_factory):
 @pytest.mark.timeout(300)
 def test_demo_trajectory_equals_offline_simulation(demo):
     folder, summary = demo
-    for key in ("eta0", "eta0_max", "rms_error_rad_s", "final_error_rad_s", "theta_hat", "tlog"):
-        assert key in summary
     live = read_trajectory_csv(folder / "demo.csv")
     scenario = load_scenario("paper")
     offline = simulate(scenario)
+    design = scenario.design()
+    assert (summary["eta0"], summary["eta0_max"]) == (8.3585e5, design.eta0_max)
+    offline_error = offline.error_norm_rad_s
+    assert summary["rms_error_rad_s"] == pytest.approx(np.sqrt(np.mean(offline_error**2)), rel=FLOAT32_TOLERANCE)
+    # The final error is a small difference of float32-rounded rates: 1e-3 relative (measured
+    # 2.357e-4 rad/s offline).
+    assert summary["final_error_rad_s"] == pytest.approx(offline_error[-1], rel=1e-3)
     assert len(live["t"]) == scenario.step_count
     assert_allclose(live["t"], offline.t_s, rtol=0, atol=1e-12)
     for i in range(3):
@@ -100,9 +105,8 @@ def test_demo_trajectory_equals_offline_simulation(demo):
     for i in range(6):
         assert relative_to_peak(live[f"u_{i + 1}"], offline.u[:, i]) < FLOAT32_TOLERANCE
     theta = np.array(summary["theta_hat"])
-    assert_allclose(theta[3:], -theta[:3], rtol=1e-9, atol=1e-9 * np.abs(theta).max())
+    assert np.array_equal(theta[3:], -theta[:3]), "rows 4-6 are exactly minus rows 1-3 (README)"
     assert_allclose(theta, offline.theta_hat[-1], rtol=0, atol=FLOAT32_TOLERANCE * np.abs(theta).max())
-    assert summary["final_error_rad_s"] < 1e-3
     assert (folder / summary["plot"]).read_bytes()[:4] == b"\x89PNG"
 
 
@@ -341,7 +345,7 @@ def test_stray_sender_never_redirects_the_actuator_stream(tmp_path):
     assert (counters.reboots, counters.resyncs, counters.skipped) == (0, 0, 0)
 
 
-def mavproxy_router(tmp_path):
+def mavproxy_router(mavproxy, processes, tmp_path):
     started = []
 
     def start(companion_port):
@@ -351,12 +355,12 @@ def mavproxy_router(tmp_path):
             probe.bind(("127.0.0.1", 0))
             master_port = probe.getsockname()[1]
         process = subprocess.Popen(
-            [PYTHON, str(Path(PYTHON).parent / "mavproxy.py"), f"--master=udpin:127.0.0.1:{master_port}",
+            [*mavproxy, f"--master=udpin:127.0.0.1:{master_port}",
              f"--out=udpout:127.0.0.1:{companion_port}", "--non-interactive", "--nowait",
              f"--state-basedir={tmp_path}", "--default-modules=", "--streamrate=-1"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, cwd=tmp_path)
         started.append(process)
-        time.sleep(1.5)  # MAVProxy binds its master socket after start-up
+        processes.wait_for_udp_port(process, master_port)  # MAVProxy binds its master socket after start-up
         return master_port
 
     return start, started
@@ -364,9 +368,9 @@ def mavproxy_router(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_mavproxy_router_does_not_change_the_result(processes, tmp_path, demo):
+def test_mavproxy_router_does_not_change_the_result(mavproxy, processes, tmp_path, demo):
     _, direct = demo
-    start, routers = mavproxy_router(tmp_path)
+    start, routers = mavproxy_router(mavproxy, processes, tmp_path)
     try:
         code, stderr, routed = fly_lockstep(processes, tmp_path, "paper", router=start)
     finally:

@@ -21,6 +21,13 @@ PYTHON = sys.executable
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
+def _commands_in(tlog) -> int:
+    if not tlog.exists():
+        return 0
+    return sum(msg.get_srcComponent() == 191 and msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET"
+               for _, msg in read_tlog(tlog))
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_sigterm_notifies_systemd_checkpoints_closes_the_log_and_exits_0(processes, tmp_path):
@@ -42,7 +49,11 @@ def test_sigterm_notifies_systemd_checkpoints_closes_the_log_and_exits_0(process
         messages = []  # READY=1 once locked onto the autopilot; WATCHDOG=1 every 0.2 s meanwhile
         while not any("READY=1" in m for m in messages) or sum("WATCHDOG=1" in m for m in messages) < 3:
             messages.append(notify.recv(4096).decode())
-        time.sleep(0.5)
+        # Answered samples on disk (the tlog is flushed at least once a second), not a guessed wait.
+        deadline = time.monotonic() + 20.0
+        while _commands_in(tlog) < 3:
+            assert time.monotonic() < deadline, "no 3 commands in the tlog within 20 s"
+            time.sleep(0.05)
         companion.send_signal(signal.SIGTERM)
         assert companion.wait(timeout=20) == 0
         tail = []

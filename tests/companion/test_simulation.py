@@ -24,8 +24,9 @@ def paper_run():
 
 def test_paper_error_converges(paper_run):
     _, _, trajectory = paper_run
-    # Section IV / Figs. 1-3: ||e|| -> 0; the issue asks for < 1e-3 rad/s at 60 s.
-    assert trajectory.error_norm_rad_s[-1] < 1e-3
+    # Section IV / Figs. 1-3: ||e|| -> 0. Measured 2.357e-4 rad/s at 60 s (README: 2.4e-4);
+    # 1 % covers other numpy/BLAS builds, a change to the law moves it further.
+    assert_allclose(trajectory.error_norm_rad_s[-1], 2.357e-4, rtol=1e-2)
     assert trajectory.t_s[-1] == pytest.approx(59.9)
 
 
@@ -33,17 +34,19 @@ def test_paper_theta_rows_mirror(paper_run):
     _, _, trajectory = paper_run
     theta = trajectory.theta_hat[-1]
     assert np.abs(theta).max() > 1.0, "theta_hat must have learnt something"
-    # Figs. 4-5: rows 4-6 = -(rows 1-3), to 1e-9 relative (columns 4-6 of M = -columns 1-3).
-    assert_allclose(theta[3:], -theta[:3], rtol=1e-9, atol=1e-9 * np.abs(theta).max())
-    for theta_k in trajectory.theta_hat[::50]:
-        assert_allclose(theta_k[3:], -theta_k[:3], rtol=1e-9, atol=1e-9 * max(1.0, np.abs(theta_k).max()))
+    # Figs. 4-5: rows 4-6 = -(rows 1-3) exactly, at every step (README): columns 4-6 of M are
+    # exactly minus columns 1-3, so every update M^T w v^T is mirrored bit for bit.
+    assert np.array_equal(theta[3:], -theta[:3])
+    for theta_k in trajectory.theta_hat:
+        assert np.array_equal(theta_k[3:], -theta_k[:3])
 
 
 def test_paper_states_track_reference_model(paper_run):
     _, _, trajectory = paper_run
-    # x_r converges to r = 5 deg/s on each axis (unit DC gain, B_r = I - A_r); yaw is the slow axis.
-    assert_allclose(trajectory.x_r[-1, :2], np.deg2rad([5.0, 5.0]), rtol=1e-3)
-    assert_allclose(trajectory.x[-1], trajectory.x_r[-1], atol=1e-3)
+    # x_r converges to r = 5 deg/s on each axis (unit DC gain, B_r = I - A_r); yaw is the slow
+    # axis. Measured at 60 s: roll and pitch within 1.3e-13 relative, |x - x_r| at most 2.35e-4.
+    assert_allclose(trajectory.x_r[-1, :2], np.deg2rad([5.0, 5.0]), rtol=1e-12)
+    assert_allclose(trajectory.x[-1], trajectory.x_r[-1], rtol=0, atol=2.4e-4)
 
 
 def rms(values):

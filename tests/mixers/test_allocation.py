@@ -41,16 +41,20 @@ def test_allocators_satisfy_protocol_and_reproduce_v(name):
 
 
 def test_adaptive_update_is_eq_10_by_hand():
-    _, design = design_for("paper_hexacopter")
-    allocator = adaptive_for(design)
-    e0, e1, vd = np.array([0.01, -0.02, 0.03]), np.array([0.02, 0.01, -0.01]), np.array([1.0, 2.0, -0.5])
-    allocator.adapt(e0, e1, vd)
-    eta0 = allocator.eta0
-    expected = -eta0 * design.M.T @ np.linalg.inv(design.B) @ (e1 - design.A_r @ e0)[:, None] @ vd[None, :] / (
-        1.0 + e0 @ design.P @ e0)
-    assert_allclose(allocator.theta_hat, expected, rtol=1e-13)
-    u = allocator.allocate(vd, np.empty(6))
-    assert_allclose(u, (np.linalg.pinv(design.M) + expected) @ vd, rtol=1e-12)
+    """Two steps of (10) and one of (4), worked on paper for M = diag(2, 4, 1), B = I/2,
+    A_r = I/2, P = I, eta0 = 1/4 (so eta0 M^T B^-1 = diag(1, 2, 0.5))."""
+    allocator = AdaptiveAllocator(np.diag([2.0, 4.0, 1.0]), B=0.5 * np.eye(3), A_r=0.5 * np.eye(3), P=np.eye(3),
+                                  eta0=0.25)
+    # Step 1: e(k) = e(k+1) = [1, 0, 0]: prediction error [0.5, 0, 0], gain -> [0.5, 0, 0],
+    # normaliser 1 + 1 = 2; v_d = [0, 3, 0]: theta[0, 1] = -0.5 * 3 / 2 = -0.75.
+    allocator.adapt(np.array([1.0, 0, 0]), np.array([1.0, 0, 0]), np.array([0, 3.0, 0]))
+    assert np.array_equal(allocator.theta_hat, [[0, -0.75, 0], [0, 0, 0], [0, 0, 0]])
+    # (4): u = (M^+ + theta) v_d = [0, 0.75, 0] + [-2.25, 0, 0].
+    assert np.array_equal(allocator.allocate(np.array([0, 3.0, 0]), np.empty(3)), [-2.25, 0.75, 0])
+    # Step 2: e(k) = [0, 2, 0], e(k+1) = 0: prediction error [0, -1, 0], gain -> [0, -2, 0],
+    # normaliser 1 + 4 = 5; v_d = [1, 0, 0]: theta[1, 0] = +2 / 5 = 0.4; the rest is kept.
+    allocator.adapt(np.array([0, 2.0, 0]), np.zeros(3), np.array([1.0, 0, 0]))
+    assert_allclose(allocator.theta_hat, [[0, -0.75, 0], [0.4, 0, 0], [0, 0, 0]], rtol=1e-15, atol=0)
 
 
 def test_reset_save_restore_and_projection():

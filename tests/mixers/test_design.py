@@ -53,9 +53,9 @@ def test_reference_model_matches_eq_22(paper_design):
 
 
 def test_gains_match_eqs_23_24(paper_design):
-    # The issue asks for K to 1e-3.
-    assert_allclose(paper_design.K1, PAPER_K, rtol=0, atol=1e-3)
-    assert_allclose(paper_design.K2, PAPER_K, rtol=0, atol=1e-3)
+    # (23), (24) print 4 decimals: equal to within half a unit of the last digit (measured 2.3e-5).
+    assert_allclose(paper_design.K1, PAPER_K, rtol=0, atol=5e-5)
+    assert_allclose(paper_design.K2, PAPER_K, rtol=0, atol=5e-5)
     # And the defining identities hold to rounding.
     assert_allclose(paper_design.A - paper_design.B @ paper_design.K1, paper_design.A_r, atol=1e-14)
     assert_allclose(paper_design.B @ paper_design.K2, paper_design.B_r, atol=1e-14)

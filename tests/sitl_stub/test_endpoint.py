@@ -352,9 +352,10 @@ def test_real_time_sim_telem_en_stops_and_restarts_attitude() -> None:
             assert att.rollspeed == imu.xgyro
             client.param_set("SIM_TELEM_EN", 0)
             assert (await client.take("PARAM_VALUE")).param_value == 0.0
-            await asyncio.sleep(0.05)
+            # The stub acknowledged after the change: any ATTITUDE still to come was sent before the
+            # ack and, on one loopback socket pair, arrived before it.
             client.inbox.pop("ATTITUDE", None)
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(0.3)  # a window in which no ATTITUDE may arrive
             assert "ATTITUDE" not in client.inbox
             assert client.inbox.get("ACTUATOR_OUTPUT_STATUS")  # only the rate telemetry stops
             client.param_set("SIM_TELEM_EN", 1)
