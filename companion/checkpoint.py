@@ -1,4 +1,4 @@
-"""theta_hat checkpoints: JSON written atomically (temp file, fsync, rename).
+"""theta_hat checkpoints: JSON written with :func:`companion.atomic.write_atomic`.
 
 A checkpoint records the frame it was learnt on and a fingerprint of its
 effectiveness matrix M; one that does not match the running frame, or that
@@ -11,11 +11,12 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import time
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import write_atomic
 
 FORMAT = "companion-theta-checkpoint/1"
 
@@ -27,22 +28,6 @@ class CheckpointError(ValueError):
 def fingerprint(M: np.ndarray) -> str:
     """Short hash of M (float64 little-endian bytes): same frame file, same fingerprint."""
     return hashlib.sha256(np.ascontiguousarray(M, dtype="<f8").tobytes()).hexdigest()[:16]
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` so that a reader sees the old file or the new one, never half of one."""
-    path = Path(path)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with temporary.open("w", encoding="utf-8") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
-    directory = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory)
-    finally:
-        os.close(directory)
 
 
 def save_checkpoint(path: Path, theta_hat: np.ndarray, *, frame_name: str, M: np.ndarray, steps: int) -> None:

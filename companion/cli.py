@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mavio import eventloop
+from mavio.logsetup import LOG_LEVELS, configure_logging
 from mixers.design import make_design
 from mixers.errors import ConfigError, DesignError
 from mixers.fields import load_yaml_mapping
@@ -29,7 +30,7 @@ from mixers.geometry import effectiveness_matrix, load_frame
 from mixers.references import ConstantReference, sample
 from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 
-from .checkpoint import write_atomic
+from .atomic import write_atomic
 from .config import ServiceConfig, check_connect, load_config
 from .simulation import simulate
 from .trajectory import plot_trajectory
@@ -41,17 +42,6 @@ PAPER_RATE_HZ = 10.0
 PAPER_CONTINUOUS_A = [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
 PAPER_REFERENCE_DEG_S = [5.0, 5.0, 5.0]
 PAPER_DURATION_S = 60.0
-
-
-class JsonLogFormatter(logging.Formatter):
-    """One JSON object per record: ``{"time": ..., "level": ..., "logger": ..., "message": ...}``."""
-
-    def format(self, record: logging.LogRecord) -> str:
-        entry = {"time": self.formatTime(record, "%Y-%m-%dT%H:%M:%S"), "level": record.levelname,
-                 "logger": record.name, "message": record.getMessage()}
-        if record.exc_info:
-            entry["exception"] = self.formatException(record.exc_info)
-        return json.dumps(entry)
 
 
 def _version() -> str:
@@ -238,7 +228,7 @@ def _positive(kind: type) -> Callable[[str], float | int]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    parser.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+    parser.add_argument("--log-level", choices=LOG_LEVELS,
                         help="logging level (default: the config's log_level for run, else WARNING)")
     parser.add_argument("--log-json", action="store_true",
                         help="log one JSON object per line (time, level, logger, message) for log collectors")
@@ -293,10 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(JsonLogFormatter() if args.log_json else
-                         logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    logging.basicConfig(level=args.log_level or "WARNING", handlers=[handler])
+    configure_logging(args.log_level or "WARNING", json_lines=args.log_json)
     try:
         return args.func(args)
     except (ConfigError, DesignError, OSError) as exc:

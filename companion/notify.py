@@ -100,10 +100,6 @@ class SystemdNotifier:
         """``WATCHDOG=1``: the control loop is alive."""
         return self.notify("WATCHDOG=1")
 
-    def status(self, text: str) -> bool:
-        """``STATUS=text``: one line shown by ``systemctl status``."""
-        return self.notify(_status_line(text))
-
     def stopping(self) -> bool:
         """``STOPPING=1``: shutdown has begun."""
         return self.notify("STOPPING=1")

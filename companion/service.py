@@ -30,7 +30,8 @@ from mavio.transport import Link, open_link
 from mixers.allocation import AdaptiveAllocator
 from mixers.scenario import AXES, Scenario
 
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
+from .atomic import write_atomic
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import ServiceConfig
 from .loop import STREAM_END_TEXT, LoopState, TrajectoryRecorder, build_loop
 from .notify import SystemdNotifier

@@ -15,6 +15,8 @@ import numpy as np
 from mixers.design import Design
 from mixers.scenario import AXES
 
+from .atomic import atomic_writer
+
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class Trajectory:
@@ -58,18 +60,16 @@ class Trajectory:
         }
 
     def write_csv(self, path: str | Path) -> None:
-        """Columns ``t, x_1..x_n, xr_1..xr_n, u_1..u_l``; written atomically (temp + rename)."""
+        """Columns ``t, x_1..x_n, xr_1..xr_n, u_1..u_l``; written by :func:`companion.atomic.atomic_writer`."""
         path = Path(path)
         n, l = self.x.shape[1], self.u.shape[1]
         header = ["t", *(f"x_{i + 1}" for i in range(n)), *(f"xr_{i + 1}" for i in range(n)),
                   *(f"u_{i + 1}" for i in range(l))]
-        temporary = path.with_name(f".{path.name}.tmp")
-        with temporary.open("w", newline="", encoding="utf-8") as handle:
+        with atomic_writer(path, newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(header)
             for row in np.column_stack([self.t_s, self.x, self.x_r, self.u]):
                 writer.writerow([repr(float(v)) for v in row])
-        temporary.replace(path)
 
 
 def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
@@ -110,7 +110,8 @@ def plot_trajectory(trajectory: Trajectory, path: str | Path, *, title: str = ""
         fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
-    temporary = path.with_name(f".{path.name}.tmp{path.suffix}")
-    fig.savefig(temporary, dpi=90)
-    plt.close(fig)
-    temporary.replace(path)
+    try:
+        with atomic_writer(path, "wb") as handle:
+            fig.savefig(handle, dpi=90, format=path.suffix.lstrip(".").lower() or "png")
+    finally:
+        plt.close(fig)

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20.common import MAVLink_message
 from mavio.codec import load_dialect
 from mavio.errors import TlogPathError
 
-__all__ = ["FLUSH_INTERVAL_S", "TlogWriter", "read_tlog", "read_tlog_raw"]
+__all__ = ["FLUSH_INTERVAL_S", "TlogWriter", "read_tlog"]
 
 #: Longest time written records may stay in the process buffer (checked on write).
 FLUSH_INTERVAL_S = 1.0
@@ -100,6 +100,18 @@ def read_tlog(path: str | os.PathLike[str], dialect: str = "ardupilotmega") -> I
     Bytes that do not form a record with a valid CRC are skipped and the
     reader resynchronises on the next valid record.
 
+    Why not ``pymavlink.mavutil.mavlink_connection(path)``: on an intact log both
+    yield the same messages (tests/mavio/test_mavio_tlog.py), but
+
+    - on a damaged log pymavlink 2.4.50 fails: a truncated last record (what a
+      power cut leaves) makes its log reader (``mavmmaplog.init_arrays``) raise
+      ``AttributeError``, and after stray bytes it loses the next valid record.
+      This reader skips bad bytes and resynchronises on the next CRC-checked
+      message (tests/mavio/test_mavio_tlog.py shows both);
+    - ``time_us`` is the stored integer, where pymavlink gives float seconds;
+    - it is a plain generator with no per-system state, and 2.7 times faster
+      on the 2 MB ArduCopter log in tests/data/flights (0.6 s against 1.6 s).
+
     Parameters
     ----------
     path : str or os.PathLike
@@ -146,15 +158,6 @@ def read_tlog(path: str | os.PathLike[str], dialect: str = "ardupilotmega") -> I
             time_us = _TIMESTAMP.unpack_from(data, pos)[0]
             pos = start + packet_len
             yield time_us, msg
-
-
-def read_tlog_raw(path: str | os.PathLike[str], dialect: str = "ardupilotmega") -> Iterator[tuple[int, bytes]]:
-    """Iterate ``(time_us, packet_bytes)`` over the valid records of a .tlog.
-
-    Same records as :func:`read_tlog`, with the exact packet bytes as stored.
-    """
-    for time_us, msg in read_tlog(path, dialect):
-        yield time_us, bytes(msg.get_msgbuf())
 
 
 def _packet_len(data: bytearray, start: int) -> int | None:

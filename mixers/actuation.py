@@ -54,8 +54,3 @@ class MotorCommandMap:
         """``u = c w_max^2 - w_h^2`` for commands clipped to [0, 1] (NaN -> 0, motor off)."""
         c = np.nan_to_num(np.asarray(commands, dtype=float), nan=0.0)
         return np.clip(c, 0.0, 1.0) * self.max_speed_squared - self.hover_speed_squared
-
-    def speed_squared(self, commands: np.ndarray) -> np.ndarray:
-        """Absolute squared speeds ``w^2`` in (rad/s)^2 for commands (clipped to [0, 1])."""
-        c = np.nan_to_num(np.asarray(commands, dtype=float), nan=0.0)
-        return np.clip(c, 0.0, 1.0) * self.max_speed_squared

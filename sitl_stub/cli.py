@@ -1,8 +1,8 @@
 """``sitl-stub``: a simulated multirotor that speaks MAVLink, for flying the companion without hardware.
 
 Exit status: 0 after ``--duration`` or on SIGINT/SIGTERM, 2 for a usage or
-configuration error (the message names the option or scenario key), 1 when the
-link cannot be opened.
+configuration error (the message names the option or scenario key) and when the
+link cannot be opened (an ``OSError``, as for ``companion``).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 from mavio import eventloop
 from mavio.errors import LinkConfigError
+from mavio.logsetup import LOG_LEVELS, configure_logging
 from mixers.errors import ConfigError, DesignError
 from mixers.scenario import load_scenario
 from sitl_stub.endpoint import StubEndpoint
@@ -27,7 +28,6 @@ __all__ = ["build_parser", "main"]
 _log = logging.getLogger(__name__)
 
 DEFAULT_CONNECT = "udpin://127.0.0.1:14540"
-_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
 def _number(text: str, *, low: float, high: float, low_open: bool = False) -> float:
@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-disarmed", action="store_true",
                         help="start disarmed: actuator commands are ignored until MAV_CMD_COMPONENT_ARM_DISARM "
                              "(default: start armed)")
-    parser.add_argument("--log-level", default="WARNING", type=str.upper, choices=_LOG_LEVELS,
+    parser.add_argument("--log-level", default="WARNING", type=str.upper, choices=LOG_LEVELS,
                         help="logging level on stderr (default WARNING)")
     return parser
 
@@ -130,7 +130,7 @@ async def _serve(vehicle: Vehicle, url: str, duration_s: float | None) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the stub; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    configure_logging(args.log_level)
     try:
         vehicle = _make_vehicle(args)
     except (ConfigError, DesignError) as exc:
@@ -143,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except OSError as exc:
         print(f"sitl-stub: cannot open {args.connect}: {exc}", file=sys.stderr)
-        return 1
+        return 2  # as companion: an OSError (port in use, no such device) is a usage error
     return 0
 
 

@@ -46,19 +46,17 @@ def test_messages_reach_the_socket(which, request):
         assert _receive(sock) == ["READY=1", "STATUS=link up, eta0 8.3585e5"]
         assert notifier.watchdog() is True
         assert _receive(sock) == ["WATCHDOG=1"]
-        assert notifier.status("stale telemetry: commands frozen") is True
-        assert _receive(sock) == ["STATUS=stale telemetry: commands frozen"]
         assert notifier.stopping() is True
         assert _receive(sock) == ["STOPPING=1"]
-        assert (notifier.sent, notifier.failures) == (5, 0)
+        assert (notifier.sent, notifier.failures) == (4, 0)
 
 
 def test_status_stays_on_one_line(path_socket):
     sock, address = path_socket
     notifier = SystemdNotifier({"NOTIFY_SOCKET": address})
-    notifier.status("first\nREADY=1")
+    notifier.ready(status="first\nWATCHDOG=1")
     # A newline in the text must not smuggle in a second assignment.
-    assert _receive(sock) == ["STATUS=first READY=1"]
+    assert _receive(sock) == ["READY=1", "STATUS=first WATCHDOG=1"]
     notifier.close()
 
 
@@ -79,7 +77,7 @@ def test_no_op_without_notify_socket(monkeypatch):
     monkeypatch.delenv("WATCHDOG_USEC", raising=False)
     notifier = SystemdNotifier()
     assert not notifier.enabled
-    assert [notifier.ready("x"), notifier.watchdog(), notifier.status("y"), notifier.stopping()] == [False] * 4
+    assert [notifier.ready("x"), notifier.watchdog(), notifier.stopping()] == [False] * 3
     # Disabled is not a failure: nothing was attempted.
     assert (notifier.sent, notifier.failures) == (0, 0)
     assert notifier.watchdog_interval_s() is None

@@ -151,3 +151,21 @@ def test_follows_an_autopilot_that_restarts_on_a_new_address():
     before = asyncio.run(body())
     assert service.loop.counters.commands >= before + 20
     assert service.loop.counters.reboots == 1, "the new process's clock starts again at 0"
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("program", ["companion", "sitl_stub"])
+def test_a_port_in_use_exits_2_in_both_programs(program):
+    """The same OSError gets the same exit code (2) and a one-line message from both CLIs."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        args = ["--scenario", "paper", "--connect", f"udpin://127.0.0.1:{port}"]
+        if program == "companion":
+            args.insert(0, "run")
+        result = subprocess.run([PYTHON, "-m", program, *args], capture_output=True, text=True, timeout=60,
+                                stdin=subprocess.DEVNULL)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    error = result.stderr.splitlines()[-1]
+    assert error.startswith(f"{program.replace('_', '-')}: ") and str(port) in error, result.stderr

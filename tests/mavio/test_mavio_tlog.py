@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import gc
 import shutil
 import subprocess
 import sys
@@ -16,7 +17,7 @@ from pymavlink import mavutil
 import mavio.tlog
 from mavio.codec import MavlinkCodec
 from mavio.errors import TlogPathError
-from mavio.tlog import FLUSH_INTERVAL_S, TlogWriter, read_tlog, read_tlog_raw
+from mavio.tlog import FLUSH_INTERVAL_S, TlogWriter, read_tlog
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 FLIGHTS = REPO_ROOT / "tests" / "data" / "flights"  # provenance in tests/data/README.md
@@ -65,7 +66,7 @@ def test_round_trip_with_read_tlog(tmp_path: Path) -> None:
     assert attitude.time_boot_ms == 1000
     assert attitude.yaw == pytest.approx(1.5)
     assert records[2][1].text == "armed"
-    assert list(read_tlog_raw(path)) == list(zip(times_us, packets, strict=True))
+    assert [bytes(m.get_msgbuf()) for _, m in records] == packets  # the stored bytes, unchanged
 
 
 @pytest.mark.timeout(20)
@@ -117,6 +118,30 @@ def test_reader_skips_bad_data(tmp_path: Path) -> None:
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
     assert list(read_tlog(empty)) == []
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.filterwarnings("ignore::ResourceWarning")  # pymavlink leaves the file open when it fails
+def test_pymavlink_cannot_read_damaged_logs(tmp_path: Path) -> None:
+    """The reason read_tlog exists (its docstring). When this test fails, pymavlink may read
+    damaged logs now: reconsider mavio.tlog.read_tlog."""
+    packets = sample_packets()
+    stamp = (T0_US).to_bytes(8, "big")
+    truncated = tmp_path / "truncated.tlog"  # what a power cut leaves
+    truncated.write_bytes(stamp + packets[0] + stamp + packets[2] + stamp + packets[3][:-5])
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(stamp + packets[0] + b"\x00\xfd\xfe garbage \xfd" + stamp + packets[2])
+    for path in (truncated, garbage):
+        assert [m.get_type() for _, m in read_tlog(path)] == ["HEARTBEAT", "STATUSTEXT"]
+    with pytest.raises(AttributeError):
+        mavutil.mavlink_connection(str(truncated))
+    connection = mavutil.mavlink_connection(str(garbage))
+    types = []
+    while (msg := connection.recv_match()) is not None:
+        types.append(msg.get_type())
+    connection.close()
+    assert "STATUSTEXT" not in types, "pymavlink now resynchronises after stray bytes"
+    gc.collect()  # the file pymavlink leaked is closed here, under this test's warning filter
 
 
 @pytest.mark.timeout(20)

@@ -148,5 +148,5 @@ def test_command_map_round_trip():
     c = command_map.to_normalised(u, np.empty(6))
     assert_allclose(command_map.from_normalised(c), u, rtol=1e-12, atol=1e-9)
     # c = 0 stops a rotor, c = 1 is full speed, NaN is treated as off.
-    assert_allclose(command_map.speed_squared([0.0, 1.0, np.nan, 2.0, -1.0, 0.5]),
-                    np.array([0, 1, 0, 1, 0, 0.5]) * 838.0**2, rtol=1e-15)
+    u = command_map.from_normalised(np.array([0.0, 1.0, np.nan, 2.0, -1.0, 0.5]))
+    assert_allclose(u + command_map.hover_speed_squared, np.array([0, 1, 0, 1, 0, 0.5]) * 838.0**2, rtol=1e-15)
