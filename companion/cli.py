@@ -25,7 +25,7 @@ from mavio import eventloop
 from mavio.logsetup import LOG_LEVELS, configure_logging
 from mixers.design import make_design
 from mixers.errors import ConfigError, DesignError
-from mixers.fields import load_yaml_mapping
+from mixers.fields import load_yaml_mapping, number_option
 from mixers.geometry import effectiveness_matrix, load_frame
 from mixers.references import ConstantReference, sample
 from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
@@ -210,19 +210,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _positive(kind: type) -> Callable[[str], float | int]:
     """argparse type: a finite number > 0 of ``kind`` (int or float), errors naming the value."""
-
-    what = "whole number" if kind is int else "number"
-
-    def parse(text: str) -> float | int:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a {what} > 0, found {text!r}") from None
-        if not (value > 0 and value < float("inf")):
-            raise argparse.ArgumentTypeError(f"expected a {what} > 0, found {text!r}")
-        return value
-
-    return parse
+    return number_option(low=0.0, low_open=True, integer=kind is int)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,10 +15,11 @@ values in the same words::
 
 from __future__ import annotations
 
+import argparse
 import difflib
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar, overload
 
@@ -279,3 +280,34 @@ def check_matrix(value: Any, name: str, *, shape: tuple[int, int] | None = None)
         raise ConfigError(f"{name}: expected shape {shape[0]} x {shape[1]}, "
                           f"found {matrix.shape[0]} x {matrix.shape[1]}")
     return matrix
+
+
+def number_option(*, low: float = -math.inf, high: float = math.inf, low_open: bool = False,
+                  integer: bool = False) -> Callable[[str], Any]:
+    """An ``argparse`` ``type=``: a finite number in ``[low, high]`` (``(low, high]`` with
+    ``low_open``), ``int`` with ``integer=True``; errors name the value as given.
+
+    >>> number_option(low=0, low_open=True)("2.5")
+    2.5
+    >>> number_option(low=0, low_open=True, integer=True)("-3")
+    Traceback (most recent call last):
+    ...
+    argparse.ArgumentTypeError: expected a whole number > 0, found '-3'
+    """
+    what = "whole number" if integer else "number"
+    if high == math.inf:
+        expected = f"expected a {what} {'>' if low_open else '>='} {low:g}"
+    else:
+        expected = f"expected a {what} in {'(' if low_open else '['}{low:g}, {high:g}]"
+
+    def parse(text: str) -> Any:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{expected}, found {text!r}") from None
+        too_low = value <= low if low_open else value < low
+        if not math.isfinite(value) or too_low or value > high:
+            raise argparse.ArgumentTypeError(f"{expected}, found {text!r}")
+        return value
+
+    return parse

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
-import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -19,6 +18,7 @@ from mavio import eventloop
 from mavio.errors import LinkConfigError
 from mavio.logsetup import LOG_LEVELS, configure_logging
 from mixers.errors import ConfigError, DesignError
+from mixers.fields import number_option
 from mixers.scenario import load_scenario
 from sitl_stub.endpoint import StubEndpoint
 from sitl_stub.vehicle import FALLBACK_TIMEOUT_RANGE_S, MAX_TELEMETRY_HZ, Vehicle, VehicleConfig
@@ -30,34 +30,10 @@ _log = logging.getLogger(__name__)
 DEFAULT_CONNECT = "udpin://127.0.0.1:14540"
 
 
-def _number(text: str, *, low: float, high: float, low_open: bool = False) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, found {text!r}") from None
-    too_low = value <= low if low_open else value < low
-    if not math.isfinite(value) or too_low or value > high:
-        bracket = "(" if low_open else "["
-        raise argparse.ArgumentTypeError(f"expected a number in {bracket}{low:g}, {high:g}], found {text!r}")
-    return value
-
-
-def _duration(text: str) -> float:
-    return _number(text, low=0.0, high=math.inf, low_open=True)
-
-
-def _telemetry_hz(text: str) -> float:
-    return _number(text, low=0.0, high=MAX_TELEMETRY_HZ, low_open=True)
-
-
-def _fallback_timeout(text: str) -> float:
-    return _number(text, low=FALLBACK_TIMEOUT_RANGE_S[0], high=FALLBACK_TIMEOUT_RANGE_S[1])
-
-
-def _system_id(text: str) -> int:
-    if not text.isdigit() or not 1 <= int(text) <= 255:
-        raise argparse.ArgumentTypeError(f"expected an integer in 1..255, found {text!r}")
-    return int(text)
+_duration = number_option(low=0.0, low_open=True)
+_telemetry_hz = number_option(low=0.0, high=MAX_TELEMETRY_HZ, low_open=True)
+_fallback_timeout = number_option(low=FALLBACK_TIMEOUT_RANGE_S[0], high=FALLBACK_TIMEOUT_RANGE_S[1])
+_system_id = number_option(low=1, high=255, integer=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
