@@ -1,5 +1,6 @@
 # Companion service image: `companion` (and the `sitl-stub` simulated vehicle) with runtime
-# dependencies only. Default target: the service.
+# dependencies only, at the exact versions of deploy/docker/constraints.txt (no matplotlib:
+# `--plot` needs the `plot` extra). Default target: the service.
 #
 #   docker build -t adaptive-allocation-companion:0.1.0 .
 #   docker run --rm -p 14540:14540/udp \
@@ -29,7 +30,7 @@ RUN groupadd --system --gid 10001 companion \
 
 # The source tree as .dockerignore leaves it (no .git, .venv, caches or build output).
 COPY . /tmp/src
-RUN pip install --no-cache-dir /tmp/src \
+RUN pip install --no-cache-dir -c /tmp/src/deploy/docker/constraints.txt /tmp/src \
     && install -D -m 0644 /tmp/src/configs/sitl.yaml /etc/companion/config.yaml \
     && rm -rf /tmp/src
 

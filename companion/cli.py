@@ -33,7 +33,7 @@ from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 from .atomic import write_atomic
 from .config import ServiceConfig, check_connect, load_config
 from .simulation import simulate
-from .trajectory import plot_trajectory
+from .trajectory import PlottingUnavailableError, plot_trajectory, require_plotting
 
 log = logging.getLogger("companion")
 
@@ -273,8 +273,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     configure_logging(args.log_level or "WARNING", json_lines=args.log_json)
     try:
+        if getattr(args, "plot", None):
+            require_plotting("--plot")  # before any work, not after a run
         return args.func(args)
-    except (ConfigError, DesignError, OSError) as exc:
+    except (ConfigError, DesignError, OSError, PlottingUnavailableError) as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
 

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from mixers.scenario import load_scenario, resolve_scenario_path
 
+from .trajectory import plotting_available
+
 DEFAULT_OUTPUT_DIR = Path("companion-demo")
 _START_TIMEOUT_S = 30.0
 
@@ -49,21 +51,29 @@ def _stop(process: subprocess.Popen, timeout_s: float = 10.0) -> int:
 
 def run_demo(scenario_name: str, *, trajectory: Path | None, plot: Path | None, tlog: Path | None,
              log_level: str = "WARNING") -> dict[str, object]:
-    """Fly ``scenario_name`` with the stub in lockstep; returns the companion's summary."""
+    """Fly ``scenario_name`` with the stub in lockstep; returns the companion's summary.
+
+    Without ``plot`` the plot goes to ``companion-demo/demo.png`` when matplotlib (the ``plot``
+    extra) is installed, and is left out otherwise (``summary["plot"]`` is then None).
+    """
     scenario_path = resolve_scenario_path(scenario_name).resolve()
     scenario = load_scenario(scenario_path)
     outputs = DEFAULT_OUTPUT_DIR
-    if tlog is None or plot is None:
+    default_plot = plot is None and plotting_available()
+    if tlog is None or default_plot:
         outputs.mkdir(exist_ok=True)
     tlog = tlog or outputs / "demo.tlog"
-    plot = plot or outputs / "demo.png"
+    if default_plot:
+        plot = outputs / "demo.png"
     summary_path = outputs / "summary.json" if outputs.is_dir() else Path(f"{tlog}.summary.json")
     steps = scenario.step_count
     timeout_s = 120.0 + 0.01 * steps
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     companion_cmd = [sys.executable, "-m", "companion", "--log-level", log_level, "run",
                      "--scenario", str(scenario_path), "--connect", "udpin://127.0.0.1:0", "--tlog", str(tlog),
-                     "--plot", str(plot), "--summary-json", str(summary_path), "--max-steps", str(steps)]
+                     "--summary-json", str(summary_path), "--max-steps", str(steps)]
+    if plot is not None:
+        companion_cmd += ["--plot", str(plot)]
     if trajectory is not None:
         companion_cmd += ["--trajectory", str(trajectory)]
     if tlog.exists():
@@ -93,7 +103,7 @@ def run_demo(scenario_name: str, *, trajectory: Path | None, plot: Path | None, 
         summary = json.loads(summary_path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise DemoError(f"companion summary {summary_path} missing or unreadable: {exc}") from exc
-    summary["plot"] = str(plot)
+    summary["plot"] = str(plot) if plot is not None else None
     if trajectory is not None:
         summary["trajectory"] = str(trajectory)
     if summary.get("steps") != steps:

@@ -80,9 +80,32 @@ def read_trajectory_csv(path: str | Path) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(rows[0])}
 
 
+class PlottingUnavailableError(ImportError):
+    """matplotlib is not installed: plotting is the optional ``plot`` extra."""
+
+
+def require_plotting(option: str = "plotting") -> None:
+    """Raise :class:`PlottingUnavailableError` (one line, naming ``option``) without matplotlib."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise PlottingUnavailableError(
+            f"{option}: needs matplotlib, which is not installed "
+            "(pip install 'adaptive-allocation-companion[plot]')") from None
+
+
+def plotting_available() -> bool:
+    try:
+        require_plotting()
+    except PlottingUnavailableError:
+        return False
+    return True
+
+
 def plot_trajectory(trajectory: Trajectory, path: str | Path, *, title: str = "") -> None:
     """Rates against the reference model (like the paper's Figs. 1-3) and the rows of
-    theta_hat (Figs. 4-5), saved as an image."""
+    theta_hat (Figs. 4-5), saved as an image. Needs the ``plot`` extra (matplotlib)."""
+    require_plotting()
     import matplotlib
 
     matplotlib.use("Agg")

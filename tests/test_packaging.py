@@ -679,3 +679,45 @@ def test_the_repository_stands_alone():
         problems += [f"{name}: cites docs/reference.md section {n}, which does not exist"
                      for n in re.findall(r"docs/reference\.md section (\d+)", text) if n not in sections]
     assert not problems, "\n".join(problems)
+
+
+# --------------------------------------------------------------------------- dependencies
+
+
+def _pyproject() -> dict:
+    import tomllib
+
+    return tomllib.loads((REPO / "pyproject.toml").read_text())
+
+
+def test_runtime_dependencies_are_bounded_and_leave_plotting_out():
+    from packaging.requirements import Requirement
+
+    requirements = [Requirement(r) for r in _pyproject()["project"]["dependencies"]]
+    names = {r.name.lower() for r in requirements}
+    assert "matplotlib" not in names, "plotting is the `plot` extra, not a runtime dependency"
+    unbounded = [str(r) for r in requirements if not any(s.operator in ("<", "<=", "==", "~=") for s in r.specifier)]
+    assert not unbounded, f"no upper bound: {unbounded}"
+
+
+def test_the_image_installs_pinned_versions_within_pyproject_ranges():
+    from packaging.requirements import Requirement
+
+    constraints_path = REPO / "deploy" / "docker" / "constraints.txt"
+    pins = {}
+    for raw in constraints_path.read_text().splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if line:
+            requirement = Requirement(line)
+            (spec,) = requirement.specifier
+            assert spec.operator == "==", f"{line}: not an exact pin"
+            pins[requirement.name.lower()] = spec.version
+    for text in _pyproject()["project"]["dependencies"]:
+        requirement = Requirement(text)
+        name = requirement.name.lower()
+        assert name in pins, f"{name} is not pinned in {constraints_path.name}"
+        assert requirement.specifier.contains(pins[name]), f"{name}=={pins[name]} is outside {requirement}"
+    runtime = stage(parse_dockerfile(DOCKERFILE.read_text()), "runtime")
+    installs = pip_install_commands(runtime)
+    assert installs and all("-c" in words and "/tmp/src/deploy/docker/constraints.txt" in words
+                            for words in installs), installs

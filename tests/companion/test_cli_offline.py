@@ -1,6 +1,8 @@
 """`companion design` and `companion simulate` as a user runs them (subprocess, installed script)."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -134,3 +136,28 @@ def test_simulate_rigid_body_scenario(companion, tmp_path):
     assert summary["model"] == "rigid_body" and summary["steps"] == 2500
     # Nonlinear plant with motor lag: tracking stays within a small fraction of the 10 deg/s command.
     assert summary["rms_error_rad_s"] < 0.1 * np.deg2rad(10.0)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("command", [["simulate", "paper"], ["run", "--scenario", "paper"], ["demo"]])
+def test_plot_without_matplotlib_is_a_one_line_error(tmp_path, command):
+    """matplotlib is the `plot` extra: --plot without it fails at once (before any work), exit 2."""
+    code = ("import sys; sys.modules['matplotlib'] = None  # as if not installed\n"
+            "from companion.cli import main; sys.exit(main(sys.argv[1:]))")
+    result = subprocess.run([sys.executable, "-c", code, *command, "--plot", str(tmp_path / "p.png")],
+                            capture_output=True, text=True, timeout=60, cwd=tmp_path, check=False)
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [
+        "companion: error: --plot: needs matplotlib, which is not installed "
+        "(pip install 'adaptive-allocation-companion[plot]')"]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.timeout(60)
+def test_simulate_without_matplotlib_still_works(tmp_path):
+    code = ("import sys; sys.modules['matplotlib'] = None\n"
+            "from companion.cli import main; sys.exit(main(sys.argv[1:]))")
+    result = subprocess.run([sys.executable, "-c", code, "simulate", "paper", "--json"], capture_output=True,
+                            text=True, timeout=60, cwd=tmp_path, check=False)
+    assert result.returncode == 0, result.stderr
+    assert_allclose(json.loads(result.stdout)["final_error_rad_s"], 2.357e-4, rtol=1e-2)
