@@ -24,7 +24,7 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
       path: null                     # theta_hat checkpoint file; null: none
       interval_s: 10
     tlog: null                       # .tlog of every packet in and out; null: none
-    health_file: null                # touched by the control loop, for container health checks
+    health_file: null                # JSON state and counters, rewritten every second (container health checks)
     log_level: INFO
 """
 

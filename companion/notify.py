@@ -14,10 +14,12 @@ environment:
 Each notification is one datagram of newline-separated ``KEY=VALUE`` lines
 (``READY=1``, ``WATCHDOG=1``, ``STATUS=...``, ``STOPPING=1``), as in
 sd_notify(3). Without ``NOTIFY_SOCKET`` (run by hand, in a container) every
-method is a no-op. A send never raises and never blocks: the control loop
-calls :meth:`SystemdNotifier.watchdog` every period, and a full or vanished
-socket must not stop it; failures are counted in
-:attr:`SystemdNotifier.failures` instead.
+method is a no-op. A send never raises and never blocks: the service's
+supervise task calls :meth:`SystemdNotifier.watchdog` from a timer, every
+:meth:`~SystemdNotifier.watchdog_interval_s`, and a full or vanished socket must
+not stop it; failures are counted in :attr:`SystemdNotifier.failures` instead.
+The keep-alive proves that the event loop runs, not that samples are answered
+(stale telemetry shows in HEARTBEAT and the health file instead).
 
 Usage (the service)::
 
@@ -25,7 +27,7 @@ Usage (the service)::
     ...                                  # link up, first heartbeat seen
     notifier.ready(status="flying paper, eta0 8.3585e5")
     period_s = notifier.watchdog_interval_s()   # None: no watchdog wanted
-    ...                                  # every control period, at most every period_s:
+    ...                                  # from a timer, every period_s:
     notifier.watchdog()
     ...
     notifier.stopping()
@@ -97,7 +99,7 @@ class SystemdNotifier:
         return self.notify(*lines)
 
     def watchdog(self) -> bool:
-        """``WATCHDOG=1``: the control loop is alive."""
+        """``WATCHDOG=1``: the event loop is alive (sent from a timer, not per sample)."""
         return self.notify("WATCHDOG=1")
 
     def stopping(self) -> bool:
