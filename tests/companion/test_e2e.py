@@ -144,15 +144,23 @@ def test_replay_with_another_controller_reports_mismatches(demo):
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("log", ["arducopter-quad-2018-09-17.tlog", "arducopter-quad-2018-09-25.tlog"])
-def test_replay_of_real_arducopter_logs(flight_logs, log):
+@pytest.mark.parametrize(("log", "records", "samples", "gaps"), [
+    ("arducopter-quad-2018-09-17.tlog", 29475, 901, 692),
+    ("arducopter-quad-2018-09-25.tlog", 53446, 2530, 1193),
+])
+def test_replay_of_real_arducopter_logs(flight_logs, log, records, samples, gaps):
     replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(flight_logs / log), "--json"],
                             capture_output=True, text=True, timeout=240)
     assert replay.returncode == 0, replay.stderr
     report = json.loads(replay.stdout)
     assert report["autopilot"] == [1, 1]
-    assert report["samples"] > 500 and report["commands_compared"] == 0 and report["mismatches"] == 0
-    assert report["gaps"] > 0, "ATTITUDE at 1-3 Hz is one long series of gaps for a 10 Hz controller"
+    assert report["records"] == records
+    # Every ATTITUDE after the first HEARTBEAT is a sample (one arrives before it); none skipped.
+    assert report["samples"] == samples == report["message_counts"]["ATTITUDE"] - 1
+    assert report["skipped"]["non_finite"] == report["skipped"]["implausible"] == report["skipped"]["not_newer"] == 0
+    assert (report["commands_compared"], report["mismatches"]) == (0, 0)
+    # ATTITUDE at 1-3 Hz is one long series of gaps for a 10 Hz controller.
+    assert report["gaps"] == gaps
     assert len(report["would_command"]["mean"]) == 6
     assert all(0.0 <= v <= 1.0 for v in report["would_command"]["max"])
 
