@@ -1,7 +1,8 @@
 """theta_hat checkpoints: JSON written atomically (temp file, fsync, rename).
 
-A checkpoint records the frame it was learnt on and a fingerprint of its
-effectiveness matrix M; one that does not match the running frame, or that
+A checkpoint records the frame it was learnt on and a fingerprint of the allocator's
+virtual effectiveness matrix M_v (``M``, 3 x l, for moments; ``M_T``, 4 x l, for moments
+and thrust), and ``theta_hat`` has the shape l x n_v; one that does not match the running frame, or that
 cannot be parsed, is refused with :class:`CheckpointError` (the service logs it
 and starts from zero: never fatal).
 """
@@ -59,7 +60,8 @@ def save_checkpoint(path: Path, theta_hat: np.ndarray, *, frame_name: str, M: np
 
 
 def load_checkpoint(path: Path, *, frame_name: str, M: np.ndarray) -> np.ndarray:
-    """theta_hat from ``path`` (shape (l, n)); raises CheckpointError saying what is wrong."""
+    """theta_hat from ``path`` (shape (l, n_v) for ``M`` = M_v, n_v x l); raises CheckpointError
+    saying what is wrong."""
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))

@@ -28,11 +28,12 @@ from mixers.geometry import effectiveness_matrix, load_frame
 from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 from mixers.design import make_design
 from mixers.references import ConstantReference, sample
+from mixers.virtual_inputs import thrust_inputs
 
 from .checkpoint import write_atomic
 from .config import ServiceConfig, check_connect, load_config
 from .simulation import simulate
-from .trajectory import plot_trajectory
+from .trajectory import plot_trajectory, run_summary
 
 log = logging.getLogger("companion")
 
@@ -77,6 +78,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     if _is_scenario(args.target):
         scenario = load_scenario(args.target)
         design = scenario.design()
+        frame = scenario.frame
         source = f"scenario '{args.target}'"
     else:
         frame = load_frame(args.target)
@@ -92,8 +94,9 @@ def cmd_design(args: argparse.Namespace) -> int:
             reference_r=sample(reference, np.arange(steps) / args.rate_hz, 3),
         )
         source = f"frame '{frame.name}' at {args.rate_hz:g} Hz, constant {args.reference_deg_s} deg/s for {PAPER_DURATION_S:g} s"
+    thrust = thrust_inputs(design, frame) if frame.mass_kg is not None else None
     if args.json:
-        _print_json(design.as_dict())
+        _print_json({**design.as_dict(), **({} if thrust is None else thrust.as_dict())})
         return 0
     np.set_printoptions(precision=6, suppress=False, linewidth=120)
     print(f"design for {source}")
@@ -102,13 +105,15 @@ def cmd_design(args: argparse.Namespace) -> int:
     print(f"r* = {design.r_star:.6g} rad/s, x_r* = {design.x_r_star:.6g} rad/s")
     print(f"m* = {design.m_star:.6g}")
     print(f"eta0_max = {design.eta0_max:.6g}  (learning-rate bound (19))")
+    if thrust is not None:
+        print(f"moments_and_thrust: M_T =\n{thrust.M_v}")
+        print(f"thrust scale s = {thrust.thrust_scale_per_N:.6g} 1/N (s T* = sqrt(m*) at T* = {thrust.thrust_star_N:.6g} N)")
+        print(f"m*_T = {thrust.m_star:.6g}, eta0_max_T = {thrust.eta0_max:.6g}  (bound (19'))")
     return 0
 
 
-def _learning_rate_report(scenario: Scenario, eta0: float, eta0_max: float) -> None:
-    if not scenario.adaptation.enabled:
-        return
-    if eta0 >= eta0_max:
+def _learning_rate_report(eta0: float, eta0_max: float) -> None:
+    if eta0 >= eta0_max > 0.0:
         log.warning("eta0 = %.6g is at or above the bound (19) eta0_max = %.6g: running anyway (eta0_override)",
                     eta0, eta0_max)
 
@@ -116,10 +121,12 @@ def _learning_rate_report(scenario: Scenario, eta0: float, eta0_max: float) -> N
 def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     design = scenario.design()
-    eta0 = scenario.learning_rate(design) if scenario.adaptation.enabled else 0.0
-    _learning_rate_report(scenario, eta0, design.eta0_max)
-    trajectory = simulate(scenario, design=design)
-    summary = {"scenario": scenario.name, "model": scenario.model, **trajectory.summary(eta0=eta0, design=design)}
+    controller = scenario.controller(design)
+    eta0, eta0_max = controller.allocator.learning_rate, controller.inputs.eta0_max
+    _learning_rate_report(eta0, eta0_max)
+    trajectory = simulate(scenario, design=design, controller=controller)
+    summary = {"scenario": scenario.name, "model": scenario.model, "allocator": scenario.allocator_name,
+               "axes": controller.inputs.axes, **run_summary(trajectory, scenario, controller)}
     if args.trajectory:
         trajectory.write_csv(args.trajectory)
         summary["trajectory"] = str(args.trajectory)
@@ -130,7 +137,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         _print_json(summary)
     else:
         print(f"scenario {scenario.name}: {summary['steps']} steps at {scenario.rate_hz:g} Hz, model {scenario.model}")
-        print(f"eta0 = {eta0:.6g} (bound {design.eta0_max:.6g})")
+        print(f"eta0 = {eta0:.6g} (bound {eta0_max:.6g})")
         print(f"rms error = {summary['rms_error_rad_s']:.6g} rad/s, final error = {summary['final_error_rad_s']:.6g} rad/s")
     return 0
 
@@ -159,7 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     record = bool(args.trajectory or args.plot or args.summary_json)
     service = Service(config, scenario, limits=RunLimits(max_steps=args.max_steps, duration_s=args.duration),
                       record=record)
-    _learning_rate_report(scenario, service.eta0, service.design.eta0_max)
+    _learning_rate_report(service.eta0, service.loop.controller.inputs.eta0_max)
 
     async def main_async() -> None:
         loop = asyncio.get_running_loop()

@@ -15,8 +15,13 @@ Per fresh rate sample from the locked autopilot:
    state and skip the adaptation across the gap (theta_hat is kept);
 3. one :meth:`mixers.controller.RateController.step` (adaptation (10), v_d (9),
    u (4), clipping to motor limits);
-4. map u to normalised commands (:class:`mixers.actuation.MotorCommandMap`) and
-   answer with SET_ACTUATOR_CONTROL_TARGET, ``time_usec`` = the sample's time.
+4. map u to normalised commands (:class:`mixers.actuation.MotorCommandMap`, about hover
+   or absolute as the controller's output says) and answer with
+   SET_ACTUATOR_CONTROL_TARGET, ``time_usec`` = the sample's time.
+
+With HIGHRES_IMU telemetry the body-z specific force ``zacc`` (m/s^2) and the commanded
+squared speeds of the last :data:`companion.trajectory.ESTIMATE_WINDOW_S` feed the
+``EFF_i`` estimate of ``moments_and_thrust`` (:func:`mixers.estimation.estimate_effectiveness`).
 """
 
 from __future__ import annotations
@@ -34,11 +39,12 @@ from mixers.actuation import MotorCommandMap
 from mixers.controller import RateController
 from mixers.design import Design, make_design
 from mixers.errors import ConfigError
-from mixers.estimation import effectiveness_from_theta
+from mixers.estimation import estimate_effectiveness
 from mixers.geometry import effectiveness_matrix
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
+from .trajectory import ESTIMATE_WINDOW_S
 
 #: STATUSTEXT the service sends the moment it stops answering; replay stops comparing there.
 STREAM_END_TEXT = "companion: stopping, actuator stream ended"
@@ -133,6 +139,9 @@ class ControlLoop:
         self._x = np.zeros(AXES)
         self._commands = np.zeros(command_map.motor_count)
         self._controls = [0.0] * _CONTROLS
+        window = max(1, round(ESTIMATE_WINDOW_S * scenario.rate_hz))
+        self._recent_speed_squared: deque[np.ndarray] = deque(maxlen=window)
+        self._recent_specific_force: deque[float] = deque(maxlen=window)
         self._t0_s: float | None = None
         self._last_sample_s: float | None = None
         self._last_valid_arrival_s: float | None = None
@@ -161,6 +170,8 @@ class ControlLoop:
         if msg_id == self._sample_id:
             t_s = self.sample_time_s(msg)
             if self._use_highres:
+                if math.isfinite(msg.zacc):
+                    self._recent_specific_force.append(float(msg.zacc))
                 return self._on_sample(t_s, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
             return self._on_sample(t_s, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
         return None
@@ -238,7 +249,8 @@ class ControlLoop:
         if output.saturated:
             counters.saturated_steps += 1
         self.last_error_norm_rad_s = math.sqrt(float(output.e @ output.e))
-        commands = self.command_map.to_normalised(output.u, self._commands)
+        commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
+        self._recent_speed_squared.append(commands * self.command_map.max_speed_squared)
         controls = self._controls
         for i, value in enumerate(commands):
             controls[i] = float(value)
@@ -270,9 +282,10 @@ class ControlLoop:
     # --- health telemetry ------------------------------------------------------------------
 
     def health_messages(self, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
-        """NAMED_VALUE_FLOAT ERR_NORM, LOOP_STATE, SKIPPED, EFF_i and DEBUG_VECT THETA_i (row i)."""
+        """NAMED_VALUE_FLOAT ERR_NORM, LOOP_STATE, SKIPPED, EFF_i and DEBUG_VECT THETA_i (row i;
+        x, y, z = its first three entries, the moment columns)."""
         theta = self.controller.theta_hat
-        effectiveness = effectiveness_from_theta(self.controller.design.M, theta)
+        effectiveness = self.effectiveness_estimate()
         encode_float = self.mav.named_value_float_encode
         messages = [
             encode_float(time_boot_ms, b"ERR_NORM", self.last_error_norm_rad_s),
@@ -281,9 +294,18 @@ class ControlLoop:
         ]
         messages += [encode_float(time_boot_ms, f"EFF_{i + 1}".encode(), float(v)) for i, v in enumerate(effectiveness)]
         usec = time_boot_ms * 1000
-        messages += [self.mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row))
+        messages += [self.mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row[:AXES]))
                      for i, row in enumerate(theta)]
         return messages
+
+    def effectiveness_estimate(self) -> np.ndarray:
+        """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""
+        speed_squared = np.mean(self._recent_speed_squared, axis=0) if self._recent_speed_squared else None
+        thrust_N = None
+        if self._recent_specific_force and self.scenario.frame.mass_kg is not None:
+            thrust_N = -self.scenario.frame.mass_kg * float(np.mean(self._recent_specific_force))
+        return estimate_effectiveness(self.controller.inputs, self.controller.theta_hat,
+                                      speed_squared=speed_squared, thrust_N=thrust_N)
 
 
 def service_design(config: ServiceConfig, scenario: Scenario) -> Design:

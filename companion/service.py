@@ -266,7 +266,7 @@ class Service:
         if path is None or not path.exists():
             return
         try:
-            theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.design.M)
+            theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.loop.controller.inputs.M_v)
         except CheckpointError as exc:
             log.warning("%s: ignored, starting from theta_hat = 0", exc)
             self.loop.events.append((mavlink.MAV_SEVERITY_WARNING, f"companion: checkpoint ignored ({exc})"))
@@ -276,11 +276,11 @@ class Service:
 
     def _save_checkpoint(self) -> None:
         path = self.config.checkpoint.path
-        if path is None or not self.scenario.adaptation.enabled:
+        if path is None:
             return
         try:
             save_checkpoint(path, self.loop.controller.theta_hat, frame_name=self.scenario.frame.name,
-                            M=self.design.M, steps=self.loop.counters.commands)
+                            M=self.loop.controller.inputs.M_v, steps=self.loop.counters.commands)
         except OSError as exc:
             log.error("checkpoint %s not written: %s", path, exc)
 
@@ -307,21 +307,23 @@ class Service:
         return Trajectory(
             t_s=np.array(recorder.t_s), x=rows[:, :n], x_r=rows[:, n:2 * n], r=rows[:, 2 * n:3 * n],
             u=rows[:, 3 * n:3 * n + l], theta_hat=np.array(recorder.theta),
-            effectiveness=np.full((len(recorder.t_s), l), np.nan),
+            effectiveness=np.full((len(recorder.t_s), l), np.nan), speeds=self.loop.controller.inputs.speeds,
         )
 
     @property
     def eta0(self) -> float:
-        """The learning rate in use (0 for the pseudo-inverse baseline)."""
-        return self.loop.controller.allocator.eta0 if self.scenario.adaptation.enabled else 0.0
+        """The learning rate in use (0 for an allocator that does not learn)."""
+        return self.loop.controller.allocator.learning_rate
 
     def summary(self) -> dict[str, object]:
         counters = self.loop.counters
         eta0 = self.eta0
-        result: dict[str, object] = {"eta0": eta0, "eta0_max": self.design.eta0_max}
+        inputs = self.loop.controller.inputs
+        result: dict[str, object] = {"eta0": eta0, "eta0_max": inputs.eta0_max}
         trajectory = self.trajectory()
         if trajectory is not None:
-            result.update(trajectory.summary(eta0=eta0, design=self.design))
+            result.update(trajectory.summary(eta0=eta0, design=self.design, inputs=inputs,
+                                             effectiveness_estimate=self.loop.effectiveness_estimate()))
         else:
             result["theta_hat"] = self.loop.controller.theta_hat.tolist()
         result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}

@@ -12,8 +12,8 @@ import numpy as np
 
 from mixers.controller import RateController
 from mixers.design import Design
-from mixers.scenario import AXES, Scenario
 from mixers.plants import RatePlant, make_plant
+from mixers.scenario import AXES, Scenario
 
 from .trajectory import Trajectory
 
@@ -31,14 +31,22 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     x = np.empty((steps, AXES))
     x_r = np.empty((steps, AXES))
     u = np.empty((steps, l))
-    theta = np.empty((steps, l, AXES))
+    theta = np.empty((steps, l, controller.allocator.axis_count))
     effectiveness = np.empty((steps, l))
+    specific_force = np.full(steps, np.nan)
+    tilt = np.full(steps, np.nan)
     for k in range(steps):
         x[k] = plant.rates_rad_s
+        force, angle = plant.specific_force_z_m_s2, plant.tilt_rad
+        if force is not None:
+            specific_force[k] = force
+        if angle is not None:
+            tilt[k] = angle
         output = controller.step(x[k], r[k])
         x_r[k] = output.x_r
         u[k] = output.u
         theta[k] = controller.theta_hat
         effectiveness[k] = schedule.effectiveness_at(t_s[k])
-        plant.step(u[k], effectiveness[k])
-    return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness)
+        plant.step(u[k], effectiveness[k], output.speeds)
+    return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
+                      speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt)

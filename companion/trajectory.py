@@ -12,8 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
+from mixers.actuation import SquaredSpeeds
+from mixers.controller import RateController
 from mixers.design import Design
-from mixers.scenario import AXES
+from mixers.estimation import estimate_effectiveness
+from mixers.scenario import AXES, Scenario
+from mixers.virtual_inputs import VirtualInputs
+
+#: EFF_i use the commanded squared speeds and the specific force averaged over this last stretch.
+ESTIMATE_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -26,9 +33,12 @@ class Trajectory:
     x : (N, n)          measured rates x(k), rad/s
     x_r : (N, n)        reference-model state x_r(k), rad/s
     r : (N, n)          command r(k), rad/s
-    u : (N, l)          actuator command u(k), (rad/s)^2 about hover
-    theta_hat : (N, l, n) estimate used for u(k)
+    u : (N, l)          actuator command u(k), squared rotor speeds (rad/s)^2 as ``speeds`` says
+    theta_hat : (N, l, n_v) estimate used for u(k)
     effectiveness : (N, l) true Lambda diagonal in effect at step k
+    speeds : SquaredSpeeds  ``u`` about hover (moments) or absolute (moments and thrust)
+    specific_force_z_m_s2 : (N,)  accelerometer body-z specific force seen at step k (NaN: none)
+    tilt_rad : (N,)     angle of the body z axis from vertical at step k (NaN: not modelled)
     """
 
     t_s: np.ndarray
@@ -38,24 +48,54 @@ class Trajectory:
     u: np.ndarray
     theta_hat: np.ndarray
     effectiveness: np.ndarray
+    speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER
+    specific_force_z_m_s2: np.ndarray | None = None
+    tilt_rad: np.ndarray | None = None
 
     @property
     def error_norm_rad_s(self) -> np.ndarray:
         """||x(k) - x_r(k)|| for each k, shape (N,)."""
         return np.linalg.norm(self.x - self.x_r, axis=1)
 
-    def summary(self, *, eta0: float | None, design: Design) -> dict[str, object]:
-        """The metrics ``companion simulate --json`` prints."""
+    def effectiveness_estimate(self, inputs: VirtualInputs, *, mass_kg: float | None,
+                               hover_speed_squared: np.ndarray | None) -> np.ndarray:
+        """``EFF_i`` at the end of the run (:func:`mixers.estimation.estimate_effectiveness`), from the
+        final theta_hat and the means over the last :data:`ESTIMATE_WINDOW_S` of the commanded
+        absolute squared speeds and of the measured thrust ``-m f_z``."""
+        steps = len(self.t_s)
+        period_s = float(self.t_s[1] - self.t_s[0]) if steps > 1 else 1.0
+        window = max(1, min(steps, round(ESTIMATE_WINDOW_S / period_s)))
+        u = self.u[-window:]
+        if self.speeds is SquaredSpeeds.ABOUT_HOVER:
+            speed_squared = None if hover_speed_squared is None else (u + hover_speed_squared).mean(axis=0)
+        else:
+            speed_squared = u.mean(axis=0)
+        thrust_N = None
+        if mass_kg is not None and self.specific_force_z_m_s2 is not None:
+            force = self.specific_force_z_m_s2[-window:]
+            if np.all(np.isfinite(force)):
+                thrust_N = -mass_kg * float(force.mean())
+        return estimate_effectiveness(inputs, self.theta_hat[-1], speed_squared=speed_squared, thrust_N=thrust_N)
+
+    def summary(self, *, eta0: float | None, design: Design, inputs: VirtualInputs | None = None,
+                effectiveness_estimate: np.ndarray | None = None) -> dict[str, object]:
+        """The metrics ``companion simulate --json`` prints; ``eta0_max`` is the bound for the
+        allocated inputs (19) or (19'), ``max_tilt_deg`` only where the plant has an attitude."""
         error = self.error_norm_rad_s
-        return {
+        summary: dict[str, object] = {
             "eta0": eta0,
-            "eta0_max": design.eta0_max,
+            "eta0_max": design.eta0_max if inputs is None else inputs.eta0_max,
             "steps": int(len(self.t_s)),
             "rms_error_rad_s": float(np.sqrt(np.mean(error**2))),
             "final_error_rad_s": float(error[-1]),
             "max_error_rad_s": float(error.max()),
             "theta_hat": self.theta_hat[-1].tolist(),
         }
+        if effectiveness_estimate is not None:
+            summary["effectiveness_estimate"] = [float(v) for v in effectiveness_estimate]
+        if self.tilt_rad is not None and np.all(np.isfinite(self.tilt_rad)):
+            summary["max_tilt_deg"] = float(np.rad2deg(self.tilt_rad.max()))
+        return summary
 
     def write_csv(self, path: str | Path) -> None:
         """Columns ``t, x_1..x_n, xr_1..xr_n, u_1..u_l``; written atomically (temp + rename)."""
@@ -100,7 +140,7 @@ def plot_trajectory(trajectory: Trajectory, path: str | Path, *, title: str = ""
     half = (l + 1) // 2
     for ax, rows in ((axes[AXES], range(half)), (axes[AXES + 1], range(half, l))):
         for i in rows:
-            for j in range(AXES):
+            for j in range(trajectory.theta_hat.shape[2]):
                 ax.plot(trajectory.t_s, trajectory.theta_hat[:, i, j], label=f"theta_hat[{i + 1},{j + 1}]")
         ax.set_ylabel(f"theta_hat rows {rows.start + 1}-{rows.stop}")
         ax.legend(loc="upper right", ncol=3, fontsize="small")
@@ -114,3 +154,15 @@ def plot_trajectory(trajectory: Trajectory, path: str | Path, *, title: str = ""
     fig.savefig(temporary, dpi=90)
     plt.close(fig)
     temporary.replace(path)
+
+
+def run_summary(trajectory: Trajectory, scenario: Scenario, controller: RateController) -> dict[str, object]:
+    """``simulate --json`` / ``demo --json`` metrics of a run flown by ``controller``: its learning
+    rate (0 for a static allocator), the bound for its inputs and the final ``EFF_i``."""
+    command_map = scenario.command_map()
+    estimate = trajectory.effectiveness_estimate(
+        controller.inputs, mass_kg=scenario.frame.mass_kg,
+        hover_speed_squared=None if command_map is None else command_map.hover_speed_squared,
+    )
+    return trajectory.summary(eta0=controller.allocator.learning_rate, design=controller.design,
+                              inputs=controller.inputs, effectiveness_estimate=estimate)

@@ -7,16 +7,28 @@ Mapping (linear in thrust)
 --------------------------
 A motor command ``c`` in [0, 1] asks for the squared rotor speed
 ``w^2 = c * w_max^2``; ``c = 0`` stops the rotor, ``c = 1`` is full speed.
-The allocator's ``u`` is, as in the paper's (20), the deviation of ``w^2`` from
-hover trim ``w_h^2``, so ``c = (w_h^2 + u) / w_max^2``. Limits on ``u`` follow:
-``-w_h^2 <= u <= w_max^2 - w_h^2``.
+The allocator's ``u`` is either, as in the paper's (20), the deviation of ``w^2``
+from hover trim ``w_h^2`` (:attr:`SquaredSpeeds.ABOUT_HOVER`, allocation of moments),
+so ``c = (w_h^2 + u) / w_max^2`` and ``-w_h^2 <= u <= w_max^2 - w_h^2``; or the
+absolute ``w^2`` (:attr:`SquaredSpeeds.ABSOLUTE`, allocation of moments and thrust),
+so ``c = u / w_max^2`` and ``0 <= u <= w_max^2``. The controller's output says which
+(:attr:`mixers.controller.ControlOutput.speeds`); every conversion here takes it.
 """
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 
 from .geometry import Frame, hover_speed_squared
+
+
+class SquaredSpeeds(enum.Enum):
+    """What an allocator output ``u`` ((rad/s)^2) is measured from."""
+
+    ABOUT_HOVER = "about_hover"  # u = w^2 - w_h^2, the paper's (20)
+    ABSOLUTE = "absolute"  # u = w^2
 
 
 class MotorCommandMap:
@@ -44,11 +56,27 @@ class MotorCommandMap:
     def motor_count(self) -> int:
         return self.hover_speed_squared.size
 
-    def to_normalised(self, u: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Commands ``c = (w_h^2 + u) / w_max^2`` (shape (l,)); callers clip u first."""
-        np.add(self.hover_speed_squared, u, out=out)
+    def limits(self, speeds: SquaredSpeeds) -> tuple[np.ndarray, np.ndarray]:
+        """``(u_min, u_max)``, shape (l,) each, for ``u`` measured as ``speeds`` says."""
+        if speeds is SquaredSpeeds.ABSOLUTE:
+            return np.zeros_like(self.hover_speed_squared), np.full_like(self.hover_speed_squared,
+                                                                         self.max_speed_squared)
+        return self.u_min.copy(), self.u_max.copy()
+
+    def to_normalised(self, u: np.ndarray, out: np.ndarray, speeds: SquaredSpeeds) -> np.ndarray:
+        """Commands ``c = (w_h^2 + u) / w_max^2`` (about hover) or ``c = u / w_max^2``
+        (absolute), shape (l,); callers clip u first."""
+        if speeds is SquaredSpeeds.ABSOLUTE:
+            np.copyto(out, u)
+        else:
+            np.add(self.hover_speed_squared, u, out=out)
         out /= self.max_speed_squared
         return out
+
+    def about_hover(self, u: np.ndarray, speeds: SquaredSpeeds) -> np.ndarray:
+        """``u`` as squared speeds about hover trim ((rad/s)^2, shape (l,)), whatever ``speeds``."""
+        u = np.asarray(u, dtype=float)
+        return u - self.hover_speed_squared if speeds is SquaredSpeeds.ABSOLUTE else u.copy()
 
     def from_normalised(self, commands: np.ndarray) -> np.ndarray:
         """``u = c w_max^2 - w_h^2`` for commands clipped to [0, 1] (NaN -> 0, motor off)."""

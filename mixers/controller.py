@@ -6,11 +6,21 @@ x(k) and the command r(k):
 1. ``e(k) = x(k) - x_r(k)`` (11);
 2. adapt ``theta_hat`` with (10) from the previous step's ``e(k-1)``, ``v_d(k-1)``
    (skipped after a saturated step, after :meth:`resync`, or when ``adapt=False``);
-3. ``v_d(k) = -K1 x(k) + K2 r(k)`` (9);
-4. ``u(k) = (M^+ + theta_hat(k)) v_d(k)`` (4), clipped to the motor limits;
+3. ``tau_d(k) = -K1 x(k) + K2 r(k)`` (9); the virtual input is ``v = tau_d`` (the paper)
+   or ``v = [D tau_d; s T]`` (moments and thrust, :mod:`mixers.virtual_inputs`);
+4. ``u(k) = (M_v^+ + theta_hat(k)) v(k)`` (4), clipped to the motor limits;
 5. ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8).
 
 It knows nothing of clocks or sockets: time enters only through k.
+
+Building one
+------------
+``make_controller(design, inputs, allocator="adaptive", eta0=..., u_min=..., u_max=...)``
+with ``inputs = mixers.virtual_inputs.virtual_inputs(design, frame, axes)`` and
+``allocator`` any name in :data:`mixers.allocation.ALLOCATORS` (``pseudo_inverse``,
+``adaptive``). The output says what ``u`` is: :attr:`ControlOutput.speeds` is
+``ABOUT_HOVER`` (the paper's (20)) or ``ABSOLUTE`` squared rotor speeds; give it to
+:meth:`mixers.actuation.MotorCommandMap.to_normalised` and to the plants.
 """
 
 from __future__ import annotations
@@ -19,9 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .allocation import AdaptiveAllocator, Allocator, PseudoInverseAllocator
-from .design import Design, check_learning_rate
+from .allocation import Allocator, AllocatorRequest, build_allocator
+from .design import Design
 from .errors import DesignError
+from .virtual_inputs import SquaredSpeeds, VirtualInputs, moment_inputs
 
 
 @dataclass(slots=True)
@@ -31,10 +42,12 @@ class ControlOutput:
 
     Attributes
     ----------
-    u : (l,)      actuator command, (rad/s)^2 about hover, after clipping
-    v_d : (n,)    desired virtual command, N m
+    u : (l,)      actuator command, squared rotor speeds (rad/s)^2 measured as ``speeds`` says,
+                  after clipping
+    v_d : (n_v,)  virtual input v: tau_d (N m); D tau_d, then s T (moments_and_thrust)
     e : (n,)      tracking error x(k) - x_r(k), rad/s
     x_r : (n,)    reference-model state x_r(k), rad/s
+    speeds : SquaredSpeeds  ``u`` about hover trim (the paper) or absolute
     saturated : bool  some motor was clipped (adaptation is skipped at the next step)
     adapted : bool    theta_hat was updated in this step
     """
@@ -43,6 +56,7 @@ class ControlOutput:
     v_d: np.ndarray
     e: np.ndarray
     x_r: np.ndarray
+    speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER
     saturated: bool = False
     adapted: bool = False
 
@@ -54,8 +68,12 @@ class RateController:
     ----------
     design : Design
     allocator : Allocator
+    inputs : VirtualInputs, optional
+        What is allocated; the paper's moments (:func:`mixers.virtual_inputs.moment_inputs`)
+        by default.
     u_min, u_max : ndarray, shape (l,), optional
-        Motor limits on ``u`` (see :class:`mixers.actuation.MotorCommandMap`).
+        Motor limits on ``u`` in the units ``inputs.speeds`` says
+        (see :meth:`mixers.actuation.MotorCommandMap.limits`).
     """
 
     def __init__(
@@ -63,15 +81,19 @@ class RateController:
         design: Design,
         allocator: Allocator,
         *,
+        inputs: VirtualInputs | None = None,
         u_min: np.ndarray | None = None,
         u_max: np.ndarray | None = None,
     ) -> None:
+        inputs = moment_inputs(design) if inputs is None else inputs
         n, l = design.M.shape
-        if (allocator.axis_count, allocator.motor_count) != (n, l):
+        n_v = inputs.axis_count
+        if (allocator.axis_count, allocator.motor_count) != (n_v, l):
             raise DesignError(
-                f"allocator: built for {allocator.axis_count} x {allocator.motor_count}, the design is {n} x {l}"
+                f"allocator: built for {allocator.axis_count} x {allocator.motor_count}, the design is {n_v} x {l}"
             )
         self.design = design
+        self.inputs = inputs
         self.allocator = allocator
         self._u_min = None if u_min is None else np.asarray(u_min, dtype=float).copy()
         self._u_max = None if u_max is None else np.asarray(u_max, dtype=float).copy()
@@ -82,12 +104,18 @@ class RateController:
         self._x_r = np.zeros(n)
         self._x_r_next = np.zeros(n)
         self._e_prev = np.zeros(n)
-        self._v_d_prev = np.zeros(n)
+        self._v_d_prev = np.zeros(n_v)
         self._have_prev = False
         self._prev_saturated = False
         self._work_n = np.empty(n)
         self._unclipped = np.empty(l)
-        self.output = ControlOutput(u=np.zeros(l), v_d=np.zeros(n), e=np.zeros(n), x_r=np.zeros(n))
+        self.output = ControlOutput(u=np.zeros(l), v_d=np.zeros(n_v), e=np.zeros(n), x_r=np.zeros(n),
+                                    speeds=inputs.speeds)
+        # The moment part of v is a view: with n_v = n it is v itself (the paper's arithmetic, unchanged).
+        self._tau_d = self.output.v_d[:n]
+        self._moment_scale = None if np.all(inputs.moment_scale == 1.0) else inputs.moment_scale.copy()
+        if n_v > n:
+            self.output.v_d[n] = inputs.thrust_scale_per_N * inputs.thrust_N
 
     @property
     def x_r(self) -> np.ndarray:
@@ -106,8 +134,10 @@ class RateController:
         out.adapted = adapt and self._have_prev and not self._prev_saturated
         if out.adapted:
             self.allocator.adapt(self._e_prev, out.e, self._v_d_prev)
-        np.matmul(self._K2, r, out=out.v_d)
-        out.v_d -= np.matmul(self._K1, x, out=self._work_n)
+        np.matmul(self._K2, r, out=self._tau_d)
+        self._tau_d -= np.matmul(self._K1, x, out=self._work_n)
+        if self._moment_scale is not None:
+            self._tau_d *= self._moment_scale
         self.allocator.allocate(out.v_d, out.u)
         out.saturated = False
         if self._u_min is not None:
@@ -139,23 +169,22 @@ class RateController:
 
 def make_controller(
     design: Design,
+    inputs: VirtualInputs | None = None,
     *,
-    adaptive: bool,
+    allocator: str = "adaptive",
     eta0: float | None = None,
     eta0_override: bool = False,
     theta_bound: float | None = None,
     u_min: np.ndarray | None = None,
     u_max: np.ndarray | None = None,
 ) -> RateController:
-    """A controller with the adaptive allocator (checked against bound (19)) or the
-    static pseudo-inverse baseline."""
-    if adaptive:
-        if eta0 is None:
-            raise DesignError("eta0: required for the adaptive allocator")
-        check_learning_rate(eta0, design.eta0_max, override=eta0_override)
-        allocator: Allocator = AdaptiveAllocator(
-            design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=eta0, theta_bound=theta_bound
-        )
-    else:
-        allocator = PseudoInverseAllocator(design.M)
-    return RateController(design, allocator, u_min=u_min, u_max=u_max)
+    """A controller with the allocator registered as ``allocator`` (:data:`mixers.allocation.ALLOCATORS`).
+
+    ``inputs`` chooses moments (the paper, the default) or moments and thrust; an adaptive
+    allocator checks ``eta0`` against ``inputs.eta0_max`` (bound (19) or (19')), a static one
+    ignores it.
+    """
+    inputs = moment_inputs(design) if inputs is None else inputs
+    request = AllocatorRequest(design=design, inputs=inputs, eta0=eta0, eta0_override=eta0_override,
+                               theta_bound=theta_bound)
+    return RateController(design, build_allocator(allocator, request), inputs=inputs, u_min=u_min, u_max=u_max)

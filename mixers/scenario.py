@@ -18,9 +18,12 @@ values are errors naming the key::
     faults:
       - {time_s: 30.0, motor: 3, effectiveness: 0.5}          # step
       - {time_s: 40.0, motor: 1, effectiveness: 0.0, ramp_s: 2.0}  # ramp, full loss
+    allocation:                        # optional
+      allocator: adaptive              # a name in mixers.allocation.ALLOCATORS (pseudo_inverse, adaptive)
+      axes: moments                    # moments (the paper) | moments_and_thrust
     adaptation:
-      enabled: true
-      eta0: 8.3585e5                   # or "max": just under the bound (19)
+      enabled: true                    # false: the pseudo-inverse, whatever allocation.allocator defaults to
+      eta0: 8.3585e5                   # or "max": just under the bound (19); "auto": the dead-beat rule
       eta0_override: false             # allow eta0 at or above the bound
       R: 1.0                           # scalar (times identity) or n x n
       theta_bound: 1.0e6               # optional projection radius (Frobenius)
@@ -28,6 +31,7 @@ values are errors naming the key::
       physics_rate_hz: 1000
       gyro_noise_deg_s: 0.0
       gyro_bias_deg_s: [0, 0, 0]
+      accel_noise_m_s2: 0.0            # accelerometer (body-z specific force) noise
       seed: 0
 """
 
@@ -40,12 +44,14 @@ from pathlib import Path
 import numpy as np
 
 from .actuation import MotorCommandMap
+from .allocation import ALLOCATORS
 from .controller import RateController, make_controller
 from .design import ETA0_MAX_FRACTION, Design, check_effectiveness, make_design
 from .errors import ConfigError, DesignError
 from .fields import Section, check_number, load_yaml_mapping
 from .geometry import Frame, effectiveness_matrix, load_frame
 from .references import ConstantReference, Reference, SineReference, SquareReference, sample
+from .virtual_inputs import AXES_CHOICES, VirtualInputs, auto_learning_rate, virtual_inputs
 
 MODELS = ("linear", "rigid_body")
 REFERENCE_TYPES = ("constant", "sine", "square")
@@ -64,9 +70,17 @@ class Fault:
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
+class Allocation:
+    """``allocation:`` section: which allocator (by registry name) and what it allocates."""
+
+    allocator: str | None = None  # None: "adaptive", or "pseudo_inverse" with adaptation.enabled: false
+    axes: str = "moments"
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
 class Adaptation:
     enabled: bool
-    eta0: float | None  # None means "max": just under the bound (19)
+    eta0: float | str | None  # None means "max": just under the bound (19); "auto": the dead-beat rule
     eta0_override: bool
     R: np.ndarray
     theta_bound: float | None
@@ -79,6 +93,7 @@ class SimulationSettings:
     physics_rate_hz: float = 1000.0
     gyro_noise_rad_s: float = 0.0
     gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(AXES))
+    accel_noise_m_s2: float = 0.0
     seed: int = 0
 
 
@@ -96,6 +111,7 @@ class Scenario:
     faults: tuple[Fault, ...]
     adaptation: Adaptation
     simulation: SimulationSettings
+    allocation: Allocation = Allocation()
 
     @property
     def period_s(self) -> float:
@@ -124,27 +140,45 @@ class Scenario:
             reference_r=self.reference_samples(),
         )
 
-    def learning_rate(self, design: Design) -> float:
-        """eta0 to use: the file's value, or just under the bound for ``max``."""
+    @property
+    def allocator_name(self) -> str:
+        """The registry name of the allocator flown (``adaptation.enabled: false``: the pseudo-inverse)."""
+        if not self.adaptation.enabled:
+            return "pseudo_inverse"
+        return "adaptive" if self.allocation.allocator is None else self.allocation.allocator
+
+    def virtual_inputs(self, design: Design) -> VirtualInputs:
+        """What is allocated (``allocation.axes``) and its learning-rate bound, for ``design``."""
+        return virtual_inputs(design, self.frame, self.allocation.axes)
+
+    def learning_rate(self, design: Design, inputs: VirtualInputs | None = None) -> float:
+        """eta0 to use: the file's value, just under the bound (19)/(19') for ``max``, or the
+        dead-beat rule for ``auto`` (:func:`mixers.virtual_inputs.auto_learning_rate`)."""
+        inputs = self.virtual_inputs(design) if inputs is None else inputs
         if self.adaptation.eta0 is None:
-            return ETA0_MAX_FRACTION * design.eta0_max
-        return self.adaptation.eta0
+            return ETA0_MAX_FRACTION * inputs.eta0_max
+        if self.adaptation.eta0 == "auto":
+            return auto_learning_rate(inputs)
+        return float(self.adaptation.eta0)
 
     def command_map(self) -> MotorCommandMap | None:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
         return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
 
     def controller(self, design: Design) -> RateController:
-        """The controller this scenario flies: adaptive or baseline, clipped to motor limits."""
+        """The controller this scenario flies: its allocator and axes, clipped to motor limits."""
         command_map = self.command_map()
+        inputs = self.virtual_inputs(design)
+        limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
         return make_controller(
             design,
-            adaptive=self.adaptation.enabled,
-            eta0=self.learning_rate(design),
+            inputs,
+            allocator=self.allocator_name,
+            eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
             theta_bound=self.adaptation.theta_bound,
-            u_min=None if command_map is None else command_map.u_min,
-            u_max=None if command_map is None else command_map.u_max,
+            u_min=limits[0],
+            u_max=limits[1],
         )
 
     def fault_schedule(self) -> FaultSchedule:
@@ -216,13 +250,17 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     except DesignError as exc:
         raise ConfigError(str(exc)) from exc
     faults = tuple(_fault(item, f"scenario.faults[{i}]", l) for i, item in enumerate(s.sequence("faults", [])))
+    allocation = _allocation(s.section("allocation", {}))
     adaptation = _adaptation(s.section("adaptation"))
+    if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
+        raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
+                          f"scenario.adaptation.enabled: false (which selects pseudo_inverse)")
     simulation = _simulation(s.section("simulation", {}))
     s.finish()
     return Scenario(
         name=name, vehicle=vehicle, frame=frame, model=model, rate_hz=rate_hz, duration_s=duration_s,
         continuous_A=continuous_A, reference=reference, effectiveness=effectiveness, faults=faults,
-        adaptation=adaptation, simulation=simulation,
+        adaptation=adaptation, simulation=simulation, allocation=allocation,
     )
 
 
@@ -272,11 +310,23 @@ def _fault(item: object, where: str, motor_count: int) -> Fault:
     return fault
 
 
+def _allocation(s: Section) -> Allocation:
+    allocation = Allocation(
+        allocator=s.string("allocator", None, choices=tuple(ALLOCATORS)),
+        axes=s.string("axes", "moments", choices=AXES_CHOICES),
+    )
+    s.finish()
+    return allocation
+
+
 def _adaptation(s: Section) -> Adaptation:
     enabled = s.boolean("enabled", True)
     raw_eta0 = s.raw("eta0", "max")
+    eta0: float | str | None
     if raw_eta0 == "max":
         eta0 = None
+    elif raw_eta0 == "auto":
+        eta0 = "auto"
     else:
         eta0 = check_number(raw_eta0, "scenario.adaptation.eta0", positive=True)
     raw_R = s.raw("R", 1.0)
@@ -300,6 +350,7 @@ def _simulation(s: Section) -> SimulationSettings:
         physics_rate_hz=s.number("physics_rate_hz", 1000.0, positive=True),
         gyro_noise_rad_s=np.deg2rad(s.number("gyro_noise_deg_s", 0.0, minimum=0.0)),
         gyro_bias_rad_s=np.deg2rad(s.vector("gyro_bias_deg_s", np.zeros(AXES), length=AXES)),
+        accel_noise_m_s2=s.number("accel_noise_m_s2", 0.0, minimum=0.0),
         seed=s.number("seed", 0, integer=True, minimum=0),
     )
     s.finish()

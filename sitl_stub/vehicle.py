@@ -17,7 +17,8 @@ Sent:
 - ``ATTITUDE``: roll/pitch/yaw (rad; zero for plants without attitude) and
   rollspeed/pitchspeed/yawspeed = ``plant.rates_rad_s`` (rad/s), ``time_boot_ms`` =
   simulated time of the sample (ms). Every ``telemetry_decimation`` steps in real
-  time, every step in lockstep. Optional ``HIGHRES_IMU`` alongside (gyro fields only,
+  time, every step in lockstep. Optional ``HIGHRES_IMU`` alongside (gyro fields, and ``zacc`` = -T/m plus
+  ``simulation.accel_noise_m_s2`` noise on the rigid-body plant,
   ``time_usec`` = simulated time in us).
 - ``ACTUATOR_OUTPUT_STATUS``: ``actuator[i]`` = normalised command applied to motor
   ``i + 1`` over the step that starts at ``time_usec``; ``active`` = motor bitmask;
@@ -88,7 +89,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavio.statustext import StatustextEncoder
-from mixers.actuation import MotorCommandMap
+from mixers.actuation import MotorCommandMap, SquaredSpeeds
 from mixers.controller import RateController, make_controller
 from mixers.errors import ConfigError
 from mixers.scenario import Scenario
@@ -123,6 +124,7 @@ _CAPABILITIES = (
 )
 _SENSORS_GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
 _HIGHRES_GYRO_FIELDS = 0b111000  # xgyro, ygyro, zgyro updated
+_HIGHRES_FIELDS = 0b111100  # zacc too (rigid-body plant: body-z specific force -T/m plus noise)
 _UINT16_UNKNOWN = 65535
 _MOTOR_PARAM = "SIM_MOT{}_EFF"
 _PARAM_TELEM = "SIM_TELEM_EN"
@@ -316,7 +318,7 @@ class Vehicle:
     @property
     def applied_commands_norm(self) -> np.ndarray:
         """Normalised commands applied over the last step (hover trim before the first), shape (l,)."""
-        return self.command_map.to_normalised(self._applied_u, np.empty(self.motor_count))
+        return self.command_map.to_normalised(self._applied_u, np.empty(self.motor_count), SquaredSpeeds.ABOUT_HOVER)
 
     @property
     def rates_rad_s(self) -> np.ndarray:
@@ -351,7 +353,8 @@ class Vehicle:
         if not self.armed:
             return self._hover_u
         if self._fallback_active and self._fallback is not None:
-            return self._fallback.step(self.plant.rates_rad_s, np.zeros(3), adapt=False).u
+            output = self._fallback.step(self.plant.rates_rad_s, np.zeros(3), adapt=False)
+            return self.command_map.about_hover(output.u, output.speeds)
         return self._commanded_u
 
     def _apply_schedule(self, t_s: float, out: list[Message]) -> None:
@@ -384,9 +387,11 @@ class Vehicle:
             ))
 
     def _make_fallback_controller(self) -> RateController:
-        return make_controller(
-            self.scenario.design(), adaptive=False, u_min=self.command_map.u_min, u_max=self.command_map.u_max
-        )
+        """The pseudo-inverse of the scenario's own allocation axes (moments, or moments and thrust)."""
+        design = self.scenario.design()
+        inputs = self.scenario.virtual_inputs(design)
+        u_min, u_max = self.command_map.limits(inputs.speeds)
+        return make_controller(design, inputs, allocator="pseudo_inverse", u_min=u_min, u_max=u_max)
 
     def _release_fallback(self, out: list[Message]) -> None:
         self._fallback_active = False
@@ -432,8 +437,10 @@ class Vehicle:
         self.counters.samples += 1
         msgs: list[Message] = [mavlink.MAVLink_attitude_message(round(t_s * 1e3), roll, pitch, yaw, p, q, r)]
         if self.config.highres_imu:
+            zacc = self.plant.specific_force_z_m_s2
             msgs.append(mavlink.MAVLink_highres_imu_message(
-                round(t_s * 1e6), 0.0, 0.0, 0.0, p, q, r, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, _HIGHRES_GYRO_FIELDS,
+                round(t_s * 1e6), 0.0, 0.0, 0.0 if zacc is None else zacc, p, q, r, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                _HIGHRES_FIELDS if zacc is not None else _HIGHRES_GYRO_FIELDS,
             ))
         return msgs
 

@@ -1,11 +1,16 @@
-"""Allocators: virtual command v (n) -> actuator command u (l).
+"""Allocators: virtual command v (n_v) -> actuator command u (l).
 
 Every allocator implements :class:`~mixers.allocation.base.Allocator`; a new
-algorithm is a new module here, never a branch in an old one.
+algorithm is a new module here and one line in :data:`~mixers.allocation.registry.ALLOCATORS`,
+never a branch in an old one. Build one by name with
+:func:`~mixers.allocation.registry.build_allocator` (or a whole controller with
+:func:`mixers.controller.make_controller`).
 """
 
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
 from .pseudo_inverse import PseudoInverseAllocator
+from .registry import ALLOCATORS, AllocatorRequest, build_allocator
 
-__all__ = ["Allocator", "AdaptiveAllocator", "PseudoInverseAllocator"]
+__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "PseudoInverseAllocator",
+           "build_allocator"]

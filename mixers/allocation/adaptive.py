@@ -1,4 +1,7 @@
-"""The discrete adaptive allocator of Sisson et al., eqs. (4) and (10)."""
+"""The discrete adaptive allocator of Sisson et al., eqs. (4) and (10), for any virtual input.
+
+Registered as ``adaptive`` (:mod:`mixers.allocation.registry`).
+"""
 
 from __future__ import annotations
 
@@ -9,15 +12,21 @@ from ..errors import DesignError
 
 
 class AdaptiveAllocator:
-    """``u(k) = (M^+ + theta_hat(k)) v_d(k)`` with the normalised update law (10)::
+    """``u(k) = (M_v^+ + theta_hat(k)) v(k)`` with the normalised update law (10)::
 
         theta_hat(k+1) = theta_hat(k)
-            - eta0 M^T B^-1 (e(k+1) - A_r e(k)) v_d(k)^T / (1 + e(k)^T P e(k))
+            - eta0 M^T B^-1 (e(k+1) - A_r e(k)) v(k)^T / (1 + e(k)^T P e(k))
+
+    With ``M_v = M`` and ``v = v_d`` this is the paper's law exactly; with
+    ``M_v = M_T = [M; s k^T]`` and ``v = [tau_d; s T]`` the generalised one of
+    :mod:`mixers.virtual_inputs` (``theta_hat`` l x 4, bound (19')).
 
     Parameters
     ----------
-    M : ndarray, shape (n, l)
-        Effectiveness matrix, full row rank.
+    M_v : ndarray, shape (n_v, l)
+        Virtual effectiveness matrix, full row rank: ``M`` (n_v = n) or ``M_T``.
+    M : ndarray, shape (n, l), optional
+        Moment rows that reach the rates (the gain ``M^T B^-1``); ``M_v`` by default.
     B : ndarray, shape (n, n)
         Discrete input matrix of the plant (7); invertible.
     A_r : ndarray, shape (n, n)
@@ -41,16 +50,21 @@ class AdaptiveAllocator:
 
     def __init__(
         self,
-        M: np.ndarray,
+        M_v: np.ndarray,
         *,
+        M: np.ndarray | None = None,
         B: np.ndarray,
         A_r: np.ndarray,
         P: np.ndarray,
         eta0: float,
         theta_bound: float | None = None,
     ) -> None:
-        M = check_effectiveness_matrix(M)
+        M_v = check_effectiveness_matrix(M_v)
+        M = M_v if M is None else check_effectiveness_matrix(M)
         n, l = M.shape
+        if M_v.shape[1] != l or M_v.shape[0] < n:
+            raise DesignError(f"M_v: expected n_v x {l} with n_v >= {n}, found {M_v.shape[0]} x {M_v.shape[1]}")
+        n_v = M_v.shape[0]
         B = check_square(B, "B", n)
         A_r = check_square(A_r, "A_r", n)
         P = check_square(P, "P", n)
@@ -64,15 +78,15 @@ class AdaptiveAllocator:
             raise DesignError(f"B: singular input matrix {B.tolist()}") from exc
         self.eta0 = float(eta0)
         self.theta_bound = theta_bound
-        self._pinv = np.linalg.pinv(M)
+        self._pinv = np.linalg.pinv(M_v)
         self._gain = self.eta0 * M.T @ B_inv  # (l, n): eta0 M^T B^-1
         self._A_r = A_r.copy()
         self._P = P.copy()
-        self._theta = np.zeros((l, n))
+        self._theta = np.zeros((l, n_v))
         self._work_n = np.empty(n)
         self._work_l = np.empty(l)
-        self._rank1 = np.empty((l, n))
-        self._effective = np.empty((l, n))
+        self._rank1 = np.empty((l, n_v))
+        self._effective = np.empty((l, n_v))
 
     @property
     def axis_count(self) -> int:
@@ -83,16 +97,20 @@ class AdaptiveAllocator:
         return self._theta.shape[0]
 
     @property
+    def learning_rate(self) -> float:
+        return self.eta0
+
+    @property
     def theta_hat(self) -> np.ndarray:
         return self._theta.copy()
 
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Eq. (4)."""
+        """Eq. (4) with ``v_d`` the virtual input v (n_v,)."""
         np.add(self._pinv, self._theta, out=self._effective)
         return np.matmul(self._effective, v_d, out=out)
 
     def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
-        """Eq. (10) with ``e(k) = e_prev``, ``e(k+1) = e_now``, ``v_d(k) = v_d_prev``."""
+        """Eq. (10) with ``e(k) = e_prev``, ``e(k+1) = e_now`` (n,), ``v(k) = v_d_prev`` (n_v,)."""
         prediction_error = self._work_n
         np.matmul(self._A_r, e_prev, out=prediction_error)
         np.subtract(e_now, prediction_error, out=prediction_error)

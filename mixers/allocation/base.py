@@ -9,15 +9,22 @@ import numpy as np
 
 @runtime_checkable
 class Allocator(Protocol):
-    """Maps a desired virtual command ``v_d`` (n) to actuator commands ``u`` (l).
+    """Maps a desired virtual command ``v`` (n_v) to actuator commands ``u`` (l).
 
-    ``u = (M^+ + theta_hat) v_d`` (eq. (4)); a static allocator keeps
-    ``theta_hat = 0``. Arrays passed in are never modified.
+    ``u = (M_v^+ + theta_hat) v`` (eq. (4)); a static allocator keeps
+    ``theta_hat = 0``. Arrays passed in are never modified. ``M_v`` is ``M``
+    (n_v = 3, moments) or ``M_T`` (n_v = 4, moments and thrust), see
+    :mod:`mixers.virtual_inputs`.
     """
 
     @property
     def axis_count(self) -> int:
-        """n, the number of virtual inputs (rows of M)."""
+        """n_v, the number of virtual inputs (rows of M_v)."""
+        ...
+
+    @property
+    def learning_rate(self) -> float:
+        """eta0 of the update law in use; 0 for an allocator that does not learn."""
         ...
 
     @property
@@ -27,15 +34,15 @@ class Allocator(Protocol):
 
     @property
     def theta_hat(self) -> np.ndarray:
-        """Current estimate, shape (l, n); a copy."""
+        """Current estimate, shape (l, n_v); a copy."""
         ...
 
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Write ``u`` (shape (l,)) for ``v_d`` (shape (n,)) into ``out`` and return it."""
+        """Write ``u`` (shape (l,)) for ``v_d`` (shape (n_v,)) into ``out`` and return it."""
         ...
 
     def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
-        """Learn from one step: ``e(k)``, ``e(k+1)`` and ``v_d(k)`` (no-op for static allocators)."""
+        """Learn from one step: ``e(k)``, ``e(k+1)`` (n,) and ``v(k)`` (n_v,); no-op for static allocators."""
         ...
 
     def reset(self) -> None:
@@ -43,5 +50,5 @@ class Allocator(Protocol):
         ...
 
     def restore(self, theta_hat: np.ndarray) -> None:
-        """Continue from a saved estimate (shape (l, n))."""
+        """Continue from a saved estimate (shape (l, n_v))."""
         ...

@@ -1,4 +1,7 @@
-"""Static pseudo-inverse allocation, ``u = M^+ v`` (the baseline, eq. (4) with theta_hat = 0)."""
+"""Static pseudo-inverse allocation, ``u = M_v^+ v`` (the baseline, eq. (4) with theta_hat = 0).
+
+Registered as ``pseudo_inverse`` (:mod:`mixers.allocation.registry`).
+"""
 
 from __future__ import annotations
 
@@ -8,12 +11,12 @@ from ..design import check_effectiveness_matrix
 
 
 class PseudoInverseAllocator:
-    """Least-norm allocation ``u = M^+ v``.
+    """Least-norm allocation ``u = M_v^+ v``.
 
     Parameters
     ----------
-    M : ndarray, shape (n, l)
-        Effectiveness matrix, full row rank.
+    M : ndarray, shape (n_v, l)
+        Virtual effectiveness matrix (``M`` or ``M_T``), full row rank.
     """
 
     def __init__(self, M: np.ndarray) -> None:
@@ -28,6 +31,11 @@ class PseudoInverseAllocator:
     @property
     def motor_count(self) -> int:
         return self._pinv.shape[0]
+
+    @property
+    def learning_rate(self) -> float:
+        """A static allocator does not learn: 0."""
+        return 0.0
 
     @property
     def theta_hat(self) -> np.ndarray:

@@ -1,9 +1,11 @@
 """Plant models of the rate loop, selected by a scenario's ``model`` key.
 
 Every plant has the same small interface (:class:`RatePlant`): it advances one
-control period for a command ``u`` (squared rotor speeds about hover, (rad/s)^2,
-as the allocator produces) under per-motor effectiveness Lambda, and reports the
-measured body rates. No clocks, no I/O.
+control period for a command ``u`` (squared rotor speeds, (rad/s)^2, as the
+allocator produces them: about hover or absolute, :class:`mixers.actuation.SquaredSpeeds`)
+under per-motor effectiveness Lambda, and reports the measured body rates, the
+accelerometer's specific force along body z and the tilt where the model has them.
+No clocks, no I/O.
 """
 
 from __future__ import annotations
@@ -12,10 +14,10 @@ from typing import Protocol
 
 import numpy as np
 
+from ..actuation import SquaredSpeeds
 from ..design import plant_matrices
 from ..geometry import effectiveness_matrix
 from ..scenario import Scenario
-
 from .linear import LinearRatePlant
 from .rigid_body import RigidBodyPlant
 
@@ -26,7 +28,18 @@ class RatePlant(Protocol):
         """Measured body rates [p, q, r] (rad/s), shape (3,); a copy."""
         ...
 
-    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+    @property
+    def specific_force_z_m_s2(self) -> float | None:
+        """Measured specific force along body z (m/s^2; -T/m in hover), None if not modelled."""
+        ...
+
+    @property
+    def tilt_rad(self) -> float | None:
+        """Angle of the body z axis from vertical (rad), None if attitude is not modelled."""
+        ...
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray,
+             speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER) -> None:
         """Advance one control period with command ``u`` (l,) and Lambda diagonal (l,)."""
         ...
 

@@ -1,8 +1,14 @@
-"""The paper's linear rate model, eq. (7) with (20): ``x(k+1) = A x(k) + B M Lambda u(k)``."""
+"""The paper's linear rate model, eq. (7) with (20): ``x(k+1) = A x(k) + B M Lambda u(k)``.
+
+The moment is that of the squared speeds it is given: about hover (the paper's (20),
+which leaves out the trim moment ``M Lambda w_h^2``), or absolute (which includes it).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+from ..actuation import SquaredSpeeds
 
 
 class LinearRatePlant:
@@ -26,5 +32,17 @@ class LinearRatePlant:
     def rates_rad_s(self) -> np.ndarray:
         return self.x.copy()
 
-    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+    @property
+    def specific_force_z_m_s2(self) -> float | None:
+        """Not modelled (no thrust, no accelerometer): None."""
+        return None
+
+    @property
+    def tilt_rad(self) -> float | None:
+        """Not modelled (no attitude): None."""
+        return None
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray,
+             speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER) -> None:
+        """``x <- A x + B M (Lambda u)``; ``speeds`` only says what the moment includes (see above)."""
         self.x = self.A @ self.x + self.B @ (self.M @ (np.asarray(effectiveness) * np.asarray(u)))

@@ -48,6 +48,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..actuation import SquaredSpeeds
 from ..geometry import Frame, effectiveness_matrix, hover_speed_squared, thrust_vector
 from ..scenario import Scenario
 
@@ -105,6 +106,9 @@ class RigidBodyPlant:
         Constant gyro bias (rad/s).
     seed : int
         Seed of the gyro noise generator.
+    accel_noise_m_s2 : float
+        Standard deviation of the white accelerometer noise on ``f_z`` (m/s^2), drawn from
+        its own generator (seeded from ``seed``) so the gyro noise does not change with it.
     initial_rates_rad_s : array_like, shape (3,), optional
         Initial body rates (rad/s), zero by default. The plant starts level at hover trim.
 
@@ -126,6 +130,7 @@ class RigidBodyPlant:
         gyro_noise_rad_s: float = 0.0,
         gyro_bias_rad_s: ArrayLike = (0.0, 0.0, 0.0),
         seed: int = 0,
+        accel_noise_m_s2: float = 0.0,
         initial_rates_rad_s: ArrayLike | None = None,
     ) -> None:
         if not (math.isfinite(control_period_s) and control_period_s > 0.0):
@@ -140,7 +145,13 @@ class RigidBodyPlant:
         self.substep_s = self.control_period_s / self.substeps
         self.inertia_kg_m2 = np.array(frame.inertia_kg_m2, dtype=float)
         self.motor_count = frame.motor_count
+        if not (math.isfinite(accel_noise_m_s2) and accel_noise_m_s2 >= 0.0):
+            raise ValueError(f"accel_noise_m_s2: must be a finite number >= 0, found {accel_noise_m_s2!r}")
+        if frame.mass_kg is None:
+            raise ValueError(f"frame '{frame.name}': mass_kg is needed by the rigid-body plant")
         self.gyro_noise_rad_s = float(gyro_noise_rad_s)
+        self.accel_noise_m_s2 = float(accel_noise_m_s2)
+        self._mass_kg = float(frame.mass_kg)
         self.gyro_bias_rad_s = _vector3(gyro_bias_rad_s, "gyro_bias_rad_s")
         self.hover_speed_squared = hover_speed_squared(frame)
         self._max_speed = float(frame.max_rotor_speed_rad_s)
@@ -170,7 +181,9 @@ class RigidBodyPlant:
         self._omega = np.sqrt(self.hover_speed_squared)
         self._effectiveness = np.ones(self.motor_count)
         self._rng = np.random.default_rng(seed)
+        self._accel_rng = np.random.default_rng([seed, 1])
         self._measured = self._measure()
+        self._specific_force = self._measure_specific_force()
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RigidBodyPlant:
@@ -183,12 +196,24 @@ class RigidBodyPlant:
             gyro_noise_rad_s=sim.gyro_noise_rad_s,
             gyro_bias_rad_s=sim.gyro_bias_rad_s,
             seed=sim.seed,
+            accel_noise_m_s2=sim.accel_noise_m_s2,
         )
 
     @property
     def rates_rad_s(self) -> np.ndarray:
         """Measured rates ``w + bias + noise`` (rad/s), shape (3,); one noise sample per step."""
         return self._measured.copy()
+
+    @property
+    def specific_force_z_m_s2(self) -> float:
+        """Measured specific force along body z (m/s^2): ``-T / m`` plus noise, one sample per step."""
+        return self._specific_force
+
+    @property
+    def tilt_rad(self) -> float:
+        """Angle between the body z axis and the vertical (rad): ``acos(R_zz)``."""
+        _, b, c, _ = self._q
+        return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (b * b + c * c))))
 
     @property
     def true_rates_rad_s(self) -> np.ndarray:
@@ -236,16 +261,19 @@ class RigidBodyPlant:
         """``R(q) I w`` (kg m^2 / s, NED axes), shape (3,); constant without external moment."""
         return self.rotation_matrix() @ self.angular_momentum_body()
 
-    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+    def step(self, u: np.ndarray, effectiveness: np.ndarray,
+             speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER) -> None:
         """Advance one control period.
 
         Parameters
         ----------
         u : ndarray, shape (l,)
-            Squared rotor speeds about hover trim ((rad/s)^2); the command is clipped to
-            ``[0, omega_max^2]`` after adding trim, NaN stops the rotor.
+            Squared rotor speeds ((rad/s)^2) about hover trim or absolute (``speeds``); the
+            command is clipped to ``[0, omega_max^2]`` (after adding trim), NaN stops the rotor.
         effectiveness : ndarray, shape (l,)
             Lambda diagonal, scaling each rotor's thrust and drag torque (0: rotor lost).
+        speeds : SquaredSpeeds
+            What ``u`` is measured from.
         """
         u = np.asarray(u, dtype=float)
         lam = np.asarray(effectiveness, dtype=float)
@@ -254,7 +282,8 @@ class RigidBodyPlant:
                 f"u and effectiveness: expected shape ({self.motor_count},), found {u.shape} and {lam.shape}"
             )
         # fmax/fmin (not clip) map NaN to 0: a garbage command stops the rotor.
-        cmd_sq = np.fmin(np.fmax(self.hover_speed_squared + u, 0.0), self.max_speed_squared)
+        absolute = u if speeds is SquaredSpeeds.ABSOLUTE else self.hover_speed_squared + u
+        cmd_sq = np.fmin(np.fmax(absolute, 0.0), self.max_speed_squared)
         cmd = np.sqrt(cmd_sq)
         gap = self._omega - cmd
         terms = self._speed_terms
@@ -269,6 +298,7 @@ class RigidBodyPlant:
         self._omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
         self._effectiveness = lam.copy()
         self._measured = self._measure()
+        self._specific_force = self._measure_specific_force()
 
     def _integrate(self, moments: list[list[float]]) -> None:
         """RK4 over ``(w, q)``; ``moments`` (N m) alternates substep boundaries and middles.
@@ -300,6 +330,12 @@ class RigidBodyPlant:
             a, b, c, d = a * norm, b * norm, c * norm, d * norm
         self._w = (p, q, r)
         self._q = (a, b, c, d)
+
+    def _measure_specific_force(self) -> float:
+        force = -self.thrust_N / self._mass_kg
+        if self.accel_noise_m_s2 > 0.0:
+            force += self.accel_noise_m_s2 * float(self._accel_rng.standard_normal())
+        return force
 
     def _measure(self) -> np.ndarray:
         measured = np.array(self._w) + self.gyro_bias_rad_s

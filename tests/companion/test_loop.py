@@ -78,8 +78,8 @@ def test_first_command_is_the_offline_controllers():
     command = loop.handle(vehicle.attitude(0), 0.0)
     scenario = load_scenario("paper")
     controller = scenario.controller(scenario.design())
-    u = controller.step(np.zeros(3), np.deg2rad([5.0, 5.0, 5.0])).u
-    expected = scenario.command_map().to_normalised(u, np.empty(6))
+    output = controller.step(np.zeros(3), np.deg2rad([5.0, 5.0, 5.0]))
+    expected = scenario.command_map().to_normalised(output.u, np.empty(6), output.speeds)
     assert_allclose(command.controls[:6], expected, rtol=1e-7)  # float32 on the wire
     assert command.controls[6:] == [0.0, 0.0]
 

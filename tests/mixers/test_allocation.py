@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mixers.actuation import MotorCommandMap
+from mixers.actuation import MotorCommandMap, SquaredSpeeds
 from mixers.allocation import AdaptiveAllocator, Allocator, PseudoInverseAllocator
 from mixers.controller import RateController, make_controller
 from mixers.design import make_design
@@ -87,7 +87,7 @@ def test_adaptive_allocator_rejects_bad_parameters():
 
 def test_controller_step_follows_eqs_8_9():
     _, design = design_for("paper_hexacopter")
-    controller = make_controller(design, adaptive=False)
+    controller = make_controller(design, allocator="pseudo_inverse")
     x, r = np.array([0.01, 0.02, -0.01]), np.array([0.1, 0.0, 0.05])
     out = controller.step(x, r)
     assert_allclose(out.v_d, -design.K1 @ x + design.K2 @ r, rtol=1e-14)
@@ -99,7 +99,7 @@ def test_controller_step_follows_eqs_8_9():
 def test_controller_clips_to_motor_limits_and_freezes_adaptation():
     frame, design = design_for("hex_x", rate_hz=100.0)
     command_map = MotorCommandMap.for_frame(frame)
-    controller = make_controller(design, adaptive=True, eta0=0.5 * design.eta0_max,
+    controller = make_controller(design, allocator="adaptive", eta0=0.5 * design.eta0_max,
                                  u_min=command_map.u_min, u_max=command_map.u_max)
     huge = np.array([50.0, -50.0, 30.0])  # rad/s: far beyond what the motors can do
     first = controller.step(np.zeros(3), huge)
@@ -109,13 +109,13 @@ def test_controller_clips_to_motor_limits_and_freezes_adaptation():
     second = controller.step(np.full(3, 0.1), huge)
     assert not second.adapted, "no update from a step whose command was clipped"
     assert np.array_equal(controller.theta_hat, theta_before)
-    commands = command_map.to_normalised(second.u, np.empty(6))
+    commands = command_map.to_normalised(second.u, np.empty(6), second.speeds)
     assert np.all((commands >= 0.0) & (commands <= 1.0))
 
 
 def test_controller_resync_keeps_theta_and_skips_the_gap():
     _, design = design_for("paper_hexacopter")
-    controller = make_controller(design, adaptive=True, eta0=0.5 * design.eta0_max)
+    controller = make_controller(design, allocator="adaptive", eta0=0.5 * design.eta0_max)
     r = np.full(3, 0.05)
     for k in range(5):
         out = controller.step(np.full(3, 0.01 * k), r)
@@ -134,14 +134,14 @@ def test_controller_rejects_mismatched_allocator():
     with pytest.raises(DesignError, match="allocator: built for 3 x 4, the design is 3 x 6"):
         RateController(hex_design, PseudoInverseAllocator(quad_design.M))
     with pytest.raises(DesignError, match="eta0: required"):
-        make_controller(hex_design, adaptive=True)
+        make_controller(hex_design, allocator="adaptive")
 
 
 def test_command_map_round_trip():
     frame = load_frame("hex_x")
     command_map = MotorCommandMap.for_frame(frame)
     u = np.linspace(-1e5, 1e5, 6)
-    c = command_map.to_normalised(u, np.empty(6))
+    c = command_map.to_normalised(u, np.empty(6), SquaredSpeeds.ABOUT_HOVER)
     assert_allclose(command_map.from_normalised(c), u, rtol=1e-12, atol=1e-9)
     # c = 0 stops a rotor, c = 1 is full speed, NaN is treated as off.
     assert_allclose(command_map.speed_squared([0.0, 1.0, np.nan, 2.0, -1.0, 0.5]),

@@ -1,0 +1,72 @@
+"""Allocators by name: the one table a scenario's ``allocation.allocator`` is looked up in.
+
+Adding an allocator is one new module in this package and one line in :data:`ALLOCATORS`;
+nothing outside the allocator asks what kind it is (callers use the :class:`Allocator`
+protocol, e.g. :attr:`Allocator.learning_rate`, 0 for a static allocator).
+
+Every factory gets the same :class:`AllocatorRequest`: the rate design, the virtual inputs
+(moments, or moments and thrust, :mod:`mixers.virtual_inputs`) and the learning options, which
+a static allocator ignores.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+from ..design import Design, check_learning_rate
+from ..errors import DesignError
+from ..virtual_inputs import VirtualInputs
+from .adaptive import AdaptiveAllocator
+from .base import Allocator
+from .pseudo_inverse import PseudoInverseAllocator
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class AllocatorRequest:
+    """What an allocator factory is given.
+
+    Attributes
+    ----------
+    design : Design          rate design (B, A_r, P, ...)
+    inputs : VirtualInputs   M_v, the moment rows M and the bound (19) or (19') for eta0
+    eta0 : float or None     learning rate (None: not given; an adaptive allocator refuses it)
+    eta0_override : bool     admit eta0 at or slightly above the bound (logged by the caller)
+    theta_bound : float or None  projection radius for theta_hat (Frobenius norm)
+    """
+
+    design: Design
+    inputs: VirtualInputs
+    eta0: float | None = None
+    eta0_override: bool = False
+    theta_bound: float | None = None
+
+
+def _pseudo_inverse(request: AllocatorRequest) -> Allocator:
+    return PseudoInverseAllocator(request.inputs.M_v)
+
+
+def _adaptive(request: AllocatorRequest) -> Allocator:
+    if request.eta0 is None:
+        raise DesignError("eta0: required for the adaptive allocator")
+    check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
+    design = request.design
+    return AdaptiveAllocator(request.inputs.M_v, M=request.inputs.M, B=request.inputs.B, A_r=design.A_r, P=design.P,
+                             eta0=request.eta0, theta_bound=request.theta_bound)
+
+
+#: Allocator factories by the name a scenario gives under ``allocation.allocator``.
+ALLOCATORS: Mapping[str, Callable[[AllocatorRequest], Allocator]] = MappingProxyType({
+    "pseudo_inverse": _pseudo_inverse,
+    "adaptive": _adaptive,
+})
+
+
+def build_allocator(name: str, request: AllocatorRequest) -> Allocator:
+    """The allocator registered as ``name``, built for ``request``."""
+    try:
+        factory = ALLOCATORS[name]
+    except KeyError:
+        raise DesignError(f"allocation.allocator: expected one of {', '.join(ALLOCATORS)}, found {name!r}") from None
+    return factory(request)

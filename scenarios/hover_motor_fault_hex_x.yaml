@@ -1,0 +1,23 @@
+# Hover (zero rate command) on the nonlinear rigid-body plant, hex_x at 400 Hz (a small vehicle's rate loop); motor 1 drops to 65 %
+# at t = 5 s and stays there for 30 s (as ArduPilot's StabilityPatch test does). Thrust is
+# allocated with the moments, so the adaptive allocator can cancel the moment that the lost
+# share of the hover thrust puts on the body. Compare axes: moments (the paper's form) and
+# adaptation.enabled: false (the pseudo-inverse): both spin up.
+vehicle: hex_x
+model: rigid_body
+rate_hz: 400
+duration_s: 35
+reference_model:
+  continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
+reference:
+  type: constant
+  value_deg_s: [0, 0, 0]
+faults:
+  - {time_s: 5.0, motor: 1, effectiveness: 0.65}
+allocation:
+  allocator: adaptive
+  axes: moments_and_thrust
+adaptation:
+  enabled: true
+  eta0: auto
+  R: 1.0

@@ -1,0 +1,22 @@
+# square_fault's command and fault on the nonlinear rigid-body plant at 100 Hz: the command
+# flips every 20 s, motor 3 drops from 0.7 to 0.4 at 100 s. Moments and thrust are allocated.
+vehicle: paper_hexacopter
+model: rigid_body
+rate_hz: 100
+duration_s: 200
+reference_model:
+  continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
+reference:
+  type: square
+  amplitude_deg_s: [5, 5, 5]
+  frequency_hz: [0.025, 0.025, 0.025]
+effectiveness: [1, 0.8, 0.7, 0.9, 1, 0.9]
+faults:
+  - {time_s: 100.0, motor: 3, effectiveness: 0.4}
+allocation:
+  allocator: adaptive
+  axes: moments_and_thrust
+adaptation:
+  enabled: true
+  eta0: auto
+  R: 1.0
