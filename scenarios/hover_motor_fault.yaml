@@ -21,3 +21,5 @@ adaptation:
   enabled: true
   eta0: auto
   R: 1.0
+simulation:
+  accel_noise_m_s2: 0.05           # accelerometer noise on the body-z specific force (EFF_i use it)

@@ -116,3 +116,40 @@ def test_simulate_rigid_body_scenario(companion, tmp_path):
     assert summary["model"] == "rigid_body" and summary["steps"] == 2500
     # Nonlinear plant with motor lag: tracking stays within a small fraction of the 10 deg/s command.
     assert summary["rms_error_rad_s"] < 0.1 * np.deg2rad(10.0)
+
+
+@pytest.mark.timeout(120)
+def test_design_json_has_the_generalised_design(companion):
+    result = companion("design", "hex_x", "--rate-hz", "400", "--json")
+    assert result.returncode == 0, result.stderr
+    data = json.loads(result.stdout)
+    M, M_T = np.array(data["M"]), np.array(data["M_T"])
+    assert M_T.shape == (4, 6)
+    assert_allclose(M_T[:3], np.array(data["moment_scale"])[:, None] * M, rtol=1e-15)
+    # s T* = sqrt(m*_T / 2): the thrust entry weighs as much in the bound as the moments.
+    assert_allclose((data["thrust_scale_per_N"] * data["thrust_star_N"]) ** 2, data["m_star_T"] / 2, rtol=1e-12)
+    assert_allclose(data["thrust_N"], 1.5 * 9.80665, rtol=1e-15)
+    lam = np.linalg.eigvalsh(M_T[:3] @ M_T[:3].T).max()
+    assert_allclose(data["eta0_max_T"], 2.0 / (lam * data["m_star_T"]), rtol=1e-12)
+
+
+@pytest.mark.timeout(120)
+def test_simulate_json_reports_effectiveness_and_tilt(companion, tmp_path):
+    path = tmp_path / "hover.yaml"
+    path.write_text("vehicle: paper_hexacopter\nmodel: rigid_body\nrate_hz: 100\nduration_s: 15\n"
+                    "reference_model: {continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]}\n"
+                    "reference: {type: constant, value_deg_s: [0, 0, 0]}\n"
+                    "faults: [{time_s: 2.0, motor: 5, effectiveness: 0.7}]\n"
+                    "allocation: {allocator: adaptive, axes: moments_and_thrust}\nadaptation: {eta0: auto}\n")
+    result = companion("simulate", str(path), "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["axes"] == "moments_and_thrust" and summary["allocator"] == "adaptive"
+    assert np.array(summary["theta_hat"]).shape == (6, 4)
+    estimate = np.array(summary["effectiveness_estimate"])
+    assert estimate.shape == (6,) and int(np.argmin(estimate)) == 4
+    assert_allclose(estimate, [1, 1, 1, 1, 0.7, 1], atol=0.05)
+    assert 0.0 < summary["max_tilt_deg"] < 2.0
+    # The linear model has no attitude: no max_tilt_deg, but EFF_i are reported for every run.
+    linear = json.loads(companion("simulate", "paper", "--json").stdout)
+    assert "max_tilt_deg" not in linear and len(linear["effectiveness_estimate"]) == 6

@@ -83,3 +83,21 @@ def test_checkpoint_errors(tmp_path, paper_M):
         load_checkpoint(path, frame_name="paper_hexacopter", M=paper_M)
     with pytest.raises(CheckpointError, match="cannot be read"):
         load_checkpoint(tmp_path / "missing.json", frame_name="paper_hexacopter", M=paper_M)
+
+
+def test_checkpoint_of_the_thrust_form_is_l_x_4_and_not_mixed_with_the_papers(tmp_path, paper_M):
+    from mixers.scenario import load_scenario
+
+    scenario = load_scenario("hover_motor_fault")
+    controller = scenario.controller(scenario.design())
+    M_T = controller.inputs.M_v
+    theta = np.arange(24, dtype=float).reshape(6, 4) / 7.0
+    path = tmp_path / "thrust.json"
+    save_checkpoint(path, theta, frame_name="paper_hexacopter", M=M_T, steps=3)
+    restored = load_checkpoint(path, frame_name="paper_hexacopter", M=M_T)
+    assert np.array_equal(restored, theta)
+    controller.allocator.restore(restored)
+    assert np.array_equal(controller.theta_hat, theta)
+    # A checkpoint of the moments form (6 x 3, fingerprint of M) is refused by the thrust form and back.
+    with pytest.raises(CheckpointError, match="learnt on frame 'paper_hexacopter'"):
+        load_checkpoint(path, frame_name="paper_hexacopter", M=paper_M)

@@ -420,3 +420,34 @@ def test_frame_without_enough_motors_support_is_refused() -> None:
     scenario = load_scenario("paper")
     with pytest.raises(ConfigError, match="system_id"):
         Vehicle(scenario, VehicleConfig(system_id=0))
+
+
+def test_highres_imu_zacc_is_minus_thrust_over_mass_on_the_rigid_body() -> None:
+    vehicle = make_vehicle(highres_imu=True, model="rigid_body", rate_hz=100, effectiveness=[1, 1, 1, 1, 0.5, 1],
+                           simulation={"accel_noise_m_s2": 0.05, "seed": 3})
+    zacc = []
+    for _ in range(200):
+        (imu,) = of_type(vehicle.step(), "HIGHRES_IMU")
+        assert imu.fields_updated & 0b100, "zacc marked as updated"
+        zacc.append(imu.zacc)
+    # Hover trim with motor 5 at half effectiveness: T = (5.5 / 6) m g, so f_z = -(5.5 / 6) g;
+    # 200 samples of 0.05 m/s^2 noise: the mean within 4 sigma = 0.014 m/s^2.
+    assert abs(np.mean(zacc) + 5.5 / 6 * 9.80665) < 4 * 0.05 / math.sqrt(200)
+    assert 0.03 < np.std(zacc) < 0.07
+    # The linear model has no thrust: zacc stays 0 and only the gyro fields are marked.
+    (linear,) = of_type(make_vehicle(highres_imu=True).step(), "HIGHRES_IMU")
+    assert linear.zacc == 0.0 and not linear.fields_updated & 0b100
+
+
+def test_fallback_uses_the_scenarios_axes() -> None:
+    vehicle = make_vehicle(lockstep=False, model="rigid_body", rate_hz=100, fallback_timeout_s=0.05,
+                           allocation={"axes": "moments_and_thrust"})
+    for _ in range(10):
+        vehicle.step()
+    assert vehicle.mode == "fallback"
+    # The pseudo-inverse of M_T allocates the hover thrust as well as the moments: the commanded
+    # absolute squared speeds produce exactly m g (the moments form would leave it to the trim).
+    k_l, mass_kg = 8.0e-5, 30.0
+    thrust_N = k_l * 1200.0**2 * float(np.sum(vehicle.applied_commands_norm))
+    assert thrust_N == pytest.approx(mass_kg * 9.80665, rel=1e-9)
+    assert not np.allclose(vehicle.applied_commands_norm, vehicle.applied_commands_norm[0])  # moments too

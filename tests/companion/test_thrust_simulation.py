@@ -1,0 +1,123 @@
+"""Closed loop with moments and thrust allocated (issue 9): hover with a failed motor, the square
+fault on the rigid body, the generalised Lyapunov function, and the paper unchanged."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.simulation import simulate
+from companion.trajectory import run_summary
+from mixers.scenario import Fault, load_scenario
+
+
+def configured(name, *, axes=None, allocator=None, enabled=True, eta0="keep", faults=None):
+    scenario = load_scenario(name)
+    allocation = scenario.allocation
+    if axes is not None:
+        allocation = dataclasses.replace(allocation, axes=axes, allocator=allocator)
+    adaptation = dataclasses.replace(scenario.adaptation, enabled=enabled)
+    if eta0 != "keep":
+        adaptation = dataclasses.replace(adaptation, eta0=eta0, eta0_override=False)
+    scenario = dataclasses.replace(scenario, allocation=allocation, adaptation=adaptation)
+    return scenario if faults is None else dataclasses.replace(scenario, faults=faults)
+
+
+def fly(scenario):
+    design = scenario.design()
+    controller = scenario.controller(design)
+    trajectory = simulate(scenario, design=design, controller=controller)
+    return trajectory, run_summary(trajectory, scenario, controller)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
+@pytest.mark.parametrize("motor", range(1, 7))
+def test_hover_with_a_motor_at_65_percent(name, motor):
+    """ArduPilot's StabilityPatch case: one motor at 65 % from t = 5 s for 30 s, zero rate command."""
+    faults = (Fault(time_s=5.0, motor=motor, effectiveness=0.65),)
+    scenario = configured(name, faults=faults)
+    assert scenario.allocation.axes == "moments_and_thrust" and scenario.adaptation.eta0 == "auto"
+    assert scenario.rate_hz == {"hover_motor_fault": 100.0, "hover_motor_fault_hex_x": 400.0}[name]
+    _, thrust = fly(scenario)
+    _, paper = fly(configured(name, axes="moments", eta0=None, faults=faults))
+    _, baseline = fly(configured(name, axes="moments", enabled=False, faults=faults))
+    print(f"{name} motor {motor}: thrust form tilt {thrust['max_tilt_deg']:.3f} deg, final "
+          f"{thrust['final_error_rad_s']:.3g} rad/s, EFF {np.round(thrust['effectiveness_estimate'], 4).tolist()}; "
+          f"paper form tilt {paper['max_tilt_deg']:.1f} deg, final {paper['final_error_rad_s']:.3g}; "
+          f"pseudo-inverse tilt {baseline['max_tilt_deg']:.1f} deg, final {baseline['final_error_rad_s']:.3g}")
+    # The issue's targets: tilt < 2 deg, final ||e|| < 0.01 rad/s (measured at most 0.78 deg and 5e-5).
+    assert thrust["max_tilt_deg"] < 2.0
+    assert thrust["final_error_rad_s"] < 0.01
+    # The diagnosis names the failed motor and is within 0.05 of the truth on every motor
+    # (measured within 1e-3 with 0.05 m/s^2 accelerometer noise).
+    estimate = np.array(thrust["effectiveness_estimate"])
+    truth = np.ones(6)
+    truth[motor - 1] = 0.65
+    assert int(np.argmin(estimate)) == motor - 1
+    np.testing.assert_allclose(estimate, truth, rtol=0, atol=0.05)
+    # Beside it, the paper's form and the pseudo-inverse do not hold the vehicle: they spin up
+    # (measured final 0.70-0.81 and 1.3-12.7 rad/s, tilt 10-180 deg).
+    assert paper["final_error_rad_s"] > 0.3 and paper["max_tilt_deg"] > 5.0
+    assert baseline["final_error_rad_s"] > 0.3 and baseline["max_tilt_deg"] > 5.0
+
+
+@pytest.mark.parametrize("name", ["square_fault_rigid_body", "square_fault_rigid_body_hex_x"])
+def test_square_fault_on_the_rigid_body(name):
+    scenario = load_scenario(name)
+    assert scenario.model == "rigid_body" and scenario.rate_hz >= 100.0
+    trajectory, summary = fly(scenario)
+    # Issue 9: RMS < 0.05 and final < 1e-3 rad/s (measured 2.8e-3 / 7.6e-6 at 100 Hz, 1.4e-3 / 9.8e-6 on hex_x).
+    assert summary["rms_error_rad_s"] < 0.05
+    assert summary["final_error_rad_s"] < 1e-3
+    assert trajectory.theta_hat.shape[1:] == (6, 4)
+
+
+def lyapunov_values(scenario, trajectory, controller, eta0, gamma):
+    """V(k) of (15) in the scaled coordinates of the generalised law, with a theta* known in simulation:
+    theta* = (M Lambda)^+ [I 0] - M_T^+ satisfies M Lambda (M_T^+ + theta*) = [I 0]."""
+    inputs, design = controller.inputs, controller.design
+    M, B, P = inputs.M, inputs.B, design.P
+    lam = np.diag(scenario.effectiveness)
+    E = np.eye(3, 4)
+    theta = np.linalg.pinv(M @ lam) @ E - np.linalg.pinv(inputs.M_v)
+    lambda_max_mmt = np.linalg.eigvalsh(M @ M.T).max()
+    xi = (1.0 / gamma + np.linalg.eigvalsh(B.T @ P @ B).max()) / (2.0 - eta0 * lambda_max_mmt * inputs.m_star)
+    assert xi > 0
+    e = trajectory.x - trajectory.x_r
+    values = []
+    for e_k, theta_hat_k in zip(e, trajectory.theta_hat, strict=True):
+        tilde = theta_hat_k - theta
+        values.append(np.log1p(e_k @ P @ e_k) + xi / eta0 * np.trace(tilde.T @ lam @ tilde))
+    return np.array(values)
+
+
+@pytest.mark.parametrize("name", ["paper", "square_fault", "sine"])
+@pytest.mark.parametrize("gamma", [0.1, 1.0, 5.0])
+def test_generalised_lyapunov_function_never_increases(name, gamma):
+    """On the linear model (the proof's world), whose moment includes the trim moment M Lambda w_h^2
+    when it is given absolute squared speeds: the thrust column of theta* absorbs it."""
+    scenario = configured(name, axes="moments_and_thrust", allocator="adaptive", eta0=None)
+    scenario = dataclasses.replace(scenario, faults=())  # (15) assumes a constant Lambda
+    design = scenario.design()
+    controller = scenario.controller(design)
+    eta0 = controller.allocator.learning_rate
+    trajectory = simulate(scenario, design=design, controller=controller)
+    assert trajectory.theta_hat.shape[1:] == (6, 4)
+    V = lyapunov_values(scenario, trajectory, controller, eta0, gamma)
+    increase = np.diff(V)
+    assert increase.max() <= 1e-12 * np.abs(V).max(), f"V rose by {increase.max():.3g}"
+    assert V[-1] < V[0]
+    assert trajectory.error_norm_rad_s[-1] < 1e-3  # measured 3.4e-6 (paper), 4.2e-5 (square_fault)
+
+
+def test_paper_unchanged_bit_for_bit():
+    """The default allocation (moments, adaptive) is the paper's arithmetic: these are the exact values
+    `companion simulate paper` printed before moments_and_thrust existed."""
+    scenario = load_scenario("paper")
+    assert scenario.allocation.axes == "moments" and scenario.allocator_name == "adaptive"
+    trajectory, summary = fly(scenario)
+    assert summary["final_error_rad_s"] == 0.00023569849919988616
+    assert summary["rms_error_rad_s"] == 0.005293104576851862
+    assert summary["theta_hat"][0] == [-41.97025418302832, 158.90120529651315, 29.52131216625128]
+    assert summary["eta0"] == 8.3585e5 and summary["eta0_max"] == 834909.1680486522
