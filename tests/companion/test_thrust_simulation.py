@@ -116,7 +116,7 @@ def test_paper_unchanged_bit_for_bit():
     `companion simulate paper` printed before moments_and_thrust existed."""
     scenario = load_scenario("paper")
     assert scenario.allocation.axes == "moments" and scenario.allocator_name == "adaptive"
-    trajectory, summary = fly(scenario)
+    _, summary = fly(scenario)
     assert summary["final_error_rad_s"] == 0.00023569849919988616
     assert summary["rms_error_rad_s"] == 0.005293104576851862
     assert summary["theta_hat"][0] == [-41.97025418302832, 158.90120529651315, 29.52131216625128]

@@ -54,7 +54,7 @@ def test_moment_inputs_are_the_papers_own_objects():
     assert inputs.M_v is design.M and inputs.B is design.B
     assert inputs.eta0_max == design.eta0_max and inputs.m_star == design.m_star
     assert np.all(inputs.moment_scale == 1.0)
-    with pytest.raises(DesignError, match="allocation.axes: expected one of moments, moments_and_thrust, found 'x'"):
+    with pytest.raises(DesignError, match=r"allocation\.axes: expected one of moments, moments_and_thrust, found 'x'"):
         virtual_inputs(design, frame, "x")
 
 
@@ -86,9 +86,10 @@ def test_every_registered_allocator_reproduces_v_with_thrust(name, allocator):
 
 
 def test_registry_refuses_unknown_names_and_missing_eta0():
-    frame, design = design_for("quad_x")
+    _, design = design_for("quad_x")
     request = AllocatorRequest(design=design, inputs=moment_inputs(design))
-    with pytest.raises(DesignError, match="allocation.allocator: expected one of pseudo_inverse, adaptive, found 'lqr'"):
+    expected = r"allocation\.allocator: expected one of pseudo_inverse, adaptive, found 'lqr'"
+    with pytest.raises(DesignError, match=expected):
         build_allocator("lqr", request)
     with pytest.raises(DesignError, match="eta0: required for the adaptive allocator"):
         build_allocator("adaptive", request)
@@ -147,15 +148,15 @@ def test_scenario_selects_allocators_by_name():
     assert explicit.allocator_name == "pseudo_inverse"
     assert explicit.controller(explicit.design()).theta_hat.shape == (6, 4)
     # A file that says adaptive and disabled at once contradicts itself.
-    with pytest.raises(ConfigError, match="scenario.allocation.allocator: 'adaptive' contradicts "
-                                          "scenario.adaptation.enabled: false"):
+    with pytest.raises(ConfigError, match=r"scenario\.allocation\.allocator: 'adaptive' contradicts "
+                                          r"scenario\.adaptation\.enabled: false"):
         scenario_from_mapping(scenario_text_mapping(allocation={"allocator": "adaptive"},
                                                     adaptation={"enabled": False}))
-    with pytest.raises(ConfigError, match="scenario.allocation.axes"):
+    with pytest.raises(ConfigError, match=r"scenario\.allocation\.axes"):
         scenario_from_mapping(scenario_text_mapping(allocation={"axes": "thrust"}))
-    with pytest.raises(ConfigError, match="scenario.allocation.allocator"):
+    with pytest.raises(ConfigError, match=r"scenario\.allocation\.allocator"):
         scenario_from_mapping(scenario_text_mapping(allocation={"allocator": "lqr"}))
-    with pytest.raises(ConfigError, match="scenario.allocation"):
+    with pytest.raises(ConfigError, match=r"scenario\.allocation"):
         scenario_from_mapping(scenario_text_mapping(allocation={"axis": "moments"}))
 
 
