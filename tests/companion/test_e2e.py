@@ -421,3 +421,31 @@ def test_operator_rate_commands_over_mavlink(tmp_path):
     assert np.all(trajectory.r[switched:] == commanded)
     # 250 s later the vehicle flies the operator's rates (unit DC gain of the reference model).
     assert_allclose(trajectory.x[-1], commanded, atol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_demo_of_moments_and_thrust_on_the_rigid_body_equals_simulate(tmp_path):
+    """Issue 9: the live loop over MAVLink with a moments_and_thrust rigid-body scenario matches
+    `simulate` of the same scenario to the float32 precision of the link."""
+    result = subprocess.run([PYTHON, "-m", "companion", "demo", "--scenario", "hover_motor_fault", "--json",
+                             "--trajectory", "demo.csv"], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=240, env=ENV)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    scenario = load_scenario("hover_motor_fault")
+    assert scenario.model == "rigid_body" and scenario.allocation.axes == "moments_and_thrust"
+    offline = simulate(scenario)
+    live = read_trajectory_csv(tmp_path / "demo.csv")
+    assert len(live["t"]) == scenario.step_count
+    for i in range(3):
+        assert relative_to_peak(live[f"x_{i + 1}"], offline.x[:, i]) < FLOAT32_TOLERANCE
+        assert relative_to_peak(live[f"xr_{i + 1}"], offline.x_r[:, i]) < FLOAT32_TOLERANCE
+    for i in range(6):  # absolute squared speeds: the peak is the hover trim, 6e5 (rad/s)^2
+        assert relative_to_peak(live[f"u_{i + 1}"], offline.u[:, i]) < FLOAT32_TOLERANCE
+    theta = np.array(summary["theta_hat"])
+    assert theta.shape == (6, 4)
+    assert_allclose(theta, offline.theta_hat[-1], rtol=0, atol=FLOAT32_TOLERANCE * np.abs(theta).max())
+    assert summary["final_error_rad_s"] < 0.01
+    # EFF_i from ATTITUDE telemetry (no accelerometer): the moment equations alone still name motor 1.
+    assert int(np.argmin(summary["effectiveness_estimate"])) == 0
