@@ -174,3 +174,32 @@ def test_saturation_is_counted_and_commands_stay_in_range():
     command = loop.handle(vehicle.attitude(0, 30.0, -30.0, 30.0), 0.0)  # implausibly fast but below 2000 deg/s
     assert loop.counters.saturated_steps == 1
     assert all(0.0 <= c <= 1.0 for c in command.controls)
+
+
+def highres(vehicle, t_us, zacc, p=0.0, q=0.0, r=0.0):
+    return vehicle.stamp(vehicle.mav.highres_imu_encode(t_us, 0.0, 0.0, zacc, p, q, r, 0, 0, 0, 0, 0, 0, 0,
+                                                        0b111100))
+
+
+def test_thrust_form_commands_absolute_speeds_and_eff_uses_zacc():
+    loop, vehicle = locked_loop("hover_motor_fault", telemetry="highres_imu")
+    scenario = load_scenario("hover_motor_fault")
+    controller = scenario.controller(scenario.design())
+    g, mass_kg = 9.80665, scenario.frame.mass_kg
+    command = loop.handle(highres(vehicle, 0, -g), 0.0)
+    output = controller.step(np.zeros(3), np.zeros(3))
+    assert output.speeds.value == "absolute"
+    expected = scenario.command_map().to_normalised(output.u, np.empty(6), output.speeds)
+    assert_allclose(command.controls[:6], expected, rtol=1e-7)  # float32 on the wire
+    for k in range(1, 100):
+        loop.handle(highres(vehicle, 10_000 * k, -g), 0.01 * k)
+    assert_allclose(loop.effectiveness_estimate(), np.ones(6), rtol=0, atol=1e-9)
+    # 10 % less thrust than commanded: the estimate must explain exactly that thrust.
+    for k in range(100, 200):
+        loop.handle(highres(vehicle, 10_000 * k, -0.9 * g), 0.01 * k)
+    estimate = loop.effectiveness_estimate()
+    speed_squared = np.array(command.controls[:6]) * scenario.frame.max_rotor_speed_rad_s**2
+    thrust_N = float(np.sum(estimate * 8.0e-5 * speed_squared))
+    assert thrust_N == pytest.approx(0.9 * mass_kg * g, rel=1e-5)
+    names = {m.name: m.value for m in loop.health_messages(2000) if m.get_type() == "NAMED_VALUE_FLOAT"}
+    assert_allclose([names[f"EFF_{i}"] for i in range(1, 7)], estimate, rtol=1e-6)
