@@ -176,7 +176,7 @@ def test_saturation_is_counted_and_commands_stay_in_range():
     assert all(0.0 <= c <= 1.0 for c in command.controls)
 
 
-def highres(vehicle, t_us, zacc, p=0.0, q=0.0, r=0.0):
+def highres(vehicle, t_us, zacc, *, p=0.0, q=0.0, r=0.0):
     return vehicle.stamp(vehicle.mav.highres_imu_encode(t_us, 0.0, 0.0, zacc, p, q, r, 0, 0, 0, 0, 0, 0, 0,
                                                         0b111100))
 
