@@ -29,8 +29,12 @@ def main() -> None:
     scenario = load_scenario("paper")
     design = scenario.design()
     x, r = np.full(3, 0.01), np.deg2rad(np.full(3, 5.0))
-    for label, adaptive in (("adaptive (eqs. 4, 9, 10)", True), ("pseudo-inverse baseline", False)):
-        variant = dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, enabled=adaptive))
+    variants = (("adaptive (eqs. 4, 9, 10)", True, "moments"), ("pseudo-inverse baseline", False, "moments"),
+                ("adaptive, moments + thrust", True, "moments_and_thrust"))
+    for label, adaptive, axes in variants:
+        variant = dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation, enabled=adaptive,
+                                                                              eta0=None, eta0_override=False),
+                                      allocation=dataclasses.replace(scenario.allocation, axes=axes))
         controller = variant.controller(design)
         controller.step(x, r)
         us = time_per_call_us(lambda: controller.step(x, r), 20_000)
