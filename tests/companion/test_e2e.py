@@ -449,3 +449,9 @@ def test_demo_of_moments_and_thrust_on_the_rigid_body_equals_simulate(tmp_path):
     assert summary["final_error_rad_s"] < 0.01
     # EFF_i from ATTITUDE telemetry (no accelerometer): the moment equations alone still name motor 1.
     assert int(np.argmin(summary["effectiveness_estimate"])) == 0
+    # Replay recomputes every absolute-speed command bit for bit.
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", str(tmp_path / summary["tlog"]), "--json",
+                             "--scenario", "hover_motor_fault"], capture_output=True, text=True, timeout=120)
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    report = json.loads(replay.stdout)
+    assert report["commands_compared"] == scenario.step_count and report["mismatches"] == 0
