@@ -87,19 +87,21 @@ class LoopCounters:
 
 @dataclass(slots=True)
 class TrajectoryRecorder:
-    """Per-step x, x_r, r, u and theta_hat for --trajectory / --plot (bounded)."""
+    """Per-step x, x_r, r, u, theta_hat and tilt for --trajectory / --plot (bounded)."""
 
     max_rows: int
     t_s: list[float] = field(default_factory=list)
     rows: list[np.ndarray] = field(default_factory=list)
     theta: list[np.ndarray] = field(default_factory=list)
+    tilt_rad: list[float] = field(default_factory=list)
 
     def record(self, t_s: float, x: np.ndarray, x_r: np.ndarray, r: np.ndarray, u: np.ndarray,
-               theta_hat: np.ndarray) -> None:
+               theta_hat: np.ndarray, tilt_rad: float) -> None:
         if len(self.t_s) < self.max_rows:
             self.t_s.append(t_s)
             self.rows.append(np.concatenate([x, x_r, r, u]))
             self.theta.append(theta_hat)
+            self.tilt_rad.append(tilt_rad)
 
 
 class ControlLoop:
@@ -142,6 +144,7 @@ class ControlLoop:
         window = max(1, round(ESTIMATE_WINDOW_S * scenario.rate_hz))
         self._recent_speed_squared: deque[np.ndarray] = deque(maxlen=window)
         self._recent_specific_force: deque[float] = deque(maxlen=window)
+        self._tilt_rad = math.nan  # from ATTITUDE; HIGHRES_IMU carries no attitude
         self._t0_s: float | None = None
         self._last_sample_s: float | None = None
         self._last_valid_arrival_s: float | None = None
@@ -173,6 +176,8 @@ class ControlLoop:
                 if math.isfinite(msg.zacc):
                     self._recent_specific_force.append(float(msg.zacc))
                 return self._on_sample(t_s, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
+            # Body z from vertical for ZYX angles: R_zz = cos(roll) cos(pitch).
+            self._tilt_rad = math.acos(max(-1.0, min(1.0, math.cos(msg.roll) * math.cos(msg.pitch))))
             return self._on_sample(t_s, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
         return None
 
@@ -255,7 +260,8 @@ class ControlLoop:
         for i, value in enumerate(commands):
             controls[i] = float(value)
         if self.recorder is not None:
-            self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat)
+            self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat,
+                                 self._tilt_rad)
         counters.commands += 1
         autopilot = self.autopilot
         return self.mav.set_actuator_control_target_encode(

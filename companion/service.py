@@ -308,6 +308,7 @@ class Service:
             t_s=np.array(recorder.t_s), x=rows[:, :n], x_r=rows[:, n:2 * n], r=rows[:, 2 * n:3 * n],
             u=rows[:, 3 * n:3 * n + l], theta_hat=np.array(recorder.theta),
             effectiveness=np.full((len(recorder.t_s), l), np.nan), speeds=self.loop.controller.inputs.speeds,
+            tilt_rad=np.array(recorder.tilt_rad),
         )
 
     @property

@@ -447,6 +447,8 @@ def test_demo_of_moments_and_thrust_on_the_rigid_body_equals_simulate(tmp_path):
     assert theta.shape == (6, 4)
     assert_allclose(theta, offline.theta_hat[-1], rtol=0, atol=FLOAT32_TOLERANCE * np.abs(theta).max())
     assert summary["final_error_rad_s"] < 0.01
+    # Tilt from the stub's ATTITUDE roll and pitch (float32) equals the plant's own.
+    assert summary["max_tilt_deg"] == pytest.approx(np.rad2deg(np.nanmax(offline.tilt_rad)), rel=1e-5)
     # EFF_i from ATTITUDE telemetry (no accelerometer): the moment equations alone still name motor 1.
     assert int(np.argmin(summary["effectiveness_estimate"])) == 0
     # Replay recomputes every absolute-speed command bit for bit.
