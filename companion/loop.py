@@ -96,7 +96,7 @@ class TrajectoryRecorder:
     tilt_rad: list[float] = field(default_factory=list)
 
     def record(self, t_s: float, x: np.ndarray, x_r: np.ndarray, r: np.ndarray, u: np.ndarray,
-               theta_hat: np.ndarray, tilt_rad: float) -> None:
+               theta_hat: np.ndarray, *, tilt_rad: float) -> None:
         if len(self.t_s) < self.max_rows:
             self.t_s.append(t_s)
             self.rows.append(np.concatenate([x, x_r, r, u]))
@@ -261,7 +261,7 @@ class ControlLoop:
             controls[i] = float(value)
         if self.recorder is not None:
             self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat,
-                                 self._tilt_rad)
+                                 tilt_rad=self._tilt_rad)
         counters.commands += 1
         autopilot = self.autopilot
         return self.mav.set_actuator_control_target_encode(
