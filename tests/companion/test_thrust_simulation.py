@@ -121,3 +121,14 @@ def test_paper_unchanged_bit_for_bit():
     assert summary["rms_error_rad_s"] == 0.005293104576851862
     assert summary["theta_hat"][0] == [-41.97025418302832, 158.90120529651315, 29.52131216625128]
     assert summary["eta0"] == 8.3585e5 and summary["eta0_max"] == 834909.1680486522
+
+
+@pytest.mark.xfail(strict=True, reason="open: with gyro noise the moment columns of theta_hat drift (the regressor "
+                   "D tau_d = -D K1 x carries the same noise as the prediction error), hex_x at 400 Hz diverges; "
+                   "see docs/thrust_allocation.md, 'Gyro noise'")
+def test_hover_with_gyro_noise_on_the_small_fast_vehicle():
+    scenario = load_scenario("hover_motor_fault_hex_x")
+    scenario = dataclasses.replace(scenario, simulation=dataclasses.replace(
+        scenario.simulation, gyro_noise_rad_s=np.deg2rad(0.05), seed=1))
+    _, summary = fly(scenario)
+    assert summary["max_tilt_deg"] < 2.0 and summary["final_error_rad_s"] < 0.01
