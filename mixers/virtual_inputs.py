@@ -11,39 +11,44 @@ allocator, the controller, the command mapping and the health estimate share.
     paper's.
 
 ``moments_and_thrust``
-    ``v = [tau_d; s T]`` (4), ``M_v = M_T = [M; s k^T]`` (4 x l, ``k`` the thrust per squared
-    rotor speed, N/(rad/s)^2), ``u`` *absolute* squared rotor speeds, ``theta_hat`` l x 4.
-    ``T`` is the collective thrust command (N; hover trim ``m g`` until a thrust command is
-    given) and ``s`` (1/N, dimensionless moments-per-newton after scaling) the thrust scale.
+    ``v = [D tau_d; s T]`` (4), ``M_v = M_T = [D M; s k^T]`` (4 x l, ``k`` the thrust per
+    squared rotor speed, N/(rad/s)^2), ``u`` *absolute* squared rotor speeds, ``theta_hat``
+    l x 4. ``T`` is the collective thrust command (N; hover trim ``m g`` until a thrust command
+    is given), ``D = diag(max_j ||M_j|| / ||M_i||)`` scales the moment rows to one length
+    and ``s`` (1/N) scales the thrust.
 
 Derivation (details and the proof step in ``docs/thrust_allocation.md``)
 -------------------------------------------------------------------------
-The rate error obeys ``e(k+1) = A_r e(k) + B M Lambda theta_tilde(k) v(k)`` with
+With ``Mbar = D M`` and ``Bbar = B D^-1`` (the same plant, ``Bbar Mbar = B M``) the rate
+error obeys ``e(k+1) = A_r e(k) + Bbar Mbar Lambda theta_tilde(k) v(k)`` with
 ``theta_tilde = theta_hat - theta*`` for any ``theta*`` with
-``M Lambda (M_v^+ + theta*) = [I_3 0]`` (moments as commanded, whatever the thrust); it
-exists because ``M Lambda`` has full row rank. The update law (10) keeps its form with
-``v`` as regressor, and the proof of (18) goes through unchanged except for the one bound
-where the regressor enters, ``v^T v / (1 + e^T P e) <= m*``. With ``|T| <= T*``,
-``v^T v = tau_d^T tau_d + s^2 T^2`` and (27)-(29) give::
+``Mbar Lambda (M_T^+ + theta*) = [I_3 0]`` (moments as commanded, whatever the thrust); it
+exists because ``Mbar Lambda`` has full row rank, and its thrust column cancels the moment
+``M (Lambda - I) w_h^2`` a degraded rotor's lost hover thrust puts on the body. The update
+law (10) keeps its form with ``v`` as regressor and ``Mbar^T Bbar^-1`` as gain, and the proof
+of (18) goes through unchanged except for the one bound where the regressor enters,
+``v^T v / (1 + e^T P e) <= m*``. With ``|T| <= T*``, ``v^T v = (D tau_d)^T (D tau_d) + s^2 T^2``
+and (27)-(29) with ``D K1``, ``D K2`` (giving ``m*_D``) yield::
 
-    m*_T = m* + s^2 T*^2,        eta0 < 2 / (lambda_max(M M^T) m*_T)        (19')
+    m*_T = m*_D + s^2 T*^2,        eta0 < 2 / (lambda_max(Mbar Mbar^T) m*_T)        (19')
 
-``M`` is still the 3 x l moment matrix: the law's gain is ``M^T B^-1`` because only the
-moments reach the rates. The scale is chosen so that the thrust entry of the regressor
-weighs as much in the bound as the moments may::
+``Mbar`` is the 3 x l moment matrix: only the moments reach the rates. The thrust scale is
+chosen so that the thrust entry of the regressor weighs as much in the bound as the moments
+may::
 
-    s = sqrt(m*) / T*   =>   s T* = sqrt(m*),   m*_T = 2 m*,   eta0_max_T = eta0_max / 2
+    s = sqrt(m*_D) / T*   =>   s T* = sqrt(m*_D),   m*_T = 2 m*_D
 
-so the learning rate loses exactly a factor of two (not the factor ``(m* + T*^2) / m*``,
-about 1e7 for a 1.5 kg vehicle, that an unscaled thrust in newtons would cost), and the
-normalised gain along the thrust column at hover, ``eta0 lambda s^2 T^2 / 1``, reaches up
-to 1 (dead-beat) at the bound.
+so the learning rate loses a factor of two (not the factor ``(m* + T*^2) / m*``, about 1e7
+for a 1.5 kg vehicle, that an unscaled thrust in newtons would cost), and the normalised gain
+along the thrust column at hover reaches at most 1 (dead-beat) at the bound. ``D`` lets yaw
+(moment arm ``k_d``, some 90 times weaker than roll in ``M M^T``) learn as fast as roll.
 
 Public API
 ----------
 :func:`virtual_inputs` (scenario choice -> :class:`VirtualInputs`),
-:func:`thrust_inputs` (the generalised design for a design and frame: ``M_T``, ``s``,
-``m*_T``, ``eta0_max_T``), :func:`moment_inputs` (the paper's). What an allocator output
+:func:`thrust_inputs` (the generalised design for a design and frame: ``M_T``, ``D``, ``s``,
+``m*_T``, ``eta0_max_T``), :func:`moment_inputs` (the paper's), :func:`auto_learning_rate`
+(``eta0: auto``). What an allocator output
 ``u`` is measured from is :class:`mixers.actuation.SquaredSpeeds`.
 """
 
