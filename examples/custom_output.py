@@ -33,10 +33,10 @@ def main(argv: list[str]) -> None:
     try:
         for k, t_s in enumerate(scenario.times_s()):
             output = controller.step(plant.rates_rad_s, references[k])
-            command_map.to_normalised(output.u, commands)
+            command_map.to_normalised(output.u, commands, output.speeds)
             out.write(json.dumps({"t_s": round(float(t_s), 6), "motors": [round(float(c), 6) for c in commands],
                                   "error_rad_s": float(np.linalg.norm(output.e))}) + "\n")
-            plant.step(output.u, faults.effectiveness_at(t_s))
+            plant.step(output.u, faults.effectiveness_at(t_s), output.speeds)
     finally:
         if out is not sys.stdout:
             out.close()
