@@ -1,6 +1,6 @@
 """companion: MAVLink companion service running discrete adaptive control allocation.
 
-Subcommands: design, simulate (offline), run (the service), replay, demo.
+Subcommands: design, simulate (offline), campaign (many simulations), run (the service), replay, demo.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch).
@@ -135,6 +135,43 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from .campaign.results import format_summary, read_table, summary_rows
+    from .campaign.runner import progress_stream, run_campaign
+    from .campaign.spec import load_campaign
+
+    spec = load_campaign(args.spec)
+    if args.case is not None or args.scenario_out is not None:
+        if args.case is None or args.scenario_out is None:
+            raise ConfigError("--case and --scenario-out: give both (write case N as a scenario file)")
+        spec.check_case(args.case)
+        write_atomic(Path(args.scenario_out), spec.scenario_yaml(args.case))
+        if args.json:
+            _print_json({"case": args.case, "scenario": str(args.scenario_out)})
+        return 0
+    out = Path(args.out) if args.out else Path(f"campaign-{spec.name}")
+    run = run_campaign(spec, out, engine=args.engine, workers=args.workers, scheduler=args.scheduler,
+                       progress=progress_stream(args.progress))
+    summary: dict[str, object] = {"cases": run.cases, "computed_cases": run.computed_cases,
+                                  "wall_s": run.wall_s, "cases_per_s": run.cases_per_s,
+                                  "results": str(run.results), "engine": args.engine, "workers": args.workers}
+    table = read_table(run.results)
+    if not args.no_plots:
+        from .campaign.plots import PlotsUnavailable, write_plots
+
+        try:
+            summary["plots"] = [str(p) for p in write_plots(table, out / "plots")]
+        except PlotsUnavailable as exc:
+            log.warning("%s; the table is complete", exc)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(format_summary(summary_rows(table)))
+        print(f"{run.cases} cases ({run.computed_cases} computed now) in {run.wall_s:.1f} s, "
+              f"{run.cases_per_s:.1f} cases/s; results: {run.results}")
+    return 0
+
+
 def _service_config(args: argparse.Namespace) -> ServiceConfig:
     """Config file (if any), then flags: flags override both the config and the scenario."""
     config = load_config(args.config) if args.config else ServiceConfig()
@@ -257,6 +294,21 @@ def build_parser() -> argparse.ArgumentParser:
     simulate_p.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step")
     simulate_p.add_argument("--plot", metavar="OUT.png", help="plot rates, reference model and theta_hat")
     simulate_p.set_defaults(func=cmd_simulate)
+
+    campaign = sub.add_parser("campaign", help="sweep a scenario over many cases (batch simulation) into a table")
+    campaign.add_argument("spec", metavar="SPEC.yaml", help="campaign file (see companion.campaign.spec)")
+    campaign.add_argument("--out", metavar="DIR", help="results folder (default: campaign-<spec name>); rerun to resume")
+    campaign.add_argument("--workers", type=_positive(int), default=1, metavar="N", help="worker processes (default 1)")
+    campaign.add_argument("--engine", choices=["local", "dask", "ray"], default="local",
+                          help="local (no server, default) or dask (a local cluster, or --scheduler)")
+    campaign.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler to run on, e.g. tcp://10.0.0.5:8786")
+    campaign.add_argument("--json", action="store_true", help="print cases, wall_s, cases_per_s and the results path")
+    campaign.add_argument("--case", type=int, metavar="N", help="with --scenario-out: write case N as a scenario")
+    campaign.add_argument("--scenario-out", metavar="FILE", help="scenario file for --case N (companion simulate FILE)")
+    campaign.add_argument("--no-plots", action="store_true", help="skip the plots (OUT/plots/*.png)")
+    campaign.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                          help="progress bar on stderr (default: when stderr is a terminal)")
+    campaign.set_defaults(func=cmd_campaign)
 
     run = sub.add_parser("run", help="run the service beside an autopilot")
     run.add_argument("--config", metavar="CONFIG.yaml", help="deployment settings (see companion.config)")

@@ -1,0 +1,543 @@
+"""Many scenarios that share a frame and a rate, advanced together as arrays.
+
+A batch of C scenarios runs the same loop as :func:`companion.simulation.simulate`
+(the reference), one control step for all members at once:
+
+1. ``e(k) = x(k) - x_r(k)`` (11);
+2. update law (10) for members that adapt and did not saturate at k - 1;
+3. ``v_d(k) = K2 r(k) - K1 x(k)`` (9);
+4. ``u(k) = (M^+ + theta_hat(k)) v_d(k)`` (4), clipped to the motor limits;
+5. ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8);
+6. the plant advances: the linear model ``x(k+1) = A x(k) + B M Lambda u(k)`` (7), (20),
+   or the rigid body with motor lag of :mod:`mixers.plants.rigid_body`, member by member
+   the same floating-point operations in the same order as the single-scenario classes.
+
+Members differ in their reference amplitude and frequency, degradation, faults,
+learning rate and allocator (adaptive or pseudo-inverse: the pseudo-inverse is the
+adaptive form with no update); everything in :func:`group_key` is shared.
+Agreement with the single runs is to rounding (a few ulp per step from the order of
+the sums inside small matrix products), which tests hold to 1e-12.
+
+Pure numpy: no I/O, no clocks, no global random state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .design import ETA0_MAX_FRACTION, ETA0_OVERRIDE_MAX_RATIO, Design, make_design
+from .errors import DesignError
+from .geometry import effectiveness_matrix, hover_speed_squared
+from .references import ConstantReference, SineReference, SquareReference
+from .scenario import AXES, Scenario
+
+#: Steps of gyro noise drawn per generator call (memory: C x block x 3 floats).
+_NOISE_BLOCK_STEPS = 256
+
+
+def group_key(scenario: Scenario) -> tuple:
+    """What members of one batch must share (hashable)."""
+    sim = scenario.simulation
+    return (
+        scenario.vehicle, scenario.frame.name, scenario.model, scenario.rate_hz, scenario.duration_s,
+        scenario.continuous_A.tobytes(), scenario.adaptation.R.tobytes(), scenario.adaptation.theta_bound,
+        type(scenario.reference).__name__, sim.physics_rate_hz, sim.gyro_noise_rad_s, sim.gyro_bias_rad_s.tobytes(),
+    )
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BatchReference:
+    """r(t) for C members of one reference type (rad/s).
+
+    ``kind`` is ``constant`` (``amplitude`` holds the value), ``sine``
+    (``r = A sin(2 pi f t + phi)``) or ``square`` (``+A`` while ``floor(2 f t)`` is even).
+    Arrays have shape (C, 3).
+    """
+
+    kind: str
+    amplitude_rad_s: np.ndarray
+    frequency_hz: np.ndarray
+    phase_rad: np.ndarray
+
+    @classmethod
+    def from_scenarios(cls, scenarios: Sequence[Scenario]) -> BatchReference:
+        first = scenarios[0].reference
+        zeros = np.zeros((len(scenarios), AXES))
+        if isinstance(first, ConstantReference):
+            return cls(kind="constant", amplitude_rad_s=np.array([s.reference.value_rad_s for s in scenarios]),  # type: ignore[attr-defined]
+                       frequency_hz=zeros, phase_rad=zeros)
+        amplitude = np.array([s.reference.amplitude_rad_s for s in scenarios])  # type: ignore[attr-defined]
+        frequency = np.array([s.reference.frequency_hz for s in scenarios])  # type: ignore[attr-defined]
+        if isinstance(first, SineReference):
+            return cls(kind="sine", amplitude_rad_s=amplitude, frequency_hz=frequency,
+                       phase_rad=np.array([s.reference.phase_rad for s in scenarios]))  # type: ignore[attr-defined]
+        if isinstance(first, SquareReference):
+            return cls(kind="square", amplitude_rad_s=amplitude, frequency_hz=frequency, phase_rad=zeros)
+        raise DesignError(f"reference: no batch form for {type(first).__name__}")
+
+    def value_at(self, t_s: float) -> np.ndarray:
+        """r(t_s), shape (C, 3); the operations of :mod:`mixers.references`, element by element."""
+        if self.kind == "constant":
+            return self.amplitude_rad_s
+        if self.kind == "sine":
+            angle = self.frequency_hz * (2.0 * math.pi * t_s)
+            angle += self.phase_rad
+            np.sin(angle, out=angle)
+            angle *= self.amplitude_rad_s
+            return angle
+        # floor(2 f t) is a whole number n >= 0; n % 2 == 0 exactly when n / 2 is whole.
+        half = np.floor(2.0 * self.frequency_hz * t_s) * 0.5
+        return np.where(np.floor(half) == half, self.amplitude_rad_s, -self.amplitude_rad_s)
+
+    def subset(self, index: np.ndarray) -> BatchReference:
+        return BatchReference(kind=self.kind, amplitude_rad_s=self.amplitude_rad_s[index],
+                              frequency_hz=self.frequency_hz[index], phase_rad=self.phase_rad[index])
+
+
+class BatchFaults:
+    """Lambda diagonal over time for C members, as :class:`mixers.scenario.FaultSchedule`.
+
+    Faults are padded to the largest count F with never-reached times; each
+    member's faults are applied in time order (stable, as ``sorted``).
+    """
+
+    def __init__(self, scenarios: Sequence[Scenario]) -> None:
+        count, l = len(scenarios), scenarios[0].frame.motor_count
+        width = max((len(s.faults) for s in scenarios), default=0)
+        self.initial = np.array([s.effectiveness for s in scenarios], dtype=float).reshape(count, l)
+        self.time_s = np.full((count, width), np.inf)
+        self.motor = np.zeros((count, width), dtype=np.intp)
+        self.value = np.ones((count, width))
+        self.ramp_s = np.zeros((count, width))
+        for c, scenario in enumerate(scenarios):
+            for f, fault in enumerate(sorted(scenario.faults, key=lambda item: item.time_s)):
+                self.time_s[c, f] = fault.time_s
+                self.motor[c, f] = fault.motor - 1
+                self.value[c, f] = fault.effectiveness
+                self.ramp_s[c, f] = fault.ramp_s
+        self._rows = np.arange(count)
+        self._safe_ramp = np.where(self.ramp_s > 0.0, self.ramp_s, 1.0)
+
+    def effectiveness_at(self, t_s: float) -> np.ndarray:
+        """Lambda diagonal at ``t_s``, shape (C, l)."""
+        values = self.initial.copy()
+        for f in range(self.time_s.shape[1]):
+            active = t_s >= self.time_s[:, f]
+            if not active.any():
+                continue
+            motor = self.motor[:, f]
+            current = values[self._rows, motor]
+            target = self.value[:, f]
+            ramping = (self.ramp_s[:, f] > 0.0) & (t_s < self.time_s[:, f] + self.ramp_s[:, f])
+            fraction = (t_s - self.time_s[:, f]) / self._safe_ramp[:, f]
+            ramped = current + fraction * (target - current)
+            values[self._rows, motor] = np.where(active, np.where(ramping, ramped, target), current)
+        return values
+
+
+def learning_rates(scenarios: Sequence[Scenario], design: Design, reference: BatchReference, *,
+                   eta0_fraction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per member ``(eta0, eta0_max)``: bound (19) for the member's own reference envelope.
+
+    ``eta0`` is 0 for members that do not adapt; ``eta0_fraction`` (C,), where given
+    (not NaN), sets ``eta0 = fraction * eta0_max`` instead of the scenario's value.
+
+    Raises
+    ------
+    DesignError
+        A member's eta0 violates the bound (as :func:`mixers.design.check_learning_rate`).
+    """
+    count = len(scenarios)
+    steps, rate_hz = scenarios[0].step_count, scenarios[0].rate_hz
+    # Members with the same reference share one envelope run.
+    signature = np.hstack([reference.amplitude_rad_s, reference.frequency_hz, reference.phase_rad])
+    unique, inverse = np.unique(signature, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    first = np.array([np.flatnonzero(inverse == u)[0] for u in range(len(unique))])
+    unique_reference = reference.subset(first)
+    x_r = np.zeros((len(unique), AXES))
+    x_r_star = np.zeros(len(unique))
+    r_star = np.zeros(len(unique))
+    for k in range(steps):
+        r = unique_reference.value_at(k / rate_hz)
+        np.maximum(r_star, np.linalg.norm(r, axis=1), out=r_star)
+        x_r = x_r @ design.A_r.T + r @ design.B_r.T
+        np.maximum(x_r_star, np.linalg.norm(x_r, axis=1), out=x_r_star)
+    bound = _learning_rate_bounds(design, r_star, x_r_star)[inverse]
+    eta0 = np.zeros(count)
+    for c, scenario in enumerate(scenarios):
+        adaptation = scenario.adaptation
+        if not adaptation.enabled:
+            continue
+        if eta0_fraction is not None and not math.isnan(eta0_fraction[c]):
+            eta0[c] = eta0_fraction[c] * bound[c]
+        elif adaptation.eta0 is None:
+            eta0[c] = ETA0_MAX_FRACTION * bound[c]
+        else:
+            eta0[c] = adaptation.eta0
+        limit = ETA0_OVERRIDE_MAX_RATIO * bound[c] if adaptation.eta0_override else bound[c]
+        if not (0.0 < eta0[c] < limit or (adaptation.eta0_override and eta0[c] == limit)):
+            raise DesignError(f"member {c}: eta0 = {eta0[c]:.6g} violates the learning-rate bound (19) "
+                              f"eta0_max = {bound[c]:.6g} for its command envelope")
+    return eta0, bound
+
+
+def _learning_rate_bounds(design: Design, r_star: np.ndarray, x_r_star: np.ndarray) -> np.ndarray:
+    """Bound (19) with m* of (29) for each envelope ``(r_star, x_r_star)`` (U,): the operations
+    of :func:`mixers.design.m_star` and :func:`mixers.design.learning_rate_bound`, element by element."""
+    K1, K2 = design.K1, design.K2
+    k11 = np.linalg.norm(K1.T @ K1, 2)
+    k12 = np.linalg.norm(K1.T @ K2, 2)
+    k22 = np.linalg.norm(K2.T @ K2, 2)
+    lam = float(np.linalg.eigvalsh(design.P).min())
+    m = (k11 / lam + (k11 * x_r_star + k12 * r_star) / np.sqrt(lam) + k11 * x_r_star**2 + k22 * r_star**2
+         + 2.0 * x_r_star * r_star * k12)
+    return 2.0 / (np.linalg.eigvalsh(design.M @ design.M.T).max() * m)
+
+
+class BatchController:
+    """:class:`mixers.controller.RateController` for C members at once.
+
+    Parameters
+    ----------
+    design : Design
+        Shared matrices (M, A_r, B_r, K1, K2, P, B).
+    eta0 : ndarray, shape (C,)
+        Learning rate per member; 0 for the pseudo-inverse baseline (no update).
+    theta_bound : float or None
+        Projection radius on ``||theta_hat||_F``.
+    u_min, u_max : ndarray, shape (l,), optional
+        Motor limits on ``u``.
+    """
+
+    def __init__(self, design: Design, eta0: np.ndarray, *, theta_bound: float | None,
+                 u_min: np.ndarray | None, u_max: np.ndarray | None) -> None:
+        n, l = design.M.shape
+        count = len(eta0)
+        self.count = count
+        self._K1T, self._K2T = design.K1.T.copy(), design.K2.T.copy()
+        self._A_rT, self._B_rT = design.A_r.T.copy(), design.B_r.T.copy()
+        self._P = design.P
+        self._pinv = np.linalg.pinv(design.M)
+        self.adaptive = np.asarray(eta0, dtype=float) > 0.0
+        # As AdaptiveAllocator: (eta0 M^T) B^-1, member by member.
+        self._gain = (np.asarray(eta0, dtype=float)[:, None, None] * design.M.T) @ np.linalg.inv(design.B)
+        self._theta_bound = theta_bound
+        self._u_min, self._u_max = u_min, u_max
+        self.theta = np.zeros((count, l, n))
+        self.x_r = np.zeros((count, n))
+        self._e_prev = np.zeros((count, n))
+        self._v_d_prev = np.zeros((count, n))
+        self._may_adapt = np.zeros(count, dtype=bool)
+
+    def step(self, x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One control period; ``x``, ``r`` of shape (C, n) in rad/s.
+
+        Returns ``(u, e, saturated)`` with shapes (C, l), (C, n), (C,).
+        """
+        e = x - self.x_r
+        adapt = self._may_adapt & self.adaptive
+        if adapt.any():
+            prediction_error = e - self._e_prev @ self._A_rT
+            normaliser = 1.0 + np.einsum("cn,cn->c", self._e_prev @ self._P, self._e_prev)
+            direction = np.einsum("cln,cn->cl", self._gain, prediction_error)
+            direction /= normaliser[:, None]
+            updated = self.theta - direction[:, :, None] * self._v_d_prev[:, None, :]
+            if self._theta_bound is not None:
+                norm = np.sqrt(np.einsum("cln,cln->c", updated, updated))
+                over = norm > self._theta_bound
+                if over.any():
+                    updated[over] *= (self._theta_bound / norm[over])[:, None, None]
+            self.theta = np.where(adapt[:, None, None], updated, self.theta)
+        v_d = r @ self._K2T
+        v_d -= x @ self._K1T
+        u = np.einsum("cln,cn->cl", self._pinv + self.theta, v_d)
+        if self._u_min is not None and self._u_max is not None:
+            clipped = np.clip(u, self._u_min, self._u_max)
+            saturated = np.any(clipped != u, axis=1)
+            u = clipped
+        else:
+            saturated = np.zeros(self.count, dtype=bool)
+        self._e_prev = e
+        self._v_d_prev = v_d
+        self._may_adapt = ~saturated
+        self.x_r = self.x_r @ self._A_rT + r @ self._B_rT
+        return u, e, saturated
+
+
+class BatchLinearPlant:
+    """``x(k+1) = A x(k) + B M (Lambda u(k))`` (7), (20) for C members; x of shape (C, n)."""
+
+    def __init__(self, design: Design, count: int) -> None:
+        self._AT, self._BT, self._MT = design.A.T.copy(), design.B.T.copy(), design.M.T.copy()
+        self.rates_rad_s = np.zeros((count, design.A.shape[0]))
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+        self.rates_rad_s = self.rates_rad_s @ self._AT + ((effectiveness * u) @ self._MT) @ self._BT
+
+
+class BatchRigidBodyPlant:
+    """:class:`mixers.plants.rigid_body.RigidBodyPlant` for C members (same equations,
+    same closed-form motor lag and moment-averaged RK4, same operation order).
+
+    State ``Y`` has shape (7, C): body rates p, q, r (rad/s) and the quaternion a, b, c, d.
+    """
+
+    def __init__(self, scenario: Scenario, seeds: Sequence[int]) -> None:
+        frame, sim = scenario.frame, scenario.simulation
+        count = len(seeds)
+        self.count = count
+        self.substeps = max(1, round(scenario.period_s * sim.physics_rate_hz))
+        self.substep_s = scenario.period_s / self.substeps
+        self.hover_speed_squared = hover_speed_squared(frame)
+        self._max_speed = float(frame.max_rotor_speed_rad_s)
+        self.max_speed_squared = self._max_speed**2
+        self._moment_matrix_T = effectiveness_matrix(frame).T.copy()
+        inertia = np.array(frame.inertia_kg_m2, dtype=float)
+        self._inertia = inertia.tolist()
+        self._inverse = np.linalg.inv(inertia).tolist()
+        n, h, tm = self.substeps, self.substep_s, frame.motor_time_constant_s
+        e = np.exp(-np.arange(n + 1) * h / tm)
+        boundary = np.column_stack([np.ones(n + 1), e, e * e])
+        mean = boundary[:-1] * [1.0, -math.expm1(-h / tm) * tm / h, -math.expm1(-2.0 * h / tm) * tm / (2.0 * h)]
+        middle = (6.0 * mean - boundary[:-1] - boundary[1:]) / 4.0
+        self._stage_basis = np.empty((2 * n + 1, 3))
+        self._stage_basis[0::2] = boundary
+        self._stage_basis[1::2] = middle
+        self._decay_per_period = math.exp(-scenario.period_s / tm)
+        self.state = np.zeros((7, count))
+        self.state[3] = 1.0
+        self.omega = np.tile(np.sqrt(self.hover_speed_squared), (count, 1))
+        self._bias = sim.gyro_bias_rad_s
+        self._noise_std = float(sim.gyro_noise_rad_s)
+        self._generators = [np.random.default_rng(seed) for seed in seeds]
+        self._noise = np.zeros((0, count, 3))
+        self._noise_next = 0
+        self.rates_rad_s = self._measure()
+
+    def _draw_noise(self) -> np.ndarray:
+        """One standard-normal triple per member, in each member's generator order."""
+        if self._noise_next == len(self._noise):
+            block = np.stack([g.standard_normal((_NOISE_BLOCK_STEPS, 3)) for g in self._generators], axis=1)
+            self._noise, self._noise_next = block, 0
+        sample = self._noise[self._noise_next]
+        self._noise_next += 1
+        return sample
+
+    def _measure(self) -> np.ndarray:
+        measured = self.state[:3].T + self._bias
+        if self._noise_std > 0.0:
+            measured += self._noise_std * self._draw_noise()
+        return measured
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+        """Advance one control period; ``u`` and ``effectiveness`` of shape (C, l)."""
+        cmd_sq = np.fmin(np.fmax(self.hover_speed_squared + u, 0.0), self.max_speed_squared)
+        cmd = np.sqrt(cmd_sq)
+        gap = self.omega - cmd
+        terms = np.empty((self.count, 3, cmd.shape[1]))
+        terms[:, 0] = cmd_sq
+        np.multiply(cmd, gap, out=terms[:, 1])
+        terms[:, 1] *= 2.0
+        np.multiply(gap, gap, out=terms[:, 2])
+        terms *= effectiveness[:, None, :]
+        # (C, 2 substeps + 1, 3) -> (2 substeps + 1, 3, C)
+        moments = np.ascontiguousarray((self._stage_basis @ (terms @ self._moment_matrix_T)).transpose(1, 2, 0))
+        self._integrate(moments)
+        self.omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
+        self.rates_rad_s = self._measure()
+
+    def _derivative(self, y: np.ndarray, moment: np.ndarray) -> np.ndarray:
+        """``(w', q')``, shape (7, C), for state ``y`` (7, C) and moment (3, C); terms with a
+        zero inertia coefficient are left out, which changes no value."""
+        p, q, r, a, b, c, d = y
+        w = (p, q, r)
+        hx, hy, hz = (_dot(row, w) for row in self._inertia)
+        m = (moment[0] - (q * hz - r * hy), moment[1] - (r * hx - p * hz), moment[2] - (p * hy - q * hx))
+        x, yy, z = 0.5 * p, 0.5 * q, 0.5 * r
+        out = np.empty_like(y)
+        for i, row in enumerate(self._inverse):
+            out[i] = _dot(row, m)
+        out[3] = -b * x - c * yy - d * z
+        out[4] = a * x + c * z - d * yy
+        out[5] = a * yy - b * z + d * x
+        out[6] = a * z + b * yy - c * x
+        return out
+
+    def _integrate(self, moments: np.ndarray) -> None:
+        f = self._derivative
+        h = self.substep_s
+        half, sixth = 0.5 * h, h / 6.0
+        y = self.state
+        for k in range(self.substeps):
+            start, middle, end = moments[2 * k], moments[2 * k + 1], moments[2 * k + 2]
+            k1 = f(y, start)
+            k2 = f(y + half * k1, middle)
+            k3 = f(y + half * k2, middle)
+            k4 = f(y + h * k3, end)
+            k2 += k3
+            k2 *= 2.0
+            k1 += k2
+            k1 += k4
+            k1 *= sixth
+            y = y + k1
+            quaternion = y[3:]
+            norm = 1.0 / np.sqrt(quaternion[0] * quaternion[0] + quaternion[1] * quaternion[1]
+                                 + quaternion[2] * quaternion[2] + quaternion[3] * quaternion[3])
+            quaternion *= norm
+        self.state = y
+
+
+def _dot(row: Sequence[float], values: Sequence[np.ndarray]) -> np.ndarray:
+    """``row . values`` summed left to right, skipping zero coefficients (``v + 0 * w == v``)."""
+    total: np.ndarray | None = None
+    for coefficient, value in zip(row, values, strict=True):
+        if coefficient == 0.0:
+            continue
+        term = coefficient * value
+        total = term if total is None else total + term
+    return np.zeros_like(values[0]) if total is None else total
+
+
+def effectiveness_estimates(M: np.ndarray, theta_hat: np.ndarray) -> np.ndarray:
+    """:func:`mixers.estimation.effectiveness_from_theta` for a stack ``theta_hat`` (C, l, n).
+
+    Least squares on ``sum_i lambda_i m_i g_i^T = I`` with ``G = M^+ + theta_hat``, minimum
+    norm with the rank cut-off of ``numpy.linalg.lstsq``; NaN for a non-finite estimate.
+    Returns shape (C, l).
+    """
+    n, l = M.shape
+    G = np.linalg.pinv(M) + theta_hat
+    finite = np.all(np.isfinite(G), axis=(1, 2))
+    G = np.where(finite[:, None, None], G, 0.0)
+    # basis[c, a * n + b, i] = M[a, i] G[c, i, b]
+    basis = np.einsum("ai,cib->cabi", M, G).reshape(len(G), n * n, l)
+    solution = np.linalg.pinv(basis, rcond=np.finfo(float).eps * max(n * n, l)) @ np.eye(n).ravel()
+    solution[~finite] = np.nan
+    return solution
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BatchResult:
+    """Per-member figures of a batch run (C members, N steps, l motors).
+
+    Attributes
+    ----------
+    eta0, eta0_max : (C,)          learning rate used (0: pseudo-inverse) and bound (19)
+    rms_error_rad_s : (C,)         sqrt(mean_k ||x(k) - x_r(k)||^2)
+    final_error_rad_s : (C,)       ||e(N-1)||
+    max_error_rad_s : (C,)         max_k ||e(k)||
+    peak_rate_rad_s : (C,)         max_k ||x(k)||
+    saturation_count : (C,)        steps at which some motor was clipped
+    recovery_time_s : (C,)         see :func:`run_batch`
+    theta_hat : (C, l, n)          estimate after the last step
+    effectiveness_estimate : (C, l) Lambda implied by theta_hat (mixers.estimation)
+    x, x_r, u : (N, C, n), (N, C, n), (N, C, l) or None  the trajectories when recorded
+    """
+
+    eta0: np.ndarray
+    eta0_max: np.ndarray
+    rms_error_rad_s: np.ndarray
+    final_error_rad_s: np.ndarray
+    max_error_rad_s: np.ndarray
+    peak_rate_rad_s: np.ndarray
+    saturation_count: np.ndarray
+    recovery_time_s: np.ndarray
+    theta_hat: np.ndarray
+    effectiveness_estimate: np.ndarray
+    x: np.ndarray | None = None
+    x_r: np.ndarray | None = None
+    u: np.ndarray | None = None
+
+
+def run_batch(
+    scenarios: Sequence[Scenario],
+    *,
+    eta0_fraction: np.ndarray | None = None,
+    recovery_start_s: np.ndarray | None = None,
+    recovery_threshold_rad_s: float = 0.0,
+    record: bool = False,
+) -> BatchResult:
+    """Simulate C scenarios that share :func:`group_key` together.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario, length C
+    eta0_fraction : ndarray, shape (C,), optional
+        ``eta0 = fraction * eta0_max`` for adaptive members (NaN: the scenario's eta0).
+    recovery_start_s : ndarray, shape (C,), optional
+        Time of the fault a member recovers from (s); NaN or absent: no recovery time.
+    recovery_threshold_rad_s : float
+        Recovery time = ``t(k* + 1) - start`` for the last step k* at or after ``start``
+        with ``||e(k*)|| > threshold``; 0 if there is none; NaN if the last step still exceeds.
+    record : bool
+        Keep x, x_r and u of every step (memory N x C x (2n + l) floats).
+    """
+    if not scenarios:
+        raise DesignError("batch: no scenarios")
+    key = group_key(scenarios[0])
+    for i, scenario in enumerate(scenarios):
+        if group_key(scenario) != key:
+            raise DesignError(f"batch: member {i} ({scenario.name}) differs from member 0 in frame, model, rate, "
+                              "duration, reference model or type, R, theta_bound or simulation settings")
+    head = scenarios[0]
+    count, steps = len(scenarios), head.step_count
+    # The shared matrices; the envelope (and so eta0_max) is per member, below.
+    design = make_design(M=effectiveness_matrix(head.frame), inertia_kg_m2=head.frame.inertia_kg_m2,
+                         period_s=head.period_s, continuous_A=head.continuous_A, R=head.adaptation.R,
+                         reference_r=np.zeros((1, AXES)))
+    reference = BatchReference.from_scenarios(scenarios)
+    faults = BatchFaults(scenarios)
+    eta0, eta0_max = learning_rates(scenarios, design, reference, eta0_fraction=eta0_fraction)
+    command_map = head.command_map()
+    controller = BatchController(design, eta0, theta_bound=head.adaptation.theta_bound,
+                                 u_min=None if command_map is None else command_map.u_min,
+                                 u_max=None if command_map is None else command_map.u_max)
+    plant: BatchLinearPlant | BatchRigidBodyPlant
+    if head.model == "linear":
+        plant = BatchLinearPlant(design, count)
+    else:
+        plant = BatchRigidBodyPlant(head, [s.simulation.seed for s in scenarios])
+    start = np.full(count, np.nan) if recovery_start_s is None else np.asarray(recovery_start_s, dtype=float)
+    squared_sum = np.zeros(count)
+    max_error = np.zeros(count)
+    peak_rate = np.zeros(count)
+    saturation_count = np.zeros(count, dtype=np.int64)
+    last_exceeded = np.full(count, -1, dtype=np.int64)
+    error = np.zeros(count)
+    trajectories = ([], [], []) if record else None
+    t_s = np.arange(steps) / head.rate_hz
+    for k in range(steps):
+        x = plant.rates_rad_s
+        r = reference.value_at(float(t_s[k]))
+        x_r = controller.x_r
+        u, e, saturated = controller.step(x, r)
+        error = np.linalg.norm(e, axis=1)
+        squared_sum += error * error
+        np.fmax(max_error, error, out=max_error)
+        np.fmax(peak_rate, np.linalg.norm(x, axis=1), out=peak_rate)
+        saturation_count += saturated
+        exceeded = (t_s[k] >= start) & ~(error <= recovery_threshold_rad_s)
+        last_exceeded[exceeded] = k
+        if trajectories is not None:
+            trajectories[0].append(x.copy())
+            trajectories[1].append(x_r.copy())
+            trajectories[2].append(u.copy())
+        plant.step(u, faults.effectiveness_at(float(t_s[k])))
+    diverged = ~np.isfinite(squared_sum)
+    max_error[diverged] = np.inf
+    recovery = np.where(last_exceeded < 0, 0.0, (last_exceeded + 1) / head.rate_hz - start)
+    recovery[np.isnan(start) | (last_exceeded == steps - 1)] = np.nan
+    estimate = effectiveness_estimates(design.M, controller.theta)
+    return BatchResult(
+        eta0=eta0, eta0_max=eta0_max, rms_error_rad_s=np.sqrt(squared_sum / steps), final_error_rad_s=error,
+        max_error_rad_s=max_error, peak_rate_rad_s=peak_rate, saturation_count=saturation_count,
+        recovery_time_s=recovery, theta_hat=controller.theta, effectiveness_estimate=estimate,
+        x=None if trajectories is None else np.array(trajectories[0]),
+        x_r=None if trajectories is None else np.array(trajectories[1]),
+        u=None if trajectories is None else np.array(trajectories[2]),
+    )
