@@ -20,8 +20,8 @@ base:
     R: 1.0
 chunk_size: 540
 metrics:
-  recovery_threshold_deg_s: 1.0
-  error_bound_deg_s: 10.0
+  recovery_threshold_deg_s: 0.5
+  error_bound_deg_s: 2.0
 fault:
   ramp_s: 0.0
 grid:

@@ -120,7 +120,9 @@ class BatchFaults:
                 self.value[c, f] = fault.effectiveness
                 self.ramp_s[c, f] = fault.ramp_s
         self._rows = np.arange(count)
+        # Padding (time inf) and steps (ramp 0) are never ramping: finite stand-ins keep the arithmetic quiet.
         self._safe_ramp = np.where(self.ramp_s > 0.0, self.ramp_s, 1.0)
+        self._safe_time = np.where(np.isfinite(self.time_s), self.time_s, 0.0)
 
     def effectiveness_at(self, t_s: float) -> np.ndarray:
         """Lambda diagonal at ``t_s``, shape (C, l)."""
@@ -133,7 +135,7 @@ class BatchFaults:
             current = values[self._rows, motor]
             target = self.value[:, f]
             ramping = (self.ramp_s[:, f] > 0.0) & (t_s < self.time_s[:, f] + self.ramp_s[:, f])
-            fraction = (t_s - self.time_s[:, f]) / self._safe_ramp[:, f]
+            fraction = (t_s - self._safe_time[:, f]) / self._safe_ramp[:, f]
             ramped = current + fraction * (target - current)
             values[self._rows, motor] = np.where(active, np.where(ramping, ramped, target), current)
         return values

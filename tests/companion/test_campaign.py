@@ -1,0 +1,142 @@
+"""companion campaign: spec validation, case files, engines and resume."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.campaign.results import read_table
+from companion.campaign.runner import plan_chunks, run_campaign
+from companion.campaign.spec import load_campaign
+from companion.cli import main
+from mixers.errors import ConfigError
+
+SPEC = Path(__file__).parents[1] / "data" / "campaigns" / "mixed.yaml"
+METRICS = ("rms_error_rad_s", "final_error_rad_s", "max_error_rad_s", "peak_rate_rad_s", "recovery_time_s",
+           "saturation_count", "within_bounds", "EFF_1", "EFF_6")
+
+
+def assert_tables_identical(a, b):
+    assert list(a) == list(b)
+    for name in a:
+        if a[name].dtype.kind == "f":
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)  # NaN equals NaN here
+        else:
+            assert a[name].tolist() == b[name].tolist(), name
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    run = run_campaign(load_campaign(SPEC), out)
+    return run, read_table(run.results)
+
+
+def test_table_has_a_column_per_swept_input_and_the_metrics(local_run):
+    run, table = local_run
+    spec = load_campaign(SPEC)
+    assert run.cases == 16 == len(table["case"])
+    assert table["case"].tolist() == list(range(16))
+    for axis in spec.swept:
+        assert axis in table
+    for name in METRICS:
+        assert name in table
+    # Grid order: model slowest, then allocator, then the 4 random draws.
+    assert table["model"].tolist() == ["linear"] * 8 + ["rigid_body"] * 8
+    assert table["allocator"].tolist()[:8] == ["adaptive"] * 4 + ["pseudo_inverse"] * 4
+    assert np.all(table["eta0"][table["allocator"] == "pseudo_inverse"] == 0.0)
+    fraction = table["eta0"] / table["eta0_max"]
+    adaptive = table["allocator"] == "adaptive"
+    np.testing.assert_allclose(fraction[adaptive], table["eta0_fraction"][adaptive], rtol=1e-12)
+
+
+@pytest.mark.parametrize("case", [1, 6, 9, 15])
+def test_case_file_simulates_to_the_row(local_run, tmp_path, capsys, case):
+    _, table = local_run
+    scenario_file = tmp_path / f"case{case}.yaml"
+    assert main(["campaign", str(SPEC), "--case", str(case), "--scenario-out", str(scenario_file)]) == 0
+    capsys.readouterr()
+    assert main(["simulate", str(scenario_file), "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["model"] == table["model"][case]
+    # Same figures to 1e-12 (the batch/single agreement; measured 1e-15).
+    assert figures["rms_error_rad_s"] == pytest.approx(table["rms_error_rad_s"][case], rel=1e-12)
+    assert figures["final_error_rad_s"] == pytest.approx(table["final_error_rad_s"][case], rel=1e-12)
+    assert figures["max_error_rad_s"] == pytest.approx(table["max_error_rad_s"][case], rel=1e-12)
+
+
+def test_json_contract(tmp_path, capsys):
+    assert main(["campaign", str(SPEC), "--out", str(tmp_path / "o"), "--json", "--no-plots"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["cases"] == 16
+    assert summary["wall_s"] > 0 and summary["cases_per_s"] == pytest.approx(16 / summary["wall_s"])
+    assert Path(summary["results"]).is_file()
+
+
+def test_resume_recomputes_only_missing_chunks(local_run, tmp_path):
+    _, table = local_run
+    out = tmp_path / "resume"
+    spec = load_campaign(SPEC)
+    first = run_campaign(spec, out)
+    assert first.computed_cases == 16
+    chunk_files = sorted((out / "chunks").iterdir())
+    assert len(chunk_files) == len(plan_chunks(spec)) == 4
+    chunk_files[2].unlink()
+    kept = chunk_files[0].stat().st_mtime_ns
+    again = run_campaign(spec, out)
+    assert again.computed_cases == len(plan_chunks(spec)[2].cases) == 5  # chunks of 5 within each model: 5, 3, 5, 3
+    assert chunk_files[0].stat().st_mtime_ns == kept
+    assert_tables_identical(read_table(again.results), table)
+    assert run_campaign(spec, out).computed_cases == 0
+
+
+def test_resume_refuses_another_spec(tmp_path):
+    out = tmp_path / "o"
+    run_campaign(load_campaign(SPEC), out, engine="local")
+    edited = tmp_path / "edited.yaml"
+    edited.write_text(SPEC.read_text().replace("count: 4", "count: 3"))
+    with pytest.raises(ConfigError, match="another campaign spec"):
+        run_campaign(load_campaign(edited), out)
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (("fault_motor: {integers: [1, 6]}", "fault_motor: {integers: [1, 7]}"), "fault_motor 7 does not exist"),
+    (("count: 4", "count: 0"), r"random.count: must be >= 1, found 0"),
+    (("allocator: [adaptive, pseudo_inverse]", "allocator: [adaptive, magic]"),
+     r"grid.allocator\[1\]: 'magic' is not one of adaptive, pseudo_inverse"),
+    (("eta0_fraction: {uniform: [0.05, 0.99]}", "eta0_fraction: {uniform: [0.05, 1.5]}"),
+     r"eta0_fraction.uniform\[1\]: must be < 1.0, found 1.5"),
+    (("chunk_size: 5", "chunk_size: 5\ncolour: red"), "unknown key 'colour'"),
+    (("  model: [linear, rigid_body]", "  modell: [linear, rigid_body]"), "grid: unknown key 'modell'"),
+])
+def test_bad_spec_exits_2_naming_the_key(tmp_path, capsys, edit, message):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(SPEC.read_text().replace(*edit))
+    assert main(["campaign", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err
+    assert pytest.importorskip("re").search(message, err), err
+    assert "Traceback" not in err
+    assert not (tmp_path / "o" / "results.parquet").exists()
+
+
+def test_case_out_of_range(tmp_path, capsys):
+    assert main(["campaign", str(SPEC), "--case", "16", "--scenario-out", str(tmp_path / "c.yaml")]) == 2
+    assert "--case: 16 is outside 0..15" in capsys.readouterr().err
+    assert not (tmp_path / "c.yaml").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_local_workers_and_dask_cluster_give_the_same_table(local_run, tmp_path):
+    """Separate worker processes (a local pool; a Dask LocalCluster on loopback): identical rows."""
+    _, table = local_run
+    spec = load_campaign(SPEC)
+    pool = run_campaign(spec, tmp_path / "pool", engine="local", workers=2)
+    assert_tables_identical(read_table(pool.results), table)
+    dask = run_campaign(spec, tmp_path / "dask", engine="dask", workers=2)
+    assert dask.computed_cases == 16
+    assert_tables_identical(read_table(dask.results), table)
+    shutil.rmtree(tmp_path / "dask")

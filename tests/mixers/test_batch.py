@@ -1,0 +1,81 @@
+"""Batch members against the single-scenario simulator (the reference), both plant models."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from companion.campaign.spec import load_campaign
+from companion.simulation import simulate
+from mixers.batch import BatchFaults, BatchReference, effectiveness_estimates, run_batch
+from mixers.estimation import effectiveness_from_theta
+from mixers.geometry import effectiveness_matrix, load_frame
+from mixers.scenario import Fault, load_scenario, scenario_from_mapping
+
+SPEC = Path(__file__).parents[1] / "data" / "campaigns" / "mixed.yaml"
+# The issue's requirement: a batch member's trajectory equals the single run to 1e-12. Measured
+# differences are 1e-15 (rates, rad/s) and 4e-15 (commands, relative): rounding in small products.
+ATOL_RATE = 1e-12
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_campaign(SPEC)
+
+
+@pytest.mark.parametrize("model", ["linear", "rigid_body"])
+def test_members_equal_single_runs(spec, model):
+    rng = np.random.default_rng(5)
+    sample = np.concatenate([
+        rng.choice(np.flatnonzero((spec.columns["model"] == model) & (spec.columns["allocator"] == allocator)), size=2,
+                   replace=False)
+        for allocator in ("adaptive", "pseudo_inverse")
+    ])
+    # The scenario files --scenario-out writes (eta0 = fraction of each case's own bound).
+    scenarios = [scenario_from_mapping(spec.mapping(int(c)), base_dir=SPEC.parent) for c in sample]
+    batch = run_batch(scenarios, record=True)
+    for i, scenario in enumerate(scenarios):
+        single = simulate(scenario)
+        assert_allclose(batch.x[:, i], single.x, rtol=0, atol=ATOL_RATE)
+        assert_allclose(batch.x_r[:, i], single.x_r, rtol=0, atol=ATOL_RATE)
+        scale = np.abs(single.u).max()
+        assert_allclose(batch.u[:, i], single.u, rtol=0, atol=1e-12 * scale)
+        assert_allclose(batch.theta_hat[i], single.theta_hat[-1], rtol=0,
+                        atol=1e-12 * max(1.0, np.abs(single.theta_hat[-1]).max()))
+        error = single.error_norm_rad_s
+        assert batch.rms_error_rad_s[i] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
+        assert batch.final_error_rad_s[i] == pytest.approx(error[-1], rel=1e-12, abs=1e-15)
+        assert batch.max_error_rad_s[i] == pytest.approx(error.max(), rel=1e-12)
+        design = scenario.design()
+        assert batch.eta0_max[i] == pytest.approx(design.eta0_max, rel=1e-12)
+
+
+def test_batch_fault_schedule_matches_scalar():
+    scenario = load_scenario("square_fault")
+    faults = (Fault(time_s=2.0, motor=3, effectiveness=0.2, ramp_s=1.5), Fault(time_s=1.0, motor=3, effectiveness=0.6),
+              Fault(time_s=2.5, motor=1, effectiveness=0.0, ramp_s=0.5))
+    members = [scenario, dataclasses.replace(scenario, faults=faults)]
+    batch = BatchFaults(members)
+    for t in np.arange(0.0, 4.0, 0.05):
+        values = batch.effectiveness_at(float(t))
+        for i, member in enumerate(members):
+            np.testing.assert_array_equal(values[i], member.fault_schedule().effectiveness_at(float(t)))
+
+
+def test_square_reference_matches_scalar():
+    scenario = load_scenario("square_fault")
+    batch = BatchReference.from_scenarios([scenario])
+    out = np.empty(3)
+    for t in np.arange(0.0, 200.0, 0.1):
+        np.testing.assert_array_equal(batch.value_at(float(t))[0], scenario.reference.value_at(float(t), out))
+
+
+def test_effectiveness_estimates_match_lstsq():
+    # Against mixers.estimation, incl. the paper hexacopter whose basis is rank-deficient.
+    for name in ("paper_hexacopter", "hex_x"):
+        M = effectiveness_matrix(load_frame(name))
+        theta = np.random.default_rng(2).normal(size=(4, M.shape[1], 3)) * 0.3 * np.abs(np.linalg.pinv(M)).max()
+        expected = np.array([effectiveness_from_theta(M, t) for t in theta])
+        assert_allclose(effectiveness_estimates(M, theta), expected, rtol=0, atol=1e-12)
