@@ -297,7 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     campaign = sub.add_parser("campaign", help="sweep a scenario over many cases (batch simulation) into a table")
     campaign.add_argument("spec", metavar="SPEC.yaml", help="campaign file (see companion.campaign.spec)")
-    campaign.add_argument("--out", metavar="DIR", help="results folder (default: campaign-<spec name>); rerun to resume")
+    campaign.add_argument("--out", metavar="DIR",
+                          help="results folder (default: campaign-<spec name>); rerun to resume")
     campaign.add_argument("--workers", type=_positive(int), default=1, metavar="N", help="worker processes (default 1)")
     campaign.add_argument("--engine", choices=["local", "dask", "ray"], default="local",
                           help="local (no server, default) or dask (a local cluster, or --scheduler)")

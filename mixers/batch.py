@@ -511,7 +511,7 @@ def run_batch(
     saturation_count = np.zeros(count, dtype=np.int64)
     last_exceeded = np.full(count, -1, dtype=np.int64)
     error = np.zeros(count)
-    trajectories = ([], [], []) if record else None
+    trajectories: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]] | None = ([], [], []) if record else None
     t_s = np.arange(steps) / head.rate_hz
     for k in range(steps):
         x = plant.rates_rad_s

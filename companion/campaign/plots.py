@@ -23,7 +23,7 @@ class PlotsUnavailable(ConfigError):
     """matplotlib is not installed."""
 
 
-def _pyplot():  # type: ignore[no-untyped-def]
+def _pyplot():
     try:
         import matplotlib
     except ImportError as exc:
@@ -51,7 +51,7 @@ def write_plots(table: Table, folder: Path) -> list[Path]:
     return written
 
 
-def _save(plt, fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
+def _save(plt, fig, path: Path) -> Path:
     temporary = path.with_name(f".{path.name}.tmp{path.suffix}")
     fig.savefig(temporary, dpi=90)
     plt.close(fig)
@@ -64,7 +64,7 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(finite)) if len(finite) else float("nan")
 
 
-def _heatmap(plt, table: Table, vehicles: list[str], path: Path) -> Path:  # type: ignore[no-untyped-def]
+def _heatmap(plt, table: Table, vehicles: list[str], path: Path) -> Path:
     motors = sorted(set(table["fault_motor"].tolist()))
     levels = sorted(set(table["fault_effectiveness"].tolist()), reverse=True)
     fig, axes = plt.subplots(1, len(vehicles), figsize=(5.5 * len(vehicles), 4.5), squeeze=False)
@@ -89,7 +89,7 @@ def _heatmap(plt, table: Table, vehicles: list[str], path: Path) -> Path:  # typ
     return _save(plt, fig, path)
 
 
-def _recovery(plt, table: Table, vehicles: list[str], allocators: list[str], path: Path) -> Path:  # type: ignore[no-untyped-def]
+def _recovery(plt, table: Table, vehicles: list[str], allocators: list[str], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     size = 1.0 - table["fault_effectiveness"].astype(float)
     for vehicle in vehicles:
@@ -107,7 +107,7 @@ def _recovery(plt, table: Table, vehicles: list[str], allocators: list[str], pat
     return _save(plt, fig, path)
 
 
-def _boundary(plt, table: Table, vehicles: list[str], allocators: list[str], path: Path) -> Path:  # type: ignore[no-untyped-def]
+def _boundary(plt, table: Table, vehicles: list[str], allocators: list[str], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     size = 1.0 - table["fault_effectiveness"].astype(float)
     for vehicle in vehicles:

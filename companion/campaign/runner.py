@@ -58,7 +58,7 @@ def plan_chunks(spec: CampaignSpec) -> list[Chunk]:
     groups: dict[tuple, list[int]] = {}
     for case, key in enumerate(keys):
         groups.setdefault(key, []).append(case)
-    chunks = []
+    chunks: list[Chunk] = []
     for cases in groups.values():
         for start in range(0, len(cases), spec.chunk_size):
             chunks.append(Chunk(index=len(chunks), cases=np.array(cases[start:start + spec.chunk_size])))

@@ -286,13 +286,13 @@ def _fault_defaults(s: Section, where: str) -> dict[str, Any] | None:
 
 def _grid(section: Section) -> dict[str, list[Any]]:
     grid: dict[str, list[Any]] = {}
-    for axis in AXES:
+    for axis, check in AXES.items():
         if section.has(axis):
-            where = f"{section._where}.{axis}"  # noqa: SLF001 - same wording as Section's own errors
+            where = f"{section._where}.{axis}"  # same wording as Section's own errors
             values = section.sequence(axis)
             if not values:
                 raise ConfigError(f"{where}: expected at least one value, found []")
-            grid[axis] = [AXES[axis](v, f"{where}[{i}]") for i, v in enumerate(values)]
+            grid[axis] = [check(v, f"{where}[{i}]") for i, v in enumerate(values)]
     section.finish()
     return grid
 
@@ -315,7 +315,7 @@ def _random(s: Section, where: str) -> tuple[int, dict[str, Callable[[int], np.n
 def _distribution(s: Section, axis: str, seed: int, index: int) -> Callable[[int], np.ndarray]:
     """``{uniform: [lo, hi]}``, ``{integers: [lo, hi]}`` (inclusive) or ``{choice: [...]}``; each
     axis draws from its own stream ``(seed, index)``, so adding an axis leaves the others alone."""
-    where = s._where  # noqa: SLF001
+    where = s._where
     check = AXES[axis]
     kinds = [k for k in ("uniform", "integers", "choice") if s.has(k)]
     s.finish()
