@@ -19,6 +19,7 @@ base:
 chunk_size: 1250
 metrics:
   recovery_threshold_deg_s: 0.5
+  recovery_hold_s: 10.0
   error_bound_deg_s: 5.0
 grid:
   vehicle: [paper_hexacopter, hex_x]

@@ -1,6 +1,6 @@
 # Every single-motor fault from 100 % down to 30 % of effectiveness, at three fault times, on
-# both hexacopters, adaptive allocation against the pseudo-inverse baseline:
-# 2 vehicles x 6 motors x 15 levels x 3 times x 2 allocators = 1080 cases of 60 s at 100 Hz.
+# both hexacopters and both plant models, adaptive allocation against the pseudo-inverse baseline:
+# 2 vehicles x 2 models x 6 motors x 15 levels x 3 times x 2 allocators = 2160 cases of 60 s at 100 Hz.
 # The command is a square wave (5 deg/s on every axis, flipping every 5 s): with a constant
 # command an integrator plant reaches steady state whatever the allocator (docs/campaigns.md).
 base:
@@ -21,11 +21,13 @@ base:
 chunk_size: 540
 metrics:
   recovery_threshold_deg_s: 0.5
+  recovery_hold_s: 10.0
   error_bound_deg_s: 2.0
 fault:
   ramp_s: 0.0
 grid:
   vehicle: [paper_hexacopter, hex_x]
+  model: [linear, rigid_body]
   fault_motor: [1, 2, 3, 4, 5, 6]
   fault_effectiveness: [1.0, 0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5, 0.45, 0.4, 0.35, 0.3]
   fault_time_s: [10.0, 25.0, 40.0]

@@ -462,6 +462,7 @@ def run_batch(
     eta0_fraction: np.ndarray | None = None,
     recovery_start_s: np.ndarray | None = None,
     recovery_threshold_rad_s: float = 0.0,
+    recovery_hold_s: float = 0.0,
     record: bool = False,
 ) -> BatchResult:
     """Simulate C scenarios that share :func:`group_key` together.
@@ -475,7 +476,8 @@ def run_batch(
         Time of the fault a member recovers from (s); NaN or absent: no recovery time.
     recovery_threshold_rad_s : float
         Recovery time = ``t(k* + 1) - start`` for the last step k* at or after ``start``
-        with ``||e(k*)|| > threshold``; 0 if there is none; NaN if the last step still exceeds.
+        with ``||e(k*)|| > threshold``; 0 if there is none; NaN (not recovered) if k* falls in
+        the last ``recovery_hold_s`` of the run (at least the last step).
     record : bool
         Keep x, x_r and u of every step (memory N x C x (2n + l) floats).
     """
@@ -533,7 +535,8 @@ def run_batch(
     diverged = ~np.isfinite(squared_sum)
     max_error[diverged] = np.inf
     recovery = np.where(last_exceeded < 0, 0.0, (last_exceeded + 1) / head.rate_hz - start)
-    recovery[np.isnan(start) | (last_exceeded == steps - 1)] = np.nan
+    hold_steps = max(1, round(recovery_hold_s * head.rate_hz))
+    recovery[np.isnan(start) | (last_exceeded >= steps - hold_steps)] = np.nan
     estimate = effectiveness_estimates(design.M, controller.theta)
     return BatchResult(
         eta0=eta0, eta0_max=eta0_max, rms_error_rad_s=np.sqrt(squared_sum / steps), final_error_rad_s=error,

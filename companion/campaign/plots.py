@@ -1,16 +1,19 @@
 """Campaign plots from the results table (matplotlib, imported only here and only when asked).
 
 - ``heatmap.png``: median RMS error of adaptive over pseudo-inverse by faulted motor and
-  remaining effectiveness, one panel per vehicle (needs ``fault_motor``, ``fault_effectiveness``
-  and both allocators);
-- ``recovery.png``: median recovery time against fault size ``1 - fault_effectiveness``;
+  remaining effectiveness, one panel per vehicle and model (needs ``fault_motor``,
+  ``fault_effectiveness`` and both allocators);
+- ``recovery.png``: median recovery time against fault size ``1 - fault_effectiveness``,
+  one panel per model, a line per vehicle and allocator;
 - ``failure_boundary.png``: share of cases that stayed within the error bound against fault size,
-  and the largest fault each allocator survives in every case.
+  laid out as ``recovery.png``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,12 +21,15 @@ from mixers.errors import ConfigError
 
 from .results import Table
 
+#: RMS errors below this (rad/s) are rounding, not tracking error.
+_EXACT_RAD_S = 1e-9
+
 
 class PlotsUnavailable(ConfigError):
     """matplotlib is not installed."""
 
 
-def _pyplot():
+def _pyplot() -> Any:
     try:
         import matplotlib
     except ImportError as exc:
@@ -43,15 +49,23 @@ def write_plots(table: Table, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     allocators = sorted(set(table["allocator"].tolist()))
-    vehicles = sorted(set(table["vehicle"].tolist()))
+    panels = sorted(set(zip(table["vehicle"].tolist(), table["model"].tolist(), strict=True)))
     if {"adaptive", "pseudo_inverse"} <= set(allocators):
-        written.append(_heatmap(plt, table, vehicles, folder / "heatmap.png"))
-    written.append(_recovery(plt, table, vehicles, allocators, folder / "recovery.png"))
-    written.append(_boundary(plt, table, vehicles, allocators, folder / "failure_boundary.png"))
+        written.append(_heatmap(plt, table, panels, folder / "heatmap.png"))
+    size = 1.0 - table["fault_effectiveness"].astype(float)
+    recovery = table["recovery_time_s"].astype(float)
+    written.append(_by_fault_size(plt, table, allocators, folder / "recovery.png",
+                                  statistic=lambda mask: _median(recovery[mask]), size=size,
+                                  ylabel="median time to recover (s)",
+                                  title="Recovery time against fault size (unrecovered cases left out)"))
+    within = table["within_bounds"].astype(float)
+    written.append(_by_fault_size(plt, table, allocators, folder / "failure_boundary.png",
+                                  statistic=lambda mask: 100.0 * float(np.mean(within[mask])), size=size,
+                                  ylabel="cases within the error bound (%)", title="Failure boundary"))
     return written
 
 
-def _save(plt, fig, path: Path) -> Path:
+def _save(plt: Any, fig: Any, path: Path) -> Path:
     temporary = path.with_name(f".{path.name}.tmp{path.suffix}")
     fig.savefig(temporary, dpi=90)
     plt.close(fig)
@@ -64,63 +78,55 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(finite)) if len(finite) else float("nan")
 
 
-def _heatmap(plt, table: Table, vehicles: list[str], path: Path) -> Path:
+def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str]], path: Path) -> Path:
     motors = sorted(set(table["fault_motor"].tolist()))
     levels = sorted(set(table["fault_effectiveness"].tolist()), reverse=True)
-    fig, axes = plt.subplots(1, len(vehicles), figsize=(5.5 * len(vehicles), 4.5), squeeze=False)
-    for ax, vehicle in zip(axes[0], vehicles, strict=True):
+    columns = min(2, len(panels))
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(6 * columns, 4.2 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (vehicle, model) in zip(axes.flat, panels, strict=False):
         ratio = np.full((len(motors), len(levels)), np.nan)
+        panel = (table["vehicle"] == vehicle) & (table["model"] == model)
         for i, motor in enumerate(motors):
             for j, level in enumerate(levels):
-                mask = ((table["vehicle"] == vehicle) & (table["fault_motor"] == motor)
-                        & (table["fault_effectiveness"] == level))
+                mask = panel & (table["fault_motor"] == motor) & (table["fault_effectiveness"] == level)
                 adaptive = _median(table["rms_error_rad_s"][mask & (table["allocator"] == "adaptive")])
                 baseline = _median(table["rms_error_rad_s"][mask & (table["allocator"] == "pseudo_inverse")])
-                ratio[i, j] = adaptive / baseline if baseline > 0 else np.nan
-        image = ax.imshow(np.log10(ratio), cmap="RdBu_r", vmin=-1.0, vmax=1.0, aspect="auto")
+                # Both at rounding level (no fault on the linear model): no difference to show.
+                exact = max(adaptive, baseline) < _EXACT_RAD_S
+                ratio[i, j] = 1.0 if exact else adaptive / baseline if baseline > 0 else np.nan
+        image = ax.imshow(np.log10(ratio), cmap="RdBu_r", vmin=-1.5, vmax=1.5, aspect="auto")
         ax.set_xticks(range(len(levels)), [f"{100 * v:.0f}" for v in levels], rotation=90)
         ax.set_yticks(range(len(motors)), [str(m) for m in motors])
         ax.set_xlabel("remaining effectiveness of the faulted motor (%)")
         ax.set_ylabel("faulted motor")
-        ax.set_title(vehicle)
+        ax.set_title(f"{vehicle}, {model}")
         fig.colorbar(image, ax=ax, label="log10 RMS error, adaptive / pseudo-inverse")
-    fig.suptitle("Adaptive vs pseudo-inverse (blue: adaptive better)")
+    fig.suptitle("Adaptive vs pseudo-inverse, median over fault times (blue: adaptive better)")
     fig.tight_layout()
     return _save(plt, fig, path)
 
 
-def _recovery(plt, table: Table, vehicles: list[str], allocators: list[str], path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    size = 1.0 - table["fault_effectiveness"].astype(float)
-    for vehicle in vehicles:
-        for allocator in allocators:
-            mask = (table["vehicle"] == vehicle) & (table["allocator"] == allocator)
-            sizes = sorted(set(size[mask].tolist()))
-            medians = [_median(table["recovery_time_s"][mask & (size == s)]) for s in sizes]
-            ax.plot(100 * np.array(sizes), medians, "o-", label=f"{vehicle}, {allocator}")
-    ax.set_xlabel("fault size: lost effectiveness (%)")
-    ax.set_ylabel("median time to recover (s)")
-    ax.set_title("Recovery time against fault size (unrecovered cases left out)")
-    ax.grid(True)
-    ax.legend(fontsize="small")
-    fig.tight_layout()
-    return _save(plt, fig, path)
-
-
-def _boundary(plt, table: Table, vehicles: list[str], allocators: list[str], path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    size = 1.0 - table["fault_effectiveness"].astype(float)
-    for vehicle in vehicles:
-        for allocator in allocators:
-            mask = (table["vehicle"] == vehicle) & (table["allocator"] == allocator)
-            sizes = np.array(sorted(set(size[mask].tolist())))
-            share = np.array([np.mean(table["within_bounds"][mask & (size == s)]) for s in sizes])
-            ax.plot(100 * sizes, 100 * share, "o-", label=f"{vehicle}, {allocator}")
-    ax.set_xlabel("fault size: lost effectiveness (%)")
-    ax.set_ylabel("cases within the error bound (%)")
-    ax.set_title("Failure boundary")
-    ax.set_ylim(-5, 105)
-    ax.grid(True)
-    ax.legend(fontsize="small")
+def _by_fault_size(plt: Any, table: Table, allocators: list[str], path: Path, *,
+                   statistic: Callable[[np.ndarray], float], size: np.ndarray, ylabel: str, title: str) -> Path:
+    models = sorted(set(table["model"].tolist()))
+    vehicles = sorted(set(table["vehicle"].tolist()))
+    fig, axes = plt.subplots(1, len(models), figsize=(6.5 * len(models), 4.5), squeeze=False)
+    for ax, model in zip(axes[0], models, strict=True):
+        for vehicle in vehicles:
+            for allocator in allocators:
+                mask = (table["vehicle"] == vehicle) & (table["allocator"] == allocator) & (table["model"] == model)
+                sizes = sorted(set(size[mask].tolist()))
+                values = [statistic(mask & (size == s)) for s in sizes]
+                ax.plot(100 * np.array(sizes), values, "o-" if allocator == "adaptive" else "s--",
+                        label=f"{vehicle}, {allocator}")
+        ax.set_xlabel("fault size: lost effectiveness (%)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(model)
+        ax.grid(True)
+        ax.legend(fontsize="small")
+    fig.suptitle(title)
     fig.tight_layout()
     return _save(plt, fig, path)

@@ -74,7 +74,8 @@ def run_chunk(spec: CampaignSpec, cases: np.ndarray) -> Table:
     scenarios = [spec.scenario(int(c)) for c in cases]
     start = spec.columns["fault_time_s"][cases].astype(float) if spec.has_fault else None
     result = run_batch(scenarios, eta0_fraction=np.array([spec.eta0_fraction(int(c)) for c in cases]),
-                       recovery_start_s=start, recovery_threshold_rad_s=spec.metrics.recovery_threshold_rad_s)
+                       recovery_start_s=start, recovery_threshold_rad_s=spec.metrics.recovery_threshold_rad_s,
+                       recovery_hold_s=spec.metrics.recovery_hold_s)
     table: Table = {"case": np.asarray(cases, dtype=np.int64)}
     for axis, values in spec.columns.items():
         table[axis] = values[cases]

@@ -5,7 +5,8 @@
     base: square_fault                 # scenario name or path (relative to this file), or a mapping
     chunk_size: 500                    # cases per task (fixed: results never depend on workers)
     metrics:
-      recovery_threshold_deg_s: 2.0    # recovered once ||e|| stays at or below this
+      recovery_threshold_deg_s: 2.0    # recovered once ||e|| stays at or below this ...
+      recovery_hold_s: 5.0             # ... for at least the last 5 s of the run
       error_bound_deg_s: 30.0          # within_bounds: ||e|| never above this
     fault:                             # defaults of the swept fault (added to the base faults)
       {motor: 1, effectiveness: 0.5, time_s: 20.0, ramp_s: 0.0}
@@ -91,6 +92,7 @@ IDENTITY_AXES = ("vehicle", "model", "allocator", "allocation_axes")
 @dataclass(frozen=True, kw_only=True, slots=True)
 class Metrics:
     recovery_threshold_rad_s: float
+    recovery_hold_s: float
     error_bound_rad_s: float
 
 
@@ -199,6 +201,7 @@ def load_campaign(path: str | Path) -> CampaignSpec:
     metrics_section = s.section("metrics", {})
     metrics = Metrics(
         recovery_threshold_rad_s=math.radians(metrics_section.number("recovery_threshold_deg_s", 2.0, minimum=0.0)),
+        recovery_hold_s=metrics_section.number("recovery_hold_s", 5.0, minimum=0.0),
         error_bound_rad_s=math.radians(metrics_section.number("error_bound_deg_s", 30.0, positive=True)),
     )
     metrics_section.finish()

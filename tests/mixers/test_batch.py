@@ -35,7 +35,10 @@ def test_members_equal_single_runs(spec, model):
     ])
     # The scenario files --scenario-out writes (eta0 = fraction of each case's own bound).
     scenarios = [scenario_from_mapping(spec.mapping(int(c)), base_dir=SPEC.parent) for c in sample]
-    batch = run_batch(scenarios, record=True)
+    start = np.array([s.faults[-1].time_s for s in scenarios])
+    threshold = np.deg2rad(3.0)
+    batch = run_batch(scenarios, record=True, recovery_start_s=start, recovery_threshold_rad_s=threshold,
+                      recovery_hold_s=0.5)
     for i, scenario in enumerate(scenarios):
         single = simulate(scenario)
         assert_allclose(batch.x[:, i], single.x, rtol=0, atol=ATOL_RATE)
@@ -48,6 +51,15 @@ def test_members_equal_single_runs(spec, model):
         assert batch.rms_error_rad_s[i] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
         assert batch.final_error_rad_s[i] == pytest.approx(error[-1], rel=1e-12, abs=1e-15)
         assert batch.max_error_rad_s[i] == pytest.approx(error.max(), rel=1e-12)
+        # Recovery: after the swept fault (the last one), the error is above 3 deg/s for the last time at k*.
+        t_s = single.t_s
+        above = np.flatnonzero((t_s >= start[i]) & (error > threshold))
+        if len(above) == 0:
+            assert batch.recovery_time_s[i] == 0.0
+        elif above[-1] >= len(t_s) - 50:  # within the last 0.5 s at 100 Hz: not recovered
+            assert np.isnan(batch.recovery_time_s[i])
+        else:
+            assert batch.recovery_time_s[i] == pytest.approx(t_s[above[-1] + 1] - start[i], abs=1e-9)
         design = scenario.design()
         assert batch.eta0_max[i] == pytest.approx(design.eta0_max, rel=1e-12)
 
