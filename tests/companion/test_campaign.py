@@ -1,7 +1,13 @@
 """companion campaign: spec validation, case files, engines and resume."""
 
 import json
+import queue
+import re
 import shutil
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +123,7 @@ def test_bad_spec_exits_2_naming_the_key(tmp_path, capsys, edit, message):
     assert main(["campaign", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err
-    assert pytest.importorskip("re").search(message, err), err
+    assert re.search(message, err), err
     assert "Traceback" not in err
     assert not (tmp_path / "o" / "results.parquet").exists()
 
@@ -140,3 +146,47 @@ def test_local_workers_and_dask_cluster_give_the_same_table(local_run, tmp_path)
     assert dask.computed_cases == 16
     assert_tables_identical(read_table(dask.results), table)
     shutil.rmtree(tmp_path / "dask")
+
+
+def _wait_for_line(process, marker, timeout_s):
+    """The first stderr line of ``process`` containing ``marker`` (read on a thread, bounded wait)."""
+    lines = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in process.stderr], daemon=True).start()
+    deadline = time.monotonic() + timeout_s
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            line = lines.get(timeout=remaining)
+        except queue.Empty:
+            break
+        if marker in line:
+            return line
+    raise AssertionError(f"no '{marker}' from {process.args[:2]} within {timeout_s} s")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_campaign_on_a_dask_cluster_by_scheduler_address(local_run, tmp_path, capsys):
+    """`dask scheduler` and `dask worker` as separate processes on loopback; the CLI connects by address."""
+    _, table = local_run
+    bin_dir = Path(sys.executable).parent
+    scheduler = subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
+                                  "--no-dashboard"], stderr=subprocess.PIPE, text=True)
+    worker = None
+    try:
+        line = _wait_for_line(scheduler, "Scheduler at:", 60)
+        address = line.split("Scheduler at:")[1].strip()
+        assert address.startswith("tcp://127.0.0.1:")
+        worker = subprocess.Popen([str(bin_dir / "dask"), "worker", address, "--nworkers", "2", "--nthreads", "1",
+                                   "--no-dashboard", "--host", "127.0.0.1"], stderr=subprocess.DEVNULL)
+        out = tmp_path / "cluster"
+        assert main(["campaign", str(SPEC), "--out", str(out), "--engine", "dask", "--scheduler", address,
+                     "--json", "--no-plots"]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        assert summary["cases"] == 16
+        assert_tables_identical(read_table(Path(summary["results"])), table)
+    finally:
+        for process in (worker, scheduler):
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=30)
+        scheduler.stderr.close()
