@@ -23,18 +23,24 @@ Pure numpy: no I/O, no clocks, no global random state.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from .design import ETA0_MAX_FRACTION, ETA0_OVERRIDE_MAX_RATIO, Design, make_design
+from .actuation import SquaredSpeeds
+from .design import Design, check_learning_rate, learning_rate_bound, m_star, make_design
 from .errors import DesignError
-from .geometry import effectiveness_matrix, hover_speed_squared
+from .estimation import estimate_effectiveness
+from .geometry import effectiveness_matrix, hover_speed_squared, thrust_vector
 from .references import ConstantReference, SineReference, SquareReference
 from .scenario import AXES, Scenario
+from .virtual_inputs import VirtualInputs
 
+#: Allocators (registry names, :data:`mixers.allocation.ALLOCATORS`) that have a batch form here.
+BATCH_ALLOCATORS = ("adaptive", "pseudo_inverse")
 #: Steps of gyro noise drawn per generator call (memory: C x block x 3 floats).
 _NOISE_BLOCK_STEPS = 256
 
@@ -43,9 +49,11 @@ def group_key(scenario: Scenario) -> tuple:
     """What members of one batch must share (hashable)."""
     sim = scenario.simulation
     return (
-        scenario.vehicle, scenario.frame.name, scenario.model, scenario.rate_hz, scenario.duration_s,
+        scenario.vehicle, scenario.frame.name, scenario.model, scenario.allocation.axes, scenario.rate_hz,
+        scenario.duration_s,
         scenario.continuous_A.tobytes(), scenario.adaptation.R.tobytes(), scenario.adaptation.theta_bound,
         type(scenario.reference).__name__, sim.physics_rate_hz, sim.gyro_noise_rad_s, sim.gyro_bias_rad_s.tobytes(),
+        sim.accel_noise_m_s2,
     )
 
 
@@ -141,21 +149,43 @@ class BatchFaults:
         return values
 
 
-def learning_rates(scenarios: Sequence[Scenario], design: Design, reference: BatchReference, *,
-                   eta0_fraction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per member ``(eta0, eta0_max)``: bound (19) for the member's own reference envelope.
+@dataclass(frozen=True, kw_only=True, slots=True)
+class MemberInputs:
+    """Per-member allocation data (C members, l motors, n rate axes, n_v virtual inputs).
 
-    ``eta0`` is 0 for members that do not adapt; ``eta0_fraction`` (C,), where given
-    (not NaN), sets ``eta0 = fraction * eta0_max`` instead of the scenario's value.
+    Attributes
+    ----------
+    inputs : list of VirtualInputs, length C   (:mod:`mixers.virtual_inputs`) for the member's envelope
+    eta0, eta0_max : (C,)   learning rate (0: pseudo-inverse) and bound (19) or (19')
+    pinv : (C, l, n_v)      M_v^+
+    gain : (C, l, n)        eta0 M^T B^-1 of the update law (10), with the inputs' M and B
+    thrust_entry : (C,)     s T, the constant last entry of v (moments_and_thrust only)
+    """
+
+    inputs: list[VirtualInputs]
+    eta0: np.ndarray
+    eta0_max: np.ndarray
+    pinv: np.ndarray
+    gain: np.ndarray
+    thrust_entry: np.ndarray
+
+
+def member_inputs(scenarios: Sequence[Scenario], design: Design, reference: BatchReference, *,
+                  eta0_fraction: np.ndarray | None = None) -> MemberInputs:
+    """What each member allocates and how fast it learns, for its own reference envelope.
+
+    The envelope ``(r*, x_r*)`` of (29) comes from one run of the reference model (8) per distinct
+    reference; the inputs, the bound and ``eta0`` (``max``, ``auto``, a number, or
+    ``eta0_fraction`` (C,) of the bound where not NaN) then come from the functions the single
+    run uses (:meth:`Scenario.virtual_inputs`, :meth:`Scenario.learning_rate`).
 
     Raises
     ------
     DesignError
-        A member's eta0 violates the bound (as :func:`mixers.design.check_learning_rate`).
+        A member's allocator has no batch form, or its eta0 violates the bound
+        (:func:`mixers.design.check_learning_rate`).
     """
-    count = len(scenarios)
     steps, rate_hz = scenarios[0].step_count, scenarios[0].rate_hz
-    # Members with the same reference share one envelope run.
     signature = np.hstack([reference.amplitude_rad_s, reference.frequency_hz, reference.phase_rad])
     unique, inverse = np.unique(signature, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
@@ -169,36 +199,36 @@ def learning_rates(scenarios: Sequence[Scenario], design: Design, reference: Bat
         np.maximum(r_star, np.linalg.norm(r, axis=1), out=r_star)
         x_r = x_r @ design.A_r.T + r @ design.B_r.T
         np.maximum(x_r_star, np.linalg.norm(x_r, axis=1), out=x_r_star)
-    bound = _learning_rate_bounds(design, r_star, x_r_star)[inverse]
-    eta0 = np.zeros(count)
+    designs, unique_inputs = [], []
+    for u, first_member in enumerate(first):
+        m = m_star(design.K1, design.K2, design.P, float(r_star[u]), float(x_r_star[u]))
+        designs.append(dataclasses.replace(design, r_star=float(r_star[u]), x_r_star=float(x_r_star[u]), m_star=m,
+                                           eta0_max=learning_rate_bound(design.M, m)))
+        unique_inputs.append(scenarios[first_member].virtual_inputs(designs[-1]))
+    unique_pinv = np.array([np.linalg.pinv(inputs.M_v) for inputs in unique_inputs])
+    inputs_of = [unique_inputs[u] for u in inverse]
+    eta0 = np.zeros(len(scenarios))
     for c, scenario in enumerate(scenarios):
-        adaptation = scenario.adaptation
-        if not adaptation.enabled:
+        name, inputs = scenario.allocator_name, inputs_of[c]
+        if name == "pseudo_inverse":
             continue
+        if name not in BATCH_ALLOCATORS:
+            raise DesignError(f"member {c}: allocator '{name}' has no batch form ({', '.join(BATCH_ALLOCATORS)})")
         if eta0_fraction is not None and not math.isnan(eta0_fraction[c]):
-            eta0[c] = eta0_fraction[c] * bound[c]
-        elif adaptation.eta0 is None:
-            eta0[c] = ETA0_MAX_FRACTION * bound[c]
+            eta0[c] = eta0_fraction[c] * inputs.eta0_max
         else:
-            eta0[c] = adaptation.eta0
-        limit = ETA0_OVERRIDE_MAX_RATIO * bound[c] if adaptation.eta0_override else bound[c]
-        if not (0.0 < eta0[c] < limit or (adaptation.eta0_override and eta0[c] == limit)):
-            raise DesignError(f"member {c}: eta0 = {eta0[c]:.6g} violates the learning-rate bound (19) "
-                              f"eta0_max = {bound[c]:.6g} for its command envelope")
-    return eta0, bound
-
-
-def _learning_rate_bounds(design: Design, r_star: np.ndarray, x_r_star: np.ndarray) -> np.ndarray:
-    """Bound (19) with m* of (29) for each envelope ``(r_star, x_r_star)`` (U,): the operations
-    of :func:`mixers.design.m_star` and :func:`mixers.design.learning_rate_bound`, element by element."""
-    K1, K2 = design.K1, design.K2
-    k11 = np.linalg.norm(K1.T @ K1, 2)
-    k12 = np.linalg.norm(K1.T @ K2, 2)
-    k22 = np.linalg.norm(K2.T @ K2, 2)
-    lam = float(np.linalg.eigvalsh(design.P).min())
-    m = (k11 / lam + (k11 * x_r_star + k12 * r_star) / np.sqrt(lam) + k11 * x_r_star**2 + k22 * r_star**2
-         + 2.0 * x_r_star * r_star * k12)
-    return 2.0 / (np.linalg.eigvalsh(design.M @ design.M.T).max() * m)
+            eta0[c] = scenario.learning_rate(designs[inverse[c]], inputs)
+        try:
+            check_learning_rate(float(eta0[c]), inputs.eta0_max, override=scenario.adaptation.eta0_override)
+        except DesignError as exc:
+            raise DesignError(f"member {c} ({scenario.name}): {exc}") from exc
+    # As AdaptiveAllocator: (eta0 M^T) B^-1, member by member.
+    gain = np.array([(eta0[c] * inputs.M.T) @ np.linalg.inv(inputs.B) for c, inputs in enumerate(inputs_of)])
+    return MemberInputs(
+        inputs=inputs_of, eta0=eta0, eta0_max=np.array([inputs.eta0_max for inputs in inputs_of]),
+        pinv=unique_pinv[inverse], gain=gain,
+        thrust_entry=np.array([inputs.thrust_scale_per_N * inputs.thrust_N for inputs in inputs_of]),
+    )
 
 
 class BatchController:
@@ -207,33 +237,37 @@ class BatchController:
     Parameters
     ----------
     design : Design
-        Shared matrices (M, A_r, B_r, K1, K2, P, B).
-    eta0 : ndarray, shape (C,)
-        Learning rate per member; 0 for the pseudo-inverse baseline (no update).
+        Shared rate matrices (A_r, B_r, K1, K2, P).
+    members : MemberInputs
+        Per-member M_v^+, gain and eta0 (0 for the pseudo-inverse baseline: no update).
+    moment_scale : ndarray, shape (n,)
+        D, the scale of the moment entries of v (ones for the paper's form).
     theta_bound : float or None
         Projection radius on ``||theta_hat||_F``.
     u_min, u_max : ndarray, shape (l,), optional
-        Motor limits on ``u``.
+        Motor limits on ``u`` (in the units the inputs' ``speeds`` says).
     """
 
-    def __init__(self, design: Design, eta0: np.ndarray, *, theta_bound: float | None,
-                 u_min: np.ndarray | None, u_max: np.ndarray | None) -> None:
-        n, l = design.M.shape
-        count = len(eta0)
+    def __init__(self, design: Design, members: MemberInputs, *, moment_scale: np.ndarray,
+                 theta_bound: float | None, u_min: np.ndarray | None, u_max: np.ndarray | None) -> None:
+        count, l, n_v = members.pinv.shape
+        n = design.M.shape[0]
         self.count = count
+        self._n = n
         self._K1T, self._K2T = design.K1.T.copy(), design.K2.T.copy()
         self._A_rT, self._B_rT = design.A_r.T.copy(), design.B_r.T.copy()
         self._P = design.P
-        self._pinv = np.linalg.pinv(design.M)
-        self.adaptive = np.asarray(eta0, dtype=float) > 0.0
-        # As AdaptiveAllocator: (eta0 M^T) B^-1, member by member.
-        self._gain = (np.asarray(eta0, dtype=float)[:, None, None] * design.M.T) @ np.linalg.inv(design.B)
+        self._pinv = members.pinv
+        self._gain = members.gain
+        self._moment_scale = None if np.all(moment_scale == 1.0) else np.asarray(moment_scale, dtype=float)
+        self._thrust_entry = members.thrust_entry if n_v > n else None
+        self.adaptive = members.eta0 > 0.0
         self._theta_bound = theta_bound
         self._u_min, self._u_max = u_min, u_max
-        self.theta = np.zeros((count, l, n))
+        self.theta = np.zeros((count, l, n_v))
         self.x_r = np.zeros((count, n))
         self._e_prev = np.zeros((count, n))
-        self._v_d_prev = np.zeros((count, n))
+        self._v_prev = np.zeros((count, n_v))
         self._may_adapt = np.zeros(count, dtype=bool)
 
     def step(self, x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -248,16 +282,19 @@ class BatchController:
             normaliser = 1.0 + np.einsum("cn,cn->c", self._e_prev @ self._P, self._e_prev)
             direction = np.einsum("cln,cn->cl", self._gain, prediction_error)
             direction /= normaliser[:, None]
-            updated = self.theta - direction[:, :, None] * self._v_d_prev[:, None, :]
+            updated = self.theta - direction[:, :, None] * self._v_prev[:, None, :]
             if self._theta_bound is not None:
-                norm = np.sqrt(np.einsum("cln,cln->c", updated, updated))
+                norm = np.sqrt(np.einsum("clv,clv->c", updated, updated))
                 over = norm > self._theta_bound
                 if over.any():
                     updated[over] *= (self._theta_bound / norm[over])[:, None, None]
             self.theta = np.where(adapt[:, None, None], updated, self.theta)
-        v_d = r @ self._K2T
-        v_d -= x @ self._K1T
-        u = np.einsum("cln,cn->cl", self._pinv + self.theta, v_d)
+        tau_d = r @ self._K2T
+        tau_d -= x @ self._K1T
+        if self._moment_scale is not None:
+            tau_d *= self._moment_scale
+        v = tau_d if self._thrust_entry is None else np.column_stack([tau_d, self._thrust_entry])
+        u = np.einsum("clv,cv->cl", self._pinv + self.theta, v)
         if self._u_min is not None and self._u_max is not None:
             clipped = np.clip(u, self._u_min, self._u_max)
             saturated = np.any(clipped != u, axis=1)
@@ -265,7 +302,7 @@ class BatchController:
         else:
             saturated = np.zeros(self.count, dtype=bool)
         self._e_prev = e
-        self._v_d_prev = v_d
+        self._v_prev = v
         self._may_adapt = ~saturated
         self.x_r = self.x_r @ self._A_rT + r @ self._B_rT
         return u, e, saturated
@@ -278,7 +315,10 @@ class BatchLinearPlant:
         self._AT, self._BT, self._MT = design.A.T.copy(), design.B.T.copy(), design.M.T.copy()
         self.rates_rad_s = np.zeros((count, design.A.shape[0]))
 
-    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
+    specific_force_z_m_s2 = None  # not modelled
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray, speeds: SquaredSpeeds) -> None:
+        """``speeds`` only says what the moment includes (absolute speeds include the trim moment)."""
         self.rates_rad_s = self.rates_rad_s @ self._AT + ((effectiveness * u) @ self._MT) @ self._BT
 
 
@@ -291,6 +331,10 @@ class BatchRigidBodyPlant:
 
     def __init__(self, scenario: Scenario, seeds: Sequence[int]) -> None:
         frame, sim = scenario.frame, scenario.simulation
+        if frame.mass_kg is None:
+            raise DesignError(f"frame '{frame.name}': mass_kg is needed by the rigid-body plant")
+        self._mass_kg = float(frame.mass_kg)
+        self._thrust_vector = thrust_vector(frame)
         count = len(seeds)
         self.count = count
         self.substeps = max(1, round(scenario.period_s * sim.physics_rate_hz))
@@ -316,29 +360,32 @@ class BatchRigidBodyPlant:
         self.omega = np.tile(np.sqrt(self.hover_speed_squared), (count, 1))
         self._bias = sim.gyro_bias_rad_s
         self._noise_std = float(sim.gyro_noise_rad_s)
-        self._generators = [np.random.default_rng(seed) for seed in seeds]
-        self._noise = np.zeros((0, count, 3))
-        self._noise_next = 0
+        self._gyro_noise = _NoiseStreams([np.random.default_rng(seed) for seed in seeds], 3)
+        self._accel_noise_std = float(sim.accel_noise_m_s2)
+        self._accel_noise = _NoiseStreams([np.random.default_rng([seed, 1]) for seed in seeds], 1)
+        self.effectiveness = np.ones((count, frame.motor_count))
         self.rates_rad_s = self._measure()
-
-    def _draw_noise(self) -> np.ndarray:
-        """One standard-normal triple per member, in each member's generator order."""
-        if self._noise_next == len(self._noise):
-            block = np.stack([g.standard_normal((_NOISE_BLOCK_STEPS, 3)) for g in self._generators], axis=1)
-            self._noise, self._noise_next = block, 0
-        sample = self._noise[self._noise_next]
-        self._noise_next += 1
-        return sample
+        self.specific_force_z_m_s2 = self._measure_specific_force()
 
     def _measure(self) -> np.ndarray:
         measured = self.state[:3].T + self._bias
         if self._noise_std > 0.0:
-            measured += self._noise_std * self._draw_noise()
+            measured += self._noise_std * self._gyro_noise.draw()
         return measured
 
-    def step(self, u: np.ndarray, effectiveness: np.ndarray) -> None:
-        """Advance one control period; ``u`` and ``effectiveness`` of shape (C, l)."""
-        cmd_sq = np.fmin(np.fmax(self.hover_speed_squared + u, 0.0), self.max_speed_squared)
+    def _measure_specific_force(self) -> np.ndarray:
+        """``-T / m`` plus accelerometer noise (m/s^2), shape (C,); T = sum(Lambda k omega^2)."""
+        thrust_N = (self.effectiveness * self.omega**2) @ self._thrust_vector
+        force = -thrust_N / self._mass_kg
+        if self._accel_noise_std > 0.0:
+            force += self._accel_noise_std * self._accel_noise.draw()[:, 0]
+        return force
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray, speeds: SquaredSpeeds) -> None:
+        """Advance one control period; ``u`` (squared speeds measured as ``speeds`` says) and
+        ``effectiveness`` of shape (C, l)."""
+        absolute = u if speeds is SquaredSpeeds.ABSOLUTE else self.hover_speed_squared + u
+        cmd_sq = np.fmin(np.fmax(absolute, 0.0), self.max_speed_squared)
         cmd = np.sqrt(cmd_sq)
         gap = self.omega - cmd
         terms = np.empty((self.count, 3, cmd.shape[1]))
@@ -351,7 +398,9 @@ class BatchRigidBodyPlant:
         moments = np.ascontiguousarray((self._stage_basis @ (terms @ self._moment_matrix_T)).transpose(1, 2, 0))
         self._integrate(moments)
         self.omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
+        self.effectiveness = effectiveness
         self.rates_rad_s = self._measure()
+        self.specific_force_z_m_s2 = self._measure_specific_force()
 
     def _derivative(self, y: np.ndarray, moment: np.ndarray) -> np.ndarray:
         """``(w', q')``, shape (7, C), for state ``y`` (7, C) and moment (3, C); terms with a
@@ -392,6 +441,27 @@ class BatchRigidBodyPlant:
                                  + quaternion[2] * quaternion[2] + quaternion[3] * quaternion[3])
             quaternion *= norm
         self.state = y
+
+
+class _NoiseStreams:
+    """Standard-normal samples of ``width`` per member and call, in each member's generator order
+    (drawn in blocks of :data:`_NOISE_BLOCK_STEPS` calls; a Generator fills arrays sequentially)."""
+
+    def __init__(self, generators: list[np.random.Generator], width: int) -> None:
+        self._generators = generators
+        self._width = width
+        self._block = np.zeros((0, len(generators), width))
+        self._next = 0
+
+    def draw(self) -> np.ndarray:
+        """Shape (C, width)."""
+        if self._next == len(self._block):
+            self._block = np.stack([g.standard_normal((_NOISE_BLOCK_STEPS, self._width)) for g in self._generators],
+                                   axis=1)
+            self._next = 0
+        sample = self._block[self._next]
+        self._next += 1
+        return sample
 
 
 def _dot(row: Sequence[float], values: Sequence[np.ndarray]) -> np.ndarray:
@@ -436,8 +506,8 @@ class BatchResult:
     peak_rate_rad_s : (C,)         max_k ||x(k)||
     saturation_count : (C,)        steps at which some motor was clipped
     recovery_time_s : (C,)         see :func:`run_batch`
-    theta_hat : (C, l, n)          estimate after the last step
-    effectiveness_estimate : (C, l) Lambda implied by theta_hat (mixers.estimation)
+    theta_hat : (C, l, n_v)        estimate after the last step
+    effectiveness_estimate : (C, l) ``EFF_i`` at the end (mixers.estimation)
     x, x_r, u : (N, C, n), (N, C, n), (N, C, l) or None  the trajectories when recorded
     """
 
@@ -463,6 +533,7 @@ def run_batch(
     recovery_start_s: np.ndarray | None = None,
     recovery_threshold_rad_s: float = 0.0,
     recovery_hold_s: float = 0.0,
+    estimate_window_s: float = 1.0,
     record: bool = False,
 ) -> BatchResult:
     """Simulate C scenarios that share :func:`group_key` together.
@@ -478,6 +549,9 @@ def run_batch(
         Recovery time = ``t(k* + 1) - start`` for the last step k* at or after ``start``
         with ``||e(k*)|| > threshold``; 0 if there is none; NaN (not recovered) if k* falls in
         the last ``recovery_hold_s`` of the run (at least the last step).
+    estimate_window_s : float
+        The ``EFF_i`` estimate of ``moments_and_thrust`` uses the mean commanded squared speeds
+        and measured thrust over the last this many seconds (as ``companion.trajectory``).
     record : bool
         Keep x, x_r and u of every step (memory N x C x (2n + l) floats).
     """
@@ -496,11 +570,12 @@ def run_batch(
                          reference_r=np.zeros((1, AXES)))
     reference = BatchReference.from_scenarios(scenarios)
     faults = BatchFaults(scenarios)
-    eta0, eta0_max = learning_rates(scenarios, design, reference, eta0_fraction=eta0_fraction)
+    members = member_inputs(scenarios, design, reference, eta0_fraction=eta0_fraction)
+    speeds = members.inputs[0].speeds
     command_map = head.command_map()
-    controller = BatchController(design, eta0, theta_bound=head.adaptation.theta_bound,
-                                 u_min=None if command_map is None else command_map.u_min,
-                                 u_max=None if command_map is None else command_map.u_max)
+    u_min, u_max = (None, None) if command_map is None else command_map.limits(speeds)
+    controller = BatchController(design, members, moment_scale=members.inputs[0].moment_scale,
+                                 theta_bound=head.adaptation.theta_bound, u_min=u_min, u_max=u_max)
     plant: BatchLinearPlant | BatchRigidBodyPlant
     if head.model == "linear":
         plant = BatchLinearPlant(design, count)
@@ -515,8 +590,14 @@ def run_batch(
     error = np.zeros(count)
     trajectories: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]] | None = ([], [], []) if record else None
     t_s = np.arange(steps) / head.rate_hz
+    # Only the thrust form's EFF_i estimate needs the window means (absolute squared speeds, thrust).
+    thrust_form = members.pinv.shape[2] > design.M.shape[0]
+    window_start = steps - max(1, min(steps, round(estimate_window_s * head.rate_hz))) if thrust_form else steps
+    speed_squared_sum = np.zeros((count, head.frame.motor_count))
+    force_sum = np.zeros(count)
     for k in range(steps):
         x = plant.rates_rad_s
+        force = plant.specific_force_z_m_s2
         r = reference.value_at(float(t_s[k]))
         x_r = controller.x_r
         u, e, saturated = controller.step(x, r)
@@ -531,15 +612,32 @@ def run_batch(
             trajectories[0].append(x.copy())
             trajectories[1].append(x_r.copy())
             trajectories[2].append(u.copy())
-        plant.step(u, faults.effectiveness_at(float(t_s[k])))
+        if k >= window_start:
+            speed_squared_sum += u  # the thrust form commands absolute squared speeds
+            if force is not None:
+                force_sum += force
+        plant.step(u, faults.effectiveness_at(float(t_s[k])), speeds)
     diverged = ~np.isfinite(squared_sum)
     max_error[diverged] = np.inf
     recovery = np.where(last_exceeded < 0, 0.0, (last_exceeded + 1) / head.rate_hz - start)
     hold_steps = max(1, round(recovery_hold_s * head.rate_hz))
     recovery[np.isnan(start) | (last_exceeded >= steps - hold_steps)] = np.nan
-    estimate = effectiveness_estimates(design.M, controller.theta)
+    if not thrust_form:
+        estimate = effectiveness_estimates(design.M, controller.theta)
+    else:
+        samples = steps - window_start
+        mass_kg = head.frame.mass_kg
+        measured = plant.specific_force_z_m_s2 is not None
+        thrust_N = -float(mass_kg) * (force_sum / samples) if measured and mass_kg is not None else None
+        estimate = np.array([
+            estimate_effectiveness(members.inputs[c], controller.theta[c], speed_squared=speed_squared_sum[c] / samples,
+                                   thrust_N=None if thrust_N is None else float(thrust_N[c]))
+            if np.all(np.isfinite(controller.theta[c])) else np.full(head.frame.motor_count, np.nan)
+            for c in range(count)
+        ])
     return BatchResult(
-        eta0=eta0, eta0_max=eta0_max, rms_error_rad_s=np.sqrt(squared_sum / steps), final_error_rad_s=error,
+        eta0=members.eta0, eta0_max=members.eta0_max, rms_error_rad_s=np.sqrt(squared_sum / steps),
+        final_error_rad_s=error,
         max_error_rad_s=max_error, peak_rate_rad_s=peak_rate, saturation_count=saturation_count,
         recovery_time_s=recovery, theta_hat=controller.theta, effectiveness_estimate=estimate,
         x=None if trajectories is None else np.array(trajectories[0]),

@@ -35,6 +35,7 @@ from mixers.batch import run_batch
 from mixers.errors import ConfigError
 
 from ..checkpoint import write_atomic
+from ..trajectory import ESTIMATE_WINDOW_S
 from .results import Table, concatenate, read_table, table_suffix, write_table
 from .spec import CampaignSpec
 
@@ -75,7 +76,7 @@ def run_chunk(spec: CampaignSpec, cases: np.ndarray) -> Table:
     start = spec.columns["fault_time_s"][cases].astype(float) if spec.has_fault else None
     result = run_batch(scenarios, eta0_fraction=np.array([spec.eta0_fraction(int(c)) for c in cases]),
                        recovery_start_s=start, recovery_threshold_rad_s=spec.metrics.recovery_threshold_rad_s,
-                       recovery_hold_s=spec.metrics.recovery_hold_s)
+                       recovery_hold_s=spec.metrics.recovery_hold_s, estimate_window_s=ESTIMATE_WINDOW_S)
     table: Table = {"case": np.asarray(cases, dtype=np.int64)}
     for axis, values in spec.columns.items():
         table[axis] = values[cases]

@@ -40,13 +40,13 @@ from typing import Any
 import numpy as np
 import yaml
 
+from mixers.batch import BATCH_ALLOCATORS
 from mixers.errors import ConfigError, DesignError
 from mixers.fields import Section, check_number, load_yaml_mapping
 from mixers.references import ConstantReference
-from mixers.scenario import MODELS, Fault, Scenario, resolve_scenario_path, scenario_from_mapping
+from mixers.scenario import MODELS, Allocation, Fault, Scenario, resolve_scenario_path, scenario_from_mapping
+from mixers.virtual_inputs import AXES_CHOICES
 
-ALLOCATORS = ("adaptive", "pseudo_inverse")
-ALLOCATION_FORMS = ("moments",)
 FAULT_AXES = {"fault_motor": "motor", "fault_effectiveness": "effectiveness", "fault_time_s": "time_s",
               "fault_ramp_s": "ramp_s"}
 DEFAULT_CHUNK_SIZE = 500
@@ -75,8 +75,8 @@ def _number(below: float | None = None, **limits: Any) -> Callable[[Any, str], A
 AXES: dict[str, Callable[[Any, str], Any]] = {
     "vehicle": _text(),
     "model": _text(MODELS),
-    "allocator": _text(ALLOCATORS),
-    "allocation_axes": _text(ALLOCATION_FORMS),
+    "allocator": _text(BATCH_ALLOCATORS),
+    "allocation_axes": _text(AXES_CHOICES),
     "fault_motor": _number(integer=True, minimum=1),
     "fault_effectiveness": _number(minimum=0.0, maximum=1.0),
     "fault_time_s": _number(minimum=0.0),
@@ -153,8 +153,9 @@ class CampaignSpec:
                 raise ConfigError(f"{self.source}: case {case}: fault_motor {fault.motor} does not exist on "
                                   f"'{base.vehicle}' ({base.frame.motor_count} motors)")
             changes["faults"] = (*base.faults, fault)
-        enabled = self.value("allocator", case) == "adaptive"
-        changes["adaptation"] = dataclasses.replace(base.adaptation, enabled=enabled)
+        allocator = self.value("allocator", case)
+        changes["allocation"] = Allocation(allocator=allocator, axes=self.value("allocation_axes", case))
+        changes["adaptation"] = dataclasses.replace(base.adaptation, enabled=allocator != "pseudo_inverse")
         return dataclasses.replace(base, **changes)
 
     def eta0_fraction(self, case: int) -> float:
@@ -177,11 +178,14 @@ class CampaignSpec:
         if self.has_fault:
             fault = {key: self.value(axis, case) for axis, key in FAULT_AXES.items()}
             mapping["faults"] = [*mapping.get("faults", []), fault]
+        allocator = self.value("allocator", case)
+        mapping["allocation"] = {"allocator": allocator, "axes": self.value("allocation_axes", case)}
         adaptation = mapping.setdefault("adaptation", {})
-        adaptation["enabled"] = self.value("allocator", case) == "adaptive"
+        adaptation["enabled"] = allocator != "pseudo_inverse"
         fraction = self.eta0_fraction(case)
         if adaptation["enabled"] and not math.isnan(fraction):
-            adaptation["eta0"] = fraction * self.scenario(case).design().eta0_max
+            scenario = self.scenario(case)
+            adaptation["eta0"] = fraction * scenario.virtual_inputs(scenario.design()).eta0_max
             adaptation.pop("eta0_override", None)
         return mapping
 
@@ -223,11 +227,13 @@ def load_campaign(path: str | Path) -> CampaignSpec:
     columns.update({axis: draw(cases) for axis, draw in random_axes.items()})
     has_fault = fault_defaults is not None or any(axis in columns for axis in FAULT_AXES)
     base_fault = fault_defaults or {}
+    allocation = base_mapping.get("allocation") or {}
+    enabled = (base_mapping.get("adaptation") or {}).get("enabled", True)
     defaults = {
         "vehicle": base_mapping.get("vehicle"),
         "model": base_mapping.get("model", "linear"),
-        "allocator": "adaptive" if (base_mapping.get("adaptation") or {}).get("enabled", True) else "pseudo_inverse",
-        "allocation_axes": "moments",
+        "allocator": allocation.get("allocator", "adaptive") if enabled else "pseudo_inverse",
+        "allocation_axes": allocation.get("axes", "moments"),
     }
     for axis in (*IDENTITY_AXES, *(FAULT_AXES if has_fault else ())):
         if axis in columns:

@@ -20,6 +20,7 @@ from companion.cli import main
 from mixers.errors import ConfigError
 
 SPEC = Path(__file__).parents[1] / "data" / "campaigns" / "mixed.yaml"
+THRUST_SPEC = SPEC.with_name("thrust.yaml")
 METRICS = ("rms_error_rad_s", "final_error_rad_s", "max_error_rad_s", "peak_rate_rad_s", "recovery_time_s",
            "saturation_count", "within_bounds", "EFF_1", "EFF_6")
 
@@ -58,11 +59,18 @@ def test_table_has_a_column_per_swept_input_and_the_metrics(local_run):
     np.testing.assert_allclose(fraction[adaptive], table["eta0_fraction"][adaptive], rtol=1e-12)
 
 
-@pytest.mark.parametrize("case", [1, 6, 9, 15])
-def test_case_file_simulates_to_the_row(local_run, tmp_path, capsys, case):
-    _, table = local_run
+@pytest.fixture(scope="module")
+def tables(local_run, tmp_path_factory):
+    thrust = read_table(run_campaign(load_campaign(THRUST_SPEC), tmp_path_factory.mktemp("thrust")).results)
+    return {"mixed": (SPEC, local_run[1]), "thrust": (THRUST_SPEC, thrust)}
+
+
+@pytest.mark.parametrize(("spec_name", "case"), [("mixed", 1), ("mixed", 6), ("mixed", 9), ("mixed", 15),
+                                                 ("thrust", 2), ("thrust", 13)])
+def test_case_file_simulates_to_the_row(tables, tmp_path, capsys, spec_name, case):
+    spec_file, table = tables[spec_name]
     scenario_file = tmp_path / f"case{case}.yaml"
-    assert main(["campaign", str(SPEC), "--case", str(case), "--scenario-out", str(scenario_file)]) == 0
+    assert main(["campaign", str(spec_file), "--case", str(case), "--scenario-out", str(scenario_file)]) == 0
     capsys.readouterr()
     assert main(["simulate", str(scenario_file), "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
@@ -71,6 +79,12 @@ def test_case_file_simulates_to_the_row(local_run, tmp_path, capsys, case):
     assert figures["rms_error_rad_s"] == pytest.approx(table["rms_error_rad_s"][case], rel=1e-12)
     assert figures["final_error_rad_s"] == pytest.approx(table["final_error_rad_s"][case], rel=1e-12)
     assert figures["max_error_rad_s"] == pytest.approx(table["max_error_rad_s"][case], rel=1e-12)
+    assert figures["axes"] == table["allocation_axes"][case]
+    assert figures["allocator"] == table["allocator"][case]
+    # EFF_i: the same estimator on the same theta_hat; the thrust form's window means are summed in
+    # another order (1e-16 relative), so 1e-9.
+    eff = [table[f"EFF_{i + 1}"][case] for i in range(6)]
+    np.testing.assert_allclose(eff, figures["effectiveness_estimate"], rtol=0, atol=1e-9)
 
 
 def test_json_contract(tmp_path, capsys):

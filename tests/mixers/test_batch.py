@@ -14,33 +14,38 @@ from mixers.estimation import effectiveness_from_theta
 from mixers.geometry import effectiveness_matrix, load_frame
 from mixers.scenario import Fault, load_scenario, scenario_from_mapping
 
-SPEC = Path(__file__).parents[1] / "data" / "campaigns" / "mixed.yaml"
+SPECS = Path(__file__).parents[1] / "data" / "campaigns"
 # The issue's requirement: a batch member's trajectory equals the single run to 1e-12. Measured
 # differences are 1e-15 (rates, rad/s) and 4e-15 (commands, relative): rounding in small products.
 ATOL_RATE = 1e-12
 
 
-@pytest.fixture(scope="module")
-def spec():
-    return load_campaign(SPEC)
-
-
 @pytest.mark.parametrize("model", ["linear", "rigid_body"])
-def test_members_equal_single_runs(spec, model):
+@pytest.mark.parametrize("spec_name", ["mixed", "thrust"])
+def test_members_equal_single_runs(spec_name, model):
+    """mixed: random references, ramps, learning rates; thrust: both allocation forms, eta0 auto."""
+    spec = load_campaign(SPECS / f"{spec_name}.yaml")
     rng = np.random.default_rng(5)
-    sample = np.concatenate([
-        rng.choice(np.flatnonzero((spec.columns["model"] == model) & (spec.columns["allocator"] == allocator)), size=2,
-                   replace=False)
-        for allocator in ("adaptive", "pseudo_inverse")
-    ])
-    # The scenario files --scenario-out writes (eta0 = fraction of each case's own bound).
-    scenarios = [scenario_from_mapping(spec.mapping(int(c)), base_dir=SPEC.parent) for c in sample]
+    forms = sorted(set(spec.columns["allocation_axes"].tolist()))
+    for form in forms:  # one batch per allocation form (a batch shares it)
+        chosen = (spec.columns["model"] == model) & (spec.columns["allocation_axes"] == form)
+        sample = np.concatenate([
+            rng.choice(np.flatnonzero(chosen & (spec.columns["allocator"] == allocator)), size=2 // len(forms),
+                       replace=False)
+            for allocator in ("adaptive", "pseudo_inverse")
+        ])
+        # The scenario files --scenario-out writes (eta0 = fraction of each case's own bound).
+        check_against_single_runs([scenario_from_mapping(spec.mapping(int(c)), base_dir=SPECS) for c in sample])
+
+
+def check_against_single_runs(scenarios):
     start = np.array([s.faults[-1].time_s for s in scenarios])
     threshold = np.deg2rad(3.0)
     batch = run_batch(scenarios, record=True, recovery_start_s=start, recovery_threshold_rad_s=threshold,
                       recovery_hold_s=0.5)
     for i, scenario in enumerate(scenarios):
         single = simulate(scenario)
+        assert batch.theta_hat[i].shape == single.theta_hat[-1].shape
         assert_allclose(batch.x[:, i], single.x, rtol=0, atol=ATOL_RATE)
         assert_allclose(batch.x_r[:, i], single.x_r, rtol=0, atol=ATOL_RATE)
         scale = np.abs(single.u).max()
@@ -56,12 +61,12 @@ def test_members_equal_single_runs(spec, model):
         above = np.flatnonzero((t_s >= start[i]) & (error > threshold))
         if len(above) == 0:
             assert batch.recovery_time_s[i] == 0.0
-        elif above[-1] >= len(t_s) - 50:  # within the last 0.5 s at 100 Hz: not recovered
+        elif above[-1] >= len(t_s) - round(0.5 * scenario.rate_hz):  # within the last 0.5 s: not recovered
             assert np.isnan(batch.recovery_time_s[i])
         else:
             assert batch.recovery_time_s[i] == pytest.approx(t_s[above[-1] + 1] - start[i], abs=1e-9)
         design = scenario.design()
-        assert batch.eta0_max[i] == pytest.approx(design.eta0_max, rel=1e-12)
+        assert batch.eta0_max[i] == pytest.approx(scenario.virtual_inputs(design).eta0_max, rel=1e-12)
 
 
 def test_batch_fault_schedule_matches_scalar():
