@@ -1,10 +1,10 @@
 """Campaign plots from the results table (matplotlib, imported only here and only when asked).
 
 - ``heatmap.png``: median RMS error of adaptive over pseudo-inverse by faulted motor and
-  remaining effectiveness, one panel per vehicle and model (needs ``fault_motor``,
-  ``fault_effectiveness`` and both allocators);
+  remaining effectiveness, one panel per vehicle, model and allocation form (needs
+  ``fault_motor``, ``fault_effectiveness`` and both allocators);
 - ``recovery.png``: median recovery time against fault size ``1 - fault_effectiveness``,
-  one panel per model, a line per vehicle and allocator;
+  one panel per model and allocation form, a line per vehicle and allocator;
 - ``failure_boundary.png``: share of cases that stayed within the error bound against fault size,
   laid out as ``recovery.png``.
 """
@@ -49,7 +49,8 @@ def write_plots(table: Table, folder: Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     allocators = sorted(set(table["allocator"].tolist()))
-    panels = sorted(set(zip(table["vehicle"].tolist(), table["model"].tolist(), strict=True)))
+    panels = sorted(set(zip(table["vehicle"].tolist(), table["model"].tolist(), table["allocation_axes"].tolist(),
+                            strict=True)))
     if {"adaptive", "pseudo_inverse"} <= set(allocators):
         written.append(_heatmap(plt, table, panels, folder / "heatmap.png"))
     size = 1.0 - table["fault_effectiveness"].astype(float)
@@ -78,7 +79,7 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(finite)) if len(finite) else float("nan")
 
 
-def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str]], path: Path) -> Path:
+def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str, str]], path: Path) -> Path:
     motors = sorted(set(table["fault_motor"].tolist()))
     levels = sorted(set(table["fault_effectiveness"].tolist()), reverse=True)
     columns = min(2, len(panels))
@@ -86,9 +87,10 @@ def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str]], path: Path) 
     fig, axes = plt.subplots(rows, columns, figsize=(6 * columns, 4.2 * rows), squeeze=False)
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
-    for ax, (vehicle, model) in zip(axes.flat, panels, strict=False):
+    forms = set(table["allocation_axes"].tolist())
+    for ax, (vehicle, model, form) in zip(axes.flat, panels, strict=False):
         ratio = np.full((len(motors), len(levels)), np.nan)
-        panel = (table["vehicle"] == vehicle) & (table["model"] == model)
+        panel = (table["vehicle"] == vehicle) & (table["model"] == model) & (table["allocation_axes"] == form)
         for i, motor in enumerate(motors):
             for j, level in enumerate(levels):
                 mask = panel & (table["fault_motor"] == motor) & (table["fault_effectiveness"] == level)
@@ -102,7 +104,7 @@ def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str]], path: Path) 
         ax.set_yticks(range(len(motors)), [str(m) for m in motors])
         ax.set_xlabel("remaining effectiveness of the faulted motor (%)")
         ax.set_ylabel("faulted motor")
-        ax.set_title(f"{vehicle}, {model}")
+        ax.set_title(f"{vehicle}, {model}" + (f", {form}" if len(forms) > 1 else ""))
         fig.colorbar(image, ax=ax, label="log10 RMS error, adaptive / pseudo-inverse")
     fig.suptitle("Adaptive vs pseudo-inverse, median over fault times (blue: adaptive better)")
     fig.tight_layout()
@@ -111,20 +113,25 @@ def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str]], path: Path) 
 
 def _by_fault_size(plt: Any, table: Table, allocators: list[str], path: Path, *,
                    statistic: Callable[[np.ndarray], float], size: np.ndarray, ylabel: str, title: str) -> Path:
-    models = sorted(set(table["model"].tolist()))
+    panels = sorted(set(zip(table["model"].tolist(), table["allocation_axes"].tolist(), strict=True)))
     vehicles = sorted(set(table["vehicle"].tolist()))
-    fig, axes = plt.subplots(1, len(models), figsize=(6.5 * len(models), 4.5), squeeze=False)
-    for ax, model in zip(axes[0], models, strict=True):
+    columns = min(2, len(panels))
+    rows = -(-len(panels) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(6.5 * columns, 4.5 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (model, form) in zip(axes.flat, panels, strict=False):
+        in_panel = (table["model"] == model) & (table["allocation_axes"] == form)
         for vehicle in vehicles:
             for allocator in allocators:
-                mask = (table["vehicle"] == vehicle) & (table["allocator"] == allocator) & (table["model"] == model)
+                mask = in_panel & (table["vehicle"] == vehicle) & (table["allocator"] == allocator)
                 sizes = sorted(set(size[mask].tolist()))
                 values = [statistic(mask & (size == s)) for s in sizes]
                 ax.plot(100 * np.array(sizes), values, "o-" if allocator == "adaptive" else "s--",
                         label=f"{vehicle}, {allocator}")
         ax.set_xlabel("fault size: lost effectiveness (%)")
         ax.set_ylabel(ylabel)
-        ax.set_title(model)
+        ax.set_title(f"{model}, {form}" if len(panels) > len({p[0] for p in panels}) else model)
         ax.grid(True)
         ax.legend(fontsize="small")
     fig.suptitle(title)
