@@ -1,6 +1,8 @@
 # Every single-motor fault from 100 % down to 30 % of effectiveness, at three fault times, on
-# both hexacopters and both plant models, adaptive allocation against the pseudo-inverse baseline:
-# 2 vehicles x 2 models x 6 motors x 15 levels x 3 times x 2 allocators = 2160 cases of 60 s at 100 Hz.
+# both hexacopters, both plant models and both allocation forms (the paper's moments; moments and
+# collective thrust), adaptive allocation against the pseudo-inverse baseline:
+# 2 vehicles x 2 models x 2 forms x 6 motors x 15 levels x 3 times x 2 allocators = 4320 cases
+# of 60 s at 100 Hz. eta0: auto (half the bound (19) for moments, just under (19') with thrust).
 # The command is a square wave (5 deg/s on every axis, flipping every 5 s): with a constant
 # command an integrator plant reaches steady state whatever the allocator (docs/campaigns.md).
 base:
@@ -16,7 +18,7 @@ base:
     frequency_hz: [0.1, 0.1, 0.1]
   adaptation:
     enabled: true
-    eta0: max
+    eta0: auto
     R: 1.0
 chunk_size: 540
 metrics:
@@ -32,3 +34,4 @@ grid:
   fault_effectiveness: [1.0, 0.95, 0.9, 0.85, 0.8, 0.75, 0.7, 0.65, 0.6, 0.55, 0.5, 0.45, 0.4, 0.35, 0.3]
   fault_time_s: [10.0, 25.0, 40.0]
   allocator: [adaptive, pseudo_inverse]
+  allocation_axes: [moments, moments_and_thrust]

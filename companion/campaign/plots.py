@@ -99,7 +99,7 @@ def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str, str]], path: P
                 # Both at rounding level (no fault on the linear model): no difference to show.
                 exact = max(adaptive, baseline) < _EXACT_RAD_S
                 ratio[i, j] = 1.0 if exact else adaptive / baseline if baseline > 0 else np.nan
-        image = ax.imshow(np.log10(ratio), cmap="RdBu_r", vmin=-1.5, vmax=1.5, aspect="auto")
+        image = ax.imshow(np.log10(ratio), cmap="RdBu_r", vmin=-3.0, vmax=3.0, aspect="auto")
         ax.set_xticks(range(len(levels)), [f"{100 * v:.0f}" for v in levels], rotation=90)
         ax.set_yticks(range(len(motors)), [str(m) for m in motors])
         ax.set_xlabel("remaining effectiveness of the faulted motor (%)")
@@ -107,7 +107,7 @@ def _heatmap(plt: Any, table: Table, panels: list[tuple[str, str, str]], path: P
         ax.set_title(f"{vehicle}, {model}" + (f", {form}" if len(forms) > 1 else ""))
         fig.colorbar(image, ax=ax, label="log10 RMS error, adaptive / pseudo-inverse")
     fig.suptitle("Adaptive vs pseudo-inverse, median over fault times (blue: adaptive better)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))  # room for the suptitle
     return _save(plt, fig, path)
 
 
@@ -135,5 +135,5 @@ def _by_fault_size(plt: Any, table: Table, allocators: list[str], path: Path, *,
         ax.grid(True)
         ax.legend(fontsize="small")
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))  # room for the suptitle
     return _save(plt, fig, path)
