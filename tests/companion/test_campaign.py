@@ -204,3 +204,24 @@ def test_campaign_on_a_dask_cluster_by_scheduler_address(local_run, tmp_path, ca
                 process.terminate()
                 process.wait(timeout=30)
         scheduler.stderr.close()
+
+
+def test_summary_and_plots(local_run, tmp_path, capsys):
+    _, table = local_run
+    out = tmp_path / "o"
+    shutil.copytree(local_run[0].results.parent, out)  # a finished campaign: nothing is recomputed
+    assert main(["campaign", str(SPEC), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    header, rule, *rows = printed.splitlines()
+    assert header.split()[:4] == ["vehicle", "model", "axes", "allocator"]
+    # 2 models x 2 allocators, 4 cases each; the adaptive linear row's median RMS is the table's.
+    assert [row.split()[:5] for row in rows[:4]] == [
+        ["hex_x", "linear", "moments", "adaptive", "4"], ["hex_x", "linear", "moments", "pseudo_inverse", "4"],
+        ["hex_x", "rigid_body", "moments", "adaptive", "4"], ["hex_x", "rigid_body", "moments", "pseudo_inverse", "4"]]
+    adaptive_linear = (table["model"] == "linear") & (table["allocator"] == "adaptive")
+    assert float(rows[0].split()[5]) == pytest.approx(np.median(table["rms_error_rad_s"][adaptive_linear]), rel=1e-3)
+    assert "16 cases (0 computed now)" in printed
+    plots = sorted(p.name for p in (out / "plots").iterdir())
+    assert plots == ["failure_boundary.png", "heatmap.png", "recovery.png"]
+    for name in plots:
+        assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
