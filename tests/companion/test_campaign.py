@@ -212,7 +212,7 @@ def test_summary_and_plots(local_run, tmp_path, capsys):
     shutil.copytree(local_run[0].results.parent, out)  # a finished campaign: nothing is recomputed
     assert main(["campaign", str(SPEC), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    header, rule, *rows = printed.splitlines()
+    header, _rule, *rows = printed.splitlines()
     assert header.split()[:4] == ["vehicle", "model", "axes", "allocator"]
     # 2 models x 2 allocators, 4 cases each; the adaptive linear row's median RMS is the table's.
     assert [row.split()[:5] for row in rows[:4]] == [
