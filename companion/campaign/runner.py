@@ -143,6 +143,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, engine: str = "local", worker
         ``out`` holds results of a different spec, or the engine is unavailable.
     """
     started = time.perf_counter()
+    runner = _engine(engine, scheduler)  # refuse a bad engine before anything is written
     out = Path(out)
     chunk_dir = out / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
@@ -158,7 +159,7 @@ def run_campaign(spec: CampaignSpec, out: Path, *, engine: str = "local", worker
         bar.advance(len(chunk.cases))
 
     if todo:
-        for chunk, table in _engine(engine, scheduler)(spec, todo, workers):
+        for chunk, table in runner(spec, todo, workers):
             finished(chunk, table)
     results = out / f"results{suffix}"
     write_table(concatenate([read_table(_chunk_path(chunk_dir, c, suffix)) for c in chunks]), results)

@@ -225,3 +225,9 @@ def test_summary_and_plots(local_run, tmp_path, capsys):
     assert plots == ["failure_boundary.png", "heatmap.png", "recovery.png"]
     for name in plots:
         assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_engine_ray_is_refused_before_anything_is_written(tmp_path, capsys):
+    assert main(["campaign", str(SPEC), "--engine", "ray", "--out", str(tmp_path / "o")]) == 2
+    assert "--engine ray: not provided; this build distributes with Dask" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
