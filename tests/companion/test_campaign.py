@@ -231,3 +231,14 @@ def test_engine_ray_is_refused_before_anything_is_written(tmp_path, capsys):
     assert main(["campaign", str(SPEC), "--engine", "ray", "--out", str(tmp_path / "o")]) == 2
     assert "--engine ray: not provided; this build distributes with Dask" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_csv_table_when_pyarrow_is_absent(local_run, tmp_path, monkeypatch):
+    """The CSV fallback holds the same values as the Parquet table (floats written with repr)."""
+    import companion.campaign.runner as runner
+
+    monkeypatch.setattr(runner, "table_suffix", lambda: ".csv")
+    run = run_campaign(load_campaign(SPEC), tmp_path / "csv")
+    assert run.results.name == "results.csv"
+    assert sorted(p.suffix for p in (tmp_path / "csv" / "chunks").iterdir()) == [".csv"] * 4
+    assert_tables_identical(read_table(run.results), local_run[1])
