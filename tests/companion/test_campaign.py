@@ -235,7 +235,7 @@ def test_engine_ray_is_refused_before_anything_is_written(tmp_path, capsys):
 
 def test_csv_table_when_pyarrow_is_absent(local_run, tmp_path, monkeypatch):
     """The CSV fallback holds the same values as the Parquet table (floats written with repr)."""
-    import companion.campaign.runner as runner
+    from companion.campaign import runner
 
     monkeypatch.setattr(runner, "table_suffix", lambda: ".csv")
     run = run_campaign(load_campaign(SPEC), tmp_path / "csv")
