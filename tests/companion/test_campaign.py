@@ -242,3 +242,40 @@ def test_csv_table_when_pyarrow_is_absent(local_run, tmp_path, monkeypatch):
     assert run.results.name == "results.csv"
     assert sorted(p.suffix for p in (tmp_path / "csv" / "chunks").iterdir()) == [".csv"] * 4
     assert_tables_identical(read_table(run.results), local_run[1])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_killed_campaign_resumes_without_recomputing_finished_chunks(tmp_path):
+    """A campaign process killed after its first chunk: the rerun computes only the rest."""
+    # Runs 4x longer than SPEC's, so that the kill lands while later chunks are still running.
+    spec_file = tmp_path / "long.yaml"
+    spec_file.write_text(SPEC.read_text().replace("duration_s: 4", "duration_s: 16"))
+    spec = load_campaign(spec_file)
+    out = tmp_path / "killed"
+    companion = Path(sys.executable).with_name("companion")
+    process = subprocess.Popen([str(companion), "campaign", str(spec_file), "--out", str(out), "--progress",
+                                "--no-plots"], stderr=subprocess.PIPE)
+    try:
+        progress = b""
+        deadline = time.monotonic() + 90
+        while b"cases/s" not in progress and time.monotonic() < deadline:  # the bar after the first chunk
+            data = process.stderr.read1(4096)
+            if not data:
+                break
+            progress += data
+        assert b"cases/s" in progress, progress
+        process.kill()
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(timeout=30)
+        process.stderr.close()
+    finished = len(list((out / "chunks").glob("chunk_*.parquet")))
+    assert 1 <= finished < 4
+    assert not (out / "results.parquet").exists() or finished == 4
+    again = run_campaign(spec, out)
+    assert again.computed_cases == 16 - sum(len(c.cases) for c in plan_chunks(spec)[:finished])
+    uninterrupted = run_campaign(spec, tmp_path / "uninterrupted")
+    assert_tables_identical(read_table(again.results), read_table(uninterrupted.results))
