@@ -5,8 +5,10 @@ A batch of C scenarios runs the same loop as :func:`companion.simulation.simulat
 
 1. ``e(k) = x(k) - x_r(k)`` (11);
 2. update law (10) for members that adapt and did not saturate at k - 1;
-3. ``v_d(k) = K2 r(k) - K1 x(k)`` (9);
-4. ``u(k) = (M^+ + theta_hat(k)) v_d(k)`` (4), clipped to the motor limits;
+3. ``tau_d(k) = K2 r(k) - K1 x(k)`` (9); the virtual input is ``v = tau_d`` (``moments``,
+   the paper) or ``v = [D tau_d; s T]`` (``moments_and_thrust``, :mod:`mixers.virtual_inputs`);
+4. ``u(k) = (M_v^+ + theta_hat(k)) v(k)`` (4), clipped to the motor limits (squared speeds
+   about hover, or absolute in the thrust form);
 5. ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8);
 6. the plant advances: the linear model ``x(k+1) = A x(k) + B M Lambda u(k)`` (7), (20),
    or the rigid body with motor lag of :mod:`mixers.plants.rigid_body`, member by member
@@ -14,7 +16,9 @@ A batch of C scenarios runs the same loop as :func:`companion.simulation.simulat
 
 Members differ in their reference amplitude and frequency, degradation, faults,
 learning rate and allocator (adaptive or pseudo-inverse: the pseudo-inverse is the
-adaptive form with no update); everything in :func:`group_key` is shared.
+adaptive form with no update); everything in :func:`group_key` (frame, model, allocation
+form, rate, ...) is shared. Each member's virtual inputs and bound (19) / (19') follow its
+own reference envelope, through the functions the single run uses.
 Agreement with the single runs is to rounding (a few ulp per step from the order of
 the sums inside small matrix products), which tests hold to 1e-12.
 
