@@ -31,6 +31,7 @@ from mixers.references import ConstantReference, sample
 
 from .checkpoint import write_atomic
 from .config import ServiceConfig, check_connect, load_config
+from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
 from .simulation import simulate
 from .trajectory import plot_trajectory
 
@@ -143,6 +144,8 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
         changes["scenario"] = args.scenario
     if getattr(args, "connect", None):
         changes["connect"] = check_connect(args.connect, "--connect")
+    if getattr(args, "output", None):
+        changes["output"] = args.output
     if getattr(args, "tlog", None):
         changes["tlog"] = Path(args.tlog)
     if getattr(args, "checkpoint", None):
@@ -159,7 +162,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     record = bool(args.trajectory or args.plot or args.summary_json)
     service = Service(config, scenario, limits=RunLimits(max_steps=args.max_steps, duration_s=args.duration),
                       record=record)
-    _learning_rate_report(scenario, service.eta0, service.design.eta0_max)
+    _learning_rate_report(scenario, service.eta0, service.loop.output.eta0_max)
 
     async def main_async() -> None:
         loop = asyncio.get_running_loop()
@@ -262,6 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", metavar="CONFIG.yaml", help="deployment settings (see companion.config)")
     run.add_argument("--scenario", metavar="SCENARIO", help="scenario name or path (overrides the config)")
     run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
+    run.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
+                     help=f"what the autopilot is sent (overrides the config key output; default {DEFAULT_OUTPUT}): "
+                          "px4-actuator-control = SET_ACTUATOR_CONTROL_TARGET #139 (PX4 <= 1.13 with a pass-through "
+                          "mixer, the SITL stub), ardupilot-lua = AAC_MIX factor tables for the ArduPilot Lua "
+                          "bridge (companion bridge ardupilot)")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
     run.add_argument("--max-steps", type=_positive(int), metavar="N", help="stop after answering N samples")
@@ -275,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("log", metavar="LOG.tlog")
     replay.add_argument("--config", metavar="CONFIG.yaml")
     replay.add_argument("--scenario", metavar="SCENARIO", help="scenario the log was flown with (default: config's)")
+    replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
+                        help="output to recompute when the log does not name one (a log the companion wrote "
+                             "names its output at the start)")
     replay.add_argument("--json", action="store_true", help="print the report as JSON")
     replay.set_defaults(func=cmd_replay)
 

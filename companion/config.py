@@ -6,12 +6,13 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
 
     scenario: paper                  # scenario name or path (relative to this file)
     connect: udpin://0.0.0.0:14540   # link to the autopilot (mavio URL syntax)
+    output: px4-actuator-control     # px4-actuator-control (#139) | ardupilot-lua (Lua bridge)
     component_id: 191                # MAV_COMP_ID_ONBOARD_COMPUTER
     system_id: null                  # null: the autopilot's system id once seen
     autopilot:
       system_id: null                # null: the first autopilot heartbeat seen
       component_id: 1
-    telemetry: attitude              # attitude (ATTITUDE #30) | highres_imu (HIGHRES_IMU #105)
+    telemetry: attitude              # px4-actuator-control samples: attitude (#30) | highres_imu (#105)
     reference_source: scenario       # scenario | mavlink (SET_ATTITUDE_TARGET body rates)
     max_command_rate_deg_s: 30       # envelope of live commands, for the bound (19)
     actuator_group: 0                # SET_ACTUATOR_CONTROL_TARGET.group_mlx
@@ -40,6 +41,8 @@ from mavio.errors import LinkConfigError
 from mavio.url import parse_url
 from mixers.errors import ConfigError
 from mixers.fields import Section, load_yaml_mapping
+
+from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
 
 TELEMETRY_SOURCES = ("attitude", "highres_imu")
 REFERENCE_SOURCES = ("scenario", "mavlink")
@@ -70,6 +73,7 @@ class CheckpointConfig:
 class ServiceConfig:
     scenario: str = "paper"
     connect: str = DEFAULT_CONNECT
+    output: str = DEFAULT_OUTPUT
     component_id: int = 191
     system_id: int | None = None
     autopilot: AutopilotSelector = AutopilotSelector()
@@ -133,6 +137,7 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
     config = ServiceConfig(
         scenario=scenario,
         connect=check_connect(s.string("connect", DEFAULT_CONNECT), f"{where}.connect"),
+        output=s.string("output", DEFAULT_OUTPUT, choices=OUTPUT_NAMES),
         component_id=s.number("component_id", 191, integer=True, minimum=1, maximum=255),
         system_id=s.number("system_id", None, integer=True, minimum=1, maximum=255),
         autopilot=selector,

@@ -1,11 +1,12 @@
 """The companion's control loop as a pure message handler (no sockets, no clocks).
 
 :class:`ControlLoop` takes decoded MAVLink messages and the time they arrived
-and returns the message to send back. The live service feeds it from the
+and returns the messages to send back. The live service feeds it from the
 link's receive callback and answers inside that callback; ``companion replay``
 feeds it from a .tlog. Both therefore compute the same commands bit for bit.
 
-Per fresh rate sample from the locked autopilot:
+Per fresh rate sample from the locked autopilot (the output, config ``output``,
+says which message carries samples; :mod:`companion.outputs`):
 
 1. validate it: finite, every rate within the plausible limit, newer than the
    last one (a jump back of more than :data:`REBOOT_JUMP_S` is an autopilot
@@ -13,10 +14,9 @@ Per fresh rate sample from the locked autopilot:
 2. after a gap of more than ``stale_after_periods`` control periods in the
    samples' own timestamps, re-synchronise the reference model to the measured
    state and skip the adaptation across the gap (theta_hat is kept);
-3. one :meth:`mixers.controller.RateController.step` (adaptation (10), v_d (9),
-   u (4), clipping to motor limits);
-4. map u to normalised commands (:class:`mixers.actuation.MotorCommandMap`) and
-   answer with SET_ACTUATOR_CONTROL_TARGET, ``time_usec`` = the sample's time.
+3. the output answers it: ``px4-actuator-control`` runs one
+   :meth:`mixers.controller.RateController.step` and sends SET_ACTUATOR_CONTROL_TARGET,
+   ``ardupilot-lua`` learns from the autopilot's own command and sends factor tables.
 """
 
 from __future__ import annotations
@@ -25,20 +25,18 @@ import dataclasses
 import enum
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mixers.actuation import MotorCommandMap
-from mixers.controller import RateController
 from mixers.design import Design, make_design
-from mixers.errors import ConfigError
-from mixers.estimation import effectiveness_from_theta
 from mixers.geometry import effectiveness_matrix
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
+from .outputs import AutopilotOutput, make_output
+from .outputs.base import TrajectoryRecorder, output_text
 
 #: STATUSTEXT the service sends the moment it stops answering; replay stops comparing there.
 STREAM_END_TEXT = "companion: stopping, actuator stream ended"
@@ -49,7 +47,6 @@ _NOT_VEHICLES = {
     mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB,
     mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_ANTENNA_TRACKER,
 }
-_CONTROLS = 8  # SET_ACTUATOR_CONTROL_TARGET carries 8 floats per group
 
 
 class LoopState(enum.IntEnum):
@@ -79,68 +76,59 @@ class LoopCounters:
         return self.skipped_non_finite + self.skipped_implausible + self.skipped_not_newer
 
 
-@dataclass(slots=True)
-class TrajectoryRecorder:
-    """Per-step x, x_r, r, u and theta_hat for --trajectory / --plot (bounded)."""
-
-    max_rows: int
-    t_s: list[float] = field(default_factory=list)
-    rows: list[np.ndarray] = field(default_factory=list)
-    theta: list[np.ndarray] = field(default_factory=list)
-
-    def record(self, t_s: float, x: np.ndarray, x_r: np.ndarray, r: np.ndarray, u: np.ndarray,
-               theta_hat: np.ndarray) -> None:
-        if len(self.t_s) < self.max_rows:
-            self.t_s.append(t_s)
-            self.rows.append(np.concatenate([x, x_r, r, u]))
-            self.theta.append(theta_hat)
-
-
 class ControlLoop:
-    """Validates telemetry, runs the controller and builds the actuator commands.
+    """Validates telemetry and hands each valid sample to the autopilot output.
 
     Parameters
     ----------
     config : ServiceConfig
     scenario : Scenario
         Vehicle, rate and (for ``reference_source: scenario``) the reference r(t).
-    controller : RateController
-    command_map : MotorCommandMap
+    output : AutopilotOutput
+        What the autopilot is sent (:mod:`companion.outputs`).
     mav : pymavlink MAVLink
         Used only to build message objects (encoding happens at the edge).
     """
 
-    def __init__(self, *, config: ServiceConfig, scenario: Scenario, controller: RateController,
-                 command_map: MotorCommandMap, mav: mavlink.MAVLink) -> None:
+    def __init__(self, *, config: ServiceConfig, scenario: Scenario, output: AutopilotOutput,
+                 mav: mavlink.MAVLink) -> None:
         self.config = config
         self.scenario = scenario
-        self.controller = controller
-        self.command_map = command_map
+        self.output = output
         self.mav = mav
         self.state = LoopState.WAITING
         self.counters = LoopCounters()
         self.autopilot: tuple[int, int] | None = None
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (MAV_SEVERITY, text) for STATUSTEXT
-        self.recorder: TrajectoryRecorder | None = None
-        self.last_error_norm_rad_s = 0.0
+        self.events.append((mavlink.MAV_SEVERITY_INFO, output_text(output.name)))  # replay reads it from the tlog
         self._gap_s = config.safety.stale_after_periods * scenario.period_s
         self._max_rate = config.safety.max_plausible_rate_rad_s
-        self._use_highres = config.telemetry == "highres_imu"
-        self._sample_id = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._use_highres else mavlink.MAVLINK_MSG_ID_ATTITUDE
+        self._sample_id = output.sample_message_id
         self._reference = scenario.reference if config.reference_source == "scenario" else None
         self._operator_r = np.zeros(AXES)
         self._r = np.zeros(AXES)
         self._x = np.zeros(AXES)
-        self._commands = np.zeros(command_map.motor_count)
-        self._controls = [0.0] * _CONTROLS
         self._t0_s: float | None = None
         self._last_sample_s: float | None = None
         self._last_valid_arrival_s: float | None = None
 
+    @property
+    def recorder(self) -> TrajectoryRecorder | None:
+        """Per-step recorder of the output (set by the service for --trajectory / --plot)."""
+        return self.output.recorder
+
+    @recorder.setter
+    def recorder(self, recorder: TrajectoryRecorder | None) -> None:
+        self.output.recorder = recorder
+
+    @property
+    def last_error_norm_rad_s(self) -> float:
+        return self.output.last_error_norm_rad_s
+
     # --- message entry point -------------------------------------------------------------
 
-    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float) -> mavlink.MAVLink_message | None:
-        """Process one received message; returns the actuator command to send, if any."""
+    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float) -> list[mavlink.MAVLink_message]:
+        """Process one received message; returns the messages to send (often none)."""
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         msg_id = msg.get_msgId()
         if self.autopilot is None:
@@ -151,25 +139,25 @@ class ControlLoop:
                 self.state = LoopState.ACTIVE
                 self.events.append((mavlink.MAV_SEVERITY_INFO,
                                     f"companion: locked onto autopilot {source[0]}/{source[1]}"))
-            return None
+            return []
         if source != self.autopilot:
             if msg_id == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET and self._reference is None:
                 self._on_operator_command(msg)
             else:
                 self.counters.foreign_messages += 1
-            return None
+            return []
         if msg_id == self._sample_id:
-            t_s = self.sample_time_s(msg)
-            if self._use_highres:
-                return self._on_sample(t_s, msg.xgyro, msg.ygyro, msg.zgyro, arrival_s)
-            return self._on_sample(t_s, msg.rollspeed, msg.pitchspeed, msg.yawspeed, arrival_s)
-        return None
+            sample = self.output.read_sample(msg)
+            if sample is not None:
+                return self._on_sample(msg, sample, arrival_s)
+        return []
 
     def sample_time_s(self, msg: mavlink.MAVLink_message) -> float | None:
         """Timestamp (s, autopilot clock) of a rate sample from the locked autopilot, else None."""
         if msg.get_msgId() != self._sample_id or (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot:
             return None
-        return msg.time_usec * 1e-6 if self._use_highres else msg.time_boot_ms * 1e-3
+        sample = self.output.read_sample(msg)
+        return None if sample is None else sample[0]
 
     def _is_our_autopilot(self, msg: mavlink.MAVLink_message, source: tuple[int, int]) -> bool:
         wanted = self.config.autopilot
@@ -198,25 +186,27 @@ class ControlLoop:
 
     # --- the control step ------------------------------------------------------------------
 
-    def _on_sample(self, t_s: float, p: float, q: float, r: float, arrival_s: float) -> mavlink.MAVLink_message | None:
+    def _on_sample(self, msg: mavlink.MAVLink_message, sample: tuple[float, float, float, float],
+                   arrival_s: float) -> list[mavlink.MAVLink_message]:
+        t_s, p, q, r = sample
         counters = self.counters
         if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
             counters.skipped_non_finite += 1
-            return None
+            return []
         limit = self._max_rate
         if abs(p) > limit or abs(q) > limit or abs(r) > limit:
             counters.skipped_implausible += 1
-            return None
+            return []
         x = self._x
         x[0], x[1], x[2] = p, q, r
         last = self._last_sample_s
         if last is None:
             self._t0_s = t_s
-            self.controller.resync(x)
+            self.output.resync(x)
         elif t_s <= last:
             if t_s > last - REBOOT_JUMP_S:
                 counters.skipped_not_newer += 1
-                return None
+                return []
             counters.reboots += 1
             self._t0_s = t_s
             self._resync(x, f"companion: autopilot clock went back {last - t_s:.3f} s (reboot?): tracking restarted")
@@ -234,23 +224,16 @@ class ControlLoop:
             self._reference.value_at(reference_t_s, self._r)
         else:
             self._r[:] = self._operator_r
-        output = self.controller.step(x, self._r)
-        if output.saturated:
+        assert self.autopilot is not None
+        messages = self.output.respond(msg, t_s=t_s, x=x, r=self._r, reference_t_s=reference_t_s,
+                                       target=self.autopilot)
+        if self.output.saturated:
             counters.saturated_steps += 1
-        self.last_error_norm_rad_s = math.sqrt(float(output.e @ output.e))
-        commands = self.command_map.to_normalised(output.u, self._commands)
-        controls = self._controls
-        for i, value in enumerate(commands):
-            controls[i] = float(value)
-        if self.recorder is not None:
-            self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat)
         counters.commands += 1
-        autopilot = self.autopilot
-        return self.mav.set_actuator_control_target_encode(
-            int(round(t_s * 1e6)), self.config.actuator_group, autopilot[0], autopilot[1], controls)
+        return messages
 
     def _resync(self, x: np.ndarray, text: str) -> None:
-        self.controller.resync(x)
+        self.output.resync(x)
         self.counters.resyncs += 1
         self.events.append((mavlink.MAV_SEVERITY_NOTICE, text))
 
@@ -270,20 +253,14 @@ class ControlLoop:
     # --- health telemetry ------------------------------------------------------------------
 
     def health_messages(self, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
-        """NAMED_VALUE_FLOAT ERR_NORM, LOOP_STATE, SKIPPED, EFF_i and DEBUG_VECT THETA_i (row i)."""
-        theta = self.controller.theta_hat
-        effectiveness = effectiveness_from_theta(self.controller.design.M, theta)
+        """NAMED_VALUE_FLOAT ERR_NORM, LOOP_STATE, SKIPPED, then the output's EFF_i and THETA_i."""
         encode_float = self.mav.named_value_float_encode
         messages = [
             encode_float(time_boot_ms, b"ERR_NORM", self.last_error_norm_rad_s),
             encode_float(time_boot_ms, b"LOOP_STATE", float(self.state)),
             encode_float(time_boot_ms, b"SKIPPED", float(self.counters.skipped)),
         ]
-        messages += [encode_float(time_boot_ms, f"EFF_{i + 1}".encode(), float(v)) for i, v in enumerate(effectiveness)]
-        usec = time_boot_ms * 1000
-        messages += [self.mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row))
-                     for i, row in enumerate(theta)]
-        return messages
+        return messages + self.output.health_messages(self.mav, time_boot_ms)
 
 
 def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
@@ -299,16 +276,13 @@ def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
 
 
 def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) -> tuple[ControlLoop, Design]:
-    """The control loop the service and replay run (validates eta0 against (19))."""
+    """The control loop the service and replay run, with the output ``config.output``
+    (each output validates its learning rate against its bound (19))."""
     design = service_design(config, scenario)
     if config.safety.theta_bound is not None:
         scenario = scenario_with_theta_bound(scenario, config.safety.theta_bound)
-    command_map = scenario.command_map()
-    if command_map is None:
-        raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
-    controller = scenario.controller(design)
-    return ControlLoop(config=config, scenario=scenario, controller=controller, command_map=command_map,
-                       mav=mav), design
+    output = make_output(config, scenario, design)
+    return ControlLoop(config=config, scenario=scenario, output=output, mav=mav), design
 
 
 def scenario_with_theta_bound(scenario: Scenario, theta_bound: float) -> Scenario:

@@ -1,8 +1,10 @@
 """``companion replay``: feed recorded telemetry through the controller offline.
 
-On a log the companion recorded, every recomputed SET_ACTUATOR_CONTROL_TARGET
-must equal the recorded one bit for bit (the float32 wire values), matched by
-``time_usec`` (the sample time each command answers). On a foreign log (e.g. a
+On a log the companion recorded, every message its output sends (the output is
+named in the log's first STATUSTEXT: SET_ACTUATOR_CONTROL_TARGET for
+``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``) must equal
+the recorded one bit for bit (the float32 wire values), matched by key (the
+sample time each answers, plus the group or the table's sequence number). On a foreign log (e.g. a
 real ArduCopter flight) there is nothing to compare: the report gives counts,
 gaps in the rate samples and what the companion would have commanded.
 """
@@ -16,20 +18,23 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavio.tlog import read_tlog
 from mavio.codec import MavlinkCodec
+from mavio.tlog import read_tlog
+from mixers.errors import ConfigError
 from mixers.scenario import Scenario
 
 from .config import ServiceConfig
-from .loop import STREAM_END_TEXT
-from .loop import build_loop
+from .loop import STREAM_END_TEXT, build_loop
+from .outputs import OUTPUT_NAMES
+from .outputs.base import OUTPUT_TEXT_PREFIX
+from .outputs.px4_actuator_control import Px4ActuatorControl
 
-_COMMAND_ID = mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 _STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 
 
 @dataclass(slots=True)
 class ReplayReport:
+    output: str = ""
     records: int = 0
     samples: int = 0
     commands_recomputed: int = 0
@@ -49,17 +54,37 @@ class ReplayReport:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
 
-def _float32_bits(values) -> np.ndarray:
-    return np.asarray(values, dtype=np.float32).view(np.uint32)
+def recorded_output(path: str | Path, component_id: int) -> str | None:
+    """The output the companion named at the start of the log (STATUSTEXT), if any."""
+    for _, msg in read_tlog(path):
+        if (msg.get_srcComponent() == component_id and msg.get_msgId() == _STATUSTEXT_ID
+                and msg.text.startswith(OUTPUT_TEXT_PREFIX)):
+            return msg.text[len(OUTPUT_TEXT_PREFIX):]
+    return None
 
 
 def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> ReplayReport:
-    """Replay ``path`` through a fresh controller built from ``config`` and ``scenario``."""
+    """Replay ``path`` through a fresh controller built from ``config`` and ``scenario``.
+
+    The output is the one the log names (else ``config.output``); every message that output
+    sends is compared with the recorded one by its key (sample time, group or sequence number).
+
+    Raises
+    ------
+    ConfigError
+        The log names an output this version does not know.
+    """
+    named = recorded_output(path, config.component_id)
+    if named is not None:
+        if named not in OUTPUT_NAMES:
+            raise ConfigError(f"{path}: recorded with output '{named}', not one of {', '.join(OUTPUT_NAMES)}")
+        config = config.replace(output=named)
     codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega")
     loop, _ = build_loop(config, scenario, codec.mav)
-    report = ReplayReport()
-    recorded: dict[int, np.ndarray] = {}
-    recomputed: list[tuple[int, np.ndarray]] = []
+    output = loop.output
+    report = ReplayReport(output=output.name)
+    recorded: dict[tuple[int, ...], np.ndarray] = {}
+    recomputed: list[tuple[tuple[int, ...], np.ndarray]] = []
     sample_times: list[float] = []
     types: Counter[str] = Counter()
     stream_ended = False
@@ -67,21 +92,24 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
         report.records += 1
         types[msg.get_type()] += 1
         if msg.get_srcComponent() == config.component_id:
-            if msg.get_msgId() == _COMMAND_ID:
-                recorded[msg.time_usec] = _float32_bits(msg.controls)
+            sent = output.compared(msg)
+            if sent is not None:
+                recorded[sent[0]] = sent[1]
             elif msg.get_msgId() == _STATUSTEXT_ID and STREAM_END_TEXT.startswith(msg.text):
                 stream_ended = True  # what arrived after this was recorded but never answered
             continue  # our own packets are outputs, not inputs
         if stream_ended:
             continue
         arrival_s = time_us * 1e-6
-        command = loop.handle(msg, arrival_s)
+        commands = loop.handle(msg, arrival_s)
         loop.check_stale(arrival_s)
         sample_time_s = loop.sample_time_s(msg)
         if sample_time_s is not None:
             sample_times.append(sample_time_s)
-        if command is not None:
-            recomputed.append((command.time_usec, _float32_bits(command.controls)))
+        for command in commands:
+            compared = output.compared(command)
+            if compared is not None:
+                recomputed.append(compared)
     counters = loop.counters
     report.samples = counters.samples
     report.commands_recomputed = len(recomputed)
@@ -91,36 +119,45 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
     report.message_counts = dict(types.most_common())
     report.autopilot = list(loop.autopilot) if loop.autopilot is not None else None
     if recorded:
-        seen: set[int] = set()
-        for time_usec, bits in recomputed:
-            expected = recorded.get(time_usec)
+        seen: set[tuple[int, ...]] = set()
+        for key, bits in recomputed:
+            expected = recorded.get(key)
             if expected is None:
-                _mismatch(report, time_usec, "recomputed a command the log does not have", bits, None)
+                _mismatch(report, key, "recomputed a command the log does not have", bits, None)
                 continue
-            seen.add(time_usec)
+            seen.add(key)
             report.commands_compared += 1
             if not np.array_equal(bits, expected):
-                _mismatch(report, time_usec, "commands differ", bits, expected)
-        for time_usec in recorded.keys() - seen:
-            _mismatch(report, time_usec, "recorded command not reproduced", None, recorded[time_usec])
+                _mismatch(report, key, "commands differ", bits, expected)
+        for key in sorted(recorded.keys() - seen):
+            _mismatch(report, key, "recorded command not reproduced", None, recorded[key])
     _sample_statistics(report, sample_times, scenario.period_s * config.safety.stale_after_periods)
-    if recomputed:
-        commands = np.array([bits for _, bits in recomputed]).view(np.float32)[:, :scenario.frame.motor_count]
-        report.would_command = {"min": commands.min(axis=0).tolist(), "mean": commands.mean(axis=0).tolist(),
-                                "max": commands.max(axis=0).tolist()}
+    if recomputed and isinstance(output, Px4ActuatorControl):
+        report.would_command = _motor_command_statistics(recomputed, output.motor_count)
     return report
+
+
+def _motor_command_statistics(recomputed: list[tuple[tuple[int, ...], np.ndarray]],
+                              motor_count: int) -> dict[str, list[float]]:
+    """min/mean/max per motor of #139 commands (groups of one sample joined in order)."""
+    per_sample: dict[int, list[np.ndarray]] = {}
+    for (time_usec, _group), bits in recomputed:
+        per_sample.setdefault(time_usec, []).append(bits.view(np.float32))
+    commands = np.array([np.concatenate(groups)[:motor_count] for groups in per_sample.values()])
+    return {"min": commands.min(axis=0).tolist(), "mean": commands.mean(axis=0).tolist(),
+            "max": commands.max(axis=0).tolist()}
 
 
 def _as_floats(bits: np.ndarray | None) -> list[float] | None:
     return None if bits is None else bits.view(np.float32).tolist()
 
 
-def _mismatch(report: ReplayReport, time_usec: int, reason: str, got: np.ndarray | None,
+def _mismatch(report: ReplayReport, key: tuple[int, ...], reason: str, got: np.ndarray | None,
               expected: np.ndarray | None) -> None:
     report.mismatches += 1
     if len(report.first_mismatches) < 10:
-        report.first_mismatches.append({"time_usec": time_usec, "reason": reason, "recomputed": _as_floats(got),
-                                        "recorded": _as_floats(expected)})
+        report.first_mismatches.append({"time_usec": key[0], "key": list(key), "reason": reason,
+                                        "recomputed": _as_floats(got), "recorded": _as_floats(expected)})
 
 
 def _sample_statistics(report: ReplayReport, times_s: list[float], gap_s: float) -> None:

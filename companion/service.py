@@ -31,8 +31,9 @@ from mixers.scenario import AXES, Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
 from .config import ServiceConfig
-from .loop import STREAM_END_TEXT, LoopState, TrajectoryRecorder, build_loop
+from .loop import STREAM_END_TEXT, LoopState, build_loop
 from .notify import SystemdNotifier
+from .outputs.base import TrajectoryRecorder
 from .trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -166,11 +167,12 @@ class Service:
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
-            command = loop.handle(msg, arrival_s)
+            commands = loop.handle(msg, arrival_s)
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
-            if command is not None:
-                self._send(command)
+            if commands:
+                for command in commands:
+                    self._send(command)
                 if self.latencies_ns is not None:
                     self.latencies_ns.append(time.perf_counter_ns() - received_ns)
                 if self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
@@ -266,12 +268,12 @@ class Service:
         if path is None or not path.exists():
             return
         try:
-            theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.design.M)
+            theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.loop.output.checkpoint_M)
         except CheckpointError as exc:
             log.warning("%s: ignored, starting from theta_hat = 0", exc)
             self.loop.events.append((mavlink.MAV_SEVERITY_WARNING, f"companion: checkpoint ignored ({exc})"))
             return
-        self.loop.controller.allocator.restore(theta)
+        self.loop.output.restore(theta)
         log.info("theta_hat restored from checkpoint %s", path)
 
     def _save_checkpoint(self) -> None:
@@ -279,8 +281,8 @@ class Service:
         if path is None or not self.scenario.adaptation.enabled:
             return
         try:
-            save_checkpoint(path, self.loop.controller.theta_hat, frame_name=self.scenario.frame.name,
-                            M=self.design.M, steps=self.loop.counters.commands)
+            save_checkpoint(path, self.loop.output.theta_hat, frame_name=self.scenario.frame.name,
+                            M=self.loop.output.checkpoint_M, steps=self.loop.counters.commands)
         except OSError as exc:
             log.error("checkpoint %s not written: %s", path, exc)
 
@@ -303,7 +305,7 @@ class Service:
             return None
         rows = np.array(recorder.rows)
         n = AXES
-        l = self.loop.command_map.motor_count
+        l = self.loop.output.motor_count
         return Trajectory(
             t_s=np.array(recorder.t_s), x=rows[:, :n], x_r=rows[:, n:2 * n], r=rows[:, 2 * n:3 * n],
             u=rows[:, 3 * n:3 * n + l], theta_hat=np.array(recorder.theta),
@@ -313,17 +315,18 @@ class Service:
     @property
     def eta0(self) -> float:
         """The learning rate in use (0 for the pseudo-inverse baseline)."""
-        return self.loop.controller.allocator.eta0 if self.scenario.adaptation.enabled else 0.0
+        return self.loop.output.eta0
 
     def summary(self) -> dict[str, object]:
         counters = self.loop.counters
         eta0 = self.eta0
-        result: dict[str, object] = {"eta0": eta0, "eta0_max": self.design.eta0_max}
+        result: dict[str, object] = {"output": self.loop.output.name, "eta0": eta0}
         trajectory = self.trajectory()
         if trajectory is not None:
             result.update(trajectory.summary(eta0=eta0, design=self.design))
         else:
-            result["theta_hat"] = self.loop.controller.theta_hat.tolist()
+            result["theta_hat"] = self.loop.output.theta_hat.tolist()
+        result["eta0_max"] = self.loop.output.eta0_max
         result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}
         result["bad_packets"] = self.codec.bad_packets
         result["foreign_packets"] = self.foreign_packets

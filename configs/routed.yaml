@@ -9,6 +9,7 @@
 # ground station's too), so the autopilot is named explicitly instead of "first seen".
 scenario: paper                    # installed scenario name, or a path relative to this file
 connect: udpin://0.0.0.0:14541     # 14540 stays free for a direct link
+output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null
 autopilot:

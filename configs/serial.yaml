@@ -14,6 +14,7 @@
 # 5 deg/s envelope, is 85 times the bound for a 30 deg/s one.
 scenario: sine
 connect: serial:///dev/ttyAMA0?baud=921600   # the autopilot's TELEM port, MAVLink 2
+output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null                    # share the autopilot's system id once seen
 autopilot:

@@ -8,6 +8,7 @@
 # companion/config.py. Both sides must fly the same scenario.
 scenario: paper                    # installed scenario name, or a path relative to this file
 connect: udpin://0.0.0.0:14540     # all interfaces: the stub reaches it as companion:14540 in compose
+output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null                    # share the autopilot's system id once seen
 autopilot:

@@ -24,7 +24,22 @@ def effectiveness_from_theta(M: np.ndarray, theta_hat: np.ndarray) -> np.ndarray
     ndarray, shape (l,)
         Estimated effectiveness per motor (1 = nominal).
     """
-    G = np.linalg.pinv(M) + theta_hat
+    return effectiveness_from_allocation(M, np.linalg.pinv(M) + theta_hat)
+
+
+def effectiveness_from_allocation(M: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Least-squares Lambda diagonal from ``M Lambda G = I`` for any allocation matrix G.
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, l)
+    G : ndarray, shape (l, n)
+        E.g. ``M^+ + theta_hat``, or an autopilot's factor table in its normalised units.
+
+    Returns
+    -------
+    ndarray, shape (l,)
+    """
     n, l = M.shape
     basis = np.empty((n * n, l))
     for i in range(l):

@@ -48,7 +48,7 @@ def locked_loop(scenario_name="paper", **config):
 def test_waits_for_an_autopilot_heartbeat_and_ignores_others():
     loop, _ = make_loop()
     gcs, companion, vehicle = Autopilot(255, 190), Autopilot(1, 191), Autopilot(1, 1)
-    assert loop.handle(vehicle.attitude(0), 0.0) is None, "no command before the autopilot is known"
+    assert loop.handle(vehicle.attitude(0), 0.0) == [], "no command before the autopilot is known"
     loop.handle(gcs.heartbeat(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID), 0.0)
     loop.handle(companion.heartbeat(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID), 0.0)
     assert loop.autopilot is None and loop.state is LoopState.WAITING
@@ -56,9 +56,9 @@ def test_waits_for_an_autopilot_heartbeat_and_ignores_others():
     assert loop.autopilot == (1, 1) and loop.state is LoopState.ACTIVE
     # A spoofed vehicle on another system id cannot drive the loop.
     spoof = Autopilot(7, 1)
-    assert loop.handle(spoof.attitude(100, 1.0, 1.0, 1.0), 0.1) is None
+    assert loop.handle(spoof.attitude(100, 1.0, 1.0, 1.0), 0.1) == []
     assert loop.counters.foreign_messages == 1
-    command = loop.handle(vehicle.attitude(100), 0.1)
+    [command] = loop.handle(vehicle.attitude(100), 0.1)
     assert command.get_type() == "SET_ACTUATOR_CONTROL_TARGET"
     assert (command.target_system, command.target_component) == (1, 1)
     assert command.time_usec == 100_000
@@ -75,7 +75,7 @@ def test_autopilot_system_id_can_be_pinned():
 
 def test_first_command_is_the_offline_controllers():
     loop, vehicle = locked_loop()
-    command = loop.handle(vehicle.attitude(0), 0.0)
+    [command] = loop.handle(vehicle.attitude(0), 0.0)
     scenario = load_scenario("paper")
     controller = scenario.controller(scenario.design())
     u = controller.step(np.zeros(3), np.deg2rad([5.0, 5.0, 5.0])).u
@@ -91,19 +91,19 @@ def test_first_command_is_the_offline_controllers():
 )
 def test_bad_samples_are_skipped_and_counted(rates, counter):
     loop, vehicle = locked_loop()
-    assert loop.handle(vehicle.attitude(0), 0.0) is not None
-    assert loop.handle(vehicle.attitude(100, *rates), 0.1) is None
+    assert loop.handle(vehicle.attitude(0), 0.0) != []
+    assert loop.handle(vehicle.attitude(100, *rates), 0.1) == []
     assert getattr(loop.counters, counter) == 1
-    assert loop.handle(vehicle.attitude(200), 0.2) is not None, "the loop goes on after a bad sample"
+    assert loop.handle(vehicle.attitude(200), 0.2) != [], "the loop goes on after a bad sample"
 
 
 def test_old_and_duplicate_samples_are_skipped_and_reboot_restarts():
     loop, vehicle = locked_loop()
     loop.handle(vehicle.attitude(5000), 0.0)
-    assert loop.handle(vehicle.attitude(5000), 0.1) is None  # duplicate (lockstep re-send)
-    assert loop.handle(vehicle.attitude(4900), 0.1) is None  # older
+    assert loop.handle(vehicle.attitude(5000), 0.1) == []  # duplicate (lockstep re-send)
+    assert loop.handle(vehicle.attitude(4900), 0.1) == []  # older
     assert loop.counters.skipped_not_newer == 2
-    assert loop.handle(vehicle.attitude(100, 0.01, 0.0, 0.0), 0.2) is not None  # 4.9 s back: a reboot
+    assert loop.handle(vehicle.attitude(100, 0.01, 0.0, 0.0), 0.2) != []  # 4.9 s back: a reboot
     assert loop.counters.reboots == 1
     assert any("reboot" in text for _, text in loop.events)
 
@@ -112,16 +112,16 @@ def test_gap_resynchronises_without_touching_theta():
     loop, vehicle = locked_loop()
     for k in range(20):
         loop.handle(vehicle.attitude(100 * k, 0.001 * k), 0.1 * k)
-    theta = loop.controller.theta_hat
+    theta = loop.output.controller.theta_hat
     assert np.abs(theta).max() > 0
     loop.check_stale(2.0 + 0.6)  # 5 periods of 0.1 s without a valid sample
     assert loop.state is LoopState.STALE
     assert any("actuator commands stopped" in text for _, text in loop.events)
-    command = loop.handle(vehicle.attitude(5000, 0.05, 0.0, 0.0), 5.0)
+    [command] = loop.handle(vehicle.attitude(5000, 0.05, 0.0, 0.0), 5.0)
     assert command is not None and loop.state is LoopState.ACTIVE
     assert loop.counters.resyncs == 1
-    assert np.array_equal(loop.controller.theta_hat, theta), "no jump in theta_hat on resume"
-    assert_allclose(loop.controller.output.e, 0.0, atol=0), "tracking restarts from the measured state"
+    assert np.array_equal(loop.output.controller.theta_hat, theta), "no jump in theta_hat on resume"
+    assert_allclose(loop.output.controller.output.e, 0.0, atol=0), "tracking restarts from the measured state"
 
 
 def test_operator_rate_commands_drive_the_reference():
@@ -162,7 +162,7 @@ def test_health_messages_have_the_documented_names():
     vectors = [name for kind, name in names if kind == "DEBUG_VECT"]
     assert {"ERR_NORM", "LOOP_STATE", "SKIPPED", *(f"EFF_{i}" for i in range(1, 7))} == floats
     assert vectors == [f"THETA_{i}" for i in range(1, 7)]
-    theta = loop.controller.theta_hat
+    theta = loop.output.controller.theta_hat
     vect = messages[-1]
     assert_allclose([vect.x, vect.y, vect.z], theta[5], rtol=0)
     for msg in messages:
@@ -171,6 +171,6 @@ def test_health_messages_have_the_documented_names():
 
 def test_saturation_is_counted_and_commands_stay_in_range():
     loop, vehicle = locked_loop()
-    command = loop.handle(vehicle.attitude(0, 30.0, -30.0, 30.0), 0.0)  # implausibly fast but below 2000 deg/s
+    [command] = loop.handle(vehicle.attitude(0, 30.0, -30.0, 30.0), 0.0)  # implausibly fast but below 2000 deg/s
     assert loop.counters.saturated_steps == 1
     assert all(0.0 <= c <= 1.0 for c in command.controls)

@@ -1,0 +1,243 @@
+"""``ardupilot-lua``: adapted factor tables for ArduPilot's scripted matrix (FRAME_CLASS 17).
+
+The Lua script shipped with the package (``companion bridge ardupilot``) sends one
+AAC_SAMP per tick and loads the AAC_MIX tables it accepts (protocol: both are
+DEBUG_FLOAT_ARRAY #350, see docs/ardupilot_bridge.md). ArduPilot's own 400 Hz rate
+controller produces the virtual command ``v = [roll, pitch, yaw, throttle]``; this
+output only learns how the motors respond to it:
+
+- per AAC_SAMP ``k``: ``x = [p, q, r, a_z]`` (gyro rad/s, body-z specific force
+  m/s^2, NaN where the script has none) and ``v(k)`` (clipped to the command box);
+  one step of law (10) in the prediction-error form of
+  :mod:`mixers.factor_adaptation` from ``x(k-1), v(k-1), x(k)``, with the table
+  the script reported flying during that interval (its data[7] sequence number:
+  0 = nominal, else one this output sent); no learning across a gap, while the
+  script ramps back to nominal (state 2) or when the flown table is unknown;
+- every :data:`TABLE_EVERY_SAMPLES`-th sample: AAC_MIX with ``F_nominal + theta_hat``
+  (inside the script's acceptance box), moved from the table the script flies by
+  at most :data:`MAX_FACTOR_STEP` per factor, ``time_usec`` = the sample's, the
+  next sequence number (1..65535, wrapping to 1).
+
+With ``adaptation.enabled: false`` the output learns and sends nothing: the
+script keeps the nominal table (the demo's "nominal" run).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mixers.actuation import MotorCommandMap
+from mixers.design import ETA0_MAX_FRACTION, Design
+from mixers.errors import ConfigError
+from mixers.estimation import effectiveness_from_allocation
+from mixers.factor_adaptation import (
+    FACTOR_MAX,
+    FACTOR_MIN,
+    FactorTableAdapter,
+    NormalisedPlant,
+    normalised_plant,
+    slew_limited,
+)
+from mixers.scenario import Scenario
+
+from .base import TrajectoryRecorder, float32_bits
+
+if TYPE_CHECKING:
+    from ..config import ServiceConfig
+
+SAMPLE_NAME = "AAC_SAMP"
+TABLE_NAME = "AAC_MIX"
+#: One table per this many samples: 25 Hz at the script's 100 Hz tick (counted in samples, so
+#: that replay sends the same tables).
+TABLE_EVERY_SAMPLES = 4
+#: Largest change of one factor from one table to the next, below the script's own slew limit so
+#: that the table the script loads is the one sent.
+MAX_FACTOR_STEP = 0.02
+#: Most motors one AAC_MIX carries: 1 + 4 l <= 58 floats.
+MAX_MOTORS = 14
+_DATA_FLOATS = 58
+_SEQUENCE_MODULUS = 65536
+_STATE_RAMPING = 2
+_KEPT_TABLES = 64  # tables the script may still report flying
+_DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
+
+
+def table_payload(table: np.ndarray) -> list[float]:
+    """AAC_MIX ``data``: ``[l, roll_1..l, pitch_1..l, yaw_1..l, throttle_1..l, 0...]`` (58 floats)."""
+    l = table.shape[0]
+    data = [float(l), *map(float, table.T.ravel())]
+    return data + [0.0] * (_DATA_FLOATS - len(data))
+
+
+def table_from_payload(data: list[float]) -> np.ndarray:
+    """The l x 4 factor table an AAC_MIX ``data`` carries (inverse of :func:`table_payload`)."""
+    l = int(data[0])
+    return np.asarray(data[1:1 + 4 * l], dtype=float).reshape(4, l).T
+
+
+class ArdupilotLua:
+    """The ArduPilot Lua-bridge output (see the module docstring).
+
+    Parameters
+    ----------
+    plant : NormalisedPlant
+        Frame, nominal table and sample period in ArduPilot's normalised units.
+    adapter : FactorTableAdapter or None
+        None: adaptation disabled, nothing is sent.
+    command_map : MotorCommandMap
+        Only to record motor outputs as squared speeds about hover (--trajectory).
+    eta0_max : float
+        Bound (19) of the normalised design.
+    """
+
+    name: ClassVar[str] = "ardupilot-lua"
+    sample_message_id = _DEBUG_FLOAT_ARRAY
+
+    def __init__(self, *, plant: NormalisedPlant, adapter: FactorTableAdapter | None,
+                 command_map: MotorCommandMap, eta0_max: float) -> None:
+        self.plant = plant
+        self.adapter = adapter
+        self.command_map = command_map
+        self.motor_count = plant.F_nominal.shape[0]
+        self.eta0 = 0.0 if adapter is None else adapter.eta0
+        self.eta0_max = eta0_max
+        self.checkpoint_M = plant.M_n
+        self.recorder: TrajectoryRecorder | None = None
+        self.last_error_norm_rad_s = 0.0
+        self.saturated = False
+        self.tables_sent = 0
+        self.samples_not_learnt = 0  # flown table unknown or ramping, v not finite
+        self._F_nominal32 = plant.F_nominal.astype(np.float32).astype(float)
+        self._sent: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._sequence = 0
+        self._samples = 0
+        self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self._x = np.empty(4)
+        self._v = np.empty(4)
+
+    # --- samples --------------------------------------------------------------------------
+
+    def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
+        if msg.get_msgId() != _DEBUG_FLOAT_ARRAY or msg.name != SAMPLE_NAME or msg.array_id != self.motor_count:
+            return None
+        data = msg.data
+        return msg.time_usec * 1e-6, data[0], data[1], data[2]
+
+    def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
+                reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
+        data = msg.data
+        x_now = np.array([x[0], x[1], x[2], data[9]])
+        v_now = np.clip(np.asarray(data[3:7], dtype=float), FACTOR_MIN, FACTOR_MAX)
+        desired = np.asarray(data[10:13], dtype=float)
+        e_now = np.where(np.isfinite(desired), x - desired, 0.0)
+        self.last_error_norm_rad_s = float(np.sqrt(e_now @ e_now))
+        flown = self._flown_table(int(data[7]), int(data[8]))
+        if not np.all(np.isfinite(v_now)):
+            self._prev = None
+            self.samples_not_learnt += 1
+            return []
+        if self.recorder is not None:
+            shown = self._F_nominal32 if flown is None else flown
+            u = self.command_map.from_normalised(shown @ v_now)
+            self.recorder.record(reference_t_s, x=x, x_r=desired, r=desired, u=u, theta_hat=self.theta_hat)
+        if self.adapter is None:
+            return []
+        self._learn(x_now, v_now, e_now, flown)
+        self._samples += 1
+        if self._samples % TABLE_EVERY_SAMPLES:
+            return []
+        base = self._F_nominal32 if flown is None else flown
+        table = slew_limited(base, self.adapter.table(), MAX_FACTOR_STEP)
+        return [self._table_message(msg.time_usec, table, target)]
+
+    def _flown_table(self, sequence: int, state: int) -> np.ndarray | None:
+        """The table the script reports loaded: nominal for 0, a sent one, else None (unknown)."""
+        if state == _STATE_RAMPING:
+            return None
+        if sequence == 0:
+            return self._F_nominal32
+        return self._sent.get(sequence)
+
+    def _learn(self, x_now: np.ndarray, v_now: np.ndarray, e_now: np.ndarray, flown: np.ndarray | None) -> None:
+        assert self.adapter is not None
+        previous, self._prev = self._prev, (x_now, v_now, e_now, flown)
+        if previous is None or previous[3] is None:
+            self.samples_not_learnt += 1
+            return
+        x_prev, v_prev, e_prev, flown_prev = previous
+        theta_flown = flown_prev - self.plant.F_nominal
+        eps = self.adapter.prediction_error(x_prev, v_prev, x_now, theta_flown)
+        self.adapter.adapt(eps, v_prev, e_prev)
+
+    def _table_message(self, time_usec: int, table: np.ndarray, target: tuple[int, int]) -> mavlink.MAVLink_message:
+        self._sequence = self._sequence % (_SEQUENCE_MODULUS - 1) + 1  # 1..65535, 65535 -> 1
+        data = table_payload(table)
+        self._sent[self._sequence] = table_from_payload(np.asarray(data, dtype=np.float32).tolist())
+        while len(self._sent) > _KEPT_TABLES:
+            self._sent.popitem(last=False)
+        self.tables_sent += 1
+        return mavlink.MAVLink_debug_float_array_message(time_usec, TABLE_NAME.encode(), self._sequence, data)
+
+    def resync(self, x: np.ndarray) -> None:
+        self._prev = None
+
+    # --- estimate, replay, health -----------------------------------------------------------
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        return np.zeros_like(self.plant.F_nominal) if self.adapter is None else self.adapter.theta_hat
+
+    def restore(self, theta_hat: np.ndarray) -> None:
+        if self.adapter is not None:
+            self.adapter.restore(theta_hat)
+
+    def compared(self, msg: mavlink.MAVLink_message) -> tuple[tuple[int, ...], np.ndarray] | None:
+        if msg.get_msgId() != _DEBUG_FLOAT_ARRAY or msg.name != TABLE_NAME:
+            return None
+        return (msg.time_usec, msg.array_id), float32_bits(msg.data)
+
+    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
+        """EFF_i from the table in use, THETA_i = row i (roll, pitch, yaw) and THETAT_i (throttle)."""
+        table = self.plant.F_nominal + self.theta_hat
+        effectiveness = effectiveness_from_allocation(self.plant.M_n, table)
+        encode = mav.named_value_float_encode
+        messages = [encode(time_boot_ms, f"EFF_{i + 1}".encode(), float(v)) for i, v in enumerate(effectiveness)]
+        theta = self.theta_hat
+        usec = time_boot_ms * 1000
+        messages += [mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row[:3]))
+                     for i, row in enumerate(theta)]
+        messages += [encode(time_boot_ms, f"THETAT_{i + 1}".encode(), float(row[3])) for i, row in enumerate(theta)]
+        return messages
+
+
+def build(config: ServiceConfig, scenario: Scenario, design: Design) -> ArdupilotLua:
+    """The Lua-bridge output for ``scenario``'s frame; ``rate_hz`` is the script's sample rate.
+
+    ``adaptation.eta0`` is in the normalised units of :mod:`mixers.factor_adaptation` and must be
+    below its bound (19) (``max``: just under it); the scenario's reference model gives only the
+    normaliser's P.
+    """
+    from mixers.ardupilot import nominal_factor_table  # the lua developer's module; merged later
+
+    frame = scenario.frame
+    if config.reference_source != "scenario":
+        raise ConfigError(f"reference_source: {config.reference_source!r} cannot be used with output "
+                          f"{ArdupilotLua.name}: ArduPilot's own rate controller takes the commands")
+    if frame.motor_count > MAX_MOTORS:
+        raise ConfigError(f"output: {ArdupilotLua.name} carries at most {MAX_MOTORS} motors in one AAC_MIX, frame "
+                          f"'{frame.name}' has {frame.motor_count}")
+    command_map = scenario.command_map()
+    if command_map is None:
+        raise ConfigError(f"frame '{frame.name}': mass_kg is needed for output {ArdupilotLua.name}")
+    plant = normalised_plant(frame, nominal_factor_table(frame), scenario.period_s)
+    adapter = None
+    if scenario.adaptation.enabled:
+        eta0 = scenario.adaptation.eta0
+        if eta0 is None:
+            eta0 = ETA0_MAX_FRACTION * plant.eta0_max
+        adapter = FactorTableAdapter(plant, P=design.P, eta0=eta0)
+    return ArdupilotLua(plant=plant, adapter=adapter, command_map=command_map, eta0_max=plant.eta0_max)

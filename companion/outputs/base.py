@@ -1,0 +1,102 @@
+"""The seam between the control loop and an autopilot.
+
+An output says which telemetry message carries the rate samples, turns each
+validated sample into the messages the autopilot acts on, and tells replay which
+of the companion's own messages to compare (as float32 wire bits). The loop
+around it (lock-on, sample validation, gaps, stale telemetry, health) is the
+same for every autopilot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar, Protocol
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+#: STATUSTEXT prefix the service logs at start; replay reads the output's name from it.
+OUTPUT_TEXT_PREFIX = "companion: output "
+
+
+def output_text(name: str) -> str:
+    """The STATUSTEXT that names the output in the tlog (fits one 50-character chunk)."""
+    return f"{OUTPUT_TEXT_PREFIX}{name}"
+
+
+def float32_bits(values: object) -> np.ndarray:
+    """The float32 wire values of ``values`` as uint32 (bit-for-bit comparison)."""
+    return np.asarray(values, dtype=np.float32).view(np.uint32)
+
+
+@dataclass(slots=True)
+class TrajectoryRecorder:
+    """Per-step x, x_r, r, u and theta_hat for --trajectory / --plot (bounded)."""
+
+    max_rows: int
+    t_s: list[float] = field(default_factory=list)
+    rows: list[np.ndarray] = field(default_factory=list)
+    theta: list[np.ndarray] = field(default_factory=list)
+
+    def record(self, t_s: float, *, x: np.ndarray, x_r: np.ndarray, r: np.ndarray, u: np.ndarray,
+               theta_hat: np.ndarray) -> None:
+        if len(self.t_s) < self.max_rows:
+            self.t_s.append(t_s)
+            self.rows.append(np.concatenate([x, x_r, r, u]))
+            self.theta.append(theta_hat)
+
+
+class AutopilotOutput(Protocol):
+    """One autopilot output (one implementation per file in this package).
+
+    Attributes
+    ----------
+    name : str                 config ``output:`` value
+    sample_message_id : int    the MAVLink message that carries rate samples
+    motor_count : int
+    eta0, eta0_max : float     learning rate in use (0 when not adapting) and its bound (19)
+    checkpoint_M : (n, l)      the effectiveness theta_hat (l x n) belongs to (checkpoint fingerprint)
+    recorder                   optional per-step recorder (set by the service)
+    events                     (MAV_SEVERITY, text) the output wants sent as STATUSTEXT
+    """
+
+    name: ClassVar[str]
+    sample_message_id: int
+    motor_count: int
+    eta0: float
+    eta0_max: float
+    checkpoint_M: np.ndarray
+    recorder: TrajectoryRecorder | None
+    last_error_norm_rad_s: float
+    saturated: bool  # the last response was clipped to a limit
+
+    def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
+        """``(t_s, p, q, r)`` (s on the autopilot clock, rad/s) of a sample message, None if it is none."""
+        ...
+
+    def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
+                reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
+        """Messages answering one validated sample ``msg`` (rates ``x``, command ``r``)."""
+        ...
+
+    def resync(self, x: np.ndarray) -> None:
+        """A gap or a reboot: do not learn across it."""
+        ...
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Current estimate, shape (l, n); a copy."""
+        ...
+
+    def restore(self, theta_hat: np.ndarray) -> None:
+        ...
+
+    def compared(self, msg: mavlink.MAVLink_message) -> tuple[tuple[int, ...], np.ndarray] | None:
+        """``(key, float32 bits)`` of a message this output sends, None for any other message.
+
+        Replay matches recorded and recomputed messages by key and compares the bits."""
+        ...
+
+    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
+        """EFF_i (NAMED_VALUE_FLOAT) and THETA_i (DEBUG_VECT, row i) health telemetry."""
+        ...

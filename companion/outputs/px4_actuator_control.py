@@ -1,0 +1,137 @@
+"""``px4-actuator-control``: per-motor commands as SET_ACTUATOR_CONTROL_TARGET (#139).
+
+For PX4 v1.13 and older (with a pass-through mixer loaded: PX4 otherwise mixes
+controls 0-3 of group 0 as roll, pitch, yaw and thrust) and for the SITL stub.
+Per validated sample (ATTITUDE #30 or HIGHRES_IMU #105, config ``telemetry``):
+one :meth:`mixers.controller.RateController.step` (adaptation (10), v_d (9), u (4),
+clipping), u mapped to normalised commands ``c`` in 0..1
+(:class:`mixers.actuation.MotorCommandMap`), answered with ``time_usec`` = the
+sample's time. #139 carries 8 controls per group: motors 1-8 go in group
+``actuator_group``, motors 9-16 in the next group, and so on (a frame of more
+than 8 motors needs a mixer that reads the consecutive groups).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mixers.actuation import MotorCommandMap
+from mixers.controller import RateController
+from mixers.design import Design
+from mixers.errors import ConfigError
+from mixers.estimation import effectiveness_from_theta
+from mixers.scenario import Scenario
+
+from .base import TrajectoryRecorder, float32_bits
+
+if TYPE_CHECKING:
+    from ..config import ServiceConfig
+
+CONTROLS_PER_GROUP = 8
+#: SET_ACTUATOR_CONTROL_TARGET.group_mlx is a uint8.
+_MAX_GROUP = 255
+
+
+class Px4ActuatorControl:
+    """The #139 output (see the module docstring).
+
+    Parameters
+    ----------
+    controller : RateController
+    command_map : MotorCommandMap
+    telemetry : str
+        ``attitude`` or ``highres_imu``: the message that carries the samples.
+    actuator_group : int
+        ``group_mlx`` of motors 1-8.
+    eta0, eta0_max : float
+        Learning rate in use (0 for the pseudo-inverse baseline) and bound (19) of the design.
+    """
+
+    name: ClassVar[str] = "px4-actuator-control"
+
+    def __init__(self, *, controller: RateController, command_map: MotorCommandMap, telemetry: str,
+                 actuator_group: int, eta0: float, eta0_max: float) -> None:
+        l = command_map.motor_count
+        groups = -(-l // CONTROLS_PER_GROUP)
+        if actuator_group + groups - 1 > _MAX_GROUP:
+            raise ConfigError(f"actuator_group: {actuator_group} leaves no room for the {groups} consecutive groups "
+                              f"of {l} motors (group_mlx <= {_MAX_GROUP})")
+        self.controller = controller
+        self.command_map = command_map
+        self.motor_count = l
+        self.eta0 = eta0
+        self.eta0_max = eta0_max
+        self.checkpoint_M = controller.design.M
+        self.recorder: TrajectoryRecorder | None = None
+        self.last_error_norm_rad_s = 0.0
+        self.saturated = False
+        self._highres = telemetry == "highres_imu"
+        self.sample_message_id = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._highres
+                                  else mavlink.MAVLINK_MSG_ID_ATTITUDE)
+        self._groups = [(actuator_group + g, [0.0] * CONTROLS_PER_GROUP) for g in range(groups)]
+        self._commands = np.zeros(l)
+
+    def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
+        if msg.get_msgId() != self.sample_message_id:
+            return None
+        if self._highres:
+            return msg.time_usec * 1e-6, msg.xgyro, msg.ygyro, msg.zgyro
+        return msg.time_boot_ms * 1e-3, msg.rollspeed, msg.pitchspeed, msg.yawspeed
+
+    def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
+                reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
+        output = self.controller.step(x, r)
+        self.saturated = output.saturated
+        self.last_error_norm_rad_s = float(np.sqrt(output.e @ output.e))
+        commands = self.command_map.to_normalised(output.u, self._commands)
+        if self.recorder is not None:
+            self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=r, u=output.u,
+                                 theta_hat=self.controller.theta_hat)
+        time_usec = round(t_s * 1e6)
+        messages = []
+        for g, (group, controls) in enumerate(self._groups):
+            start = g * CONTROLS_PER_GROUP
+            for i, value in enumerate(commands[start:start + CONTROLS_PER_GROUP]):
+                controls[i] = float(value)
+            messages.append(mavlink.MAVLink_set_actuator_control_target_message(
+                time_usec, group, target[0], target[1], controls))
+        return messages
+
+    def resync(self, x: np.ndarray) -> None:
+        self.controller.resync(x)
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        return self.controller.theta_hat
+
+    def restore(self, theta_hat: np.ndarray) -> None:
+        self.controller.allocator.restore(theta_hat)
+
+    def compared(self, msg: mavlink.MAVLink_message) -> tuple[tuple[int, ...], np.ndarray] | None:
+        if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+            return None
+        return (msg.time_usec, msg.group_mlx), float32_bits(msg.controls)
+
+    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
+        theta = self.controller.theta_hat
+        effectiveness = effectiveness_from_theta(self.controller.design.M, theta)
+        messages = [mav.named_value_float_encode(time_boot_ms, f"EFF_{i + 1}".encode(), float(v))
+                    for i, v in enumerate(effectiveness)]
+        usec = time_boot_ms * 1000
+        messages += [mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row))
+                     for i, row in enumerate(theta)]
+        return messages
+
+
+def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4ActuatorControl:
+    """The #139 output for ``scenario``'s controller (eta0 checked against (19))."""
+    command_map = scenario.command_map()
+    if command_map is None:
+        raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
+    controller = scenario.controller(design)
+    eta0 = scenario.learning_rate(design) if scenario.adaptation.enabled else 0.0
+    return Px4ActuatorControl(controller=controller, command_map=command_map, telemetry=config.telemetry,
+                              actuator_group=config.actuator_group, eta0=eta0, eta0_max=design.eta0_max)
