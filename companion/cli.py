@@ -1,6 +1,6 @@
 """companion: MAVLink companion service running discrete adaptive control allocation.
 
-Subcommands: design, simulate (offline), run (the service), replay, demo.
+Subcommands: design, simulate (offline), run (the service), replay, demo, bridge.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch).
@@ -29,6 +29,7 @@ from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 from mixers.design import make_design
 from mixers.references import ConstantReference, sample
 
+from .bridge.command import add_bridge_parser
 from .checkpoint import write_atomic
 from .config import ServiceConfig, check_connect, load_config
 from .simulation import simulate
@@ -285,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
     demo.add_argument("--tlog", metavar="OUT.tlog", help="default: companion-demo/demo.tlog")
     demo.set_defaults(func=cmd_demo)
+
+    add_bridge_parser(sub)
     return parser
 
 

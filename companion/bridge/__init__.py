@@ -1,0 +1,1 @@
+"""Autopilot bridges shipped with the companion (scripts that run on the autopilot)."""

@@ -1,0 +1,1 @@
+"""The ArduPilot Lua bridge: the script (package data) and ``companion bridge ardupilot --install``."""

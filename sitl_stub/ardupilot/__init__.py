@@ -1,0 +1,1 @@
+"""ArduPilot personality of the SITL stub (``sitl-stub --autopilot ardupilot``)."""
