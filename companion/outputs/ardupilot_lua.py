@@ -11,8 +11,9 @@ output only learns how the motors respond to it:
   one step of law (10) in the prediction-error form of
   :mod:`mixers.factor_adaptation` from ``x(k-1), v(k-1), x(k)``, with the table
   the script reported flying during that interval (its data[7] sequence number:
-  0 = nominal, else one this output sent); no learning across a gap, while the
-  script ramps back to nominal (state 2) or when the flown table is unknown;
+  0 = nominal, else one this output sent; data[13] the residual of its slew);
+  no learning across a gap, while the script ramps back to nominal (state 2),
+  slews or flies a table this output does not know;
 - every :data:`TABLE_EVERY_SAMPLES`-th sample: AAC_MIX with ``F_nominal + theta_hat``
   (inside the script's acceptance box), moved from the table the script flies by
   at most :data:`MAX_FACTOR_STEP` per factor, ``time_usec`` = the sample's, the
@@ -31,6 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.actuation import MotorCommandMap
+from mixers.ardupilot import nominal_factor_table
 from mixers.design import ETA0_MAX_FRACTION, Design
 from mixers.errors import ConfigError
 from mixers.estimation import effectiveness_from_allocation
@@ -54,11 +56,13 @@ TABLE_NAME = "AAC_MIX"
 #: One table per this many samples: 25 Hz at the script's 100 Hz tick (counted in samples, so
 #: that replay sends the same tables).
 TABLE_EVERY_SAMPLES = 4
-#: Largest change of one factor from one table to the next, below the script's own slew limit so
-#: that the table the script loads is the one sent.
+#: Largest change of one factor from one table to the next: below what the script slews in one
+#: tick (SLEW_PER_S 2.5 /s at 100 Hz = 0.025), so the script flies the table sent from the tick it
+#: accepts it (its data[13] residual is then 0).
 MAX_FACTOR_STEP = 0.02
-#: Most motors one AAC_MIX carries: 1 + 4 l <= 58 floats.
-MAX_MOTORS = 14
+#: Most motors: the script's MAX_MOTORS (ArduPilot's AP_MOTORS_MAX_NUM_MOTORS = 12); one AAC_MIX
+#: would carry 14 (1 + 4 l <= 58 floats).
+MAX_MOTORS = 12
 _DATA_FLOATS = 58
 _SEQUENCE_MODULUS = 65536
 _STATE_RAMPING = 2
@@ -135,7 +139,7 @@ class ArdupilotLua:
         desired = np.asarray(data[10:13], dtype=float)
         e_now = np.where(np.isfinite(desired), x - desired, 0.0)
         self.last_error_norm_rad_s = float(np.sqrt(e_now @ e_now))
-        flown = self._flown_table(int(data[7]), int(data[8]))
+        flown = self._flown_table(int(data[7]), int(data[8]), data[13])
         if not np.all(np.isfinite(v_now)):
             self._prev = None
             self.samples_not_learnt += 1
@@ -154,9 +158,10 @@ class ArdupilotLua:
         table = slew_limited(base, self.adapter.table(), MAX_FACTOR_STEP)
         return [self._table_message(msg.time_usec, table, target)]
 
-    def _flown_table(self, sequence: int, state: int) -> np.ndarray | None:
-        """The table the script reports loaded: nominal for 0, a sent one, else None (unknown)."""
-        if state == _STATE_RAMPING:
+    def _flown_table(self, sequence: int, state: int, residual: float) -> np.ndarray | None:
+        """The table the script flies: nominal for 0, a sent one, else None (unknown: ramping,
+        still slewing towards it (residual > 0), or sent before this companion started)."""
+        if state == _STATE_RAMPING or residual != 0.0:
             return None
         if sequence == 0:
             return self._F_nominal32
@@ -221,15 +226,13 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Ardupilo
     below its bound (19) (``max``: just under it); the scenario's reference model gives only the
     normaliser's P.
     """
-    from mixers.ardupilot import nominal_factor_table  # the lua developer's module; merged later
-
     frame = scenario.frame
     if config.reference_source != "scenario":
         raise ConfigError(f"reference_source: {config.reference_source!r} cannot be used with output "
                           f"{ArdupilotLua.name}: ArduPilot's own rate controller takes the commands")
     if frame.motor_count > MAX_MOTORS:
-        raise ConfigError(f"output: {ArdupilotLua.name} carries at most {MAX_MOTORS} motors in one AAC_MIX, frame "
-                          f"'{frame.name}' has {frame.motor_count}")
+        raise ConfigError(f"output: {ArdupilotLua.name} drives at most {MAX_MOTORS} motors (ArduPilot's "
+                          f"AP_MOTORS_MAX_NUM_MOTORS), frame '{frame.name}' has {frame.motor_count}")
     command_map = scenario.command_map()
     if command_map is None:
         raise ConfigError(f"frame '{frame.name}': mass_kg is needed for output {ArdupilotLua.name}")
