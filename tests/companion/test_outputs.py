@@ -38,7 +38,7 @@ class Vehicle:
     def attitude(self, t_ms, p=0.0, q=0.0, r=0.0):
         return self.stamp(self.mav.attitude_encode(t_ms, 0, 0, 0, p, q, r))
 
-    def aac_samp(self, time_usec, l, gyro, v, seq=0, state=0, a_z=float("nan"), residual=0.0):
+    def aac_samp(self, time_usec, l, gyro, v, *, seq=0, state=0, a_z=float("nan"), residual=0.0):
         data = [0.0] * 58
         data[0:3] = gyro
         data[3:7] = v
@@ -78,7 +78,7 @@ def make_loop(scenario, **config):
 def test_outputs_and_default():
     assert OUTPUT_NAMES == ("px4-actuator-control", "ardupilot-lua")
     assert ServiceConfig().output == "px4-actuator-control"
-    with pytest.raises(ConfigError, match="config.output: 'px4' is not one of px4-actuator-control, ardupilot-lua"):
+    with pytest.raises(ConfigError, match=r"config\.output: 'px4' is not one of px4-actuator-control, ardupilot-lua"):
         config_from_mapping({"output": "px4"})
 
 
@@ -157,7 +157,7 @@ def test_ardupilot_lua_refusals_name_the_key(tmp_path):
     scenario["vehicle"] = "hexadeca.yaml"
     scenario["faults"] = []
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(scenario))
-    with pytest.raises(ConfigError, match="output: ardupilot-lua drives at most 12 motors .* 'hexadeca' has 16"):
+    with pytest.raises(ConfigError, match=r"output: ardupilot-lua drives at most 12 motors .* 'hexadeca' has 16"):
         make_loop(load_scenario(tmp_path / "s.yaml"), output="ardupilot-lua")
 
 
@@ -269,17 +269,18 @@ def test_no_learning_while_the_flown_table_is_unknown():
     v = [0.1, -0.1, 0.05, 0.41]
     for k, (seq, state, residual) in enumerate([(0, 2, 0.0), (0, 2, 0.0), (7, 1, 0.0), (7, 1, 0.0),
                                                   (0, 0, 0.3), (0, 0, 0.3)]):
-        loop.handle(autopilot.aac_samp(10_000 * (k + 1), 6, [0.5, -0.5, 0.2], v, seq, state, -9.0, residual), 0.0)
+        loop.handle(autopilot.aac_samp(10_000 * (k + 1), 6, [0.5, -0.5, 0.2], v, seq=seq, state=state, a_z=-9.0,
+                                       residual=residual), 0.0)
     assert np.array_equal(loop.output.theta_hat, np.zeros((6, 4))), "ramping, unknown table 7, slewing"
-    loop.handle(autopilot.aac_samp(70_000, 6, [0.0, 0.0, 0.0], v, 0, 0, -9.0), 0.0)
-    loop.handle(autopilot.aac_samp(80_000, 6, [0.5, -0.5, 0.2], v, 0, 0, -9.0), 0.0)
+    loop.handle(autopilot.aac_samp(70_000, 6, [0.0, 0.0, 0.0], v, a_z=-9.0), 0.0)
+    loop.handle(autopilot.aac_samp(80_000, 6, [0.5, -0.5, 0.2], v, a_z=-9.0), 0.0)
     assert np.abs(loop.output.theta_hat).max() > 0.0, "nominal table known: learning resumes"
 
 
 def test_sequence_numbers_wrap_from_65535_to_1():
     scenario = load_scenario("ardupilot_hex_fault")
     loop, _ = make_loop(scenario, output="ardupilot-lua")
-    loop.output._sequence = 65534  # noqa: SLF001 - 262k samples would be needed to get here
+    loop.output._sequence = 65534  # 262k samples would be needed to get here
     _, tables = fly(loop, MatrixVehicle(scenario.frame, np.ones(6)), 3 * TABLE_EVERY_SAMPLES)
     assert [msg.array_id for _, msg in tables] == [65535, 1, 2]
 
