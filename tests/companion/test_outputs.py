@@ -2,6 +2,13 @@
 driven by a test-side matrix vehicle (no sockets here; test_ardupilot_peer.py has those)."""
 
 import dataclasses
+import json
+import os
+import select
+import socket
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -17,7 +24,7 @@ from mixers.ardupilot import nominal_factor_table
 from mixers.errors import ConfigError, DesignError
 from mixers.factor_adaptation import FACTOR_MAX, FACTOR_MIN, normalised_plant, output_effectiveness
 from mixers.geometry import GRAVITY_M_S2, effectiveness_matrix, load_frame
-from mixers.scenario import load_scenario
+from mixers.scenario import load_scenario, resolve_scenario_path
 
 
 class Vehicle:
@@ -65,8 +72,6 @@ def dodecacopter(tmp_path):
 
 
 def load_scenario_text(name):
-    from mixers.scenario import resolve_scenario_path
-
     return resolve_scenario_path(name).read_text()
 
 
@@ -292,3 +297,104 @@ def test_samples_for_another_motor_count_are_not_samples():
     for k in range(8):
         loop.handle(autopilot.aac_samp(10_000 * (k + 1), 4, [0.0] * 3, [0.0, 0.0, 0.0, 0.4]), 0.0)
     assert loop.counters.samples == 0
+
+
+# --- over real UDP: companion run as a process, this test as the autopilot -----------------
+
+
+class UdpAutopilot:
+    """The test's end of the bridge protocol on a loopback socket (what the Lua script sends)."""
+
+    def __init__(self, port):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.peer = ("127.0.0.1", port)
+        self.vehicle = Vehicle(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+
+    def send(self, msg):
+        self.sock.sendto(msg.get_msgbuf(), self.peer)
+
+    def receive(self, wanted, timeout_s=10.0):
+        """Messages until one for which ``wanted(msg)`` holds (bounded by ``timeout_s``)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.sock], [], [], deadline - time.monotonic())
+            if not ready:
+                break
+            for msg in self.parser.parse_buffer(self.sock.recv(65535)) or []:
+                if wanted(msg):
+                    return msg
+        raise AssertionError("the companion did not answer in time")
+
+    def close(self):
+        self.sock.close()
+
+
+def fly_over_udp(processes, tmp_path, scenario_path, steps, lam):
+    """companion run --output ardupilot-lua against this test's matrix vehicle; returns the tlog
+    and the tables received."""
+    tlog = tmp_path / "ardupilot.tlog"
+    companion = subprocess.Popen(
+        [sys.executable, "-m", "companion", "run", "--output", "ardupilot-lua", "--scenario", str(scenario_path),
+         "--connect", "udpin://127.0.0.1:0", "--tlog", str(tlog), "--max-steps", str(steps)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    autopilot = None
+    tables = []
+    try:
+        port = int(processes.wait_for_line(companion, "listening on ").rsplit(":", 1)[1])
+        autopilot = UdpAutopilot(port)
+        autopilot.send(autopilot.vehicle.heartbeat())
+        autopilot.receive(lambda m: m.get_type() == "STATUSTEXT" and "locked onto" in m.text)
+        model = MatrixVehicle(load_scenario(scenario_path).frame, lam)
+        seq = 0
+        for k in range(steps):
+            t = 0.01 * (k + 1)
+            r = np.deg2rad(30.0) * np.sign(np.sin(2 * np.pi * 0.25 * t + 1e-9)) * np.array([1.0, 1.0, 0.5])
+            model.tick(r)
+            autopilot.send(autopilot.vehicle.aac_samp(round(t * 1e6), 6, model.w.tolist(), model.v.tolist(), seq=seq,
+                                                      state=1 if seq else 0, a_z=model.a_z))
+            if (k + 1) % TABLE_EVERY_SAMPLES == 0:  # wait for the answer: a script would load it next tick
+                table = autopilot.receive(lambda m: m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "AAC_MIX")
+                model.F = table_from_payload(table.data)
+                seq = table.array_id
+                tables.append(table)
+        assert companion.wait(timeout=60) == 0, companion.stderr.read()
+    finally:
+        if autopilot is not None:
+            autopilot.close()
+        processes.stop(companion)
+        companion.stderr.close()
+    return tlog, tables
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_replay_of_an_ardupilot_lua_run_reproduces_every_table(processes, tmp_path):
+    scenario_path = resolve_scenario_path("ardupilot_hex_fault")
+    lam = np.ones(6)
+    lam[2] = 0.6
+    steps = 800
+    tlog, tables = fly_over_udp(processes, tmp_path, scenario_path, steps, lam)
+    assert len(tables) == steps // TABLE_EVERY_SAMPLES
+    replay = subprocess.run([sys.executable, "-m", "companion", "replay", str(tlog), "--scenario",
+                             str(scenario_path), "--json"], capture_output=True, text=True, timeout=120,
+                            check=False)
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    report = json.loads(replay.stdout)
+    assert report["output"] == "ardupilot-lua"
+    assert report["samples"] == steps
+    assert report["commands_recorded"] == report["commands_compared"] == len(tables)
+    assert report["mismatches"] == 0
+    # The comparison can fail: another learning rate (0.1 instead of 0.375) gives other tables.
+    slower = yaml.safe_load(scenario_path.read_text())
+    slower["vehicle"] = "hex_x"
+    slower["adaptation"]["eta0"] = 0.1
+    (tmp_path / "slower.yaml").write_text(yaml.safe_dump(slower))
+    replay = subprocess.run([sys.executable, "-m", "companion", "replay", str(tlog), "--scenario",
+                             str(tmp_path / "slower.yaml"), "--json"], capture_output=True, text=True, timeout=120,
+                            check=False)
+    assert replay.returncode == 1
+    report = json.loads(replay.stdout)
+    assert report["commands_compared"] == len(tables) and report["mismatches"] > 0
