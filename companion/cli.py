@@ -201,10 +201,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    if args.autopilot == "ardupilot":
+        return _demo_ardupilot(args)
     from .demo import DemoError, run_demo
 
     try:
-        summary = run_demo(args.scenario, trajectory=Path(args.trajectory) if args.trajectory else None,
+        summary = run_demo(args.scenario or "paper", trajectory=Path(args.trajectory) if args.trajectory else None,
                            plot=Path(args.plot) if args.plot else None, tlog=Path(args.tlog) if args.tlog else None)
     except DemoError as exc:
         print(f"companion: demo failed: {exc}", file=sys.stderr)
@@ -217,6 +219,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"rms error = {summary['rms_error_rad_s']:.6g} rad/s, final error = "
               f"{summary['final_error_rad_s']:.6g} rad/s")
         print(f"tlog: {summary['tlog']}  plot: {summary['plot']}")
+    return 0
+
+
+def _demo_ardupilot(args: argparse.Namespace) -> int:
+    from .demo import ARDUPILOT_RUNS, DEFAULT_ARDUPILOT_SCENARIO, DemoError, run_ardupilot_demo
+
+    if args.trajectory or args.plot:
+        raise ConfigError("--trajectory and --plot are for --autopilot px4; the ArduPilot demo writes tlogs")
+    try:
+        result = run_ardupilot_demo(args.scenario or DEFAULT_ARDUPILOT_SCENARIO,
+                                    tlog=Path(args.tlog) if args.tlog else None, speedup=args.speedup)
+    except DemoError as exc:
+        print(f"companion: demo failed: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        _print_json(result)
+        return 0
+    print(f"demo: scenario {result['scenario']}, ArduPilot personality + companion --output ardupilot-lua, "
+          f"first fault at {result['first_fault_s']:g} s")
+    for name, _, _ in ARDUPILOT_RUNS:
+        run = result[name]
+        print(f"  {name:8s} rms rate error before {run['rms_before_fault_rad_s']:.5f} rad/s, after "
+              f"{run['rms_after_fault_rad_s']:.5f} rad/s, {run['tables_sent']} tables sent  tlog: {run['tlog']}")
+    if result["gap_closed"] is not None:
+        print(f"adapted closes {100.0 * result['gap_closed']:.1f} % of the nominal-oracle gap after the fault")
     return 0
 
 
@@ -290,12 +317,20 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--json", action="store_true", help="print the report as JSON")
     replay.set_defaults(func=cmd_replay)
 
-    demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback, lockstep")
-    demo.add_argument("--scenario", default="paper", metavar="SCENARIO", help="default: paper")
+    demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback")
+    demo.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                      help="px4 (default): the #139 stub in lockstep; ardupilot: the stub's ArduPilot personality "
+                           "running the Lua bridge, three runs (adapted, nominal, oracle)")
+    demo.add_argument("--scenario", metavar="SCENARIO",
+                      help="default: paper (px4), ardupilot_hex_fault (ardupilot)")
+    demo.add_argument("--speedup", type=_positive(float), default=4.0, metavar="X",
+                      help="ardupilot: simulated seconds per wall second of the personality (default 4)")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
     demo.add_argument("--trajectory", metavar="OUT.csv", help="t, x_i, xr_i, u_i per step")
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
-    demo.add_argument("--tlog", metavar="OUT.tlog", help="default: companion-demo/demo.tlog")
+    demo.add_argument("--tlog", metavar="OUT.tlog",
+                      help="default: companion-demo/demo.tlog (ardupilot: companion-demo/ardupilot.tlog for the "
+                           "adapted run, beside it -nominal and -oracle)")
     demo.set_defaults(func=cmd_demo)
 
     add_bridge_parser(sub)
