@@ -63,7 +63,7 @@ def _normalise(raw: np.ndarray) -> np.ndarray:
     for column in range(3):
         largest = np.abs(table[:, column]).max()
         if largest > 0.0:
-            table[:, column] *= _RPY_SCALE / largest
+            table[:, column] = _RPY_SCALE * table[:, column] / largest  # as ArduPilot: 0.5 * f / max
     throttle = np.maximum(table[:, 3], 0.0)
     largest = throttle.max()
     table[:, 3] = throttle / largest if largest > 0.0 else throttle

@@ -19,6 +19,7 @@ from mavio import eventloop
 from mavio.errors import LinkConfigError
 from mixers.errors import ConfigError, DesignError
 from mixers.scenario import load_scenario
+from sitl_stub.ardupilot import cli as ardupilot_cli
 from sitl_stub.endpoint import StubEndpoint
 from sitl_stub.vehicle import FALLBACK_TIMEOUT_RANGE_S, MAX_TELEMETRY_HZ, Vehicle, VehicleConfig
 
@@ -69,13 +70,16 @@ def build_parser() -> argparse.ArgumentParser:
             "effectiveness set by the scenario's faults, SIM_MOTi_EFF parameters or MAV_CMD_INJECT_FAILURE."
         ),
     )
+    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                        help="personality: px4 (default: PX4 <= 1.13, SET_ACTUATOR_CONTROL_TARGET in) or ardupilot "
+                             "(ArduPilot rate loop and matrix mixer, Lua bridge script, see --scripts-dir)")
     parser.add_argument("--scenario", required=True, metavar="SCENARIO",
                         help="shipped scenario name (e.g. paper) or path to a scenario YAML file")
     parser.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
                         help="link URL: udpin://HOST:PORT (PORT 0 picks a free one), udpout://HOST:PORT, "
                              "tcp://HOST:PORT, tcpin://HOST:PORT or serial://DEVICE?baud=N "
                              f"(default {DEFAULT_CONNECT})")
-    parser.add_argument("--lockstep", action="store_true",
+    parser.add_argument("--lockstep", action="store_true", default=None,
                         help="advance one control period per actuator command and answer with the new "
                              "ATTITUDE at once (default: real time, one period per period of wall clock)")
     parser.add_argument("--duration", type=_duration, metavar="S",
@@ -84,18 +88,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--telemetry-hz", type=_telemetry_hz, metavar="N",
                         help="ATTITUDE rate in real time, at most the scenario's rate_hz and "
                              f"{MAX_TELEMETRY_HZ:g} Hz (default: rate_hz; lockstep sends one sample per step)")
-    parser.add_argument("--highres-imu", action="store_true",
+    parser.add_argument("--highres-imu", action="store_true", default=None,
                         help="also send HIGHRES_IMU (gyro, rad/s) with every ATTITUDE")
     parser.add_argument("--fallback-timeout", type=_fallback_timeout, default=0.5, metavar="S",
                         help="real time only: after S seconds without actuator commands the built-in rate "
                              "controller takes over (initial SIM_FALLBACK_S; default 0.5)")
     parser.add_argument("--system-id", type=_system_id, default=1, metavar="N",
                         help="MAVLink system id of the vehicle (default 1; component id is 1)")
-    parser.add_argument("--start-disarmed", action="store_true",
+    parser.add_argument("--start-disarmed", action="store_true", default=None,
                         help="start disarmed: actuator commands are ignored until MAV_CMD_COMPONENT_ARM_DISARM "
                              "(default: start armed)")
     parser.add_argument("--log-level", default="WARNING", type=str.upper, choices=_LOG_LEVELS,
                         help="logging level on stderr (default WARNING)")
+    ardupilot_cli.add_arguments(parser)
     return parser
 
 
@@ -103,9 +108,9 @@ def _make_vehicle(args: argparse.Namespace) -> Vehicle:
     scenario = load_scenario(args.scenario)
     config = VehicleConfig(
         system_id=args.system_id,
-        lockstep=args.lockstep,
+        lockstep=bool(args.lockstep),
         telemetry_hz=args.telemetry_hz,
-        highres_imu=args.highres_imu,
+        highres_imu=bool(args.highres_imu),
         fallback_timeout_s=args.fallback_timeout,
         start_armed=not args.start_disarmed,
     )
@@ -131,6 +136,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the stub; returns the exit status (see the module docstring)."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    if args.autopilot == "ardupilot":
+        return ardupilot_cli.run(args)
     try:
         vehicle = _make_vehicle(args)
     except (ConfigError, DesignError) as exc:

@@ -328,9 +328,9 @@ local function send_sample(now_us)
   sample[1] = gyro:x()
   sample[2] = gyro:y()
   sample[3] = gyro:z()
-  sample[4] = motors:get_roll()
-  sample[5] = motors:get_pitch()
-  sample[6] = motors:get_yaw()
+  sample[4] = motors:get_roll() + motors:get_roll_ff()   -- what the mixer receives: P+I+D plus FF
+  sample[5] = motors:get_pitch() + motors:get_pitch_ff()
+  sample[6] = motors:get_yaw() + motors:get_yaw_ff()
   sample[7] = motors:get_throttle()
   sample[8] = loaded_seq
   sample[9] = state
@@ -412,6 +412,7 @@ local function boot()
   mavlink:register_rx_msgid(MSGID_DEBUG_FLOAT_ARRAY)
   mavlink:register_rx_msgid(MSGID_HEARTBEAT)
   last_tick_ms = millis():toint()
+  last_text_ms = (last_tick_ms - TEXT_INTERVAL_MS) & MASK32
   gcs:send_text(SEVERITY_INFO, SCRIPT .. ": bridge up, " .. tostring(L) .. " motors ("
                 .. tostring(NOMINAL.frame) .. "), nominal factors loaded")
   log_load()
