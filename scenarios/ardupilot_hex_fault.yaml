@@ -1,20 +1,21 @@
-# The ArduPilot bridge scenario (companion demo --autopilot ardupilot): hex_x flown by an
-# ArduPilot-like 400 Hz rate controller, the bridge script sampling at 100 Hz (rate_hz is the
-# sample rate the companion sees), a square-wave rate command well inside the vehicle's
-# authority and motor 3 losing 40 % of its effectiveness half way through.
+# hex_x flown by the ArduPilot personality (sitl-stub --autopilot ardupilot): a square-wave
+# rate command within the vehicle's authority and a 40 % loss of motor 3 half-way through.
+# rate_hz is the companion's sample rate: the bridge script sends AAC_SAMP at 100 Hz (the
+# personality's own rate loop runs at 400 Hz whatever this says).
 vehicle: hex_x
 model: rigid_body
 rate_hz: 100
 duration_s: 40
-reference_model:          # ardupilot-lua uses it only for the normaliser's P (1 + e^T P e)
-  continuous_A: [[-5.0, 0.0, 0.0], [0.0, -5.0, 0.0], [0.0, 0.0, -5.0]]
+reference_model:
+  continuous_A: [[-8.0, 0.0, 0.0], [0.0, -8.0, 0.0], [0.0, 0.0, -4.0]]
 reference:
   type: square
-  amplitude_deg_s: [20, 20, 10]
-  frequency_hz: [0.25, 0.25, 0.25]
+  amplitude_deg_s: [10, 10, 5]
+  frequency_hz: [0.5, 0.4, 0.3]
+effectiveness: [1, 1, 1, 1, 1, 1]
 faults:
   - {time_s: 20.0, motor: 3, effectiveness: 0.6}
 adaptation:
   enabled: true
-  eta0: max               # ardupilot-lua: just under its bound (19) in normalised units
+  eta0: max
   R: 1.0
