@@ -64,7 +64,7 @@ def dodecacopter(tmp_path):
     (tmp_path / "dodeca_x.yaml").write_text(yaml.safe_dump(frame))
     scenario = yaml.safe_load(load_scenario_text("square_fault"))
     scenario["vehicle"] = "dodeca_x.yaml"
-    scenario.pop("effectiveness")
+    scenario.pop("effectiveness", None)
     scenario["faults"] = []
     path = tmp_path / "dodeca.yaml"
     path.write_text(yaml.safe_dump(scenario))
@@ -160,6 +160,7 @@ def test_ardupilot_lua_refusals_name_the_key(tmp_path):
     (tmp_path / "hexadeca.yaml").write_text(yaml.safe_dump(frame))
     scenario = yaml.safe_load(load_scenario_text("ardupilot_hex_fault"))
     scenario["vehicle"] = "hexadeca.yaml"
+    scenario.pop("effectiveness", None)
     scenario["faults"] = []
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(scenario))
     with pytest.raises(ConfigError, match=r"output: ardupilot-lua drives at most 12 motors .* 'hexadeca' has 16"):
