@@ -115,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
         "time_s": vehicle.time_s,
         "oracle": args.oracle,
         "scripts": [{"name": s.name, "running": s.running, "stop_reason": s.stop_reason,
-                     "max_instructions": max(s.instruction_counts, default=0), "memory_kb": round(s.memory_kb, 1)}
+                     "max_instructions": max(s.instruction_counts, default=0),
+                     "live_memory_kb": round(s.live_memory_kb(), 1)}
                     for s in vehicle.scripts],
         "factor_loads": vehicle.environment.motors_dynamic.loads,
         "queue_dropped": vehicle.environment.mavlink.dropped,

@@ -25,7 +25,7 @@ Limits kept as ArduPilot keeps them
 - Scheduling: the chunk runs once at load; each call returns ``(function, delay_ms)`` and runs
   again ``delay_ms`` later; returning nothing ends the script; an uncaught error stops it.
 
-Not emulated: the heap limit (``SCR_HEAP_SIZE``; :attr:`LuaScript.memory_kb` reports what
+Not emulated: the heap limit (``SCR_HEAP_SIZE``; :meth:`LuaScript.live_memory_kb` reports what
 the script holds), ``LUA_32BITS`` (lupa's Lua has 64-bit integers and doubles; the script is
 written to work with both), and every binding the script does not use.
 """
@@ -144,47 +144,6 @@ class VehicleSignals:
     throttle_out: float = 0.0
 
 
-class Uint32:
-    """``uint32_t_ud``."""
-
-    __slots__ = ("value",)
-
-    def __init__(self, value: int) -> None:
-        self.value = value & 0xFFFFFFFF
-
-    def toint(self, *args: Any) -> int:
-        _check_args("uint32_t_ud:toint", args)
-        return self.value
-
-    def tofloat(self, *args: Any) -> float:
-        _check_args("uint32_t_ud:tofloat", args)
-        return float(self.value)
-
-
-class Vector3f:
-    """``Vector3f_ud`` (getters only: the script reads vectors, never writes them)."""
-
-    __slots__ = ("_v",)
-
-    def __init__(self, values: np.ndarray) -> None:
-        self._v = [float(v) for v in values]
-
-    def _get(self, name: str, index: int, args: tuple[Any, ...]) -> float:
-        _check_args(name, args)
-        if args:
-            raise BindingError(f"{name}: setting a field is not emulated")
-        return self._v[index]
-
-    def x(self, *args: Any) -> float:
-        return self._get("Vector3f_ud:x", 0, args)
-
-    def y(self, *args: Any) -> float:
-        return self._get("Vector3f_ud:y", 1, args)
-
-    def z(self, *args: Any) -> float:
-        return self._get("Vector3f_ud:z", 2, args)
-
-
 class FactorTable:
     """``motor_factor_table_ud``: roll, pitch, yaw, throttle arrays indexed 0..11."""
 
@@ -193,25 +152,15 @@ class FactorTable:
     def __init__(self) -> None:
         self.values = [[0.0] * 4 for _ in range(AP_MOTORS_MAX_NUM_MOTORS)]
 
-    def _access(self, name: str, column: int, args: tuple[Any, ...]) -> float | None:
+    def access(self, column: int, name: str | bytes, *args: Any) -> float | None:
+        """Get (``index``) or set (``index, value``) one factor of ``column`` (0 roll .. 3 throttle)."""
+        name = _text(name)
         _check_args(name, args)
         index = _integer(name, args[0], 0, AP_MOTORS_MAX_NUM_MOTORS - 1)
         if len(args) == 1:
             return self.values[index][column]
         self.values[index][column] = _number(name, args[1])
         return None
-
-    def roll(self, *args: Any) -> float | None:
-        return self._access("motor_factor_table_ud:roll", 0, args)
-
-    def pitch(self, *args: Any) -> float | None:
-        return self._access("motor_factor_table_ud:pitch", 1, args)
-
-    def yaw(self, *args: Any) -> float | None:
-        return self._access("motor_factor_table_ud:yaw", 2, args)
-
-    def throttle(self, *args: Any) -> float | None:
-        return self._access("motor_factor_table_ud:throttle", 3, args)
 
 
 class MotorsDynamic:
@@ -306,13 +255,15 @@ class Ahrs:
     def __init__(self, signals: VehicleSignals) -> None:
         self._s = signals
 
-    def get_gyro(self, *args: Any) -> Vector3f:
+    def get_gyro(self, *args: Any) -> tuple[float, float, float]:
         _check_args("ahrs:get_gyro", args)
-        return Vector3f(self._s.gyro_rad_s)
+        x, y, z = self._s.gyro_rad_s
+        return float(x), float(y), float(z)
 
-    def get_accel(self, *args: Any) -> Vector3f:
+    def get_accel(self, *args: Any) -> tuple[float, float, float]:
         _check_args("ahrs:get_accel", args)
-        return Vector3f(self._s.accel_m_s2)
+        x, y, z = self._s.accel_m_s2
+        return float(x), float(y), float(z)
 
 
 class Gcs:
@@ -400,12 +351,11 @@ class Mavlink:
         self.ids.add(msgid)
         return True
 
-    def receive_chan(self, *args: Any) -> tuple[bytes, int, Uint32] | None:
+    def receive_chan(self, *args: Any) -> tuple[bytes, int, int] | None:
         _check_args("mavlink:receive_chan", args)
         if not self.queue:
             return None
-        data, chan, time_ms = self.queue.popleft()
-        return data, chan, Uint32(time_ms)
+        return self.queue.popleft()
 
     def send_chan(self, *args: Any) -> bool:
         _check_args("mavlink:send_chan", args)
@@ -445,36 +395,105 @@ class ScriptEnvironment:
         self.logger = Logger()
         self.mavlink = Mavlink(payload_lengths)
 
-    def millis(self, *args: Any) -> Uint32:
+    def millis(self, *args: Any) -> int:
         _check_args("millis", args)
-        return Uint32(self.signals.time_us // 1000)
+        return (self.signals.time_us // 1000) & 0xFFFFFFFF
 
-    def micros(self, *args: Any) -> Uint32:
+    def micros(self, *args: Any) -> int:
         _check_args("micros", args)
-        return Uint32(self.signals.time_us)
+        return self.signals.time_us & 0xFFFFFFFF
 
     @staticmethod
     def motor_factor_table(*args: Any) -> FactorTable:
         _check_args("motor_factor_table", args)
         return FactorTable()
 
-    def globals(self) -> dict[str, Any]:
+    def callables(self) -> dict[str, Callable[..., Any]]:
+        """The Python side of every binding, by the name the Lua side (:data:`_BINDINGS`) calls."""
+        md, m, a, mav = self.motors_dynamic, self.motors, self.ahrs, self.mavlink
         return {
-            "millis": self.millis,
-            "micros": self.micros,
-            "motor_factor_table": self.motor_factor_table,
-            "Motors_dynamic": self.motors_dynamic,
-            "motors": self.motors,
-            "ahrs": self.ahrs,
-            "gcs": self.gcs,
-            "logger": self.logger,
-            "mavlink": self.mavlink,
+            "millis": self.millis, "micros": self.micros, "motor_factor_table": self.motor_factor_table,
+            "factor_access": lambda table, *args: table.access(*args),
+            "add_motor": md.add_motor, "load_factors": md.load_factors, "init": md.init,
+            "get_roll": m.get_roll, "get_pitch": m.get_pitch, "get_yaw": m.get_yaw, "get_throttle": m.get_throttle,
+            "get_roll_ff": m.get_roll_ff, "get_pitch_ff": m.get_pitch_ff, "get_yaw_ff": m.get_yaw_ff,
+            "get_gyro": a.get_gyro, "get_accel": a.get_accel,
+            "send_text": self.gcs.send_text, "logger_write": self.logger.write,
+            "mavlink_init": mav.init, "register_rx_msgid": mav.register_rx_msgid,
+            "receive_chan": mav.receive_chan, "send_chan": mav.send_chan,
         }
 
 
-# Runs one call under the instruction budget. The hook counts every instruction; past the
-# budget it raises on every instruction of the script itself (not of this harness), so the
-# script's own pcall cannot hold on to the error, as with ArduPilot's hook.
+# The Lua side of the bindings: globals and userdata-like objects whose methods call Python.
+# Userdata (uint32_t_ud, Vector3f_ud, motor_factor_table_ud) are Lua tables here: lupa keeps a
+# Lua wrapper alive for every distinct Python object pushed into Lua, so per-call Python objects
+# would grow the state without bound. This chunk's instructions are not counted in the budget
+# (the hook counts only the script's own), as ArduPilot's bindings are C.
+_BINDINGS = """
+local py = ...
+local select, setmetatable, getmetatable, error, tostring = select, setmetatable, getmetatable, error, tostring
+local function argcheck(name, n, ...)
+  if select("#", ...) ~= n then
+    error(name .. ": expected " .. tostring(n) .. " arguments, got " .. tostring(select("#", ...)), 3)
+  end
+end
+local U32 = {}
+U32.__index = U32
+function U32:toint(...) argcheck("uint32_t_ud:toint", 0, ...) return self.v end
+function U32:tofloat(...) argcheck("uint32_t_ud:tofloat", 0, ...) return self.v + 0.0 end
+local function u32(v) return setmetatable({v = v}, U32) end
+local V3 = {}
+V3.__index = V3
+function V3:x(...) argcheck("Vector3f_ud:x", 0, ...) return self[1] end
+function V3:y(...) argcheck("Vector3f_ud:y", 0, ...) return self[2] end
+function V3:z(...) argcheck("Vector3f_ud:z", 0, ...) return self[3] end
+local FT = {}
+FT.__index = FT
+local access = py.factor_access
+function FT:roll(...) return access(self.p, 0, "motor_factor_table_ud:roll", ...) end
+function FT:pitch(...) return access(self.p, 1, "motor_factor_table_ud:pitch", ...) end
+function FT:yaw(...) return access(self.p, 2, "motor_factor_table_ud:yaw", ...) end
+function FT:throttle(...) return access(self.p, 3, "motor_factor_table_ud:throttle", ...) end
+function millis(...) return u32(py.millis(...)) end
+function micros(...) return u32(py.micros(...)) end
+function motor_factor_table(...) return setmetatable({p = py.motor_factor_table(...)}, FT) end
+Motors_dynamic = {}
+function Motors_dynamic:add_motor(...) return py.add_motor(...) end
+function Motors_dynamic:load_factors(t, ...)
+  if getmetatable(t) == FT then t = t.p end
+  return py.load_factors(t, ...)
+end
+function Motors_dynamic:init(...) return py.init(...) end
+motors = {}
+function motors:get_roll(...) return py.get_roll(...) end
+function motors:get_pitch(...) return py.get_pitch(...) end
+function motors:get_yaw(...) return py.get_yaw(...) end
+function motors:get_throttle(...) return py.get_throttle(...) end
+function motors:get_roll_ff(...) return py.get_roll_ff(...) end
+function motors:get_pitch_ff(...) return py.get_pitch_ff(...) end
+function motors:get_yaw_ff(...) return py.get_yaw_ff(...) end
+ahrs = {}
+function ahrs:get_gyro(...) return setmetatable({py.get_gyro(...)}, V3) end
+function ahrs:get_accel(...) return setmetatable({py.get_accel(...)}, V3) end
+gcs = {}
+function gcs:send_text(...) return py.send_text(...) end
+logger = {}
+function logger:write(...) return py.logger_write(...) end
+mavlink = {}
+function mavlink:init(...) return py.mavlink_init(...) end
+function mavlink:register_rx_msgid(...) return py.register_rx_msgid(...) end
+function mavlink:send_chan(...) return py.send_chan(...) end
+function mavlink:receive_chan(...)
+  local message, chan, time_ms = py.receive_chan(...)
+  if message == nil then return nil end
+  return message, chan, u32(time_ms)
+end
+"""
+
+
+# Runs one call under the instruction budget. The hook counts the script's own instructions;
+# past the budget it raises on every further one, so the script's own pcall cannot hold on to
+# the error, as with ArduPilot's hook.
 _HARNESS = """
 local sethook, getinfo, pack, unpack, collect = debug.sethook, debug.getinfo, table.pack, table.unpack, collectgarbage
 local source = ...
@@ -482,10 +501,12 @@ return function(fn, budget)
   local count = 0
   local over = false
   sethook(function()
-    count = count + 1
-    if count > budget and getinfo(2, "S").source == source then
-      over = true
-      error("Exceeded CPU time", 0)
+    if getinfo(2, "S").source == source then
+      count = count + 1
+      if count > budget then
+        over = true
+        error("Exceeded CPU time", 0)
+      end
     end
   end, "", 1)
   local result = pack(pcall(fn))
@@ -518,7 +539,8 @@ class LuaScript:
     instruction_counts : list of int
         Instructions executed by each call (the load of the chunk first).
     memory_kb : float
-        Memory the Lua state held after the last call (KiB; 64-bit Lua, more than ArduPilot's).
+        Memory the Lua state held after the last call, garbage included (KiB); see
+        :meth:`live_memory_kb`.
     """
 
     def __init__(self, source: str, name: str, environment: ScriptEnvironment,
@@ -528,15 +550,15 @@ class LuaScript:
         self.instruction_budget = int(instruction_budget)
         self.lua = lua53.LuaRuntime(unpack_returned_tuples=True, encoding=None)
         lua_globals = self.lua.globals()
-        for key, value in environment.globals().items():
-            lua_globals[key.encode()] = value
+        callables = self.lua.table_from({key.encode(): value for key, value in environment.callables().items()})
+        self.lua.execute(_BINDINGS, callables)
         chunk_name = "@" + name
         self._run = self.lua.execute(_HARNESS, chunk_name.encode())
+        self._collect = self.lua.eval('function() collectgarbage("collect"); return collectgarbage("count") end')
+        self._baseline_kb = float(self._collect())
         loaded = lua_globals[b"load"](source.encode("utf-8"), chunk_name.encode(), b"t")
         if isinstance(loaded, tuple):
             raise ValueError(f"{name}: {_text(loaded[1])}")
-        empty = self.lua.eval("function() end")
-        self._overhead = self._run(empty, 1 << 30)[1] - 1
         self._next: Any = loaded
         self.running = True
         self.stop_reason: str | None = None
@@ -544,12 +566,17 @@ class LuaScript:
         self.instruction_counts: list[int] = []
         self.memory_kb = 0.0
 
+    def live_memory_kb(self) -> float:
+        """What the script holds after a full garbage collection (KiB, 64-bit Lua, bindings' wrappers
+        included; the state's own baseline before the script was loaded subtracted)."""
+        return float(self._collect()) - self._baseline_kb
+
     def run_due(self, now_ms: int) -> bool:
         """Call the script if it is due at ``now_ms``; returns whether it ran."""
         if not self.running or now_ms < self.next_run_ms:
             return False
-        over, count, memory_kb, ok, *returned = self._run(self._next, self.instruction_budget + self._overhead)
-        self.instruction_counts.append(int(count) - self._overhead)
+        over, count, memory_kb, ok, *returned = self._run(self._next, self.instruction_budget)
+        self.instruction_counts.append(int(count))
         self.memory_kb = float(memory_kb)
         if over:
             self._stop(f"{self.name} exceeded time limit ({self.instruction_budget} instructions, SCR_VM_I_COUNT)")

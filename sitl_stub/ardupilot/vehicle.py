@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.dialects.v20.common import MAVLink_message as Message
 
 from mixers.actuation import MotorCommandMap
 from mixers.ardupilot import oracle_factor_table
@@ -45,8 +46,6 @@ from .scripting import SCR_VM_I_COUNT, LuaScript, ScriptEnvironment, VehicleSign
 __all__ = ["DEFAULT_PARAMETERS", "LOOP_RATE_HZ", "ArduPilotConfig", "ArduPilotVehicle", "RunStatistics"]
 
 _log = logging.getLogger(__name__)
-
-Message = mavlink.MAVLink_message
 
 LOOP_RATE_HZ = 400.0
 _MAV_TYPES = {3: mavlink.MAV_TYPE_TRICOPTER, 4: mavlink.MAV_TYPE_QUADROTOR, 6: mavlink.MAV_TYPE_HEXAROTOR,

@@ -304,16 +304,17 @@ def test_an_error_inside_the_update_leaves_the_complete_nominal_table_loaded(hex
     hex_bridge.send(table, 1)
     hex_bridge.tick(3)  # part-way through the slew
     assert not np.array_equal(hex_bridge.factors, nominal_factor_table(hex_bridge.frame))
-    original = scripting.FactorTable.pitch
+    original = scripting.FactorTable.access
     calls = {"n": 0}
 
-    def failing_pitch(self, *args):
-        calls["n"] += 1
-        if calls["n"] == 3:  # the third motor of the next fill: the work table is half written
-            raise scripting.BindingError("injected failure")
-        return original(self, *args)
+    def failing_access(self, column, name, *args):
+        if column == 1:
+            calls["n"] += 1
+            if calls["n"] == 3:  # pitch of the third motor in the next fill: the work table is half written
+                raise scripting.BindingError("injected failure")
+        return original(self, column, name, *args)
 
-    monkeypatch.setattr(scripting.FactorTable, "pitch", failing_pitch)
+    monkeypatch.setattr(scripting.FactorTable, "access", failing_access)
     loads = hex_bridge.env.motors_dynamic.loads
     hex_bridge.tick()
     np.testing.assert_array_equal(hex_bridge.factors, nominal_factor_table(hex_bridge.frame))
@@ -321,7 +322,7 @@ def test_an_error_inside_the_update_leaves_the_complete_nominal_table_loaded(hex
     assert any(t.startswith("AAC: error, nominal factors loaded: ") and "injected failure" in t
                for t in hex_bridge.texts)
     assert hex_bridge.script.running
-    monkeypatch.setattr(scripting.FactorTable, "pitch", original)
+    monkeypatch.setattr(scripting.FactorTable, "access", original)
     hex_bridge.tick()
     assert hex_bridge.sample[7:9] == (0.0, 0.0)
     hex_bridge.send(table, 1)  # the error reset the sequence: the companion's next table is taken
