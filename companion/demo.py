@@ -24,6 +24,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -201,7 +202,7 @@ def _tables_in(tlog: Path) -> int:
 
 
 def run_ardupilot_demo(scenario_name: str, *, tlog: Path | None, speedup: float = 1.0,
-                       log_level: str = "WARNING") -> dict[str, object]:
+                       log_level: str = "WARNING") -> dict[str, Any]:
     """Fly ``scenario_name`` three times with the stub's ArduPilot personality (module docstring).
 
     Returns ``{"adapted": {...}, "nominal": {...}, "oracle": {...}, "gap_closed": ...}``; each run
@@ -220,7 +221,7 @@ def run_ardupilot_demo(scenario_name: str, *, tlog: Path | None, speedup: float 
     scripts.mkdir(exist_ok=True)
     install_script(scripts, scenario.frame)
     not_sending = _scenario_without_adaptation(scenario_path, outputs)
-    result: dict[str, object] = {"scenario": scenario.name, "first_fault_s": min(f.time_s for f in scenario.faults),
+    result: dict[str, Any] = {"scenario": scenario.name, "first_fault_s": min(f.time_s for f in scenario.faults),
                                  "speedup": speedup}
     for name, adapts, oracle in ARDUPILOT_RUNS:
         run_tlog = tlog if name == "adapted" else tlog.with_name(f"{tlog.stem}-{name}{tlog.suffix}")
@@ -228,7 +229,7 @@ def run_ardupilot_demo(scenario_name: str, *, tlog: Path | None, speedup: float 
                                       companion_scenario=scenario_path if adapts else not_sending, scripts=scripts,
                                       tlog=run_tlog, oracle=oracle, speedup=speedup, duration_s=scenario.duration_s,
                                       log_level=log_level)
-    after = {name: result[name]["rms_after_fault_rad_s"] for name, _, _ in ARDUPILOT_RUNS}  # type: ignore[index]
+    after = {name: result[name]["rms_after_fault_rad_s"] for name, _, _ in ARDUPILOT_RUNS}
     gap = after["nominal"] - after["oracle"]
     result["gap_closed"] = (after["nominal"] - after["adapted"]) / gap if gap != 0.0 else None
     return result

@@ -101,6 +101,7 @@ class ControlLoop:
         self.autopilot: tuple[int, int] | None = None
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (MAV_SEVERITY, text) for STATUSTEXT
         self.events.append((mavlink.MAV_SEVERITY_INFO, output_text(output.name)))  # replay reads it from the tlog
+        output.events = self.events  # the output's own events (e.g. what the autopilot side reports)
         self._gap_s = config.safety.stale_after_periods * scenario.period_s
         self._max_rate = config.safety.max_plausible_rate_rad_s
         self._sample_id = output.sample_message_id

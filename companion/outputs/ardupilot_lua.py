@@ -25,7 +25,8 @@ script keeps the nominal table (the demo's "nominal" run).
 
 from __future__ import annotations
 
-from collections import OrderedDict
+import math
+from collections import OrderedDict, deque
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -65,7 +66,9 @@ MAX_FACTOR_STEP = 0.02
 MAX_MOTORS = 12
 _DATA_FLOATS = 58
 _SEQUENCE_MODULUS = 65536
-_STATE_RAMPING = 2
+_STATE_NOMINAL, _STATE_ADAPTED, _STATE_RAMPING = 0, 1, 2
+#: Refusals are reported at most once per this many samples (1 s at 100 Hz).
+_REFUSAL_REPORT_SAMPLES = 100
 _KEPT_TABLES = 64  # tables the script may still report flying
 _DEBUG_FLOAT_ARRAY = mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY
 
@@ -120,8 +123,11 @@ class ArdupilotLua:
         self._sequence = 0
         self._samples = 0
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
-        self._x = np.empty(4)
-        self._v = np.empty(4)
+        self.events: deque[tuple[int, str]] = deque(maxlen=64)  # the loop replaces it with its own
+        self._script_state: int | None = None
+        self._refused_reported = 0.0
+        self._refusal_reported_at = -_REFUSAL_REPORT_SAMPLES
+        self._reported_samples = 0
 
     # --- samples --------------------------------------------------------------------------
 
@@ -134,6 +140,7 @@ class ArdupilotLua:
     def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
                 reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
         data = msg.data
+        self._report_script(int(data[7]), int(data[8]), data[14])
         x_now = np.array([x[0], x[1], x[2], data[9]])
         v_now = np.clip(np.asarray(data[3:7], dtype=float), FACTOR_MIN, FACTOR_MAX)
         desired = np.asarray(data[10:13], dtype=float)
@@ -157,6 +164,30 @@ class ArdupilotLua:
         base = self._F_nominal32 if flown is None else flown
         table = slew_limited(base, self.adapter.table(), MAX_FACTOR_STEP)
         return [self._table_message(msg.time_usec, table, target)]
+
+    def _report_script(self, sequence: int, state: int, refused: float) -> None:
+        """What the script says, as STATUSTEXT/log events: first answer, state changes, refusals."""
+        previous, self._script_state = self._script_state, state
+        self._reported_samples += 1
+        if previous is None:
+            in_force = "nominal table" if sequence == 0 else f"table {sequence}"
+            self.events.append((mavlink.MAV_SEVERITY_INFO, f"companion: ArduPilot bridge answering, "
+                                                           f"{self.motor_count} motors, {in_force} in force"))
+        elif state != previous:
+            if state == _STATE_ADAPTED:
+                self.events.append((mavlink.MAV_SEVERITY_INFO, f"companion: script flies our table {sequence}"))
+            elif state == _STATE_RAMPING:
+                self.events.append((mavlink.MAV_SEVERITY_WARNING, "companion: script ramps back to nominal "
+                                                                  "(no table of ours accepted in time)"))
+            elif state == _STATE_NOMINAL:
+                self.events.append((mavlink.MAV_SEVERITY_NOTICE, "companion: script back on its nominal table"))
+        if (math.isfinite(refused) and refused > self._refused_reported
+                and self._reported_samples - self._refusal_reported_at >= _REFUSAL_REPORT_SAMPLES):
+            self.events.append((mavlink.MAV_SEVERITY_WARNING,
+                                f"companion: script refused {refused - self._refused_reported:.0f} table(s) "
+                                f"({refused:.0f} in all; its log AACR says why)"))
+            self._refused_reported = refused
+            self._refusal_reported_at = self._reported_samples
 
     def _flown_table(self, sequence: int, state: int, residual: float) -> np.ndarray | None:
         """The table the script flies: nominal for 0, a sent one, else None (unknown: ramping,

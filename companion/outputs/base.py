@@ -9,6 +9,7 @@ same for every autopilot.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import ClassVar, Protocol
 
@@ -69,6 +70,7 @@ class AutopilotOutput(Protocol):
     recorder: TrajectoryRecorder | None
     last_error_norm_rad_s: float
     saturated: bool  # the last response was clipped to a limit
+    events: deque[tuple[int, str]]  # (MAV_SEVERITY, text) to send as STATUSTEXT; the loop's queue
 
     def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
         """``(t_s, p, q, r)`` (s on the autopilot clock, rad/s) of a sample message, None if it is none."""

@@ -13,6 +13,7 @@ than 8 motors needs a mixer that reads the consecutive groups).
 
 from __future__ import annotations
 
+from collections import deque
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -68,6 +69,7 @@ class Px4ActuatorControl:
         self.recorder: TrajectoryRecorder | None = None
         self.last_error_norm_rad_s = 0.0
         self.saturated = False
+        self.events: deque[tuple[int, str]] = deque(maxlen=64)  # the loop replaces it with its own
         self._highres = telemetry == "highres_imu"
         self.sample_message_id = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._highres
                                   else mavlink.MAVLINK_MSG_ID_ATTITUDE)

@@ -399,3 +399,19 @@ def test_replay_of_an_ardupilot_lua_run_reproduces_every_table(processes, tmp_pa
     assert replay.returncode == 1
     report = json.loads(replay.stdout)
     assert report["commands_compared"] == len(tables) and report["mismatches"] > 0
+
+
+def test_what_the_script_reports_becomes_events():
+    loop, _ = make_loop(load_scenario("ardupilot_hex_fault"), output="ardupilot-lua")
+    autopilot = Vehicle(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    loop.handle(autopilot.heartbeat(), 0.0)
+    loop.events.clear()
+    v = [0.0, 0.0, 0.0, 0.41]
+    for k, (seq, state) in enumerate([(0, 0), (0, 0), (1, 1), (1, 1), (1, 2), (0, 0)]):
+        loop.handle(autopilot.aac_samp(10_000 * (k + 1), 6, [0.0] * 3, v, seq=seq, state=state, a_z=-9.8), 0.0)
+    assert [text for _, text in loop.events] == [
+        "companion: ArduPilot bridge answering, 6 motors, nominal table in force",
+        "companion: script flies our table 1",
+        "companion: script ramps back to nominal (no table of ours accepted in time)",
+        "companion: script back on its nominal table",
+    ]
