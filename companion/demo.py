@@ -36,7 +36,7 @@ from mixers.scenario import load_scenario, resolve_scenario_path
 from .bridge.ardupilot.install import install_script
 from .checkpoint import write_atomic
 from .config import ServiceConfig
-from .outputs.ardupilot_lua import TABLE_NAME
+from .outputs.ardupilot_lua import SAMPLE_NAME, TABLE_NAME
 
 DEFAULT_OUTPUT_DIR = Path("companion-demo")
 _START_TIMEOUT_S = 30.0
@@ -152,13 +152,12 @@ def _stub_summary(stdout: str) -> dict[str, object]:
 def _ardupilot_run(*, scenario_path: Path, companion_scenario: Path, scripts: Path, tlog: Path, oracle: bool,
                    speedup: float, duration_s: float, log_level: str) -> dict[str, object]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    summary_path = Path(f"{tlog}.summary.json")
     if tlog.exists():
         tlog.unlink()  # the log of this run only (TlogWriter appends)
     companion = subprocess.Popen(
         [sys.executable, "-m", "companion", "--log-level", log_level, "run", "--output", "ardupilot-lua",
-         "--scenario", str(companion_scenario), "--connect", "udpin://127.0.0.1:0", "--tlog", str(tlog),
-         "--summary-json", str(summary_path)], stdout=subprocess.PIPE, text=True, env=env)
+         "--scenario", str(companion_scenario), "--connect", "udpin://127.0.0.1:0", "--tlog", str(tlog)],
+        stdout=subprocess.PIPE, text=True, env=env)
     stub = None
     try:
         port = _wait_for_address(companion, time.monotonic() + _START_TIMEOUT_S).rsplit(":", 1)[1]
@@ -184,21 +183,24 @@ def _ardupilot_run(*, scenario_path: Path, companion_scenario: Path, scripts: Pa
             companion.stdout.close()
     if code != 0:
         raise DemoError(f"companion exited with code {code}")
-    try:
-        companion_summary = json.loads(summary_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DemoError(f"companion summary {summary_path} missing or unreadable: {exc}") from exc
+    samples, tables = _samples_and_tables(tlog)
     return {"rms_before_fault_rad_s": result["rms_before_fault_rad_s"],
             "rms_after_fault_rad_s": result["rms_after_fault_rad_s"],
-            "samples": companion_summary["counters"]["samples"], "tables_sent": _tables_in(tlog),
-            "factor_loads": result.get("factor_loads"), "tlog": str(tlog)}
+            "samples": samples, "tables_sent": tables, "factor_loads": result.get("factor_loads"), "tlog": str(tlog)}
 
 
-def _tables_in(tlog: Path) -> int:
-    """AAC_MIX tables the companion (its default component id) sent, as the tlog recorded them."""
+def _samples_and_tables(tlog: Path) -> tuple[int, int]:
+    """AAC_SAMP samples the companion received and AAC_MIX tables it sent, as its tlog recorded them."""
     ours = ServiceConfig().component_id
-    return sum(1 for _, msg in read_tlog(tlog)
-               if msg.get_type() == "DEBUG_FLOAT_ARRAY" and msg.name == TABLE_NAME and msg.get_srcComponent() == ours)
+    samples = tables = 0
+    for _, msg in read_tlog(tlog):
+        if msg.get_type() != "DEBUG_FLOAT_ARRAY":
+            continue
+        if msg.get_srcComponent() == ours:
+            tables += msg.name == TABLE_NAME
+        else:
+            samples += msg.name == SAMPLE_NAME
+    return samples, tables
 
 
 def run_ardupilot_demo(scenario_name: str, *, tlog: Path | None, speedup: float = 1.0,
