@@ -30,7 +30,8 @@ def test_install_writes_the_frames_nominal_table_and_prints_the_parameters(run_c
 
 
 def test_install_takes_the_scenarios_frame(run_cli, tmp_path):
-    result = run_cli("companion", "bridge", "ardupilot", "--install", str(tmp_path), "--scenario", "ardupilot_hex_fault")
+    result = run_cli("companion", "bridge", "ardupilot", "--install", str(tmp_path),
+                     "--scenario", "ardupilot_hex_fault")
     assert result.returncode == 0, result.stderr
     assert "(hex_x, 6 motors" in result.stdout
 
