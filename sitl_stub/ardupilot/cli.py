@@ -55,7 +55,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="mix with the oracle factor table of the true motor effectiveness, ignoring the "
                             "tables the scripts load (the best any allocation could do)")
     group.add_argument("--speedup", type=_speedup, default=1.0, metavar="X",
-                       help="simulated seconds per wall second (default 1: real time, as SITL's --speedup)")
+                       help="simulated seconds per wall second (default 1: real time, as SITL's --speedup); "
+                            "--duration counts simulated seconds")
     group.add_argument("--param", type=_parameter, action="append", default=[], metavar="NAME=VALUE",
                        help="set an ArduPilot parameter (ATC_RAT_*, MOT_YAW_HEADROOM, SCR_VM_I_COUNT); repeatable")
 

@@ -273,9 +273,11 @@ class ArduPilotVehicle:
         """Handle one decoded message; returns replies."""
         if msg.get_type() == "HEARTBEAT":
             self.peer_seen = True
-        packet = bytes(msg.get_msgbuf())
-        self.environment.mavlink.deliver(msg.get_msgId(), message_struct(packet, wide_sysid=self.config.wide_sysid),
-                                         _CHANNEL, self.time_us // 1000)
+        scripts_mavlink = self.environment.mavlink
+        if msg.get_msgId() in scripts_mavlink.ids:
+            packet = bytes(msg.get_msgbuf())
+            scripts_mavlink.deliver(msg.get_msgId(), message_struct(packet, wide_sysid=self.config.wide_sysid),
+                                    _CHANNEL, self.time_us // 1000)
         if msg.get_type() == "COMMAND_LONG" and msg.target_system in (0, self.config.system_id):
             return [mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, 0,
                                                         msg.get_srcSystem(), msg.get_srcComponent())]

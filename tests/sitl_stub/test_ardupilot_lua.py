@@ -299,6 +299,16 @@ def test_watchdog_ramps_back_to_nominal_and_accepts_a_restarted_companion(hex_br
     assert hex_bridge.sample[7:9] == (1.0, 1.0) and hex_bridge.refusals() == []
 
 
+def test_after_the_watchdog_any_sequence_number_is_taken_again(hex_bridge):
+    table = float32(oracle(hex_bridge.frame))
+    hex_bridge.send(table, 40)
+    hex_bridge.tick(TIMEOUT_MS // TICK_MS + RAMP_MS // TICK_MS + 5)
+    assert hex_bridge.sample[7:9] == (0.0, 0.0)
+    hex_bridge.send(table, 40000)  # a companion that went on counting while its link was down
+    hex_bridge.tick()
+    assert hex_bridge.sample[7:9] == (40000.0, 1.0) and hex_bridge.refusals() == []
+
+
 def test_an_error_inside_the_update_leaves_the_complete_nominal_table_loaded(hex_bridge, monkeypatch):
     table = oracle(hex_bridge.frame)
     hex_bridge.send(table, 1)

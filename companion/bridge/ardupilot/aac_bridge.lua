@@ -54,7 +54,7 @@ local nominal_table = nil          -- motor_factor_table() holding the nominal f
 local work_table = nil             -- motor_factor_table() filled for each load
 local state = STATE_NOMINAL
 local loaded_seq = 0               -- sequence number of the table in force (0 = nominal)
-local last_seq = 0                 -- newest accepted sequence number (reset by the watchdog)
+local last_seq = 0                 -- newest accepted sequence number; 0: none yet, any 1..65535 is taken
 local last_valid_ms = 0
 local ramp_start_ms = 0
 local last_tick_ms = 0
@@ -169,7 +169,7 @@ local function screen(msg, chan, now_us, now_ms)
     refuse(WHY_COUNT, seq, now_ms)
     return nil
   end
-  if seq == 0 or not newer(seq, last_seq) then
+  if seq == 0 or (last_seq ~= 0 and not newer(seq, last_seq)) then
     refuse(WHY_SEQ, seq, now_ms)
     return nil
   end
@@ -273,7 +273,7 @@ end
 local function back_to_nominal(now_ms)
   state = STATE_NOMINAL
   loaded_seq = 0
-  last_seq = 0                     -- a restarted companion (sequence from 1) is accepted again
+  last_seq = 0                     -- a restarted (or long silent) companion is accepted again
   residual = 0.0
   for k = 1, N do
     loaded[k] = nominal[k]
