@@ -415,3 +415,24 @@ def test_what_the_script_reports_becomes_events():
         "companion: script ramps back to nominal (no table of ours accepted in time)",
         "companion: script back on its nominal table",
     ]
+
+
+def test_ardupilot_lua_theta_hat_survives_a_checkpoint(tmp_path):
+    from companion.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+    scenario = load_scenario("ardupilot_hex_fault")
+    loop, _ = make_loop(scenario, output="ardupilot-lua")
+    lam = np.ones(6)
+    lam[2] = 0.6
+    fly(loop, MatrixVehicle(scenario.frame, lam), 400)
+    learnt = loop.output.theta_hat
+    assert learnt.shape == (6, 4) and np.abs(learnt).max() > 0.0
+    path = tmp_path / "theta.json"
+    save_checkpoint(path, learnt, frame_name="hex_x", M=loop.output.checkpoint_M, steps=400)
+    fresh, _ = make_loop(scenario, output="ardupilot-lua")
+    fresh.output.restore(load_checkpoint(path, frame_name="hex_x", M=fresh.output.checkpoint_M))
+    assert np.array_equal(fresh.output.theta_hat, learnt)
+    # A #139 checkpoint of the same frame does not fit the factor table (another M, 6 x 3).
+    px4, _ = make_loop(scenario)
+    with pytest.raises(CheckpointError, match="learnt on frame 'hex_x'"):
+        load_checkpoint(path, frame_name="hex_x", M=px4.output.checkpoint_M)
