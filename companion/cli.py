@@ -1,6 +1,7 @@
 """companion: MAVLink companion service running discrete adaptive control allocation.
 
-Subcommands: design, simulate (offline), campaign (many simulations), run (the service), replay, demo.
+Subcommands: design, simulate (offline), campaign (many simulations), run (the service), replay,
+demo, bridge.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch).
@@ -32,7 +33,9 @@ from mixers.scenario import load_scenario, resolve_scenario_path
 from mixers.virtual_inputs import thrust_inputs
 
 from .atomic import write_atomic
+from .bridge.command import add_bridge_parser
 from .config import ServiceConfig, check_connect, load_config
+from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
 from .simulation import simulate
 from .trajectory import PlottingUnavailableError, plot_trajectory, require_plotting, run_summary
 
@@ -180,6 +183,8 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
         changes["scenario"] = args.scenario
     if getattr(args, "connect", None):
         changes["connect"] = check_connect(args.connect, "--connect")
+    if getattr(args, "output", None):
+        changes["output"] = args.output
     if getattr(args, "tlog", None):
         changes["tlog"] = Path(args.tlog)
     if getattr(args, "checkpoint", None):
@@ -196,7 +201,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     record = bool(args.trajectory or args.plot or args.summary_json)
     service = Service(config, scenario, limits=RunLimits(max_steps=args.max_steps, duration_s=args.duration),
                       record=record)
-    _learning_rate_report(service.eta0, service.loop.controller.inputs.eta0_max)
+    _learning_rate_report(service.eta0, service.loop.output.eta0_max)
 
     async def main_async() -> None:
         loop = asyncio.get_running_loop()
@@ -234,10 +239,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    if args.autopilot == "ardupilot":
+        return _demo_ardupilot(args)
     from .demo import DemoError, run_demo
 
     try:
-        summary = run_demo(args.scenario, trajectory=Path(args.trajectory) if args.trajectory else None,
+        summary = run_demo(args.scenario or "paper", trajectory=Path(args.trajectory) if args.trajectory else None,
                            plot=Path(args.plot) if args.plot else None, tlog=Path(args.tlog) if args.tlog else None)
     except DemoError as exc:
         print(f"companion: demo failed: {exc}", file=sys.stderr)
@@ -250,6 +257,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"rms error = {summary['rms_error_rad_s']:.6g} rad/s, final error = "
               f"{summary['final_error_rad_s']:.6g} rad/s")
         print(f"tlog: {summary['tlog']}  plot: {summary['plot']}")
+    return 0
+
+
+def _demo_ardupilot(args: argparse.Namespace) -> int:
+    from .demo import ARDUPILOT_RUNS, DEFAULT_ARDUPILOT_SCENARIO, DemoError, run_ardupilot_demo
+
+    if args.trajectory or args.plot:
+        raise ConfigError("--trajectory and --plot are for --autopilot px4; the ArduPilot demo writes tlogs")
+    try:
+        result = run_ardupilot_demo(args.scenario or DEFAULT_ARDUPILOT_SCENARIO,
+                                    tlog=Path(args.tlog) if args.tlog else None, speedup=args.speedup)
+    except DemoError as exc:
+        print(f"companion: demo failed: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        _print_json(result)
+        return 0
+    print(f"demo: scenario {result['scenario']}, ArduPilot personality + companion --output ardupilot-lua, "
+          f"first fault at {result['first_fault_s']:g} s")
+    for name, _, _ in ARDUPILOT_RUNS:
+        run = result[name]
+        print(f"  {name:8s} rms rate error before {run['rms_before_fault_rad_s']:.5f} rad/s, after "
+              f"{run['rms_after_fault_rad_s']:.5f} rad/s, {run['tables_sent']} tables sent  tlog: {run['tlog']}")
+    if result["gap_closed"] is not None:
+        print(f"adapted closes {100.0 * result['gap_closed']:.1f} % of the nominal-oracle gap after the fault")
     return 0
 
 
@@ -303,6 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", metavar="CONFIG.yaml", help="deployment settings (see companion.config)")
     run.add_argument("--scenario", metavar="SCENARIO", help="scenario name or path (overrides the config)")
     run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
+    run.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
+                     help=f"what the autopilot is sent (overrides the config key output; default {DEFAULT_OUTPUT}): "
+                          "px4-actuator-control = SET_ACTUATOR_CONTROL_TARGET #139 (PX4 <= 1.13 with a pass-through "
+                          "mixer, the SITL stub), ardupilot-lua = AAC_MIX factor tables for the ArduPilot Lua "
+                          "bridge (companion bridge ardupilot)")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
     run.add_argument("--max-steps", type=_positive(int), metavar="N", help="stop after answering N samples")
@@ -316,16 +353,29 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("log", metavar="LOG.tlog")
     replay.add_argument("--config", metavar="CONFIG.yaml")
     replay.add_argument("--scenario", metavar="SCENARIO", help="scenario the log was flown with (default: config's)")
+    replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
+                        help="output to recompute when the log does not name one (a log the companion wrote "
+                             "names its output at the start)")
     replay.add_argument("--json", action="store_true", help="print the report as JSON")
     replay.set_defaults(func=cmd_replay)
 
-    demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback, lockstep")
-    demo.add_argument("--scenario", default="paper", metavar="SCENARIO", help="default: paper")
+    demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback")
+    demo.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                      help="px4 (default): the #139 stub in lockstep; ardupilot: the stub's ArduPilot personality "
+                           "running the Lua bridge, three runs (adapted, nominal, oracle)")
+    demo.add_argument("--scenario", metavar="SCENARIO",
+                      help="default: paper (px4), ardupilot_hex_fault (ardupilot)")
+    demo.add_argument("--speedup", type=_positive(float), default=4.0, metavar="X",
+                      help="ardupilot: simulated seconds per wall second of the personality (default 4)")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
     demo.add_argument("--trajectory", metavar="OUT.csv", help="t, x_i, xr_i, u_i per step")
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
-    demo.add_argument("--tlog", metavar="OUT.tlog", help="default: companion-demo/demo.tlog")
+    demo.add_argument("--tlog", metavar="OUT.tlog",
+                      help="default: companion-demo/demo.tlog (ardupilot: companion-demo/ardupilot.tlog for the "
+                           "adapted run, beside it -nominal and -oracle)")
     demo.set_defaults(func=cmd_demo)
+
+    add_bridge_parser(sub)
     return parser
 
 

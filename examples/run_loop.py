@@ -2,7 +2,7 @@
 
 Builds the service's pure message handler (:func:`companion.loop.build_loop`) from a
 configuration and a scenario, feeds it every message a link receives and sends back the
-actuator command it answers with, and says who it is with a 1 Hz HEARTBEAT (the vehicle
+actuator commands it answers with, and says who it is with a 1 Hz HEARTBEAT (the vehicle
 waits for one). The vehicle is the SITL stub in lockstep (it advances one control period per
 command), started as a separate process; after ``STEPS`` answered samples the script prints
 the tracking error and stops.
@@ -41,11 +41,10 @@ async def main() -> None:
         def on_bytes(data: bytes, source: object) -> None:
             # Answer inside the receive callback: no queue, no task switch.
             for msg in codec.parse(data, source, datagram=link.datagrams):
-                command = loop.handle(msg, time.monotonic())
-                if command is not None:
+                for command in loop.handle(msg, time.monotonic()):
                     link.send(codec.encode(command))
-                    if loop.counters.commands >= STEPS:
-                        done.set()
+                if loop.counters.commands >= STEPS:
+                    done.set()
 
         async def heartbeat() -> None:
             while True:

@@ -41,8 +41,7 @@ def write_faithful_log(path, statustext: str | None, *, at_sample: int = SAMPLES
             if statustext is not None and k == at_sample:
                 for chunk in statustexts.messages(mavlink.MAV_SEVERITY_INFO, statustext):
                     send(chunk, t_us - 1)
-            command = receive(vehicle.attitude_encode(t_us // 1000, 0, 0, 0, 0.01, -0.02, 0.005), t_us)
-            assert command is not None
+            (command,) = receive(vehicle.attitude_encode(t_us // 1000, 0, 0, 0, 0.01, -0.02, 0.005), t_us)
             send(command, t_us)
             commands += 1
     return commands
