@@ -22,15 +22,16 @@ from pathlib import Path
 import numpy as np
 
 from mavio import eventloop
+from mavio.errors import LinkConfigError
+from mixers.design import make_design
 from mixers.errors import ConfigError, DesignError
 from mixers.fields import load_yaml_mapping
 from mixers.geometry import effectiveness_matrix, load_frame
-from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
-from mixers.design import make_design
 from mixers.references import ConstantReference, sample
+from mixers.scenario import Scenario, load_scenario, resolve_scenario_path
 
 from .checkpoint import write_atomic
-from .config import ServiceConfig, check_connect, load_config
+from .config import ServiceConfig, SigningConfig, check_connect, load_config
 from .simulation import simulate
 from .trajectory import plot_trajectory
 
@@ -147,6 +148,9 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
         changes["tlog"] = Path(args.tlog)
     if getattr(args, "checkpoint", None):
         changes["checkpoint"] = dataclasses.replace(config.checkpoint, path=Path(args.checkpoint))
+    if getattr(args, "signing_key", None):
+        require = config.signing.require if config.signing is not None else True
+        changes["signing"] = SigningConfig(key_file=Path(args.signing_key), require=require)
     return config.replace(**changes)
 
 
@@ -264,6 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
+    run.add_argument("--signing-key", metavar="PATH",
+                     help="MAVLink 2 signing key file: 32 bytes or a passphrase (sha256, as MAVProxy); "
+                          "mode 600; unsigned packets refused unless the config says require: false")
     run.add_argument("--max-steps", type=_positive(int), metavar="N", help="stop after answering N samples")
     run.add_argument("--duration", type=_positive(float), metavar="S", help="stop after S seconds")
     run.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step at exit")
@@ -297,7 +304,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level or "WARNING", handlers=[handler])
     try:
         return args.func(args)
-    except (ConfigError, DesignError, OSError) as exc:
+    except (ConfigError, DesignError, LinkConfigError, OSError) as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
 

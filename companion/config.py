@@ -9,12 +9,14 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
     component_id: 191                # MAV_COMP_ID_ONBOARD_COMPUTER
     system_id: null                  # null: the autopilot's system id once seen
     autopilot:
-      system_id: null                # null: the first autopilot heartbeat seen
+      system_id: 1                   # MAV_SYS_ID of the autopilot; null (first heartbeat seen) only with signing
       component_id: 1
     telemetry: attitude              # attitude (ATTITUDE #30) | highres_imu (HIGHRES_IMU #105)
     reference_source: scenario       # scenario | mavlink (SET_ATTITUDE_TARGET body rates)
     max_command_rate_deg_s: 30       # envelope of live commands, for the bound (19)
     actuator_group: 0                # SET_ACTUATOR_CONTROL_TARGET.group_mlx
+    operators: []                    # senders whose SET_ATTITUDE_TARGET counts (with signing required:
+                                     #   any signed sender), e.g. [{system_id: 255, component_id: 190}]
     safety:
       stale_after_periods: 5         # no valid sample for this many periods -> stop, freeze
       max_plausible_rate_deg_s: 2000 # samples beyond this are skipped and counted
@@ -26,6 +28,9 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
     tlog: null                       # .tlog of every packet in and out; null: none
     health_file: null                # touched by the control loop, for container health checks
     log_level: INFO
+    signing: null                    # MAVLink 2 signing, e.g. {key_file: /etc/companion/mav.key, require: true}
+    #   key_file: 32 key bytes or a passphrase (sha256 as MAVProxy), mode 600 (mavio.signing)
+    #   require: true                # refuse unsigned packets (false: accept them, sign ours)
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class AutopilotSelector:
-    system_id: int | None = None
+    system_id: int | None = 1
     component_id: int = 1
 
 
@@ -67,6 +72,12 @@ class CheckpointConfig:
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
+class SigningConfig:
+    key_file: Path
+    require: bool = True
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
 class ServiceConfig:
     scenario: str = "paper"
     connect: str = DEFAULT_CONNECT
@@ -77,12 +88,14 @@ class ServiceConfig:
     reference_source: str = "scenario"
     max_command_rate_rad_s: float = math.radians(30.0)
     actuator_group: int = 0
+    operators: tuple[tuple[int, int], ...] = ()
     safety: SafetyConfig = SafetyConfig()
     health_rate_hz: float = 2.0
     checkpoint: CheckpointConfig = CheckpointConfig()
     tlog: Path | None = None
     health_file: Path | None = None
     log_level: str = "INFO"
+    signing: SigningConfig | None = None
 
     def replace(self, **changes: Any) -> ServiceConfig:
         return dataclasses.replace(self, **changes)
@@ -113,7 +126,7 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         scenario = str(base_dir / scenario)
     autopilot = s.section("autopilot", {})
     selector = AutopilotSelector(
-        system_id=autopilot.number("system_id", None, integer=True, minimum=1, maximum=255),
+        system_id=autopilot.number("system_id", 1, integer=True, minimum=1, maximum=255),
         component_id=autopilot.number("component_id", 1, integer=True, minimum=0, maximum=255),
     )
     autopilot.finish()
@@ -130,6 +143,20 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         interval_s=checkpoint.number("interval_s", 10.0, positive=True),
     )
     checkpoint.finish()
+    signing_config = None
+    if s.raw("signing", None) is not None:
+        signing = s.section("signing", {})
+        key_file = _path(signing.raw("key_file", None), f"{where}.signing.key_file", base_dir)
+        if key_file is None:
+            raise ConfigError(f"{where}.signing.key_file: required when signing is configured")
+        signing_config = SigningConfig(key_file=key_file, require=signing.boolean("require", True))
+        signing.finish()
+    operators = []
+    for i, entry in enumerate(s.sequence("operators", [])):
+        operator = Section(entry, f"{where}.operators[{i}]")
+        operators.append((operator.number("system_id", integer=True, minimum=1, maximum=255),
+                          operator.number("component_id", integer=True, minimum=0, maximum=255)))
+        operator.finish()
     config = ServiceConfig(
         scenario=scenario,
         connect=check_connect(s.string("connect", DEFAULT_CONNECT), f"{where}.connect"),
@@ -140,12 +167,14 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         reference_source=s.string("reference_source", "scenario", choices=REFERENCE_SOURCES),
         max_command_rate_rad_s=math.radians(s.number("max_command_rate_deg_s", 30.0, positive=True)),
         actuator_group=s.number("actuator_group", 0, integer=True, minimum=0, maximum=255),
+        operators=tuple(operators),
         safety=safety_config,
         health_rate_hz=s.number("health_rate_hz", 2.0, positive=True, maximum=50.0),
         checkpoint=checkpoint_config,
         tlog=_path(s.raw("tlog", None), f"{where}.tlog", base_dir),
         health_file=_path(s.raw("health_file", None), f"{where}.health_file", base_dir),
         log_level=s.string("log_level", "INFO", choices=LOG_LEVELS),
+        signing=signing_config,
     )
     s.finish()
     return config

@@ -39,16 +39,12 @@ from mixers.geometry import effectiveness_matrix
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
+from .identity import Identity
 
 #: STATUSTEXT the service sends the moment it stops answering; replay stops comparing there.
 STREAM_END_TEXT = "companion: stopping, actuator stream ended"
 #: A sample timestamp this far behind the last one means the autopilot rebooted.
 REBOOT_JUMP_S = 1.0
-#: Autopilot types that are not vehicles (ground stations, companions, gimbals...).
-_NOT_VEHICLES = {
-    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB,
-    mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_ANTENNA_TRACKER,
-}
 _CONTROLS = 8  # SET_ACTUATOR_CONTROL_TARGET carries 8 floats per group
 
 
@@ -73,6 +69,7 @@ class LoopCounters:
     foreign_messages: int = 0
     operator_commands: int = 0
     operator_rejected: int = 0
+    operator_unauthorised: int = 0  # from a sender not in ``operators`` (and unsigned)
 
     @property
     def skipped(self) -> int:
@@ -108,10 +105,12 @@ class ControlLoop:
     command_map : MotorCommandMap
     mav : pymavlink MAVLink
         Used only to build message objects (encoding happens at the edge).
+    identity : Identity, optional
+        Who the autopilot is (default: by ids only, no address tracking, unsigned).
     """
 
     def __init__(self, *, config: ServiceConfig, scenario: Scenario, controller: RateController,
-                 command_map: MotorCommandMap, mav: mavlink.MAVLink) -> None:
+                 command_map: MotorCommandMap, mav: mavlink.MAVLink, identity: Identity | None = None) -> None:
         self.config = config
         self.scenario = scenario
         self.controller = controller
@@ -119,7 +118,7 @@ class ControlLoop:
         self.mav = mav
         self.state = LoopState.WAITING
         self.counters = LoopCounters()
-        self.autopilot: tuple[int, int] | None = None
+        self.identity = identity or Identity(config, mav, signed=False, track_address=False)
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (MAV_SEVERITY, text) for STATUSTEXT
         self.recorder: TrajectoryRecorder | None = None
         self.last_error_norm_rad_s = 0.0
@@ -137,17 +136,20 @@ class ControlLoop:
         self._last_sample_s: float | None = None
         self._last_valid_arrival_s: float | None = None
 
+    @property
+    def autopilot(self) -> tuple[int, int] | None:
+        """(system, component) of the locked autopilot (owned by :attr:`identity`)."""
+        return self.identity.autopilot
+
     # --- message entry point -------------------------------------------------------------
 
-    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float) -> mavlink.MAVLink_message | None:
-        """Process one received message; returns the actuator command to send, if any."""
+    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float,
+               address: object = None) -> mavlink.MAVLink_message | None:
+        """Process one received message (from link ``address``); returns the actuator command to send, if any."""
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         msg_id = msg.get_msgId()
         if self.autopilot is None:
-            if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self._is_our_autopilot(msg, source):
-                self.autopilot = source
-                if self.config.system_id is None:
-                    self.mav.srcSystem = source[0]  # speak as part of the vehicle we serve
+            if self.identity.lock(msg, address, arrival_s):
                 self.state = LoopState.ACTIVE
                 self.events.append((mavlink.MAV_SEVERITY_INFO,
                                     f"companion: locked onto autopilot {source[0]}/{source[1]}"))
@@ -171,19 +173,14 @@ class ControlLoop:
             return None
         return msg.time_usec * 1e-6 if self._use_highres else msg.time_boot_ms * 1e-3
 
-    def _is_our_autopilot(self, msg: mavlink.MAVLink_message, source: tuple[int, int]) -> bool:
-        wanted = self.config.autopilot
-        if wanted.system_id is not None and source[0] != wanted.system_id:
-            return False
-        return (source[1] == wanted.component_id and msg.type not in _NOT_VEHICLES
-                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
-
     # --- operator rate commands (reference_source: mavlink) --------------------------------
 
     def _on_operator_command(self, msg: mavlink.MAVLink_message) -> None:
-        ours = self.mav.srcSystem, self.mav.srcComponent
-        if (msg.target_system, msg.target_component) != ours:
+        if (msg.target_system, msg.target_component) != self.identity.own_ids:
             self.counters.foreign_messages += 1
+            return
+        if not self.identity.may_command(msg):
+            self.counters.operator_unauthorised += 1
             return
         rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
         limit = self.config.max_command_rate_rad_s
@@ -298,7 +295,8 @@ def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
     )
 
 
-def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) -> tuple[ControlLoop, Design]:
+def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink,
+               identity: Identity | None = None) -> tuple[ControlLoop, Design]:
     """The control loop the service and replay run (validates eta0 against (19))."""
     design = service_design(config, scenario)
     if config.safety.theta_bound is not None:
@@ -308,7 +306,7 @@ def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) 
         raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
     controller = scenario.controller(design)
     return ControlLoop(config=config, scenario=scenario, controller=controller, command_map=command_map,
-                       mav=mav), design
+                       mav=mav, identity=identity), design
 
 
 def scenario_with_theta_bound(scenario: Scenario, theta_bound: float) -> Scenario:

@@ -23,14 +23,17 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavio.codec import MavlinkCodec
+from mavio.signing import SigningGuard, load_signing_key
 from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
-from mavio.codec import MavlinkCodec
 from mavio.transport import Link, open_link
+from mavio.url import parse_url
 from mixers.scenario import AXES, Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
 from .config import ServiceConfig
+from .identity import Identity, check_can_fly, requires_signature
 from .loop import STREAM_END_TEXT, LoopState, TrajectoryRecorder, build_loop
 from .notify import SystemdNotifier
 from .trajectory import Trajectory
@@ -44,9 +47,6 @@ _SYSTEM_STATUS = {
 }
 _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
               mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
-#: On udpin, an autopilot silent this long may reappear from a new address (restart, new
-#: router port): its next heartbeat, with the same ids, moves the lock there.
-RELOCK_AFTER_S = 3.0
 _MAX_RECORDED_STEPS = 2_000_000
 
 
@@ -66,8 +66,15 @@ class Service:
         self.config = config
         self.scenario = scenario
         self.limits = limits
-        self.codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega")
-        self.loop, self.design = build_loop(config, scenario, self.codec.mav)
+        check_can_fly(config)
+        self.signing = (None if config.signing is None else
+                        SigningGuard(load_signing_key(config.signing.key_file, "signing.key_file"),
+                                     require=config.signing.require))
+        self.codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega",
+                                  signing=self.signing)
+        self.identity = Identity(config, self.codec.mav, signed=requires_signature(config),
+                                 track_address=parse_url(config.connect).scheme == "udpin")
+        self.loop, self.design = build_loop(config, scenario, self.codec.mav, self.identity)
         if record:
             self.loop.recorder = TrajectoryRecorder(max_rows=limits.max_steps or _MAX_RECORDED_STEPS)
         self.notifier = SystemdNotifier()
@@ -79,8 +86,6 @@ class Service:
         self._started_s = time.monotonic()
         self._statustext = StatustextEncoder(mavlink)
         self._ready_sent = False
-        self._locked_source: object | None = None
-        self._last_from_autopilot_s = 0.0
         self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
 
@@ -93,8 +98,11 @@ class Service:
         self._load_checkpoint()
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
-        self.link = await open_link(self.config.connect, on_bytes=self._on_bytes)
+        self.link = await open_link(self.config.connect)
         try:
+            if self.identity.track_address:
+                self.link.lock_peer(None)  # no destination until the autopilot is identified
+            self.link.set_receiver(self._on_bytes)  # only now: bytes may already be waiting
             self._announce_address()
             async with asyncio.TaskGroup() as group:
                 tasks = [group.create_task(self._heartbeat(), name="heartbeat"),
@@ -149,24 +157,26 @@ class Service:
     def _on_bytes(self, data: bytes, source: object) -> None:
         received_ns = time.perf_counter_ns()
         arrival_s = time.monotonic()
-        loop = self.loop
-        from_stranger = self._locked_source is not None and source != self._locked_source
-        if not from_stranger and self._locked_source is not None:
-            self._last_from_autopilot_s = arrival_s
-        for msg in self.codec.parse(data, source, datagram=self.link.datagrams):
-            if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
+        loop, identity, link = self.loop, self.identity, self.link
+        assert link is not None
+        from_stranger = not identity.from_autopilot_address(source, arrival_s)
+        for msg in self.codec.parse(data, source, datagram=link.datagrams):
             if from_stranger:
-                if self._relock(msg, source, arrival_s):
+                announcement = identity.consider_relock(msg, source, arrival_s)
+                if announcement is not None:
                     from_stranger = False
+                    link.lock_peer(source)
+                    loop.events.append((mavlink.MAV_SEVERITY_NOTICE, announcement))
                 elif msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not self._operator_commands:
                     self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
                     continue
                 # else: an operator's rate command (reference_source: mavlink); the loop checks it
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
-            command = loop.handle(msg, arrival_s)
+            command = loop.handle(msg, arrival_s, source)
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
             if command is not None:
@@ -178,30 +188,13 @@ class Service:
                     self.stop()
 
     def _on_locked(self, source: object) -> None:
-        assert self.link is not None
-        if self.link.address.scheme == "udpin":
+        assert self.link is not None and self.loop.autopilot is not None
+        if self.identity.track_address:
             self.link.lock_peer(source)
-            self._locked_source = source
-            self._last_from_autopilot_s = time.monotonic()
         log.info("locked onto autopilot %d/%d at %s", *self.loop.autopilot, source)
         if not self._ready_sent:
             self.notifier.ready(status="autopilot link up")
             self._ready_sent = True
-
-    def _relock(self, msg: mavlink.MAVLink_message, source: object, arrival_s: float) -> bool:
-        """Follow the autopilot to a new address once its old one has been silent long enough."""
-        if (arrival_s - self._last_from_autopilot_s < RELOCK_AFTER_S
-                or msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HEARTBEAT
-                or (msg.get_srcSystem(), msg.get_srcComponent()) != self.loop.autopilot):
-            return False
-        assert self.link is not None
-        silent_s = arrival_s - self._last_from_autopilot_s
-        self.link.lock_peer(source)
-        self._locked_source = source
-        self._last_from_autopilot_s = arrival_s
-        self.loop.events.append((mavlink.MAV_SEVERITY_NOTICE,
-                                 f"companion: autopilot silent {silent_s:.1f} s, now heard from {source}: re-locked"))
-        return True
 
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         assert self.link is not None
@@ -326,6 +319,8 @@ class Service:
             result["theta_hat"] = self.loop.controller.theta_hat.tolist()
         result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}
         result["bad_packets"] = self.codec.bad_packets
+        result["refused_packets"] = {**(self.signing.refused if self.signing is not None else {}),
+                                     "setup_signing": self.codec.refused_setup_signing}
         result["foreign_packets"] = self.foreign_packets
         if self.config.tlog is not None:
             result["tlog"] = str(self.config.tlog)

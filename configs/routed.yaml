@@ -18,6 +18,7 @@ telemetry: attitude
 reference_source: scenario
 max_command_rate_deg_s: 30
 actuator_group: 0
+operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
 safety:
   stale_after_periods: 5
   max_plausible_rate_deg_s: 2000
@@ -29,3 +30,4 @@ checkpoint:
 tlog: null
 health_file: /tmp/companion.health
 log_level: INFO
+signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

@@ -23,6 +23,7 @@ telemetry: highres_imu             # HIGHRES_IMU #105 gyro (rad/s); or attitude 
 reference_source: mavlink          # body rates from SET_ATTITUDE_TARGET, not the scenario's
 max_command_rate_deg_s: 30         # envelope of live commands: the bound (19) is computed for it
 actuator_group: 0
+operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
 safety:
   stale_after_periods: 5           # no valid gyro sample for 5 periods -> stop commanding
   max_plausible_rate_deg_s: 2000   # beyond a typical gyro range: a corrupt sample, skipped
@@ -34,3 +35,4 @@ checkpoint:
 tlog: /var/log/companion/companion.tlog     # LogsDirectory=companion; every packet in and out
 health_file: null                  # systemd's watchdog (WatchdogSec=) plays this role
 log_level: INFO
+signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

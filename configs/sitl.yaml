@@ -11,12 +11,13 @@ connect: udpin://0.0.0.0:14540     # all interfaces: the stub reaches it as comp
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null                    # share the autopilot's system id once seen
 autopilot:
-  system_id: null                  # the stub's (1 unless changed): first autopilot heartbeat seen
+  system_id: 1                     # the stub's (--system-id, default 1); null only with signing
   component_id: 1
 telemetry: attitude                # ATTITUDE #30 rollspeed/pitchspeed/yawspeed, rad/s
 reference_source: scenario         # the scenario's reference, as in `companion simulate paper`
 max_command_rate_deg_s: 30
 actuator_group: 0
+operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
 safety:
   stale_after_periods: 5           # 0.5 s at the paper's 10 Hz
   max_plausible_rate_deg_s: 2000
@@ -28,3 +29,4 @@ checkpoint:
 tlog: null                         # e.g. out/sitl.tlog (relative to this file)
 health_file: /tmp/companion.health # the Dockerfile's HEALTHCHECK reads this file's age
 log_level: INFO
+signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

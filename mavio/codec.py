@@ -13,8 +13,11 @@ from types import ModuleType
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from mavio.errors import LinkConfigError
+from mavio.signing import SigningGuard
 
 __all__ = ["MavlinkCodec", "load_dialect"]
+
+_SETUP_SIGNING_ID = 256  # MAVLINK_MSG_ID_SETUP_SIGNING, the same in every dialect
 
 
 def load_dialect(name: str) -> ModuleType:
@@ -48,6 +51,9 @@ class MavlinkCodec:
         Source ids written into encoded packets (0-255).
     dialect : str
         Name of a ``pymavlink.dialects.v20`` module.
+    signing : SigningGuard, optional
+        Sign every encoded packet and check every received one (see :mod:`mavio.signing`);
+        the encoder and all per-source parsers share its state.
 
     Attributes
     ----------
@@ -57,31 +63,40 @@ class MavlinkCodec:
         Malformed chunks or packets with a bad CRC seen by :meth:`parse`.
     unknown_messages : int
         Valid packets whose message id the dialect does not know (dropped).
+    refused_setup_signing : int
+        SETUP_SIGNING packets dropped: a key never comes from the link.
     """
 
     #: Parser states kept for distinct sources; the oldest is forgotten beyond this.
     MAX_SOURCES = 32
 
-    def __init__(self, system_id: int, component_id: int, dialect: str = "common") -> None:
+    def __init__(self, system_id: int, component_id: int, dialect: str = "common",
+                 signing: SigningGuard | None = None) -> None:
         for name, value in (("system_id", system_id), ("component_id", component_id)):
             if not 0 <= value <= 255:
                 raise LinkConfigError(f"{name} {value!r} out of range 0-255")
         self._module = load_dialect(dialect)
+        self.signing = signing
         self.mav = self._new_mav(system_id, component_id)
         self._bad_data_type = self._module.MAVLink_bad_data
         self._unknown_type = self._module.MAVLink_unknown
         self._parsers: dict[object, object] = {}
         self.bad_packets = 0
         self.unknown_messages = 0
+        self.refused_setup_signing = 0
 
     def _new_mav(self, system_id: int, component_id: int):
         mav = self._module.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         # Robust mode returns BAD_DATA pseudo-messages instead of raising.
         mav.robust_parsing = True
+        if self.signing is not None:
+            self.signing.attach(mav)
         return mav
 
     def encode(self, msg: MAVLink_message) -> bytes:
         """Pack ``msg`` into a MAVLink 2 packet and advance the sequence number."""
+        if self.signing is not None:
+            self.signing.refresh_timestamp()
         data = msg.pack(self.mav)
         # pack() alone does not advance seq (MAVLink.send would); receivers use
         # seq gaps to measure packet loss.
@@ -107,7 +122,12 @@ class MavlinkCodec:
             return []
         good = [m for m in msgs if not isinstance(m, (self._bad_data_type, self._unknown_type))]
         if len(good) != len(msgs):
-            unknown = sum(isinstance(m, self._unknown_type) for m in msgs)
-            self.unknown_messages += unknown
-            self.bad_packets += len(msgs) - len(good) - unknown
+            for m in msgs:
+                if isinstance(m, self._unknown_type):
+                    self.unknown_messages += 1
+                elif isinstance(m, self._bad_data_type) and m.reason != "Invalid signature":
+                    self.bad_packets += 1  # signature refusals are counted by kind in SigningGuard.refused
+        if any(m.get_msgId() == _SETUP_SIGNING_ID for m in good):
+            self.refused_setup_signing += sum(m.get_msgId() == _SETUP_SIGNING_ID for m in good)
+            good = [m for m in good if m.get_msgId() != _SETUP_SIGNING_ID]
         return good

@@ -114,8 +114,9 @@ class Link:
         """Whether the destination can no longer change (see :meth:`lock_peer`)."""
         return False
 
-    def lock_peer(self, source: object) -> None:
-        """Send only to ``source`` from now on (udpin links only).
+    def lock_peer(self, source: object | None) -> None:
+        """Send only to ``source`` from now on (udpin links only); ``None``: to nobody
+        until the next ``lock_peer`` (instead of to whoever sent last).
 
         Raises
         ------
@@ -253,10 +254,10 @@ class _UdpLink(Link):
     def locked(self) -> bool:
         return self._locked
 
-    def lock_peer(self, source: object) -> None:
+    def lock_peer(self, source: object | None) -> None:
         if self.address.scheme != "udpin":
             super().lock_peer(source)  # raises: udpout's destination is fixed
-        self._peer = cast(tuple, source)
+        self._peer = cast(tuple | None, source)
         self._locked = True
         _log.info("%s: peer locked to %s", self.address, source)
 

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 from mavio import eventloop
 from mavio.errors import LinkConfigError
+from mavio.signing import SigningGuard, load_signing_key
 from mixers.errors import ConfigError, DesignError
 from mixers.scenario import load_scenario
 from sitl_stub.endpoint import StubEndpoint
@@ -94,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-disarmed", action="store_true",
                         help="start disarmed: actuator commands are ignored until MAV_CMD_COMPONENT_ARM_DISARM "
                              "(default: start armed)")
+    parser.add_argument("--signing-key", metavar="PATH",
+                        help="MAVLink 2 signing key file (32 bytes, or a passphrase hashed with sha256 as "
+                             "MAVProxy does; mode 600): sign every packet, refuse unsigned or badly signed ones")
     parser.add_argument("--log-level", default="WARNING", type=str.upper, choices=_LOG_LEVELS,
                         help="logging level on stderr (default WARNING)")
     return parser
@@ -112,8 +116,8 @@ def _make_vehicle(args: argparse.Namespace) -> Vehicle:
     return Vehicle(scenario, config)
 
 
-async def _serve(vehicle: Vehicle, url: str, duration_s: float | None) -> None:
-    endpoint = await StubEndpoint.open(vehicle, url)
+async def _serve(vehicle: Vehicle, url: str, duration_s: float | None, signing: SigningGuard | None) -> None:
+    endpoint = await StubEndpoint.open(vehicle, url, signing=signing)
     async with endpoint:
         loop = asyncio.get_running_loop()
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -137,7 +141,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sitl-stub: configuration error: {exc}", file=sys.stderr)
         return 2
     try:
-        eventloop.run(_serve(vehicle, args.connect, args.duration))
+        signing = None if args.signing_key is None else SigningGuard(load_signing_key(args.signing_key,
+                                                                                      "--signing-key"))
+    except LinkConfigError as exc:
+        print(f"sitl-stub: {exc}", file=sys.stderr)
+        return 2
+    try:
+        eventloop.run(_serve(vehicle, args.connect, args.duration, signing))
     except LinkConfigError as exc:
         print(f"sitl-stub: --connect: {exc}", file=sys.stderr)
         return 2

@@ -24,6 +24,7 @@ from collections.abc import Iterable
 from types import TracebackType
 
 from mavio.codec import MavlinkCodec
+from mavio.signing import SigningGuard
 from mavio.transport import Link, open_link
 from mavio.url import LISTEN_SCHEMES, LinkAddress
 from sitl_stub.vehicle import Message, Vehicle
@@ -67,8 +68,10 @@ class StubEndpoint:
         self._last_sample_wall_s = time.monotonic()
 
     @classmethod
-    async def open(cls, vehicle: Vehicle, url: str | LinkAddress) -> StubEndpoint:
-        """Open the link on ``url`` (see :mod:`mavio.url`) and attach the vehicle to it.
+    async def open(cls, vehicle: Vehicle, url: str | LinkAddress, *,
+                   signing: SigningGuard | None = None) -> StubEndpoint:
+        """Open the link on ``url`` (see :mod:`mavio.url`) and attach the vehicle to it;
+        with ``signing``, packets are signed and unsigned or badly signed ones refused.
 
         Raises
         ------
@@ -77,7 +80,7 @@ class StubEndpoint:
         OSError
             The socket or device cannot be opened.
         """
-        codec = MavlinkCodec(vehicle.config.system_id, vehicle.config.component_id)
+        codec = MavlinkCodec(vehicle.config.system_id, vehicle.config.component_id, signing=signing)
         link = await open_link(url)
         endpoint = cls(vehicle, link, codec)
         link.set_receiver(endpoint._on_bytes)

@@ -396,7 +396,8 @@ def test_highres_imu_telemetry_gives_the_same_flight(processes, tmp_path, demo):
 @pytest.mark.timeout(120)
 def test_operator_rate_commands_over_mavlink(tmp_path):
     scenario = load_scenario("sine")
-    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0", reference_source="mavlink")
+    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0", reference_source="mavlink",
+                           operators=((255, 190),))
     service = Service(config, scenario, limits=RunLimits(max_steps=3000), record=True)
     command_rad_s = (0.1, -0.05, 0.02)
 

@@ -13,7 +13,8 @@ import pytest
 
 from companion.config import ServiceConfig
 from companion.loop import STREAM_END_TEXT
-from companion.service import RELOCK_AFTER_S, RunLimits, Service
+from companion.identity import RELOCK_SILENCE_S
+from companion.service import RunLimits, Service
 from mavio.tlog import read_tlog
 from mixers.scenario import load_scenario
 
@@ -123,7 +124,7 @@ def test_follows_an_autopilot_that_restarts_on_a_new_address():
             first.send_signal(signal.SIGTERM)
             await first.wait()
             before = service.loop.counters.commands
-            await asyncio.sleep(RELOCK_AFTER_S + 0.5)
+            await asyncio.sleep(RELOCK_SILENCE_S + 0.5)
             second = await start_stub()  # same ids, new source port, clock restarted at 0
             try:
                 async with asyncio.timeout(20):

@@ -125,7 +125,12 @@ def test_gap_resynchronises_without_touching_theta():
 
 
 def test_operator_rate_commands_drive_the_reference():
-    loop, vehicle = locked_loop("sine", reference_source="mavlink", max_command_rate_deg_s=20)
+    loop, vehicle = locked_loop("sine", reference_source="mavlink", max_command_rate_deg_s=20,
+                                operators=[{"system_id": 255, "component_id": 190}])
+    stranger = Autopilot(254, 190)
+    stray = stranger.stamp(stranger.mav.set_attitude_target_encode(0, 1, 191, 0, [1, 0, 0, 0], 0.1, 0, 0, 0.5))
+    loop.handle(stray, 0.0)
+    assert (loop.counters.operator_commands, loop.counters.operator_unauthorised) == (0, 1), "not a configured operator"
     operator = Autopilot(255, 190)
     target = operator.stamp(operator.mav.set_attitude_target_encode(0, 1, 191, 0, [1, 0, 0, 0], 0.1, -0.2, 0.05, 0.5))
     loop.handle(target, 0.0)
