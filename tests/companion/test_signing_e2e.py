@@ -1,0 +1,118 @@
+"""Signed flight against the signed stub (separate process, loopback UDP) while a spoofer attacks."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.config import ServiceConfig, SigningConfig
+from companion.service import RunLimits, Service
+from mavio.codec import MavlinkCodec
+from mavio.signing import SigningGuard
+from mavio.transport import open_link
+from mixers.scenario import load_scenario
+
+PYTHON = sys.executable
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+PASSPHRASE = b"correct horse battery staple"
+
+
+def key_file(tmp_path: Path) -> Path:
+    path = tmp_path / "mavlink.key"
+    path.write_bytes(PASSPHRASE + b"\n")
+    path.chmod(0o600)
+    return path
+
+
+def autopilot_packets(codec: MavlinkCodec, k: int) -> list[bytes]:
+    """A heartbeat and a wild ATTITUDE with the autopilot's ids 1/1, newer than any real sample."""
+    return [codec.encode(codec.mav.heartbeat_encode(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)),
+            codec.encode(codec.mav.attitude_encode(10_000_000 + k, 0, 0, 0, 20.0, -20.0, 20.0))]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_with_signing_the_spoofer_gets_nothing_and_every_forgery_is_refused(tmp_path: Path) -> None:
+    key = key_file(tmp_path)
+    scenario = load_scenario("paper")
+    # No autopilot.system_id: with signing required, the first *signed* heartbeat locks.
+    config = ServiceConfig(scenario="paper", connect="udpin://127.0.0.1:0",
+                           autopilot=ServiceConfig().autopilot.__class__(system_id=None),
+                           signing=SigningConfig(key_file=key))
+    service = Service(config, scenario, limits=RunLimits(duration_s=30.0))
+    to_spoofer: list[bytes] = []
+    real_key = hashlib.sha256(PASSPHRASE).digest()
+
+    async def body() -> None:
+        while service.link is None or service.link.local_address is None:
+            await asyncio.sleep(0.01)
+        port = service.link.local_address[1]
+        unsigned = MavlinkCodec(1, 1, dialect="ardupilotmega")
+        wrong_key = MavlinkCodec(1, 1, dialect="ardupilotmega",
+                                 signing=SigningGuard(hashlib.sha256(b"guess").digest()))
+        # captured a second ago on the autopilot's link id 9 (e.g. its telemetry radio)
+        other_link = MavlinkCodec(1, 1, dialect="ardupilotmega",
+                                  signing=SigningGuard(real_key, link_id=9, clock=lambda: time.time() - 1.0))
+        stale = MavlinkCodec(1, 1, dialect="ardupilotmega",
+                             signing=SigningGuard(real_key, link_id=3, clock=lambda: 1_700_000_000.0))
+        spoofer = await open_link(f"udpout://127.0.0.1:{port}", on_bytes=lambda data, _: to_spoofer.append(data))
+        # The spoofer is there first, before the real autopilot's first heartbeat ...
+        for k in range(50):
+            for packet in autopilot_packets(unsigned, k) + autopilot_packets(wrong_key, k):
+                spoofer.send(packet)
+            await asyncio.sleep(0.002)
+        stub = await asyncio.create_subprocess_exec(
+            PYTHON, "-m", "sitl_stub", "--scenario", "paper", "--connect", f"udpout://127.0.0.1:{port}",
+            "--lockstep", "--signing-key", str(key), stdout=asyncio.subprocess.DEVNULL, env=ENV)
+        try:
+            # ... and keeps going while the vehicle flies, and after it falls silent.
+            k = 50
+            while service.loop.counters.commands < 300:
+                for packet in autopilot_packets(unsigned, k) + autopilot_packets(wrong_key, k):
+                    spoofer.send(packet)
+                k += 1
+                await asyncio.sleep(0.005)
+            # A genuine-key packet stolen from another link of the autopilot, and one from the past
+            # (a minute behind the companion's clock): both refused; neither gets the stream.
+            spoofer.send(other_link.encode(other_link.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)))
+            spoofer.send(stale.encode(stale.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)))
+            stub.send_signal(signal.SIGTERM)
+            await stub.wait()
+            silent_since = asyncio.get_running_loop().time()
+            while asyncio.get_running_loop().time() - silent_since < 4.0:  # beyond the relock window
+                for packet in autopilot_packets(unsigned, k) + autopilot_packets(wrong_key, k):
+                    spoofer.send(packet)
+                k += 1
+                await asyncio.sleep(0.005)
+        finally:
+            if stub.returncode is None:
+                stub.send_signal(signal.SIGTERM)
+                await stub.wait()
+            await spoofer.close()
+            service.stop()
+
+    async def main() -> None:
+        task = asyncio.create_task(service.run())
+        await body()
+        await task
+
+    asyncio.run(main())
+    summary = service.summary()
+    refused = summary["refused_packets"]
+    assert to_spoofer == [], "not one packet (heartbeat, health, command) to the spoofer"
+    assert service.loop.autopilot == (1, 1) and service.identity.relocks == 0
+    assert service.loop.counters.commands >= 300
+    assert service.loop.counters.skipped == 0, "no spoofed sample reached the loop"
+    assert refused["unsigned"] > 300 and refused["bad_signature"] > 300
+    assert refused["cross_link"] == 1 and refused["too_old"] == 1
+    print(f"refused by kind: {refused}; commands {service.loop.counters.commands}")
