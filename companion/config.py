@@ -20,7 +20,12 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
     safety:
       stale_after_periods: 5         # no valid sample for this many periods -> stop, freeze
       max_plausible_rate_deg_s: 2000 # samples beyond this are skipped and counted
-      theta_bound: null              # projection radius for theta_hat (Frobenius); null: none
+      theta_bound: null              # projection radius for theta_hat (Frobenius); null: the scenario's,
+                                     #   else 3 ||M^+||_F (mixers.safe_adaptation.default_theta_radius)
+      prediction_margin: 2           # samples farther than this x the frame's one-step physical limit
+                                     #   from the prediction A x + B M u are dropped and counted
+      prediction_floor_deg_s: 3      # added to that limit on every axis (gyro noise)
+      resume_after_s: 1              # clean telemetry needed before adaptation resumes after a fall-back
     health_rate_hz: 2                # NAMED_VALUE_FLOAT / DEBUG_VECT health telemetry
     checkpoint:
       path: null                     # theta_hat checkpoint file; null: none
@@ -63,6 +68,9 @@ class SafetyConfig:
     stale_after_periods: float = 5.0
     max_plausible_rate_rad_s: float = math.radians(2000.0)
     theta_bound: float | None = None
+    prediction_margin: float = 2.0
+    prediction_floor_rad_s: float = math.radians(3.0)
+    resume_after_s: float = 1.0
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -135,6 +143,10 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         stale_after_periods=safety.number("stale_after_periods", 5.0, minimum=1.0),
         max_plausible_rate_rad_s=math.radians(safety.number("max_plausible_rate_deg_s", 2000.0, positive=True)),
         theta_bound=safety.number("theta_bound", None, positive=True),
+        prediction_margin=safety.number("prediction_margin", 2.0, minimum=1.0, maximum=1e6),
+        prediction_floor_rad_s=math.radians(safety.number("prediction_floor_deg_s", 3.0, minimum=0.0,
+                                                          maximum=1e6)),
+        resume_after_s=safety.number("resume_after_s", 1.0, positive=True, maximum=3600.0),
     )
     safety.finish()
     checkpoint = s.section("checkpoint", {})

@@ -31,11 +31,19 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.actuation import MotorCommandMap
+from mixers.allocation import Allocator, PseudoInverseAllocator
 from mixers.controller import RateController
-from mixers.design import Design, make_design
+from mixers.design import Design, make_design, plant_matrices
 from mixers.errors import ConfigError
 from mixers.estimation import effectiveness_from_theta
 from mixers.geometry import effectiveness_matrix
+from mixers.safe_adaptation import (
+    AdaptationMonitor,
+    GateVerdict,
+    SampleGate,
+    default_theta_radius,
+    max_angular_acceleration,
+)
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
@@ -63,6 +71,10 @@ class LoopCounters:
     skipped_non_finite: int = 0
     skipped_implausible: int = 0
     skipped_not_newer: int = 0
+    skipped_early: int = 0  # extra samples closer than 0.75 periods to the last accepted one
+    skipped_unpredicted: int = 0  # farther from the one-step prediction than the frame allows
+    reanchors: int = 0
+    fallbacks: int = 0  # times the adaptive law was replaced by the fixed pseudo-inverse
     reboots: int = 0
     resyncs: int = 0
     saturated_steps: int = 0
@@ -73,7 +85,8 @@ class LoopCounters:
 
     @property
     def skipped(self) -> int:
-        return self.skipped_non_finite + self.skipped_implausible + self.skipped_not_newer
+        return (self.skipped_non_finite + self.skipped_implausible + self.skipped_not_newer + self.skipped_early
+                + self.skipped_unpredicted)
 
 
 @dataclass(slots=True)
@@ -135,6 +148,12 @@ class ControlLoop:
         self._t0_s: float | None = None
         self._last_sample_s: float | None = None
         self._last_valid_arrival_s: float | None = None
+        self.adaptive_allocator: Allocator = controller.allocator
+        self._fixed = PseudoInverseAllocator(controller.design.M)
+        self.gate = _sample_gate(config, scenario, command_map)
+        radius = getattr(controller.allocator, "theta_bound", None) or default_theta_radius(controller.design.M)
+        self.monitor = AdaptationMonitor(radius, resume_samples=max(1, math.ceil(
+            config.safety.resume_after_s * scenario.rate_hz)))
 
     @property
     def autopilot(self) -> tuple[int, int] | None:
@@ -207,6 +226,7 @@ class ControlLoop:
         x = self._x
         x[0], x[1], x[2] = p, q, r
         last = self._last_sample_s
+        verdict = GateVerdict.ACCEPT_NO_ADAPT
         if last is None:
             self._t0_s = t_s
             self.controller.resync(x)
@@ -216,9 +236,24 @@ class ControlLoop:
                 return None
             counters.reboots += 1
             self._t0_s = t_s
+            self.gate.reset()
             self._resync(x, f"companion: autopilot clock went back {last - t_s:.3f} s (reboot?): tracking restarted")
         elif t_s - last > self._gap_s:
+            self.gate.reset()
             self._resync(x, f"companion: {t_s - last:.3f} s gap in telemetry: tracking re-synchronised")
+        else:
+            verdict = self.gate.check(t_s, x)
+            if verdict is GateVerdict.EARLY:
+                counters.skipped_early += 1
+                return None
+            if verdict is GateVerdict.IMPLAUSIBLE:
+                counters.skipped_unpredicted += 1
+                self._watch_adaptation(implausible=True)
+                return None
+            if verdict is GateVerdict.REANCHOR:
+                counters.reanchors += 1
+                self._resync(x, "companion: telemetry disagreed with the plant model "
+                                "4 times in a row: taken as the truth, tracking re-synchronised")
         self._last_sample_s = t_s
         self._last_valid_arrival_s = arrival_s
         if self.state is LoopState.STALE:
@@ -231,7 +266,9 @@ class ControlLoop:
             self._reference.value_at(reference_t_s, self._r)
         else:
             self._r[:] = self._operator_r
-        output = self.controller.step(x, self._r)
+        output = self.controller.step(x, self._r, adapt=verdict is GateVerdict.ACCEPT)
+        self._watch_adaptation(implausible=False)
+        self.gate.commit(t_s, x, output.u)
         if output.saturated:
             counters.saturated_steps += 1
         self.last_error_norm_rad_s = math.sqrt(float(output.e @ output.e))
@@ -240,11 +277,32 @@ class ControlLoop:
         for i, value in enumerate(commands):
             controls[i] = float(value)
         if self.recorder is not None:
-            self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.controller.theta_hat)
+            self.recorder.record(reference_t_s, x, output.x_r, self._r, output.u, self.theta_hat)
         counters.commands += 1
         autopilot = self.autopilot
         return self.mav.set_actuator_control_target_encode(
             int(round(t_s * 1e6)), self.config.actuator_group, autopilot[0], autopilot[1], controls)
+
+    def _watch_adaptation(self, *, implausible: bool) -> None:
+        """Fixed pseudo-inverse while theta_hat is outside its safe set or telemetry is implausible
+        (rule in :mod:`mixers.safe_adaptation`); switches take effect from the next command."""
+        monitor = self.monitor
+        change = monitor.observe(implausible=implausible, theta_hat=self.adaptive_allocator.theta_hat)
+        if change is True:
+            self.adaptive_allocator.restore(monitor.restart_point(self.adaptive_allocator.theta_hat))
+            self.controller.allocator = self._fixed
+            self.counters.fallbacks += 1
+            self.events.append((mavlink.MAV_SEVERITY_WARNING,
+                                f"companion: {monitor.reason}: fixed pseudo-inverse allocation, adaptation frozen"))
+        elif change is False:
+            self.controller.allocator = self.adaptive_allocator  # (10) holds whichever allocator made u(k)
+            self.events.append((mavlink.MAV_SEVERITY_NOTICE, "companion: telemetry consistent again, "
+                                                             "adaptive allocation resumed"))
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """The adaptive estimate (kept, frozen, during a fall-back to the pseudo-inverse)."""
+        return self.adaptive_allocator.theta_hat
 
     def _resync(self, x: np.ndarray, text: str) -> None:
         self.controller.resync(x)
@@ -268,7 +326,7 @@ class ControlLoop:
 
     def health_messages(self, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
         """NAMED_VALUE_FLOAT ERR_NORM, LOOP_STATE, SKIPPED, EFF_i and DEBUG_VECT THETA_i (row i)."""
-        theta = self.controller.theta_hat
+        theta = self.theta_hat
         effectiveness = effectiveness_from_theta(self.controller.design.M, theta)
         encode_float = self.mav.named_value_float_encode
         messages = [
@@ -295,12 +353,21 @@ def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
     )
 
 
+def _sample_gate(config: ServiceConfig, scenario: Scenario, command_map: MotorCommandMap) -> SampleGate:
+    M = effectiveness_matrix(scenario.frame)  # torque rows (3, l), whatever the allocator's M holds
+    A, B = plant_matrices(scenario.frame.inertia_kg_m2, scenario.period_s)
+    alpha_max = max_angular_acceleration(M, scenario.frame.inertia_kg_m2, command_map.u_min, command_map.u_max)
+    return SampleGate(A=A, B=B, M=M, period_s=scenario.period_s, alpha_max_rad_s2=alpha_max,
+                      margin=config.safety.prediction_margin, floor_rad_s=config.safety.prediction_floor_rad_s)
+
+
 def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink,
                identity: Identity | None = None) -> tuple[ControlLoop, Design]:
-    """The control loop the service and replay run (validates eta0 against (19))."""
+    """The control loop the service and replay run (validates eta0 against (19)); theta_hat
+    is projected onto ``safety.theta_bound``, else the scenario's, else a radius from the frame."""
     design = service_design(config, scenario)
-    if config.safety.theta_bound is not None:
-        scenario = scenario_with_theta_bound(scenario, config.safety.theta_bound)
+    theta_bound = config.safety.theta_bound or scenario.adaptation.theta_bound or default_theta_radius(design.M)
+    scenario = scenario_with_theta_bound(scenario, theta_bound)
     command_map = scenario.command_map()
     if command_map is None:
         raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")

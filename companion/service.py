@@ -264,7 +264,7 @@ class Service:
             log.warning("%s: ignored, starting from theta_hat = 0", exc)
             self.loop.events.append((mavlink.MAV_SEVERITY_WARNING, f"companion: checkpoint ignored ({exc})"))
             return
-        self.loop.controller.allocator.restore(theta)
+        self.loop.adaptive_allocator.restore(theta)
         log.info("theta_hat restored from checkpoint %s", path)
 
     def _save_checkpoint(self) -> None:
@@ -272,7 +272,7 @@ class Service:
         if path is None or not self.scenario.adaptation.enabled:
             return
         try:
-            save_checkpoint(path, self.loop.controller.theta_hat, frame_name=self.scenario.frame.name,
+            save_checkpoint(path, self.loop.theta_hat, frame_name=self.scenario.frame.name,
                             M=self.design.M, steps=self.loop.counters.commands)
         except OSError as exc:
             log.error("checkpoint %s not written: %s", path, exc)
@@ -306,7 +306,7 @@ class Service:
     @property
     def eta0(self) -> float:
         """The learning rate in use (0 for the pseudo-inverse baseline)."""
-        return self.loop.controller.allocator.eta0 if self.scenario.adaptation.enabled else 0.0
+        return self.loop.adaptive_allocator.eta0 if self.scenario.adaptation.enabled else 0.0
 
     def summary(self) -> dict[str, object]:
         counters = self.loop.counters
@@ -316,7 +316,7 @@ class Service:
         if trajectory is not None:
             result.update(trajectory.summary(eta0=eta0, design=self.design))
         else:
-            result["theta_hat"] = self.loop.controller.theta_hat.tolist()
+            result["theta_hat"] = self.loop.theta_hat.tolist()
         result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}
         result["bad_packets"] = self.codec.bad_packets
         result["refused_packets"] = {**(self.signing.refused if self.signing is not None else {}),

@@ -1,0 +1,204 @@
+"""Guards around the adaptive law (10): a gate for each sample and a monitor for theta_hat.
+
+The update law trusts every sample: one wrong-but-plausible rate (a 20 rad/s glitch,
+an extra sample 5 ms after the real one) enters (10) as a huge prediction error and
+moves ``theta_hat`` by orders of magnitude. Two pure pieces stop that:
+
+:class:`SampleGate` (before (10))
+    *Interval*: a sample closer than :data:`MIN_INTERVAL_PERIODS` control periods to the
+    last accepted one is dropped (extra or double-rate telemetry never counts as a
+    second step); otherwise it spans ``n = round(dt / T)`` periods, and the law adapts
+    only when ``n == 1``.
+    *Value*: the one-step prediction of the plant (7) from the last accepted sample and
+    the command that followed it, ``x_pred = A^n x(k) + sum_{i<n} A^i B M u(k)``,
+    must match the sample on every axis within
+    ``bound_i = n * (margin * T * alpha_max_i + floor)``, where
+    ``alpha_max_i = sum_j |(J^-1 M)_ij| max(|u_min_j|, |u_max_j|)`` (rad/s^2) is the
+    largest angular acceleration the motors can produce about axis i. The true plant
+    ``x(k+1) = A x(k) + B M Lambda u(k) + d`` differs from the prediction by
+    ``B M (Lambda - I) u``, at most ``T alpha_max`` for any Lambda in [0, 1]; the
+    margin (default 2) covers disturbances and another controller holding the motors
+    (the autopilot's fallback), the floor gyro noise. Rejected samples are dropped
+    and counted; :data:`REANCHOR_AFTER` rejections in a row mean the model, not the
+    sample, is wrong: the next one is accepted and tracking re-synchronised.
+
+:class:`AdaptationMonitor` (after (10))
+    The safe set is ``S = {theta : finite, ||theta||_F < radius}`` with the projection
+    radius of the allocator (:func:`default_theta_radius` by default). **Rule**: fall
+    back to the fixed pseudo-inverse ``u = M^+ v_d`` (adaptation frozen) at the first
+    step where theta_hat leaves S (non-finite, or at the projection boundary) or
+    where at least :data:`TRIP_REJECTIONS` of the last :data:`TRIP_WINDOW` samples were
+    implausible; resume adaptation, from the last theta_hat inside S, after
+    ``resume_samples`` consecutive accepted samples with theta_hat in S.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import deque
+
+import numpy as np
+
+__all__ = [
+    "MIN_INTERVAL_PERIODS", "REANCHOR_AFTER", "TRIP_REJECTIONS", "TRIP_WINDOW", "AdaptationMonitor",
+    "GateVerdict", "SampleGate", "default_theta_radius", "max_angular_acceleration",
+]
+
+#: Samples closer than this many periods to the last accepted one are extras.
+MIN_INTERVAL_PERIODS = 0.75
+#: Rejections in a row after which the next sample is taken as the truth (re-anchor).
+REANCHOR_AFTER = 3
+#: The monitor trips when this many of the last TRIP_WINDOW samples were implausible.
+TRIP_REJECTIONS = 3
+TRIP_WINDOW = 10
+#: Default radius: the correction (M Lambda)^+ - M^+ = 3 M^+ that Lambda = 0.25 I needs.
+DEFAULT_RADIUS_PINV_MULTIPLE = 3.0
+
+
+def default_theta_radius(M: np.ndarray) -> float:
+    """Projection radius (Frobenius) for theta_hat: ``3 ||M^+||_F``.
+
+    (M Lambda)^+ = M^+ / lambda for a uniform effectiveness lambda, so a correction of
+    3 M^+ is what every motor at 25 % of its effectiveness needs; beyond that the
+    estimate explains the data with a vehicle that could not fly. M: (n, l).
+    """
+    return DEFAULT_RADIUS_PINV_MULTIPLE * float(np.linalg.norm(np.linalg.pinv(M)))
+
+
+def max_angular_acceleration(M: np.ndarray, inertia_kg_m2: np.ndarray, u_min: np.ndarray,
+                             u_max: np.ndarray) -> np.ndarray:
+    """``alpha_max_i = sum_j |(J^-1 M)_ij| max(|u_min_j|, |u_max_j|)``, shape (3,), rad/s^2.
+
+    M: (3, l) torque effectiveness, N m per (rad/s)^2; inertia (3, 3) kg m^2; u limits (l,).
+    """
+    per_motor = np.maximum(np.abs(np.asarray(u_min, dtype=float)), np.abs(np.asarray(u_max, dtype=float)))
+    return np.abs(np.linalg.solve(np.asarray(inertia_kg_m2, dtype=float), M)) @ per_motor
+
+
+class GateVerdict(enum.Enum):
+    ACCEPT = "accept"  # one period after the last accepted sample, as predicted: adapt
+    ACCEPT_NO_ADAPT = "accept_no_adapt"  # first sample, or n > 1 periods since the last accepted one
+    EARLY = "early"  # an extra sample: dropped
+    IMPLAUSIBLE = "implausible"  # farther from the prediction than physics allows: dropped
+    REANCHOR = "reanchor"  # implausible once too often: accepted, tracking re-synchronised
+
+
+class SampleGate:
+    """Interval and value check of each rate sample against the plant's one-step prediction.
+
+    Parameters
+    ----------
+    A : (3, 3), B : (3, 3)
+        Discrete plant (7).
+    M : (3, l)
+        Torque effectiveness (nominal, Lambda = I).
+    period_s : float
+        Control period T.
+    alpha_max_rad_s2 : (3,)
+        From :func:`max_angular_acceleration`.
+    margin : float
+        Multiple of the physical bound allowed (>= 1).
+    floor_rad_s : float
+        Added to each axis' bound (gyro noise).
+    """
+
+    def __init__(self, *, A: np.ndarray, B: np.ndarray, M: np.ndarray, period_s: float,
+                 alpha_max_rad_s2: np.ndarray, margin: float = 2.0, floor_rad_s: float = 0.05) -> None:
+        self._A = np.asarray(A, dtype=float)
+        self._BM = np.asarray(B, dtype=float) @ np.asarray(M, dtype=float)
+        self.period_s = float(period_s)
+        self.step_bound_rad_s = margin * self.period_s * np.asarray(alpha_max_rad_s2, dtype=float) + floor_rad_s
+        self._x = np.zeros(self._A.shape[0])
+        self._u = np.zeros(self._BM.shape[1])
+        self._t_s: float | None = None
+        self._in_a_row = 0
+        self.innovation_rad_s = np.zeros(self._A.shape[0])  # of the last checked sample
+
+    def reset(self) -> None:
+        """Forget the last sample (after a gap or a reboot the next one starts afresh)."""
+        self._t_s = None
+        self._in_a_row = 0
+
+    def check(self, t_s: float, x: np.ndarray) -> GateVerdict:
+        """Verdict for a sample x (3,) rad/s taken at ``t_s`` (s, autopilot clock, newer than the last)."""
+        if self._t_s is None:
+            return GateVerdict.ACCEPT_NO_ADAPT
+        periods = (t_s - self._t_s) / self.period_s
+        if periods < MIN_INTERVAL_PERIODS:
+            return GateVerdict.EARLY
+        steps = max(1, round(periods))
+        predicted = self._x.copy()
+        for _ in range(steps):
+            predicted = self._A @ predicted + self._BM @ self._u
+        np.subtract(x, predicted, out=self.innovation_rad_s)
+        if np.all(np.abs(self.innovation_rad_s) <= steps * self.step_bound_rad_s):
+            self._in_a_row = 0
+            return GateVerdict.ACCEPT if steps == 1 else GateVerdict.ACCEPT_NO_ADAPT
+        self._in_a_row += 1
+        if self._in_a_row > REANCHOR_AFTER:
+            self._in_a_row = 0
+            return GateVerdict.REANCHOR
+        return GateVerdict.IMPLAUSIBLE
+
+    def commit(self, t_s: float, x: np.ndarray, u: np.ndarray) -> None:
+        """Record an accepted sample x (3,) and the command u (l,) answered to it, (rad/s)^2."""
+        self._t_s = t_s
+        np.copyto(self._x, x)
+        np.copyto(self._u, u)
+
+
+class AdaptationMonitor:
+    """Decides, per accepted or rejected sample, whether the adaptive allocator may run.
+
+    Parameters
+    ----------
+    radius : float
+        Projection radius of theta_hat (Frobenius); S is the open ball of this radius.
+    resume_samples : int
+        Consecutive clean samples (accepted, theta_hat in S) needed to resume.
+    """
+
+    def __init__(self, radius: float, resume_samples: int) -> None:
+        self.radius = float(radius)
+        self.resume_samples = int(resume_samples)
+        self.fallback = False
+        self.trips = 0
+        self.reason = ""
+        self._recent: deque[bool] = deque(maxlen=TRIP_WINDOW)  # True: implausible
+        self._clean = 0
+        self.safe_theta_hat: np.ndarray | None = None  # the last estimate seen inside S
+
+    def restart_point(self, theta_hat: np.ndarray) -> np.ndarray:
+        """The estimate to hold during a fall-back: theta_hat if in S, else the last one in S (or 0)."""
+        if self.in_safe_set(theta_hat):
+            return theta_hat
+        return self.safe_theta_hat if self.safe_theta_hat is not None else np.zeros_like(theta_hat)
+
+    def in_safe_set(self, theta_hat: np.ndarray) -> bool:
+        return bool(np.all(np.isfinite(theta_hat))) and float(np.linalg.norm(theta_hat)) < self.radius * (1 - 1e-9)
+
+    def observe(self, *, implausible: bool, theta_hat: np.ndarray) -> bool | None:
+        """Feed one sample's outcome and the estimate after it; returns True when falling back
+        now, False when resuming now, None otherwise. During a fall-back pass the held
+        estimate (:meth:`restart_point`)."""
+        self._recent.append(implausible)
+        safe = self.in_safe_set(theta_hat)
+        if not self.fallback:
+            if safe:
+                self.safe_theta_hat = np.array(theta_hat, dtype=float)
+            if not safe:
+                self.reason = "theta_hat left its safe set"
+            elif sum(self._recent) >= TRIP_REJECTIONS:
+                self.reason = f"{sum(self._recent)} of the last {len(self._recent)} samples implausible"
+            else:
+                return None
+            self.fallback = True
+            self.trips += 1
+            self._clean = 0
+            return True
+        self._clean = self._clean + 1 if safe and not implausible else 0
+        if self._clean >= self.resume_samples:
+            self.fallback = False
+            self._recent.clear()
+            return False
+        return None
