@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from mavio import eventloop
-from mavio.errors import LinkConfigError
+from mavio.errors import LinkConfigError, TlogPathError
 from mixers.design import make_design
 from mixers.errors import ConfigError, DesignError
 from mixers.fields import load_yaml_mapping
@@ -158,6 +158,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .service import RunLimits, Service
 
     config = _service_config(args)
+    for option, value in (("--trajectory", args.trajectory), ("--plot", args.plot),
+                          ("--summary-json", args.summary_json)):
+        if value and not Path(value).resolve().parent.is_dir():
+            raise ConfigError(f"{option}: directory '{Path(value).parent}' of '{value}' does not exist")
     logging.getLogger().setLevel(args.log_level or config.log_level)
     scenario = load_scenario(config.scenario)
     record = bool(args.trajectory or args.plot or args.summary_json)
@@ -304,7 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level or "WARNING", handlers=[handler])
     try:
         return args.func(args)
-    except (ConfigError, DesignError, LinkConfigError, OSError) as exc:
+    except (ConfigError, DesignError, LinkConfigError, TlogPathError, OSError) as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
 

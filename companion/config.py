@@ -134,7 +134,8 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         scenario = str(base_dir / scenario)
     autopilot = s.section("autopilot", {})
     selector = AutopilotSelector(
-        system_id=autopilot.number("system_id", 1, integer=True, minimum=1, maximum=255),
+        system_id=(None if autopilot.raw("system_id", 1) is None else  # null: allowed with signing only
+                   autopilot.number("system_id", 1, integer=True, minimum=1, maximum=255)),
         component_id=autopilot.number("component_id", 1, integer=True, minimum=0, maximum=255),
     )
     autopilot.finish()

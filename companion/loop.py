@@ -304,6 +304,12 @@ class ControlLoop:
         """The adaptive estimate (kept, frozen, during a fall-back to the pseudo-inverse)."""
         return self.adaptive_allocator.theta_hat
 
+    def restart_tracking(self) -> None:
+        """The autopilot moved (relock): its clock may have restarted, so its next sample starts
+        tracking afresh, as the first one did (theta_hat is kept)."""
+        self._last_sample_s = None
+        self.gate.reset()
+
     def _resync(self, x: np.ndarray, text: str) -> None:
         self.controller.resync(x)
         self.counters.resyncs += 1

@@ -29,6 +29,7 @@ from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
 from mavio.transport import Link, open_link
 from mavio.url import parse_url
+from mixers.errors import ConfigError
 from mixers.scenario import AXES, Scenario
 
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
@@ -50,6 +51,14 @@ _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTI
 _MAX_RECORDED_STEPS = 2_000_000
 
 
+def _check_output_directories(config: ServiceConfig) -> None:
+    """Files the service writes must have a directory to go to, before anything starts."""
+    for key, path in (("tlog", config.tlog), ("checkpoint.path", config.checkpoint.path),
+                      ("health_file", config.health_file)):
+        if path is not None and not path.parent.is_dir():
+            raise ConfigError(f"{key}: directory '{path.parent}' of '{path}' does not exist")
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class RunLimits:
     """Optional ends of a run: after ``max_steps`` commands or ``duration_s`` wall seconds."""
@@ -67,6 +76,7 @@ class Service:
         self.scenario = scenario
         self.limits = limits
         check_can_fly(config)
+        _check_output_directories(config)
         self.signing = (None if config.signing is None else
                         SigningGuard(load_signing_key(config.signing.key_file, "signing.key_file"),
                                      require=config.signing.require))
@@ -166,6 +176,7 @@ class Service:
                 if announcement is not None:
                     from_stranger = False
                     link.lock_peer(source)
+                    loop.restart_tracking()
                     loop.events.append((mavlink.MAV_SEVERITY_NOTICE, announcement))
                 elif msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not self._operator_commands:
                     self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
@@ -256,7 +267,13 @@ class Service:
 
     def _load_checkpoint(self) -> None:
         path = self.config.checkpoint.path
-        if path is None or not path.exists():
+        if path is None:
+            return
+        for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a process killed mid-write
+            with contextlib.suppress(OSError):
+                stale.unlink()
+                log.warning("removed %s, a checkpoint write that never finished", stale)
+        if not path.exists():
             return
         try:
             theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.design.M)

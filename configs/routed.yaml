@@ -23,6 +23,9 @@ safety:
   stale_after_periods: 5
   max_plausible_rate_deg_s: 2000
   theta_bound: null
+  prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
+  prediction_floor_deg_s: 3         # gyro noise allowance on every axis
+  resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
 health_rate_hz: 2
 checkpoint:
   path: null

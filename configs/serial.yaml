@@ -28,6 +28,9 @@ safety:
   stale_after_periods: 5           # no valid gyro sample for 5 periods -> stop commanding
   max_plausible_rate_deg_s: 2000   # beyond a typical gyro range: a corrupt sample, skipped
   theta_bound: null                # or a Frobenius radius for theta_hat, sized from a SITL run
+  prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
+  prediction_floor_deg_s: 3         # gyro noise allowance on every axis
+  resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
 health_rate_hz: 2
 checkpoint:
   path: /var/lib/companion/theta_hat.json   # StateDirectory=companion in the systemd unit

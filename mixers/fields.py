@@ -63,13 +63,16 @@ def load_yaml_mapping(path: str | Path, what: str) -> dict[str, Any]:
     Raises
     ------
     ConfigError
-        The file is missing, is not valid YAML, or its top level is not a mapping.
+        The file is missing, is not UTF-8, is not valid YAML, or its top level is not a mapping.
     """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{what} file '{path}': cannot be read ({exc.strerror or exc})") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} file '{path}': not UTF-8 text (byte 0x{exc.object[exc.start]:02x} "
+                          f"at offset {exc.start})") from None
     try:
         data = parse_yaml(text)
     except yaml.YAMLError as exc:

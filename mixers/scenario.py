@@ -82,6 +82,12 @@ class SimulationSettings:
     seed: int = 0
 
 
+#: Highest control rate a scenario may ask for (the service and the stub run up to 1 kHz).
+MAX_RATE_HZ = 1000.0
+#: rate_hz * duration_s cap: offline runs store a few (steps, l, 3) float64 arrays.
+MAX_STEPS = 1_000_000
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class Scenario:
     name: str
@@ -204,8 +210,11 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     frame = load_frame(_vehicle_path(vehicle, base_dir))
     l = frame.motor_count
     model = s.string("model", "linear", choices=MODELS)
-    rate_hz = s.number("rate_hz", positive=True)
+    rate_hz = s.number("rate_hz", positive=True, maximum=MAX_RATE_HZ)
     duration_s = s.number("duration_s", positive=True)
+    if rate_hz * duration_s > MAX_STEPS:  # before anything is sized by the step count
+        raise ConfigError(f"scenario.duration_s: {duration_s!r} s at rate_hz {rate_hz!r} is "
+                          f"{rate_hz * duration_s:.3g} control steps, more than the limit of {MAX_STEPS:,}")
     ref_model = s.section("reference_model")
     continuous_A = ref_model.matrix("continuous_A", shape=(AXES, AXES))
     ref_model.finish()

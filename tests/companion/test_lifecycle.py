@@ -100,7 +100,7 @@ def test_run_bad_connect_flag_exits_2():
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_follows_an_autopilot_that_restarts_on_a_new_address():
+def test_follows_an_autopilot_that_restarts_on_a_new_address(caplog):
     scenario = load_scenario("sine")
     service = Service(ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0"), scenario,
                       limits=RunLimits(duration_s=60.0))
@@ -140,4 +140,5 @@ def test_follows_an_autopilot_that_restarts_on_a_new_address():
 
     before = asyncio.run(body())
     assert service.loop.counters.commands >= before + 20
-    assert service.loop.counters.reboots == 1, "the new process's clock starts again at 0"
+    assert service.identity.relocks == 1, "old address silent, then a 2 s stream from the new one"
+    assert any("re-locked" in record.getMessage() for record in caplog.records), "announced"
