@@ -3,7 +3,8 @@
 Subcommands: design, simulate (offline), run (the service), replay, demo.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
-value), 1 when a check fails (e.g. a replay mismatch).
+value), 1 when a check fails (e.g. a replay mismatch) or ``run`` lost its link with
+``--no-reconnect``.
 """
 
 from __future__ import annotations
@@ -148,6 +149,8 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
         changes["tlog"] = Path(args.tlog)
     if getattr(args, "checkpoint", None):
         changes["checkpoint"] = dataclasses.replace(config.checkpoint, path=Path(args.checkpoint))
+    if getattr(args, "no_reconnect", False):
+        changes["reconnect"] = False
     if getattr(args, "signing_key", None):
         require = config.signing.require if config.signing is not None else True
         changes["signing"] = SigningConfig(key_file=Path(args.signing_key), require=require)
@@ -184,7 +187,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = service.summary()
     if args.summary_json:
         write_atomic(Path(args.summary_json), json.dumps(summary, indent=2))
-    return 0
+    return service.exit_code
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -275,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--signing-key", metavar="PATH",
                      help="MAVLink 2 signing key file: 32 bytes or a passphrase (sha256, as MAVProxy); "
                           "mode 600; unsigned packets refused unless the config says require: false")
+    run.add_argument("--no-reconnect", action="store_true",
+                     help="exit with code 1 when a tcp/serial link is lost (default: re-open it, back-off up to 1 s)")
     run.add_argument("--max-steps", type=_positive(int), metavar="N", help="stop after answering N samples")
     run.add_argument("--duration", type=_positive(float), metavar="S", help="stop after S seconds")
     run.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step at exit")

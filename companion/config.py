@@ -33,6 +33,8 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
     tlog: null                       # .tlog of every packet in and out; null: none
     health_file: null                # touched by the control loop, for container health checks
     log_level: INFO
+    reconnect: true                  # re-open a lost tcp/serial link (back-off 0.1 s doubling to 1 s);
+                                     #   false: stop with exit code 1 when it is lost
     signing: null                    # MAVLink 2 signing, e.g. {key_file: /etc/companion/mav.key, require: true}
     #   key_file: 32 key bytes or a passphrase (sha256 as MAVProxy), mode 600 (mavio.signing)
     #   require: true                # refuse unsigned packets (false: accept them, sign ours)
@@ -103,6 +105,7 @@ class ServiceConfig:
     tlog: Path | None = None
     health_file: Path | None = None
     log_level: str = "INFO"
+    reconnect: bool = True
     signing: SigningConfig | None = None
 
     def replace(self, **changes: Any) -> ServiceConfig:
@@ -187,6 +190,7 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         tlog=_path(s.raw("tlog", None), f"{where}.tlog", base_dir),
         health_file=_path(s.raw("health_file", None), f"{where}.health_file", base_dir),
         log_level=s.string("log_level", "INFO", choices=LOG_LEVELS),
+        reconnect=s.boolean("reconnect", True),
         signing=signing_config,
     )
     s.finish()

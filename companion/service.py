@@ -37,6 +37,7 @@ from .config import ServiceConfig
 from .identity import Identity, check_can_fly, requires_signature
 from .loop import STREAM_END_TEXT, LoopState, TrajectoryRecorder, build_loop
 from .notify import SystemdNotifier
+from .progress import ProgressWatchdog
 from .trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -49,6 +50,11 @@ _SYSTEM_STATUS = {
 _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
               mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
 _MAX_RECORDED_STEPS = 2_000_000
+#: Re-opening a lost tcp/serial link: first retry after this, doubling up to the maximum (s).
+RECONNECT_FIRST_S = 0.1
+RECONNECT_MAX_S = 1.0
+#: Loop events sent as STATUSTEXT (and logged) per second at most; the rest are counted.
+STATUSTEXT_PER_S = 5
 
 
 def _check_output_directories(config: ServiceConfig) -> None:
@@ -96,8 +102,17 @@ class Service:
         self._started_s = time.monotonic()
         self._statustext = StatustextEncoder(mavlink)
         self._ready_sent = False
+        self._reported_state = self.loop.state
+        self._statustext_window_s = 0.0
+        self._statustext_sent = 0
+        self._suppressed = 0
         self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
+        self.samples_arrived = 0  # rate samples from the locked autopilot handed to the loop
+        self.reconnects = 0
+        self.reconnect_times_s: list[float] = []  # link lost -> open again, per reconnect
+        self.exit_code = 0  # 1: the link was lost and reconnect is off
+        self._progress = ProgressWatchdog()
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -117,7 +132,8 @@ class Service:
             async with asyncio.TaskGroup() as group:
                 tasks = [group.create_task(self._heartbeat(), name="heartbeat"),
                          group.create_task(self._health(), name="health"),
-                         group.create_task(self._supervise(), name="supervise")]
+                         group.create_task(self._supervise(), name="supervise"),
+                         group.create_task(self._keep_link(), name="link")]
                 await self._wait_for_end()
                 for task in tasks:
                     task.cancel()
@@ -131,6 +147,39 @@ class Service:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(self.limits.duration_s):
                 await self._stop.wait()
+
+    async def _keep_link(self) -> None:
+        """A tcp/serial link that closes is re-opened with bounded back-off (``reconnect``), or
+        the service stops with exit code 1. UDP and tcpin links do not close by themselves."""
+        while True:
+            assert self.link is not None
+            await self.link.wait_closed()
+            lost_s = time.monotonic()
+            if not self.config.reconnect:
+                log.error("link %s lost; reconnect is off: stopping (exit 1)", self.link.address)
+                self.exit_code = 1
+                self.stop()
+                return
+            log.warning("link %s lost: re-opening", self.link.address)
+            delay_s = RECONNECT_FIRST_S
+            while True:
+                try:
+                    link = await open_link(self.config.connect)
+                    break
+                except OSError as exc:
+                    log.info("re-opening %s failed (%s); next try in %.1f s", self.link.address, exc, delay_s)
+                    await asyncio.sleep(delay_s)
+                    delay_s = min(2.0 * delay_s, RECONNECT_MAX_S)
+            old, self.link = self.link, link  # senders use the new link from here on
+            self.codec.forget_sources()
+            self.loop.restart_tracking()
+            link.set_receiver(self._on_bytes)
+            with contextlib.suppress(OSError):
+                await old.close()
+            self.reconnects += 1
+            self.reconnect_times_s.append(time.monotonic() - lost_s)
+            text = f"companion: link {link.address} re-opened after {self.reconnect_times_s[-1]:.2f} s"
+            self.loop.events.append((mavlink.MAV_SEVERITY_NOTICE, text))
 
     def _announce_address(self) -> None:
         assert self.link is not None
@@ -187,6 +236,8 @@ class Service:
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
+            if locked_before and loop.sample_time_s(msg) is not None:
+                self.samples_arrived += 1
             command = loop.handle(msg, arrival_s, source)
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
@@ -220,12 +271,34 @@ class Service:
 
     # --- periodic tasks ----------------------------------------------------------------------
 
+    def _send_heartbeat(self) -> None:
+        self._reported_state = self.loop.state
+        self._send(self.codec.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            _SYSTEM_STATUS[self._reported_state]))
+
     async def _heartbeat(self) -> None:
         while True:
-            self._send(self.codec.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                _SYSTEM_STATUS[self.loop.state]))
+            self._send_heartbeat()  # and at once on every state change (see _supervise)
             await asyncio.sleep(1.0)
+
+    def _report_events(self, now: float) -> None:
+        """Loop events to the log and as STATUSTEXT, at most STATUSTEXT_PER_S a second; the
+        rest are counted and summed up once a second (a refusal storm is one line a second)."""
+        if now - self._statustext_window_s >= 1.0:
+            if self._suppressed:
+                text = f"companion: {self._suppressed} more messages suppressed in the last second"
+                log.warning("%s", text)
+                self._send_statustext(mavlink.MAV_SEVERITY_WARNING, text)
+            self._statustext_window_s, self._statustext_sent, self._suppressed = now, 0, 0
+        while self.loop.events:
+            severity, text = self.loop.events.popleft()
+            if self._statustext_sent >= STATUSTEXT_PER_S:
+                self._suppressed += 1
+                continue
+            self._statustext_sent += 1
+            log.log(_LOG_LEVEL.get(severity, logging.INFO), "%s", text)
+            self._send_statustext(severity, text)
 
     async def _health(self) -> None:
         period_s = 1.0 / self.config.health_rate_hz
@@ -245,16 +318,21 @@ class Service:
         while True:
             now = time.monotonic()
             self.loop.check_stale(now)
-            while self.loop.events:
-                severity, text = self.loop.events.popleft()
-                log.log(_LOG_LEVEL.get(severity, logging.INFO), "%s", text)
-                self._send_statustext(severity, text)
+            if self.loop.state is not self._reported_state:
+                self._send_heartbeat()  # system_status follows the loop within one period
+            self._report_events(now)
             if now >= next_checkpoint + checkpoint_s:
                 next_checkpoint = now
                 self._save_checkpoint()
             if watchdog_s is not None and now >= next_watchdog:
                 next_watchdog = now + watchdog_s
-                self.notifier.watchdog()
+                counters = self.loop.counters
+                if self._progress.should_feed(arrived=self.samples_arrived,
+                                              handled=counters.commands + counters.skipped):
+                    self.notifier.watchdog()
+                else:
+                    log.error("control path stuck: rate samples arrive, none answered or refused; "
+                              "watchdog not fed")
             if now >= next_second:
                 next_second = now + 1.0
                 if self.tlog is not None:
@@ -339,6 +417,8 @@ class Service:
         result["refused_packets"] = {**(self.signing.refused if self.signing is not None else {}),
                                      "setup_signing": self.codec.refused_setup_signing}
         result["foreign_packets"] = self.foreign_packets
+        result["reconnects"] = self.reconnects
+        result["reconnect_times_s"] = self.reconnect_times_s
         if self.config.tlog is not None:
             result["tlog"] = str(self.config.tlog)
         return result

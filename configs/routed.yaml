@@ -33,4 +33,5 @@ checkpoint:
 tlog: null
 health_file: /tmp/companion.health
 log_level: INFO
+reconnect: true                    # re-open a lost tcp/serial link; false: exit 1
 signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

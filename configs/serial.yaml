@@ -38,4 +38,5 @@ checkpoint:
 tlog: /var/log/companion/companion.tlog     # LogsDirectory=companion; every packet in and out
 health_file: null                  # systemd's watchdog (WatchdogSec=) plays this role
 log_level: INFO
+reconnect: true                    # re-open a lost tcp/serial link; false: exit 1
 signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

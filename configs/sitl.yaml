@@ -32,4 +32,5 @@ checkpoint:
 tlog: null                         # e.g. out/sitl.tlog (relative to this file)
 health_file: /tmp/companion.health # the Dockerfile's HEALTHCHECK reads this file's age
 log_level: INFO
+reconnect: true                    # re-open a lost tcp/serial link; false: exit 1
 signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

@@ -115,6 +115,10 @@ class MavlinkCodec:
             parser.expected_length = self._module.HEADER_LEN_V1 + 2
         return parser
 
+    def forget_sources(self) -> None:
+        """Drop every source's parser state (a re-opened link reuses source keys)."""
+        self._parsers.clear()
+
     def parse(self, data: bytes, source: object = None, *, datagram: bool = False) -> list[MAVLink_message]:
         """Feed bytes received from ``source``; return the complete valid messages (possibly none)."""
         msgs = self._parser(source, datagram).parse_buffer(data)

@@ -313,6 +313,11 @@ class _TcpLink(Link):
         if self.address.scheme == "tcp":
             transport, _ = await loop.create_connection(lambda: _StreamProtocol(self, next(self._ids)), host, port)
             self._local = transport.get_extra_info("sockname")[:2]
+            if transport.get_extra_info("sockname") == transport.get_extra_info("peername"):
+                # TCP simultaneous open: with no listener on a local port in the ephemeral range,
+                # a retry can pick that very port as its source and connect to itself.
+                transport.abort()
+                raise ConnectionRefusedError(f"{self.address}: connected to itself (no listener)")
         else:
             self._server = await loop.create_server(lambda: _StreamProtocol(self, next(self._ids)), host, port)
             self._local = self._server.sockets[0].getsockname()[:2]
