@@ -1,0 +1,82 @@
+"""The service's receive path under a refusal storm and a stranger's flood (no sockets)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.config import ServiceConfig
+from companion.service import STATUSTEXT_PER_S, Service
+from mavio.codec import MavlinkCodec
+from mavio.tlog import TlogWriter, read_tlog
+from mavio.url import parse_url
+from mixers.scenario import load_scenario
+
+AUTOPILOT = ("127.0.0.1", 14580)
+OPERATOR = ("127.0.0.1", 14550)
+STRANGER = ("127.0.0.1", 40000)
+
+
+class FakeLink:
+    def __init__(self) -> None:
+        self.address = parse_url("udpin://127.0.0.1:0")
+        self.datagrams = True
+        self.closed = False
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def lock_peer(self, source: object) -> None:
+        pass
+
+
+def locked_service(tmp_path: Path) -> tuple[Service, FakeLink]:
+    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0", reference_source="mavlink",
+                           operators=((255, 190),), tlog=tmp_path / "run.tlog")
+    service = Service(config, load_scenario("sine"))
+    link = FakeLink()
+    service.link = link  # type: ignore[assignment]
+    service.tlog = TlogWriter(tmp_path / "run.tlog")
+    autopilot = MavlinkCodec(1, 1, dialect="ardupilotmega")
+    service._on_bytes(autopilot.encode(autopilot.mav.heartbeat_encode(
+        mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)), AUTOPILOT)
+    return service, link
+
+
+def statustexts(link: FakeLink) -> list[str]:
+    reader = MavlinkCodec(255, 190, dialect="ardupilotmega")
+    return [m.text for m in reader.parse(b"".join(link.sent)) if m.get_type() == "STATUSTEXT"]
+
+
+def test_a_refusal_storm_is_a_few_statustexts_a_second(tmp_path: Path) -> None:
+    service, link = locked_service(tmp_path)
+    operator = MavlinkCodec(255, 190, dialect="ardupilotmega")
+    for _ in range(8000):  # the issue's storm: NaN rate commands, 8,000 per second
+        service._on_bytes(operator.encode(operator.mav.set_attitude_target_encode(
+            0, 1, 191, 0, [1, 0, 0, 0], math.nan, 0.0, 0.0, 0.5)), OPERATOR)
+    service._report_events(1000.0)
+    service._report_events(1000.5)
+    service._report_events(1001.0)  # a new second: the suppressed count is reported
+    service.tlog.close()
+    texts = statustexts(link)
+    assert service.loop.counters.operator_rejected == 8000
+    refused = [t for t in texts if t.startswith("companion: rate command")]  # first chunk of each
+    assert len(refused) == STATUSTEXT_PER_S
+    summaries = [t for t in texts if "more messages suppressed" in t]
+    # The loop keeps the last 64 events (bounded memory); all but the ones sent are counted.
+    assert summaries == [f"companion: {64 - STATUSTEXT_PER_S} more messages suppressed in the last"]  # 50-char chunk
+    assert len(texts) <= 2 * (STATUSTEXT_PER_S + 1), "each text is at most two STATUSTEXT chunks"
+
+
+def test_strangers_packets_are_not_in_the_tlog(tmp_path: Path) -> None:
+    service, _ = locked_service(tmp_path)
+    stranger = MavlinkCodec(7, 1, dialect="ardupilotmega")
+    for k in range(1000):
+        service._on_bytes(stranger.encode(stranger.mav.attitude_encode(k, 0, 0, 0, 0.0, 0.0, 0.0)), STRANGER)
+    service.tlog.close()
+    sources = {msg.get_srcSystem() for _, msg in read_tlog(tmp_path / "run.tlog")}
+    assert service.foreign_packets == 1000
+    assert 7 not in sources
