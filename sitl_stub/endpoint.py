@@ -35,6 +35,9 @@ _log = logging.getLogger(__name__)
 
 HEARTBEAT_PERIOD_S = 1.0
 LOCKSTEP_RESEND_S = 0.5
+#: udpin: the peer's address may change only after it was silent this long (s).
+PEER_SILENCE_S = 3.0
+_HEARTBEAT_ID = 0
 
 
 class StubEndpoint:
@@ -66,6 +69,7 @@ class StubEndpoint:
         self._stop = asyncio.Event()
         self._duration_s: float | None = None
         self._last_sample_wall_s = time.monotonic()
+        self._peer_heard_s = 0.0
 
     @classmethod
     async def open(cls, vehicle: Vehicle, url: str | LinkAddress, *,
@@ -154,9 +158,25 @@ class StubEndpoint:
         for msg in msgs:
             link.send(codec.encode(msg))
 
+    def _follow_peer(self, msg: Message, source: object) -> None:
+        """udpin: send to the first peer that sent a HEARTBEAT, not to whoever sent last; move
+        to another heartbeat's address only after the peer was silent :data:`PEER_SILENCE_S`."""
+        now = time.monotonic()
+        link = self.link
+        if link.locked and source == link.peer:
+            self._peer_heard_s = now
+        elif msg.get_msgId() == _HEARTBEAT_ID and (not link.locked or now - self._peer_heard_s > PEER_SILENCE_S):
+            if link.locked:
+                _log.warning("peer %s silent %.1f s: now sending to %s", link.peer, now - self._peer_heard_s, source)
+            link.lock_peer(source)
+            self._peer_heard_s = now
+
     def _on_bytes(self, data: bytes, source: object) -> None:
         vehicle = self.vehicle
+        follow = self.link.address.scheme == "udpin"
         for msg in self.codec.parse(data, source, datagram=self.link.datagrams):
+            if follow:
+                self._follow_peer(msg, source)
             samples = vehicle.counters.samples
             try:
                 replies = vehicle.receive(msg)
