@@ -7,7 +7,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.config import ServiceConfig
+from companion.config import CheckpointConfig, ServiceConfig
 from companion.service import STATUSTEXT_PER_S, Service
 from mavio.codec import MavlinkCodec
 from mavio.tlog import TlogWriter, read_tlog
@@ -80,3 +80,12 @@ def test_strangers_packets_are_not_in_the_tlog(tmp_path: Path) -> None:
     sources = {msg.get_srcSystem() for _, msg in read_tlog(tmp_path / "run.tlog")}
     assert service.foreign_packets == 1000
     assert 7 not in sources
+
+
+def test_checkpoint_temp_files_left_by_a_kill_are_removed_at_start(tmp_path: Path) -> None:
+    leftover = tmp_path / ".theta.json.4242.tmp"
+    leftover.write_text('{"half": ')
+    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0",
+                           checkpoint=CheckpointConfig(path=tmp_path / "theta.json"))
+    Service(config, load_scenario("sine"))._load_checkpoint()
+    assert not leftover.exists()
