@@ -109,7 +109,8 @@ class SampleGate:
         self.period_s = float(period_s)
         self.step_bound_rad_s = margin * self.period_s * np.asarray(alpha_max_rad_s2, dtype=float) + floor_rad_s
         self._x = np.zeros(self._A.shape[0])
-        self._u = np.zeros(self._BM.shape[1])
+        self._BMu = np.zeros(self._A.shape[0])  # B M u of the last command
+        self._work = np.zeros(self._A.shape[0])
         self._t_s: float | None = None
         self._in_a_row = 0
         self.innovation_rad_s = np.zeros(self._A.shape[0])  # of the last checked sample
@@ -127,11 +128,11 @@ class SampleGate:
         if periods < MIN_INTERVAL_PERIODS:
             return GateVerdict.EARLY
         steps = max(1, round(periods))
-        predicted = self._x.copy()
+        predicted = self._x
         for _ in range(steps):
-            predicted = self._A @ predicted + self._BM @ self._u
-        np.subtract(x, predicted, out=self.innovation_rad_s)
-        if np.all(np.abs(self.innovation_rad_s) <= steps * self.step_bound_rad_s):
+            predicted = self._A @ predicted + self._BMu
+        innovation = np.subtract(x, predicted, out=self.innovation_rad_s)
+        if (np.abs(innovation, out=self._work) <= steps * self.step_bound_rad_s).all():
             self._in_a_row = 0
             return GateVerdict.ACCEPT if steps == 1 else GateVerdict.ACCEPT_NO_ADAPT
         self._in_a_row += 1
@@ -144,7 +145,7 @@ class SampleGate:
         """Record an accepted sample x (3,) and the command u (l,) answered to it, (rad/s)^2."""
         self._t_s = t_s
         np.copyto(self._x, x)
-        np.copyto(self._u, u)
+        np.matmul(self._BM, u, out=self._BMu)
 
 
 class AdaptationMonitor:
@@ -160,6 +161,7 @@ class AdaptationMonitor:
 
     def __init__(self, radius: float, resume_samples: int) -> None:
         self.radius = float(radius)
+        self._inner_radius_squared = (self.radius * (1 - 1e-9)) ** 2  # the projection's boundary is outside
         self.resume_samples = int(resume_samples)
         self.fallback = False
         self.trips = 0
@@ -175,7 +177,9 @@ class AdaptationMonitor:
         return self.safe_theta_hat if self.safe_theta_hat is not None else np.zeros_like(theta_hat)
 
     def in_safe_set(self, theta_hat: np.ndarray) -> bool:
-        return bool(np.all(np.isfinite(theta_hat))) and float(np.linalg.norm(theta_hat)) < self.radius * (1 - 1e-9)
+        """Finite and strictly inside the ball (a non-finite entry makes the squared norm nan or inf)."""
+        squared = float(np.vdot(theta_hat, theta_hat))
+        return squared < self._inner_radius_squared
 
     def observe(self, *, implausible: bool, theta_hat: np.ndarray) -> bool | None:
         """Feed one sample's outcome and the estimate after it; returns True when falling back
