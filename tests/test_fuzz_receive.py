@@ -93,12 +93,14 @@ class FakeLink:
         self.datagrams = True
         self.closed = False
         self.sent: list[bytes] = []
+        self.locked = False
+        self.peer: object = None
 
     def send(self, data: bytes) -> None:
         self.sent.append(data)
 
     def lock_peer(self, source: object) -> None:
-        pass
+        self.locked, self.peer = True, source
 
 
 def traffic(dialect: ModuleType) -> st.SearchStrategy[list[tuple[str, Any]]]:
