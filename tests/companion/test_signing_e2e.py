@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.config import ServiceConfig, SigningConfig
+from companion.config import AutopilotSelector, ServiceConfig, SigningConfig
 from companion.service import RunLimits, Service
 from mavio.codec import MavlinkCodec
 from mavio.signing import SigningGuard
@@ -45,7 +45,7 @@ def test_with_signing_the_spoofer_gets_nothing_and_every_forgery_is_refused(tmp_
     scenario = load_scenario("paper")
     # No autopilot.system_id: with signing required, the first *signed* heartbeat locks.
     config = ServiceConfig(scenario="paper", connect="udpin://127.0.0.1:0",
-                           autopilot=ServiceConfig().autopilot.__class__(system_id=None),
+                           autopilot=AutopilotSelector(system_id=None),
                            signing=SigningConfig(key_file=key))
     service = Service(config, scenario, limits=RunLimits(duration_s=30.0))
     to_spoofer: list[bytes] = []
