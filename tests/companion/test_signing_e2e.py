@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
 import os
 import signal
+import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -116,3 +119,66 @@ def test_with_signing_the_spoofer_gets_nothing_and_every_forgery_is_refused(tmp_
     assert refused["unsigned"] > 300 and refused["bad_signature"] > 300
     assert refused["cross_link"] == 1 and refused["too_old"] == 1
     print(f"refused by kind: {refused}; commands {service.loop.counters.commands}")
+
+
+def udp_port_bound(port: int) -> bool:
+    """Whether some process has a UDP socket bound to ``port`` (Linux /proc/net/udp)."""
+    wanted = f":{port:04X}"
+    return any(line.split()[1].endswith(wanted) for line in Path("/proc/net/udp").read_text().splitlines()[1:])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_signed_flight_through_mavproxy_with_the_same_passphrase(tmp_path: Path) -> None:
+    key = key_file(tmp_path)
+    summary_path = tmp_path / "summary.json"
+    companion = subprocess.Popen(
+        [PYTHON, "-m", "companion", "run", "--scenario", "paper", "--connect", "udpin://127.0.0.1:0",
+         "--max-steps", "600", "--summary-json", str(summary_path), "--signing-key", str(key)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    started: list[subprocess.Popen] = [companion]
+    try:
+        assert companion.stdout is not None
+        line = companion.stdout.readline()
+        assert "listening on" in line, line
+        companion_port = int(line.rsplit(":", 1)[1])
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            master_port = probe.getsockname()[1]
+        proxy = subprocess.Popen(
+            [str(Path(PYTHON).parent / "mavproxy.py"), f"--master=udpin:127.0.0.1:{master_port}",
+             f"--out=udpout:127.0.0.1:{companion_port}", "--non-interactive", "--nowait",
+             f"--state-basedir={tmp_path}", "--default-modules=signing", "--streamrate=-1",
+             f"--cmd=signing key {PASSPHRASE.decode()}"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, cwd=tmp_path,
+            env={**ENV, "MAVLINK20": "1"})
+        started.append(proxy)
+        deadline = time.monotonic() + 30.0
+        while not udp_port_bound(master_port):  # MAVProxy's master socket, bound after its start-up
+            assert proxy.poll() is None and time.monotonic() < deadline, "MAVProxy did not bind its master port"
+            time.sleep(0.05)
+        stub = subprocess.Popen(
+            [PYTHON, "-m", "sitl_stub", "--scenario", "paper", "--connect", f"udpout://127.0.0.1:{master_port}",
+             "--lockstep", "--signing-key", str(key)], stdout=subprocess.DEVNULL, env=ENV)
+        started.append(stub)
+        assert companion.wait(timeout=120) == 0, companion.stderr.read() if companion.stderr else ""
+    finally:
+        for process in reversed(started):
+            if process.poll() is None:
+                process.terminate()
+                try:
+                    process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+        for stream in (companion.stdout, companion.stderr):
+            if stream is not None:
+                stream.close()
+    summary = json.loads(summary_path.read_text())
+    # Lockstep: the stub stepped only on commands it accepted, signed by the companion and
+    # passed on by MAVProxy; the companion accepted the stub's signatures MAVProxy forwarded.
+    # (MAVProxy forwards already-signed packets as they are; that its own key agrees with ours
+    # is shown by tests/sitl_stub/test_signing_mavproxy.py, where it signs what it forwards.)
+    assert summary["counters"]["commands"] == 600
+    assert summary["refused_packets"]["bad_signature"] == 0 and summary["refused_packets"]["replay"] == 0
+    print(f"through MAVProxy, signed: refused {summary['refused_packets']}")
