@@ -89,3 +89,29 @@ def test_checkpoint_temp_files_left_by_a_kill_are_removed_at_start(tmp_path: Pat
                            checkpoint=CheckpointConfig(path=tmp_path / "theta.json"))
     Service(config, load_scenario("sine"))._load_checkpoint()
     assert not leftover.exists()
+
+
+def test_heartbeat_status_follows_a_state_change_in_the_same_supervision_pass(tmp_path: Path) -> None:
+    import asyncio
+
+    from companion.loop import LoopState
+
+    service, link = locked_service(tmp_path)
+    autopilot = MavlinkCodec(1, 1, dialect="ardupilotmega")
+    service._on_bytes(autopilot.encode(autopilot.mav.attitude_encode(100, 0, 0, 0, 0.0, 0.0, 0.0)), AUTOPILOT)
+
+    async def main() -> list[int]:
+        supervise = asyncio.create_task(service._supervise())
+        try:
+            async with asyncio.timeout(10):
+                while service.loop.state is not LoopState.STALE:  # telemetry stopped: stale after 5 periods
+                    await asyncio.sleep(0.01)
+        finally:
+            supervise.cancel()
+        reader = MavlinkCodec(255, 190, dialect="ardupilotmega")
+        return [m.system_status for m in reader.parse(b"".join(link.sent)) if m.get_type() == "HEARTBEAT"]
+
+    states = asyncio.run(main())
+    service.tlog.close()
+    # The moment the loop is STALE, its HEARTBEAT already says so (not at the next 1 Hz beat).
+    assert states[-1] == mavlink.MAV_STATE_CRITICAL
