@@ -243,3 +243,97 @@ def test_watchdog_is_fed_by_answered_samples_not_by_a_timer(tmp_path: Path) -> N
     assert counts["recovered"] >= 5
     assert counts["wedged loop"] == 0
     assert counts["no telemetry"] >= 5
+
+
+class PtyAutopilot:
+    """An autopilot on the master side of a pseudo-terminal; the service opens the slave by a
+    symlink, which a re-plugged adapter (a new pty) takes over, as udev names a USB serial device."""
+
+    def __init__(self, link_path: Path) -> None:
+        self.link_path = link_path
+        self.codec = MavlinkCodec(1, 1, dialect="ardupilotmega")
+        self.reader = MavlinkCodec(255, 190, dialect="ardupilotmega")
+        self.commands = 0
+        self.master = -1
+        self.t_ms = 0
+
+    def plug(self) -> None:
+        self.master, slave = os.openpty()
+        os.set_blocking(self.master, False)
+        device = os.ttyname(slave)
+        os.close(slave)  # the service opens it by name
+        temporary = self.link_path.with_suffix(".new")
+        temporary.unlink(missing_ok=True)
+        temporary.symlink_to(device)
+        temporary.replace(self.link_path)
+        asyncio.get_running_loop().add_reader(self.master, self._readable)
+
+    def unplug(self) -> None:
+        asyncio.get_running_loop().remove_reader(self.master)
+        os.close(self.master)  # the slave side now reads EIO: the device is gone
+        self.master = -1
+
+    def _readable(self) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except OSError:
+            return
+        for msg in self.reader.parse(data):
+            if msg.get_type() == "SET_ACTUATOR_CONTROL_TARGET":
+                self.commands += 1
+
+    def send_sample(self) -> None:
+        if self.master < 0:
+            return
+        self.t_ms += 100
+        packets = self.codec.encode(self.codec.mav.attitude_encode(self.t_ms, 0, 0, 0, 0.0, 0.0, 0.0))
+        if self.t_ms % 1000 == 0 or self.t_ms == 100:
+            packets = self.codec.encode(self.codec.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)) + packets
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self.master, packets)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_serial_device_lost_and_replugged_is_answering_again(tmp_path: Path) -> None:
+    device = tmp_path / "ttyAUTOPILOT"
+    scenario = load_scenario("sine")
+    autopilot = PtyAutopilot(device)
+    back_after_s: list[float] = []
+
+    async def main() -> None:
+        autopilot.plug()
+        service = Service(ServiceConfig(scenario="sine", connect=f"serial://{device}?baud=921600"), scenario,
+                          limits=RunLimits(duration_s=30.0))
+        task = asyncio.create_task(service.run())
+
+        async def stream_until(count: int) -> None:
+            async with asyncio.timeout(10):
+                while autopilot.commands < count:
+                    autopilot.send_sample()
+                    await asyncio.sleep(0.01)
+
+        try:
+            await stream_until(20)
+            for _ in range(2):
+                autopilot.unplug()
+                async with asyncio.timeout(5):
+                    while service.link is None or not service.link.closed:
+                        await asyncio.sleep(0.005)
+                await asyncio.sleep(0.5)
+                before = autopilot.commands
+                autopilot.plug()
+                plugged_s = time.monotonic()
+                await stream_until(before + 5)
+                back_after_s.append(time.monotonic() - plugged_s)
+        finally:
+            service.stop()
+            await task
+            if autopilot.master >= 0:
+                autopilot.unplug()
+        assert service.reconnects == 2
+
+    asyncio.run(main())
+    print(f"serial: answering again {', '.join(f'{t:.3f}' for t in back_after_s)} s after the device returned")
+    assert max(back_after_s) < 2.0
