@@ -170,6 +170,8 @@ class Service:
                     log.info("re-opening %s failed (%s); next try in %.1f s", self.link.address, exc, delay_s)
                     await asyncio.sleep(delay_s)
                     delay_s = min(2.0 * delay_s, RECONNECT_MAX_S)
+            if self.identity.track_address:
+                link.lock_peer(self.identity.address)  # a re-opened udpin socket keeps the autopilot's address
             old, self.link = self.link, link  # senders use the new link from here on
             self.codec.forget_sources()
             self.loop.restart_tracking()

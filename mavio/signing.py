@@ -176,7 +176,9 @@ class SigningGuard:
         elif timestamp <= known:
             return self._refuse("replay")
         if not pymavlink_check(msgbuf, system, component):
-            return self._refuse("replay")  # not reached: the rules above are pymavlink's, checked first
+            # pymavlink applies the same timestamp rules and HMAC; it can only disagree if its
+            # own rules change in a later release: refuse, counted with the timestamp failures.
+            return self._refuse("replay")
         self._latest[sender] = max(timestamp, self._latest.get(sender, 0))
         return True
 
