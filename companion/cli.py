@@ -4,7 +4,8 @@ Subcommands: design, simulate (offline), campaign (many simulations), run (the s
 demo, bridge.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
-value), 1 when a check fails (e.g. a replay mismatch).
+value), 1 when a check fails (e.g. a replay mismatch) or ``run`` lost its link with
+``--no-reconnect``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mavio import eventloop
+from mavio.errors import LinkConfigError, TlogPathError
 from mavio.logsetup import LOG_LEVELS, configure_logging
 from mixers.design import make_design
 from mixers.errors import ConfigError, DesignError
@@ -34,7 +36,7 @@ from mixers.virtual_inputs import thrust_inputs
 
 from .atomic import write_atomic
 from .bridge.command import add_bridge_parser
-from .config import ServiceConfig, check_connect, load_config
+from .config import ServiceConfig, SigningConfig, check_connect, load_config
 from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
 from .simulation import simulate
 from .trajectory import PlottingUnavailableError, plot_trajectory, require_plotting, run_summary
@@ -189,6 +191,11 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
         changes["tlog"] = Path(args.tlog)
     if getattr(args, "checkpoint", None):
         changes["checkpoint"] = dataclasses.replace(config.checkpoint, path=Path(args.checkpoint))
+    if getattr(args, "no_reconnect", False):
+        changes["reconnect"] = False
+    if getattr(args, "signing_key", None):
+        require = config.signing.require if config.signing is not None else True
+        changes["signing"] = SigningConfig(key_file=Path(args.signing_key), require=require)
     return config.replace(**changes)
 
 
@@ -196,6 +203,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .service import RunLimits, Service
 
     config = _service_config(args)
+    for option, value in (("--trajectory", args.trajectory), ("--plot", args.plot),
+                          ("--summary-json", args.summary_json)):
+        if value and not Path(value).resolve().parent.is_dir():
+            raise ConfigError(f"{option}: directory '{Path(value).parent}' of '{value}' does not exist")
     logging.getLogger().setLevel(args.log_level or config.log_level)
     scenario = load_scenario(config.scenario)
     record = bool(args.trajectory or args.plot or args.summary_json)
@@ -218,7 +229,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = service.summary()
     if args.summary_json:
         write_atomic(Path(args.summary_json), json.dumps(summary, indent=2))
-    return 0
+    return service.exit_code
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -342,6 +353,11 @@ def build_parser() -> argparse.ArgumentParser:
                           "bridge (companion bridge ardupilot)")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
+    run.add_argument("--signing-key", metavar="PATH",
+                     help="MAVLink 2 signing key file: 32 bytes or a passphrase (sha256, as MAVProxy); "
+                          "mode 600; unsigned packets refused unless the config says require: false")
+    run.add_argument("--no-reconnect", action="store_true",
+                     help="exit with code 1 when a tcp/serial link is lost (default: re-open it, back-off up to 1 s)")
     run.add_argument("--max-steps", type=_positive(int), metavar="N", help="stop after answering N samples")
     run.add_argument("--duration", type=_positive(float), metavar="S", help="stop after S seconds")
     run.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step at exit")
@@ -387,7 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, "plot", None):
             require_plotting("--plot")  # before any work, not after a run
         return args.func(args)
-    except (ConfigError, DesignError, OSError, PlottingUnavailableError) as exc:
+    except (ConfigError, DesignError, LinkConfigError, TlogPathError, OSError, PlottingUnavailableError) as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
 

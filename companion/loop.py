@@ -33,11 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mixers.design import Design, make_design
+from mixers.design import Design, make_design, plant_matrices
+from mixers.errors import ConfigError
 from mixers.geometry import effectiveness_matrix
+from mixers.safe_adaptation import AdaptationMonitor, GateVerdict, SampleGate, max_angular_acceleration
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
+from .identity import Identity
 from .outputs import AutopilotOutput, make_output
 from .outputs.base import TrajectoryRecorder, output_text
 
@@ -45,11 +48,6 @@ from .outputs.base import TrajectoryRecorder, output_text
 STREAM_END_TEXT = "companion: stopping, actuator stream ended"
 #: A sample timestamp this far behind the last one means the autopilot rebooted.
 REBOOT_JUMP_S = 1.0
-#: Autopilot types that are not vehicles (ground stations, companions, gimbals...).
-_NOT_VEHICLES = {
-    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_TYPE_ADSB,
-    mavlink.MAV_TYPE_CAMERA, mavlink.MAV_TYPE_ANTENNA_TRACKER,
-}
 
 
 class LoopState(enum.IntEnum):
@@ -67,16 +65,22 @@ class LoopCounters:
     skipped_non_finite: int = 0
     skipped_implausible: int = 0
     skipped_not_newer: int = 0
+    skipped_early: int = 0  # extra samples closer than 0.75 periods to the last accepted one
+    skipped_unpredicted: int = 0  # farther from the one-step prediction than the frame allows
+    reanchors: int = 0
+    fallbacks: int = 0  # times the adaptive law was replaced by the fixed pseudo-inverse
     reboots: int = 0
     resyncs: int = 0
     saturated_steps: int = 0
     foreign_messages: int = 0
     operator_commands: int = 0
     operator_rejected: int = 0
+    operator_unauthorised: int = 0  # from a sender not in ``operators`` (and unsigned)
 
     @property
     def skipped(self) -> int:
-        return self.skipped_non_finite + self.skipped_implausible + self.skipped_not_newer
+        return (self.skipped_non_finite + self.skipped_implausible + self.skipped_not_newer + self.skipped_early
+                + self.skipped_unpredicted)
 
 
 class ControlLoop:
@@ -91,17 +95,19 @@ class ControlLoop:
         What the autopilot is sent (:mod:`companion.outputs`).
     mav : pymavlink MAVLink
         Used only to build message objects (encoding happens at the edge).
+    identity : Identity, optional
+        Who the autopilot is (default: by ids only, no address tracking, unsigned).
     """
 
     def __init__(self, *, config: ServiceConfig, scenario: Scenario, output: AutopilotOutput,
-                 mav: mavlink.MAVLink) -> None:
+                 mav: mavlink.MAVLink, identity: Identity | None = None) -> None:
         self.config = config
         self.scenario = scenario
         self.output = output
         self.mav = mav
         self.state = LoopState.WAITING
         self.counters = LoopCounters()
-        self.autopilot: tuple[int, int] | None = None
+        self.identity = identity or Identity(config, mav, signed=False, track_address=False)
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (MAV_SEVERITY, text) for STATUSTEXT
         self.events.append((mavlink.MAV_SEVERITY_INFO, output_text(output.name)))  # replay reads it from the tlog
         output.events = self.events  # the output's own events (e.g. what the autopilot side reports)
@@ -115,6 +121,19 @@ class ControlLoop:
         self._t0_s: float | None = None
         self._last_sample_s: float | None = None
         self._last_valid_arrival_s: float | None = None
+        self.gate = _sample_gate(config, scenario)
+        self.monitor = AdaptationMonitor(output.safe_radius, resume_samples=max(1, math.ceil(
+            config.safety.resume_after_s * scenario.rate_hz)))
+
+    @property
+    def autopilot(self) -> tuple[int, int] | None:
+        """(system, component) of the locked autopilot (owned by :attr:`identity`)."""
+        return self.identity.autopilot
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """The output's adaptive estimate (kept, frozen, during a fall-back); a copy."""
+        return self.output.theta_hat
 
     @property
     def recorder(self) -> TrajectoryRecorder | None:
@@ -131,15 +150,13 @@ class ControlLoop:
 
     # --- message entry point -------------------------------------------------------------
 
-    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float) -> list[mavlink.MAVLink_message]:
-        """Process one received message; returns the messages to send (often none)."""
+    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float,
+               address: object = None) -> list[mavlink.MAVLink_message]:
+        """Process one received message (from link ``address``); returns the messages to send (often none)."""
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         msg_id = msg.get_msgId()
         if self.autopilot is None:
-            if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self._is_our_autopilot(msg, source):
-                self.autopilot = source
-                if self.config.system_id is None:
-                    self.mav.srcSystem = source[0]  # speak as part of the vehicle we serve
+            if self.identity.lock(msg, address, arrival_s):
                 self.state = LoopState.ACTIVE
                 self.events.append((mavlink.MAV_SEVERITY_INFO,
                                     f"companion: locked onto autopilot {source[0]}/{source[1]}"))
@@ -163,19 +180,14 @@ class ControlLoop:
         sample = self.output.read_sample(msg)
         return None if sample is None else sample[0]
 
-    def _is_our_autopilot(self, msg: mavlink.MAVLink_message, source: tuple[int, int]) -> bool:
-        wanted = self.config.autopilot
-        if wanted.system_id is not None and source[0] != wanted.system_id:
-            return False
-        return (source[1] == wanted.component_id and msg.type not in _NOT_VEHICLES
-                and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
-
     # --- operator rate commands (reference_source: mavlink) --------------------------------
 
     def _on_operator_command(self, msg: mavlink.MAVLink_message) -> None:
-        ours = self.mav.srcSystem, self.mav.srcComponent
-        if (msg.target_system, msg.target_component) != ours:
+        if (msg.target_system, msg.target_component) != self.identity.own_ids:
             self.counters.foreign_messages += 1
+            return
+        if not self.identity.may_command(msg):
+            self.counters.operator_unauthorised += 1
             return
         rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
         limit = self.config.max_command_rate_rad_s
@@ -204,6 +216,7 @@ class ControlLoop:
         x = self._x
         x[0], x[1], x[2] = p, q, r
         last = self._last_sample_s
+        verdict = GateVerdict.ACCEPT_NO_ADAPT
         if last is None:
             self._t0_s = t_s
             self.output.resync(x)
@@ -213,9 +226,24 @@ class ControlLoop:
                 return []
             counters.reboots += 1
             self._t0_s = t_s
+            self.gate.reset()
             self._resync(x, f"companion: autopilot clock went back {last - t_s:.3f} s (reboot?): tracking restarted")
         elif t_s - last > self._gap_s:
+            self.gate.reset()
             self._resync(x, f"companion: {t_s - last:.3f} s gap in telemetry: tracking re-synchronised")
+        else:
+            verdict = self.gate.check(t_s, x)
+            if verdict is GateVerdict.EARLY:
+                counters.skipped_early += 1
+                return []
+            if verdict is GateVerdict.IMPLAUSIBLE:
+                counters.skipped_unpredicted += 1
+                self._watch_adaptation(implausible=True)
+                return []
+            if verdict is GateVerdict.REANCHOR:
+                counters.reanchors += 1
+                self._resync(x, "companion: telemetry disagreed with the plant model "
+                                "4 times in a row: taken as the truth, tracking re-synchronised")
         self._last_sample_s = t_s
         self._last_valid_arrival_s = arrival_s
         if self.state is LoopState.STALE:
@@ -231,11 +259,34 @@ class ControlLoop:
             self._r[:] = self._operator_r
         assert self.autopilot is not None
         messages = self.output.respond(msg, t_s=t_s, x=x, r=self._r, reference_t_s=reference_t_s,
-                                       target=self.autopilot)
+                                       target=self.autopilot, adapt=verdict is GateVerdict.ACCEPT)
+        self._watch_adaptation(implausible=False)
+        self.gate.commit(t_s, x, self.output.applied_u)
         if self.output.saturated:
             counters.saturated_steps += 1
         counters.commands += 1
         return messages
+
+    def _watch_adaptation(self, *, implausible: bool) -> None:
+        """Fixed allocation while theta_hat is outside its safe set or telemetry is implausible
+        (rule in :mod:`mixers.safe_adaptation`); switches take effect from the next command."""
+        monitor = self.monitor
+        change = monitor.observe(implausible=implausible, theta_hat=self.output.theta_hat)
+        if change is True:
+            self.output.fall_back(monitor.restart_point(self.output.theta_hat))
+            self.counters.fallbacks += 1
+            self.events.append((mavlink.MAV_SEVERITY_WARNING,
+                                f"companion: {monitor.reason}: {self.output.fallback_allocation}, adaptation frozen"))
+        elif change is False:
+            self.output.resume_adaptation()
+            self.events.append((mavlink.MAV_SEVERITY_NOTICE, "companion: telemetry consistent again, "
+                                                             "adaptive allocation resumed"))
+
+    def restart_tracking(self) -> None:
+        """The autopilot moved (relock): its clock may have restarted, so its next sample starts
+        tracking afresh, as the first one did (theta_hat is kept)."""
+        self._last_sample_s = None
+        self.gate.reset()
 
     def _resync(self, x: np.ndarray, text: str) -> None:
         self.output.resync(x)
@@ -280,14 +331,29 @@ def service_design(config: ServiceConfig, scenario: Scenario) -> Design:
     )
 
 
-def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink) -> tuple[ControlLoop, Design]:
-    """The control loop the service and replay run, with the output ``config.output``
-    (each output validates its learning rate against its bound (19))."""
+def _sample_gate(config: ServiceConfig, scenario: Scenario) -> SampleGate:
+    """The gate of :mod:`mixers.safe_adaptation` for the frame's torque rows (3, l), whatever is allocated."""
+    command_map = scenario.command_map()
+    if command_map is None:
+        raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
+    M = effectiveness_matrix(scenario.frame)
+    A, B = plant_matrices(scenario.frame.inertia_kg_m2, scenario.period_s)
+    alpha_max = max_angular_acceleration(M, scenario.frame.inertia_kg_m2, command_map.u_min, command_map.u_max)
+    return SampleGate(A=A, B=B, M=M, period_s=scenario.period_s, alpha_max_rad_s2=alpha_max,
+                      margin=config.safety.prediction_margin, floor_rad_s=config.safety.prediction_floor_rad_s)
+
+
+def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink,
+               identity: Identity | None = None) -> tuple[ControlLoop, Design]:
+    """The control loop the service and replay run, with the output ``config.output`` (each
+    output validates its learning rate against its bound (19)); theta_hat is projected onto
+    ``safety.theta_bound``, else the scenario's, else a radius the output derives from the frame."""
     design = service_design(config, scenario)
-    if config.safety.theta_bound is not None:
-        scenario = scenario_with_theta_bound(scenario, config.safety.theta_bound)
+    theta_bound = config.safety.theta_bound or scenario.adaptation.theta_bound
+    if theta_bound is not None:
+        scenario = scenario_with_theta_bound(scenario, theta_bound)
     output = make_output(config, scenario, design)
-    return ControlLoop(config=config, scenario=scenario, output=output, mav=mav), design
+    return ControlLoop(config=config, scenario=scenario, output=output, mav=mav, identity=identity), design
 
 
 def scenario_with_theta_bound(scenario: Scenario, theta_bound: float) -> Scenario:

@@ -115,7 +115,8 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
     report.commands_recomputed = len(recomputed)
     report.commands_recorded = len(recorded)
     report.skipped = {"non_finite": counters.skipped_non_finite, "implausible": counters.skipped_implausible,
-                      "not_newer": counters.skipped_not_newer, "foreign_messages": counters.foreign_messages}
+                      "not_newer": counters.skipped_not_newer, "early": counters.skipped_early,
+                      "unpredicted": counters.skipped_unpredicted, "foreign_messages": counters.foreign_messages}
     report.message_counts = dict(types.most_common())
     report.autopilot = list(loop.autopilot) if loop.autopilot is not None else None
     if recorded:

@@ -24,17 +24,22 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavio.codec import MavlinkCodec
+from mavio.signing import SigningGuard, load_signing_key
 from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
 from mavio.transport import Link, open_link
+from mavio.url import parse_url
+from mixers.errors import ConfigError
 from mixers.scenario import AXES, Scenario
 
 from .atomic import write_atomic
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import ServiceConfig
+from .identity import Identity, check_can_fly, requires_signature
 from .loop import STREAM_END_TEXT, LoopState, build_loop
 from .notify import SystemdNotifier
 from .outputs.base import TrajectoryRecorder
+from .progress import ProgressWatchdog
 from .trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -46,10 +51,20 @@ _SYSTEM_STATUS = {
 }
 _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
               mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
-#: On udpin, an autopilot silent this long may reappear from a new address (restart, new
-#: router port): its next heartbeat, with the same ids, moves the lock there.
-RELOCK_AFTER_S = 3.0
 _MAX_RECORDED_STEPS = 2_000_000
+#: Re-opening a lost tcp/serial link: first retry after this, doubling up to the maximum (s).
+RECONNECT_FIRST_S = 0.1
+RECONNECT_MAX_S = 1.0
+#: Loop events sent as STATUSTEXT (and logged) per second at most; the rest are counted.
+STATUSTEXT_PER_S = 5
+
+
+def _check_output_directories(config: ServiceConfig) -> None:
+    """Files the service writes must have a directory to go to, before anything starts."""
+    for key, path in (("tlog", config.tlog), ("checkpoint.path", config.checkpoint.path),
+                      ("health_file", config.health_file)):
+        if path is not None and not path.parent.is_dir():
+            raise ConfigError(f"{key}: directory '{path.parent}' of '{path}' does not exist")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -68,8 +83,16 @@ class Service:
         self.config = config
         self.scenario = scenario
         self.limits = limits
-        self.codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega")
-        self.loop, self.design = build_loop(config, scenario, self.codec.mav)
+        check_can_fly(config)
+        _check_output_directories(config)
+        self.signing = (None if config.signing is None else
+                        SigningGuard(load_signing_key(config.signing.key_file, "signing.key_file"),
+                                     require=config.signing.require))
+        self.codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega",
+                                  signing=self.signing)
+        self.identity = Identity(config, self.codec.mav, signed=requires_signature(config),
+                                 track_address=parse_url(config.connect).scheme == "udpin")
+        self.loop, self.design = build_loop(config, scenario, self.codec.mav, self.identity)
         if record:
             self.loop.recorder = TrajectoryRecorder(max_rows=limits.max_steps or _MAX_RECORDED_STEPS)
         self.notifier = SystemdNotifier()
@@ -81,10 +104,17 @@ class Service:
         self._started_s = time.monotonic()
         self._statustext = StatustextEncoder(mavlink)
         self._ready_sent = False
-        self._locked_source: object | None = None
-        self._last_from_autopilot_s = 0.0
+        self._reported_state = self.loop.state
+        self._statustext_window_s = 0.0
+        self._statustext_sent = 0
+        self._suppressed = 0
         self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
+        self.samples_arrived = 0  # rate samples from the locked autopilot handed to the loop
+        self.reconnects = 0
+        self.reconnect_times_s: list[float] = []  # link lost -> open again, per reconnect
+        self.exit_code = 0  # 1: the link was lost and reconnect is off
+        self._progress = ProgressWatchdog()
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -95,13 +125,17 @@ class Service:
         self._load_checkpoint()
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
-        self.link = await open_link(self.config.connect, on_bytes=self._on_bytes)
+        self.link = await open_link(self.config.connect)
         try:
+            if self.identity.track_address:
+                self.link.lock_peer(None)  # no destination until the autopilot is identified
+            self.link.set_receiver(self._on_bytes)  # only now: bytes may already be waiting
             self._announce_address()
             async with asyncio.TaskGroup() as group:
                 tasks = [group.create_task(self._heartbeat(), name="heartbeat"),
                          group.create_task(self._health(), name="health"),
-                         group.create_task(self._supervise(), name="supervise")]
+                         group.create_task(self._supervise(), name="supervise"),
+                         group.create_task(self._keep_link(), name="link")]
                 await self._wait_for_end()
                 for task in tasks:
                     task.cancel()
@@ -115,6 +149,41 @@ class Service:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(self.limits.duration_s):
                 await self._stop.wait()
+
+    async def _keep_link(self) -> None:
+        """A tcp/serial link that closes is re-opened with bounded back-off (``reconnect``), or
+        the service stops with exit code 1. UDP and tcpin links do not close by themselves."""
+        while True:
+            assert self.link is not None
+            await self.link.wait_closed()
+            lost_s = time.monotonic()
+            if not self.config.reconnect:
+                log.error("link %s lost; reconnect is off: stopping (exit 1)", self.link.address)
+                self.exit_code = 1
+                self.stop()
+                return
+            log.warning("link %s lost: re-opening", self.link.address)
+            delay_s = RECONNECT_FIRST_S
+            while True:
+                try:
+                    link = await open_link(self.config.connect)
+                    break
+                except OSError as exc:
+                    log.info("re-opening %s failed (%s); next try in %.1f s", self.link.address, exc, delay_s)
+                    await asyncio.sleep(delay_s)
+                    delay_s = min(2.0 * delay_s, RECONNECT_MAX_S)
+            if self.identity.track_address:
+                link.lock_peer(self.identity.address)  # a re-opened udpin socket keeps the autopilot's address
+            old, self.link = self.link, link  # senders use the new link from here on
+            self.codec.forget_sources()
+            self.loop.restart_tracking()
+            link.set_receiver(self._on_bytes)
+            with contextlib.suppress(OSError):
+                await old.close()
+            self.reconnects += 1
+            self.reconnect_times_s.append(time.monotonic() - lost_s)
+            text = f"companion: link {link.address} re-opened after {self.reconnect_times_s[-1]:.2f} s"
+            self.loop.events.append((mavlink.MAV_SEVERITY_NOTICE, text))
 
     def _announce_address(self) -> None:
         assert self.link is not None
@@ -151,25 +220,29 @@ class Service:
     def _on_bytes(self, data: bytes, source: object) -> None:
         received_ns = time.perf_counter_ns()
         arrival_s = time.monotonic()
-        loop = self.loop
-        from_stranger = self._locked_source is not None and source != self._locked_source
-        if not from_stranger and self._locked_source is not None:
-            self._last_from_autopilot_s = arrival_s
-        assert self.link is not None  # bytes arrive only through an open link
-        for msg in self.codec.parse(data, source, datagram=self.link.datagrams):
-            if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
+        loop, identity, link = self.loop, self.identity, self.link
+        assert link is not None
+        from_stranger = not identity.from_autopilot_address(source, arrival_s)
+        for msg in self.codec.parse(data, source, datagram=link.datagrams):
             if from_stranger:
-                if self._relock(msg, source, arrival_s):
+                announcement = identity.consider_relock(msg, source, arrival_s)
+                if announcement is not None:
                     from_stranger = False
+                    link.lock_peer(source)
+                    loop.restart_tracking()
+                    loop.events.append((mavlink.MAV_SEVERITY_NOTICE, announcement))
                 elif msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not self._operator_commands:
                     self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
                     continue
                 # else: an operator's rate command (reference_source: mavlink); the loop checks it
+            if self.tlog is not None:
+                self.tlog.write(msg.get_msgbuf())
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
-            commands = loop.handle(msg, arrival_s)
+            if locked_before and loop.sample_time_s(msg) is not None:
+                self.samples_arrived += 1
+            commands = loop.handle(msg, arrival_s, source)
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
             if commands:
@@ -182,31 +255,13 @@ class Service:
                     self.stop()
 
     def _on_locked(self, source: object) -> None:
-        assert self.link is not None
-        if self.link.address.scheme == "udpin":
+        assert self.link is not None and self.loop.autopilot is not None
+        if self.identity.track_address:
             self.link.lock_peer(source)
-            self._locked_source = source
-            self._last_from_autopilot_s = time.monotonic()
-        assert self.loop.autopilot is not None  # called once the loop has locked on
         log.info("locked onto autopilot %d/%d at %s", *self.loop.autopilot, source)
         if not self._ready_sent:
             self.notifier.ready(status="autopilot link up")
             self._ready_sent = True
-
-    def _relock(self, msg: mavlink.MAVLink_message, source: object, arrival_s: float) -> bool:
-        """Follow the autopilot to a new address once its old one has been silent long enough."""
-        if (arrival_s - self._last_from_autopilot_s < RELOCK_AFTER_S
-                or msg.get_msgId() != mavlink.MAVLINK_MSG_ID_HEARTBEAT
-                or (msg.get_srcSystem(), msg.get_srcComponent()) != self.loop.autopilot):
-            return False
-        assert self.link is not None
-        silent_s = arrival_s - self._last_from_autopilot_s
-        self.link.lock_peer(source)
-        self._locked_source = source
-        self._last_from_autopilot_s = arrival_s
-        self.loop.events.append((mavlink.MAV_SEVERITY_NOTICE,
-                                 f"companion: autopilot silent {silent_s:.1f} s, now heard from {source}: re-locked"))
-        return True
 
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         assert self.link is not None
@@ -221,12 +276,34 @@ class Service:
 
     # --- periodic tasks ----------------------------------------------------------------------
 
+    def _send_heartbeat(self) -> None:
+        self._reported_state = self.loop.state
+        self._send(self.codec.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            _SYSTEM_STATUS[self._reported_state]))
+
     async def _heartbeat(self) -> None:
         while True:
-            self._send(self.codec.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                _SYSTEM_STATUS[self.loop.state]))
+            self._send_heartbeat()  # and at once on every state change (see _supervise)
             await asyncio.sleep(1.0)
+
+    def _report_events(self, now: float) -> None:
+        """Loop events to the log and as STATUSTEXT, at most STATUSTEXT_PER_S a second; the
+        rest are counted and summed up once a second (a refusal storm is one line a second)."""
+        if now - self._statustext_window_s >= 1.0:
+            if self._suppressed:
+                text = f"companion: {self._suppressed} more messages suppressed in the last second"
+                log.warning("%s", text)
+                self._send_statustext(mavlink.MAV_SEVERITY_WARNING, text)
+            self._statustext_window_s, self._statustext_sent, self._suppressed = now, 0, 0
+        while self.loop.events:
+            severity, text = self.loop.events.popleft()
+            if self._statustext_sent >= STATUSTEXT_PER_S:
+                self._suppressed += 1
+                continue
+            self._statustext_sent += 1
+            log.log(_LOG_LEVEL.get(severity, logging.INFO), "%s", text)
+            self._send_statustext(severity, text)
 
     async def _health(self) -> None:
         period_s = 1.0 / self.config.health_rate_hz
@@ -246,16 +323,21 @@ class Service:
         while True:
             now = time.monotonic()
             self.loop.check_stale(now)
-            while self.loop.events:
-                severity, text = self.loop.events.popleft()
-                log.log(_LOG_LEVEL.get(severity, logging.INFO), "%s", text)
-                self._send_statustext(severity, text)
+            if self.loop.state is not self._reported_state:
+                self._send_heartbeat()  # system_status follows the loop within one period
+            self._report_events(now)
             if now >= next_checkpoint + checkpoint_s:
                 next_checkpoint = now
                 self._save_checkpoint()
             if watchdog_s is not None and now >= next_watchdog:
                 next_watchdog = now + watchdog_s
-                self.notifier.watchdog()
+                counters = self.loop.counters
+                if self._progress.should_feed(arrived=self.samples_arrived,
+                                              handled=counters.commands + counters.skipped):
+                    self.notifier.watchdog()
+                else:
+                    log.error("control path stuck: rate samples arrive, none answered or refused; "
+                              "watchdog not fed")
             if now >= next_second:
                 next_second = now + 1.0
                 if self.tlog is not None:
@@ -268,7 +350,13 @@ class Service:
 
     def _load_checkpoint(self) -> None:
         path = self.config.checkpoint.path
-        if path is None or not path.exists():
+        if path is None:
+            return
+        for stale in path.parent.glob(f".{path.name}.*.tmp"):  # left by a process killed mid-write
+            with contextlib.suppress(OSError):
+                stale.unlink()
+                log.warning("removed %s, a checkpoint write that never finished", stale)
+        if not path.exists():
             return
         try:
             theta = load_checkpoint(path, frame_name=self.scenario.frame.name, M=self.loop.output.checkpoint_M)
@@ -334,7 +422,11 @@ class Service:
         result["eta0_max"] = self.loop.output.eta0_max
         result["counters"] = {name: getattr(counters, name) for name in counters.__dataclass_fields__}
         result["bad_packets"] = self.codec.bad_packets
+        result["refused_packets"] = {**(self.signing.refused if self.signing is not None else {}),
+                                     "setup_signing": self.codec.refused_setup_signing}
         result["foreign_packets"] = self.foreign_packets
+        result["reconnects"] = self.reconnects
+        result["reconnect_times_s"] = self.reconnect_times_s
         if self.config.tlog is not None:
             result["tlog"] = str(self.config.tlog)
         return result

@@ -19,10 +19,14 @@ telemetry: attitude
 reference_source: scenario
 max_command_rate_deg_s: 30
 actuator_group: 0
+operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
 safety:
   stale_after_periods: 5
   max_plausible_rate_deg_s: 2000
   theta_bound: null
+  prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
+  prediction_floor_deg_s: 3         # gyro noise allowance on every axis
+  resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
 health_rate_hz: 2
 checkpoint:
   path: null
@@ -30,3 +34,5 @@ checkpoint:
 tlog: null
 health_file: /tmp/companion.health
 log_level: INFO
+reconnect: true                    # re-open a lost tcp/serial link; false: exit 1
+signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

@@ -12,16 +12,20 @@ output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the 
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null                    # share the autopilot's system id once seen
 autopilot:
-  system_id: null                  # the stub's (1 unless changed): first autopilot heartbeat seen
+  system_id: 1                     # the stub's (--system-id, default 1); null only with signing
   component_id: 1
 telemetry: attitude                # ATTITUDE #30 rollspeed/pitchspeed/yawspeed, rad/s
 reference_source: scenario         # the scenario's reference, as in `companion simulate paper`
 max_command_rate_deg_s: 30
 actuator_group: 0
+operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
 safety:
   stale_after_periods: 5           # 0.5 s at the paper's 10 Hz
   max_plausible_rate_deg_s: 2000
   theta_bound: null
+  prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
+  prediction_floor_deg_s: 3         # gyro noise allowance on every axis
+  resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
 health_rate_hz: 2
 checkpoint:
   path: null                       # every SITL run starts from theta_hat = 0
@@ -29,3 +33,5 @@ checkpoint:
 tlog: null                         # e.g. out/sitl.tlog (relative to this file)
 health_file: /tmp/companion.health # the Dockerfile's HEALTHCHECK reads this file's age
 log_level: INFO
+reconnect: true                    # re-open a lost tcp/serial link; false: exit 1
+signing: null                      # MAVLink 2 signing: {key_file: /etc/companion/mavlink.key, require: true}

@@ -114,8 +114,9 @@ class Link:
         """Whether the destination can no longer change (see :meth:`lock_peer`)."""
         return False
 
-    def lock_peer(self, source: object) -> None:
-        """Send only to ``source`` from now on (udpin links only).
+    def lock_peer(self, source: object | None) -> None:
+        """Send only to ``source`` from now on (udpin links only); ``None``: to nobody
+        until the next ``lock_peer`` (instead of to whoever sent last).
 
         Raises
         ------
@@ -255,10 +256,10 @@ class _UdpLink(Link):
     def locked(self) -> bool:
         return self._locked
 
-    def lock_peer(self, source: object) -> None:
+    def lock_peer(self, source: object | None) -> None:
         if self.address.scheme != "udpin":
             super().lock_peer(source)  # raises: udpout's destination is fixed
-        self._peer = cast(tuple, source)
+        self._peer = cast(tuple | None, source)
         self._locked = True
         _log.info("%s: peer locked to %s", self.address, source)
 
@@ -314,6 +315,11 @@ class _TcpLink(Link):
         if self.address.scheme == "tcp":
             transport, _ = await loop.create_connection(lambda: _StreamProtocol(self, next(self._ids)), host, port)
             self._local = transport.get_extra_info("sockname")[:2]
+            if transport.get_extra_info("sockname") == transport.get_extra_info("peername"):
+                # TCP simultaneous open: with no listener on a local port in the ephemeral range,
+                # a retry can pick that very port as its source and connect to itself.
+                transport.abort()
+                raise ConnectionRefusedError(f"{self.address}: connected to itself (no listener)")
         else:
             self._server = await loop.create_server(lambda: _StreamProtocol(self, next(self._ids)), host, port)
             self._local = self._server.sockets[0].getsockname()[:2]

@@ -45,6 +45,7 @@ from mixers.factor_adaptation import (
     normalised_plant,
     slew_limited,
 )
+from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import Scenario
 
 from .base import TrajectoryRecorder, float32_bits
@@ -102,6 +103,7 @@ class ArdupilotLua:
     """
 
     name: ClassVar[str] = "ardupilot-lua"
+    fallback_allocation: ClassVar[str] = "nominal factor table"
     sample_message_id = _DEBUG_FLOAT_ARRAY
 
     def __init__(self, *, plant: NormalisedPlant, adapter: FactorTableAdapter | None,
@@ -129,6 +131,9 @@ class ArdupilotLua:
         self._refused_reported = 0.0
         self._refusal_reported_at = -_REFUSAL_REPORT_SAMPLES
         self._reported_samples = 0
+        self._fixed = False  # the loop's monitor froze adaptation: the nominal table is sent
+        self.applied_u = np.zeros(self.motor_count)
+        self.safe_radius = default_theta_radius(plant.M_n)
 
     # --- samples --------------------------------------------------------------------------
 
@@ -139,7 +144,7 @@ class ArdupilotLua:
         return msg.time_usec * 1e-6, data[0], data[1], data[2]
 
     def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
-                reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
+                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
         data = msg.data
         self._report_script(int(data[7]), int(data[8]), data[14])
         x_now = np.array([x[0], x[1], x[2], data[9]])
@@ -152,18 +157,21 @@ class ArdupilotLua:
             self._prev = None
             self.samples_not_learnt += 1
             return []
+        shown = self._F_nominal32 if flown is None else flown
+        self.applied_u = self.command_map.from_normalised(shown @ v_now)
         if self.recorder is not None:
-            shown = self._F_nominal32 if flown is None else flown
-            u = self.command_map.from_normalised(shown @ v_now)
-            self.recorder.record(reference_t_s, x=x, x_r=desired, r=desired, u=u, theta_hat=self.theta_hat)
+            self.recorder.record(reference_t_s, x=x, x_r=desired, r=desired, u=self.applied_u,
+                                 theta_hat=self.theta_hat)
         if self.adapter is None:
             return []
+        if not adapt or self._fixed:
+            self._prev = None  # nothing is learnt across this sample
         self._learn(x_now, v_now, e_now, flown)
         self._samples += 1
         if self._samples % TABLE_EVERY_SAMPLES:
             return []
-        base = self._F_nominal32 if flown is None else flown
-        table = slew_limited(base, self.adapter.table(), MAX_FACTOR_STEP)
+        target_table = self._F_nominal32 if self._fixed else self.adapter.table()
+        table = slew_limited(shown, target_table, MAX_FACTOR_STEP)
         return [self._table_message(msg.time_usec, table, target)]
 
     def _report_script(self, sequence: int, state: int, refused: float) -> None:
@@ -221,6 +229,14 @@ class ArdupilotLua:
 
     def resync(self, x: np.ndarray) -> None:
         self._prev = None
+
+    def fall_back(self, theta_hold: np.ndarray) -> None:
+        """Freeze the estimate at ``theta_hold`` and steer the script back to the nominal table."""
+        self.restore(theta_hold)
+        self._fixed = True
+
+    def resume_adaptation(self) -> None:
+        self._fixed = False
 
     # --- estimate, replay, health -----------------------------------------------------------
 

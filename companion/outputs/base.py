@@ -57,22 +57,28 @@ class AutopilotOutput(Protocol):
     Attributes
     ----------
     name : str                 config ``output:`` value
+    fallback_allocation : str  what flies while the monitor has frozen adaptation (for STATUSTEXT)
     sample_message_id : int    the MAVLink message that carries rate samples
     motor_count : int
     eta0, eta0_max : float     learning rate in use (0 when not adapting) and its bound (19)
     checkpoint_M : (n, l)      the effectiveness theta_hat (l x n) belongs to (checkpoint fingerprint)
     speeds                     what the recorded ``u`` is (squared speeds about hover or absolute)
+    safe_radius : float        radius of theta_hat's safe set (the projection radius; :mod:`mixers.safe_adaptation`)
+    applied_u : (l,)           squared rotor speeds about hover the last response applied ((rad/s)^2)
     recorder                   optional per-step recorder (set by the service)
     events                     (MAV_SEVERITY, text) the output wants sent as STATUSTEXT
     """
 
     name: ClassVar[str]
+    fallback_allocation: ClassVar[str]  # what flies while adaptation is frozen, for STATUSTEXT
     sample_message_id: int
     motor_count: int
     eta0: float
     eta0_max: float
     checkpoint_M: np.ndarray
     speeds: SquaredSpeeds
+    safe_radius: float
+    applied_u: np.ndarray
     recorder: TrajectoryRecorder | None
     last_error_norm_rad_s: float
     saturated: bool  # the last response was clipped to a limit
@@ -83,8 +89,17 @@ class AutopilotOutput(Protocol):
         ...
 
     def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
-                reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
-        """Messages answering one validated sample ``msg`` (rates ``x``, command ``r``)."""
+                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
+        """Messages answering one validated sample ``msg`` (rates ``x``, command ``r``); learn from
+        the step that led to it only if ``adapt`` (the sample gate's verdict)."""
+        ...
+
+    def fall_back(self, theta_hold: np.ndarray) -> None:
+        """Fixed allocation from the next response on, the estimate held at ``theta_hold``."""
+        ...
+
+    def resume_adaptation(self) -> None:
+        """Adaptive allocation again, from the held estimate."""
         ...
 
     def resync(self, x: np.ndarray) -> None:

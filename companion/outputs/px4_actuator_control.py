@@ -17,6 +17,7 @@ than 8 motors needs a mixer that reads the consecutive groups).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from typing import TYPE_CHECKING, ClassVar
@@ -24,11 +25,13 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mixers.actuation import MotorCommandMap
+from mixers.actuation import MotorCommandMap, SquaredSpeeds
+from mixers.allocation import PseudoInverseAllocator
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
 from mixers.estimation import estimate_effectiveness
+from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
 from ..trajectory import ESTIMATE_WINDOW_S
@@ -60,6 +63,7 @@ class Px4ActuatorControl:
     """
 
     name: ClassVar[str] = "px4-actuator-control"
+    fallback_allocation: ClassVar[str] = "fixed pseudo-inverse allocation"
 
     def __init__(self, *, controller: RateController, command_map: MotorCommandMap, telemetry: str,
                  actuator_group: int, mass_kg: float | None, rate_hz: float) -> None:
@@ -70,6 +74,11 @@ class Px4ActuatorControl:
                               f"of {l} motors (group_mlx <= {_MAX_GROUP})")
         self.controller = controller
         self.command_map = command_map
+        self._adaptive = controller.allocator
+        self._fixed = PseudoInverseAllocator(controller.inputs.M_v)
+        bound = getattr(controller.allocator, "theta_bound", None)
+        self.safe_radius = bound if bound is not None else default_theta_radius(controller.inputs.M_v)
+        self.applied_u = np.zeros(command_map.motor_count)
         self.motor_count = l
         self.eta0 = controller.allocator.learning_rate
         self.eta0_max = controller.inputs.eta0_max
@@ -107,16 +116,20 @@ class Px4ActuatorControl:
             self._tilt_rad = math.acos(max(-1.0, min(1.0, math.cos(msg.roll) * math.cos(msg.pitch))))
 
     def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
-                reference_t_s: float, target: tuple[int, int]) -> list[mavlink.MAVLink_message]:
+                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
         self._observe(msg)
-        output = self.controller.step(x, r)
+        output = self.controller.step(x, r, adapt=adapt)
+        if output.speeds is SquaredSpeeds.ABSOLUTE:
+            np.subtract(output.u, self.command_map.hover_speed_squared, out=self.applied_u)
+        else:
+            np.copyto(self.applied_u, output.u)
         self.saturated = output.saturated
         self.last_error_norm_rad_s = float(np.sqrt(output.e @ output.e))
         commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
         self._recent_speed_squared.append(commands * self.command_map.max_speed_squared)
         if self.recorder is not None:
             self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=r, u=output.u,
-                                 theta_hat=self.controller.theta_hat, tilt_rad=self._tilt_rad)
+                                 theta_hat=self.theta_hat, tilt_rad=self._tilt_rad)
         time_usec = round(t_s * 1e6)
         messages = []
         for g, (group, controls) in enumerate(self._groups):
@@ -130,12 +143,26 @@ class Px4ActuatorControl:
     def resync(self, x: np.ndarray) -> None:
         self.controller.resync(x)
 
+    def fall_back(self, theta_hold: np.ndarray) -> None:
+        """The fixed pseudo-inverse from the next step; the adaptive estimate is held at ``theta_hold``."""
+        self._adaptive.restore(theta_hold)
+        self.controller.allocator = self._fixed
+
+    def resume_adaptation(self) -> None:
+        self.controller.allocator = self._adaptive  # (10) holds whichever allocator made u(k)
+
+    @property
+    def adapting(self) -> bool:
+        """The adaptive allocator flies (False during a fall-back to the fixed pseudo-inverse)."""
+        return self.controller.allocator is self._adaptive
+
     @property
     def theta_hat(self) -> np.ndarray:
-        return self.controller.theta_hat
+        """The adaptive estimate (kept, frozen, during a fall-back)."""
+        return self._adaptive.theta_hat
 
     def restore(self, theta_hat: np.ndarray) -> None:
-        self.controller.allocator.restore(theta_hat)
+        self._adaptive.restore(theta_hat)
 
     def compared(self, msg: mavlink.MAVLink_message) -> tuple[tuple[int, ...], np.ndarray] | None:
         if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
@@ -148,12 +175,12 @@ class Px4ActuatorControl:
         thrust_N = None
         if self._recent_specific_force and self._mass_kg is not None:
             thrust_N = -self._mass_kg * float(np.mean(self._recent_specific_force))
-        return estimate_effectiveness(self.controller.inputs, self.controller.theta_hat,
+        return estimate_effectiveness(self.controller.inputs, self.theta_hat,
                                       speed_squared=speed_squared, thrust_N=thrust_N)
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
         """EFF_i, then THETA_i = the moment columns of row i (x, y, z)."""
-        theta = self.controller.theta_hat
+        theta = self.theta_hat
         messages = [mav.named_value_float_encode(time_boot_ms, f"EFF_{i + 1}".encode(), float(v))
                     for i, v in enumerate(self.effectiveness_estimate())]
         usec = time_boot_ms * 1000
@@ -167,6 +194,10 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Actua
     command_map = scenario.command_map()
     if command_map is None:
         raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
+    if scenario.adaptation.theta_bound is None:  # project onto a radius derived from the frame
+        radius = default_theta_radius(scenario.virtual_inputs(design).M_v)
+        scenario = dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation,
+                                                                                 theta_bound=radius))
     return Px4ActuatorControl(controller=scenario.controller(design), command_map=command_map,
                               telemetry=config.telemetry, actuator_group=config.actuator_group,
                               mass_kg=scenario.frame.mass_kg, rate_hz=scenario.rate_hz)

@@ -155,9 +155,13 @@ def test_replay_of_real_arducopter_logs(flight_logs, log, records, samples, gaps
     report = json.loads(replay.stdout)
     assert report["autopilot"] == [1, 1]
     assert report["records"] == records
-    # Every ATTITUDE after the first HEARTBEAT is a sample (one arrives before it); none skipped.
-    assert report["samples"] == samples == report["message_counts"]["ATTITUDE"] - 1
-    assert report["skipped"]["non_finite"] == report["skipped"]["implausible"] == report["skipped"]["not_newer"] == 0
+    # Every ATTITUDE after the first HEARTBEAT (one arrives before it) is a sample, except those the
+    # sample gate finds farther from the one-step prediction of the paper's frame than it allows:
+    # a real quadrotor flown at 1-3 Hz is not that vehicle.
+    skipped = report["skipped"]
+    assert report["samples"] + skipped["unpredicted"] == samples == report["message_counts"]["ATTITUDE"] - 1
+    assert 0 < skipped["unpredicted"] < 0.05 * samples
+    assert skipped["non_finite"] == skipped["implausible"] == skipped["not_newer"] == skipped["early"] == 0
     assert (report["commands_compared"], report["mismatches"]) == (0, 0)
     # ATTITUDE at 1-3 Hz is one long series of gaps for a 10 Hz controller.
     assert report["gaps"] == gaps
@@ -408,7 +412,8 @@ def test_highres_imu_telemetry_gives_the_same_flight(processes, tmp_path, demo):
 @pytest.mark.timeout(120)
 def test_operator_rate_commands_over_mavlink(tmp_path):
     scenario = load_scenario("sine")
-    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0", reference_source="mavlink")
+    config = ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0", reference_source="mavlink",
+                           operators=((255, 190),))
     service = Service(config, scenario, limits=RunLimits(max_steps=3000), record=True)
     command_rad_s = (0.1, -0.05, 0.02)
 

@@ -12,8 +12,9 @@ import time
 import pytest
 
 from companion.config import ServiceConfig
+from companion.identity import RELOCK_SILENCE_S
 from companion.loop import STREAM_END_TEXT
-from companion.service import RELOCK_AFTER_S, RunLimits, Service
+from companion.service import RunLimits, Service
 from mavio.tlog import read_tlog
 from mixers.scenario import load_scenario
 
@@ -110,7 +111,7 @@ def test_run_bad_connect_flag_exits_2():
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_follows_an_autopilot_that_restarts_on_a_new_address():
+def test_follows_an_autopilot_that_restarts_on_a_new_address(caplog):
     scenario = load_scenario("sine")
     service = Service(ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0"), scenario,
                       limits=RunLimits(duration_s=60.0))
@@ -134,7 +135,7 @@ def test_follows_an_autopilot_that_restarts_on_a_new_address():
             first.send_signal(signal.SIGTERM)
             await first.wait()
             before = service.loop.counters.commands
-            await asyncio.sleep(RELOCK_AFTER_S + 0.5)
+            await asyncio.sleep(RELOCK_SILENCE_S + 0.5)
             second = await start_stub()  # same ids, new source port, clock restarted at 0
             try:
                 async with asyncio.timeout(20):
@@ -150,7 +151,8 @@ def test_follows_an_autopilot_that_restarts_on_a_new_address():
 
     before = asyncio.run(body())
     assert service.loop.counters.commands >= before + 20
-    assert service.loop.counters.reboots == 1, "the new process's clock starts again at 0"
+    assert service.identity.relocks == 1, "old address silent, then a 2 s stream from the new one"
+    assert any("re-locked" in record.getMessage() for record in caplog.records), "announced"
 
 
 @pytest.mark.timeout(60)

@@ -278,7 +278,8 @@ def test_no_learning_while_the_flown_table_is_unknown():
         loop.handle(autopilot.aac_samp(10_000 * (k + 1), 6, [0.5, -0.5, 0.2], v, seq=seq, state=state, a_z=-9.0,
                                        residual=residual), 0.0)
     assert np.array_equal(loop.output.theta_hat, np.zeros((6, 4))), "ramping, unknown table 7, slewing"
-    loop.handle(autopilot.aac_samp(70_000, 6, [0.0, 0.0, 0.0], v, a_z=-9.0), 0.0)
+    # Rates that the frame can reach in one period (the sample gate drops a 0.2 rad/s yaw jump in 10 ms).
+    loop.handle(autopilot.aac_samp(70_000, 6, [0.45, -0.45, 0.18], v, a_z=-9.0), 0.0)
     loop.handle(autopilot.aac_samp(80_000, 6, [0.5, -0.5, 0.2], v, a_z=-9.0), 0.0)
     assert np.abs(loop.output.theta_hat).max() > 0.0, "nominal table known: learning resumes"
 
