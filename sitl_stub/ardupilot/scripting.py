@@ -56,6 +56,7 @@ AP_MOTORS_MAX_NUM_MOTORS = 12
 SCR_VM_I_COUNT = 10000
 MAVLINK_LIMIT = 25  # mavlink:init: at most 25 ids and 25 queued messages
 LOG_RECORDS_KEPT = 20000
+STATUSTEXT_LENGTH = 50  # gcs:send_text sends one STATUSTEXT: longer texts are cut
 _PAYLOAD_BYTES = 264  # payload64[33] of mavlink_message_t (MAVLINK_MAX_PAYLOAD_LEN 255 + 2 + 7, in uint64)
 _SIGNATURE_BYTES = 13
 
@@ -267,7 +268,7 @@ class Ahrs:
 
 
 class Gcs:
-    """``gcs``: texts to send as STATUSTEXT, (severity, text) in order."""
+    """``gcs``: texts to send as STATUSTEXT, (severity, text) in order, cut at 50 characters."""
 
     def __init__(self) -> None:
         self.outbox: list[tuple[int, str]] = []
@@ -277,7 +278,7 @@ class Gcs:
         _check_args("gcs:send_text", args)
         severity = _integer("gcs:send_text", args[0], 0, 7)
         text = args[1]
-        text = text.decode("utf-8", "replace") if isinstance(text, bytes) else str(text)
+        text = (text.decode("utf-8", "replace") if isinstance(text, bytes) else str(text))[:STATUSTEXT_LENGTH]
         self.outbox.append((severity, text))
         self.history.append((severity, text))
 
@@ -579,7 +580,8 @@ class LuaScript:
         self.instruction_counts.append(int(count))
         self.memory_kb = float(memory_kb)
         if over:
-            self._stop(f"{self.name} exceeded time limit ({self.instruction_budget} instructions, SCR_VM_I_COUNT)")
+            self._stop(f"{self.name} exceeded time limit ({self.instruction_budget} instructions, SCR_VM_I_COUNT)",
+                       f"{self.name} exceeded time limit")
         elif not ok:
             self._stop(f"{self.name}: {_error_text(returned[0]) if returned else 'error'}")
         elif not returned or returned[0] is None:
@@ -591,10 +593,10 @@ class LuaScript:
             self.next_run_ms = now_ms + max(delay_ms, 0)
         return True
 
-    def _stop(self, reason: str) -> None:
+    def _stop(self, reason: str, text: str | None = None) -> None:
         self.running = False
         self.stop_reason = reason
-        self.environment.gcs.send_text(2, f"Lua: {reason}"[:200])
+        self.environment.gcs.send_text(2, f"Lua: {text or reason}")
 
 
 def message_struct(packet: bytes, *, wide_sysid: bool = False) -> bytes:

@@ -11,7 +11,8 @@ Loop, each 2.5 ms of simulated time
    (loaded by the Lua script) or, with ``oracle=True``, the oracle table for the true
    effectiveness (:func:`mixers.ardupilot.oracle_factor_table`), throttle ``MOT_THST_HOVER``;
 4. motor outputs -> thrust linear in output (``w^2 = out w_max^2``, ``MOT_THST_EXPO`` 0) ->
-   the rigid-body plant of :mod:`mixers.plants` with the scenario's effectiveness and faults;
+   the rigid-body plant of :mod:`mixers.plants` with the scenario's effectiveness and faults
+   (always the rigid body: the scenario's ``model`` and ``rate_hz`` keys are not used here);
 5. every Lua script whose time has come runs (its ``return update, ms`` schedules it).
 
 MAVLink (ardupilotmega dialect, system ``system_id``, component 1)
@@ -41,7 +42,14 @@ from mixers.plants import RigidBodyPlant
 from mixers.scenario import Scenario
 
 from .control import MixLimits, RateGains, RatePid, mix
-from .scripting import SCR_VM_I_COUNT, LuaScript, ScriptEnvironment, VehicleSignals, message_struct
+from .scripting import (
+    AP_MOTORS_MAX_NUM_MOTORS,
+    SCR_VM_I_COUNT,
+    LuaScript,
+    ScriptEnvironment,
+    VehicleSignals,
+    message_struct,
+)
 
 __all__ = ["DEFAULT_PARAMETERS", "LOOP_RATE_HZ", "ArduPilotConfig", "ArduPilotVehicle", "RunStatistics"]
 
@@ -141,6 +149,9 @@ class ArduPilotVehicle:
         unknown = sorted(set(config.parameters) - set(DEFAULT_PARAMETERS))
         if unknown:
             raise ValueError(f"unknown parameter {unknown[0]} (known: {', '.join(DEFAULT_PARAMETERS)})")
+        if scenario.frame.motor_count > AP_MOTORS_MAX_NUM_MOTORS:
+            raise ValueError(f"frame '{scenario.frame.name}': {scenario.frame.motor_count} motors, ArduPilot's matrix "
+                             f"mixer takes at most {AP_MOTORS_MAX_NUM_MOTORS}")
         self.scenario = scenario
         self.config = config
         self.frame = scenario.frame

@@ -135,7 +135,7 @@ def test_boot_adds_the_motors_loads_the_nominal_table_and_inits(hex_bridge):
     assert motors.initialised and sum(motors.enabled) == 6 and motors.enabled[:6] == [True] * 6
     np.testing.assert_array_equal(hex_bridge.factors, nominal_factor_table(hex_bridge.frame))
     assert hex_bridge.env.mavlink.ids == {0, 350} and hex_bridge.env.mavlink.queue_length == 25
-    assert "AAC: bridge up, 6 motors (hex_x), nominal factors loaded" in hex_bridge.texts
+    assert "AAC: up, 6 motors, nominal hex_x" in hex_bridge.texts
     time_usec, motor_count, data = hex_bridge.samples[-1]
     assert (time_usec, motor_count) == (1_000_000, 6)
     assert data[7:9] == (0.0, 0.0)  # nominal table, state nominal
@@ -171,7 +171,7 @@ def test_decodes_a_pymavlink_table_and_slews_to_it(wide_sysid):
     bridge.tick(ticks_to_slew(nominal_factor_table(bridge.frame), table))
     np.testing.assert_array_equal(bridge.factors, float32(table))
     assert bridge.sample[13] == 0.0  # no slew residual left
-    assert "AAC: companion table 1 accepted" in bridge.texts
+    assert "AAC: table 1 accepted" in bridge.texts
     loads = [r for r in bridge.env.logger.records if r[0] == "AACF"]
     assert loads[-6][3][:2] == (1, 1) and np.float32(loads[-6][3][2:]).tolist() == np.float32(table[0]).tolist()
 
@@ -292,7 +292,7 @@ def test_watchdog_ramps_back_to_nominal_and_accepts_a_restarted_companion(hex_br
     assert states[-1][1] == 0.0
     np.testing.assert_array_equal(hex_bridge.factors, nominal)
     assert hex_bridge.sample[7] == 0.0
-    assert "AAC: no valid table for 1000 ms, ramping to nominal over 1000 ms" in hex_bridge.texts
+    assert "AAC: no table 1000 ms, to nominal in 1000 ms" in hex_bridge.texts
     assert "AAC: nominal factors restored" in hex_bridge.texts
     hex_bridge.send(table, 1)  # a restarted companion counts from 1 again
     hex_bridge.tick()
@@ -329,7 +329,7 @@ def test_an_error_inside_the_update_leaves_the_complete_nominal_table_loaded(hex
     hex_bridge.tick()
     np.testing.assert_array_equal(hex_bridge.factors, nominal_factor_table(hex_bridge.frame))
     assert hex_bridge.env.motors_dynamic.loads == loads + 1  # the nominal table, not the half-written one
-    assert any(t.startswith("AAC: error, nominal factors loaded: ") and "injected failure" in t
+    assert any(t.startswith("AAC: nominal after error: ") and "injected failure" in t
                for t in hex_bridge.texts)
     assert hex_bridge.script.running
     monkeypatch.setattr(scripting.FactorTable, "access", original)
@@ -352,7 +352,7 @@ def test_a_script_over_its_instruction_budget_is_stopped_as_ardupilot_does():
     assert not bridge.script.running
     assert bridge.script.stop_reason == "aac_bridge.lua exceeded time limit (2000 instructions, SCR_VM_I_COUNT)"
     assert bridge.script.instruction_counts[-1] > 2000
-    assert "Lua: aac_bridge.lua exceeded time limit (2000 instructions, SCR_VM_I_COUNT)" in [
+    assert "Lua: aac_bridge.lua exceeded time limit" in [
         text for _, text in bridge.env.gcs.outbox]
     np.testing.assert_array_equal(bridge.factors, nominal_factor_table(bridge.frame))
     assert not bridge.script.run_due(bridge.now_ms + 1000)

@@ -29,7 +29,7 @@ local RAMP_MS = 1000               -- duration of that ramp
 local MAX_AGE_US = 200000          -- a table computed from a sample older than this is refused
 local SLEW_PER_S = 2.5             -- largest change of one factor per second while adapted
 local MAX_DT_S = 0.1               -- slew step bound after a late tick
-local TEXT_INTERVAL_MS = 1000      -- at most one refusal/error text per second
+local TEXT_INTERVAL_MS = 1000      -- at most one refusal/error text per second (texts <= 50 characters)
 local MASK32 = 0xFFFFFFFF          -- -1 under LUA_32BITS: then a no-op, as wanted
 local DATA_SLOTS = 58
 local PAYLOAD_LENGTH = 252         -- DEBUG_FLOAT_ARRAY: time_usec, array_id, name[10], data[58]
@@ -39,8 +39,7 @@ local SAMPLE_NAME = "AAC_SAMP"
 local STATE_NOMINAL, STATE_ADAPTED, STATE_RAMPING = 0, 1, 2
 -- refusal reasons, logged in AACR.Why and counted in AAC_SAMP data[14]
 local WHY_HEADER, WHY_COUNT, WHY_NONFINITE, WHY_RANGE, WHY_SEQ, WHY_TIME = 1, 2, 3, 4, 5, 6
-local WHY_TEXT = {"malformed message", "wrong motor count", "non-finite factor",
-                  "factor out of range", "stale or repeated sequence", "stale or future time"}
+local WHY_TEXT = {"malformed", "motor count", "non-finite", "out of range", "old sequence", "stale time"}
 local NAN = 0.0 / 0.0
 local HUGE = math.huge
 
@@ -214,7 +213,7 @@ local function accept(v, now_ms)
   last_valid_ms = now_ms
   if state ~= STATE_ADAPTED then
     state = STATE_ADAPTED
-    say(SEVERITY_INFO, "companion table " .. tostring(last_seq) .. " accepted", now_ms, false)
+    say(SEVERITY_INFO, "table " .. tostring(last_seq) .. " accepted", now_ms, false)
   end
 end
 
@@ -288,8 +287,8 @@ local function watchdog(now_ms)
     for k = 1, N do
       ramp_from[k] = loaded[k]
     end
-    say(SEVERITY_WARNING, "no valid table for " .. tostring(TIMEOUT_MS) .. " ms, ramping to nominal over "
-        .. tostring(RAMP_MS) .. " ms", now_ms, false)
+    say(SEVERITY_WARNING, "no table " .. tostring(TIMEOUT_MS) .. " ms, to nominal in " .. tostring(RAMP_MS)
+        .. " ms", now_ms, false)
   end
   if state ~= STATE_RAMPING then
     return false
@@ -368,7 +367,7 @@ local function fail(err)
   local now_ms = millis():toint()
   back_to_nominal(now_ms)
   pcall(Motors_dynamic.load_factors, Motors_dynamic, nominal_table)
-  say(SEVERITY_ERROR, "error, nominal factors loaded: " .. tostring(err), now_ms, true)
+  say(SEVERITY_ERROR, "nominal after error: " .. tostring(err), now_ms, true)
 end
 
 local function update()
@@ -413,8 +412,8 @@ local function boot()
   mavlink:register_rx_msgid(MSGID_HEARTBEAT)
   last_tick_ms = millis():toint()
   last_text_ms = (last_tick_ms - TEXT_INTERVAL_MS) & MASK32
-  gcs:send_text(SEVERITY_INFO, SCRIPT .. ": bridge up, " .. tostring(L) .. " motors ("
-                .. tostring(NOMINAL.frame) .. "), nominal factors loaded")
+  gcs:send_text(SEVERITY_INFO, SCRIPT .. ": up, " .. tostring(L) .. " motors, nominal "
+                .. tostring(NOMINAL.frame))
   log_load()
 end
 
