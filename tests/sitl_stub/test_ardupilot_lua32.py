@@ -51,7 +51,9 @@ function Motors_dynamic:load_factors(t)
     for i = 0, 11 do loaded[axis][i] = t.d[axis][i] end
   end
 end
-local function v3(x, y, z) return {x = function() return x end, y = function() return y end, z = function() return z end} end
+local function v3(x, y, z)
+  return {x = function() return x end, y = function() return y end, z = function() return z end}
+end
 ahrs = {}
 function ahrs:get_gyro() return v3(0.01, -0.02, 0.03) end
 function ahrs:get_accel() return v3(0.0, 0.0, -9.8) end
@@ -118,7 +120,7 @@ def test_bridge_under_lua_32bits(tmp_path):
     struct = message_struct(packet)
     # the harness rewrites bytes 13..20 (time_usec) of the struct: they must be present untruncated
     result = subprocess.run([LUA32, str(harness), str(script), str(START_US), str(START_MS), struct.hex(), "5"],
-                            capture_output=True, text=True, timeout=60)
+                            check=False, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     after_slew = np.array([[float(v) for v in line.split()] for line in lines[:6]])
