@@ -67,7 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Simulated multirotor (rate plant of a scenario) that speaks MAVLink like a PX4 autopilot: "
             "ATTITUDE telemetry out, SET_ACTUATOR_CONTROL_TARGET normalised motor commands in, motor "
-            "effectiveness set by the scenario's faults, SIM_MOTi_EFF parameters or MAV_CMD_INJECT_FAILURE."
+            "effectiveness set by the scenario's faults, SIM_MOTi_EFF parameters or MAV_CMD_INJECT_FAILURE. "
+            "With --autopilot ardupilot: like ArduCopter instead (400 Hz rate PIDs, matrix mixer, Lua scripts "
+            "from --scripts-dir, e.g. the bridge of `companion bridge ardupilot --install DIR`)."
         ),
     )
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
