@@ -1,6 +1,6 @@
 """companion: MAVLink companion service running discrete adaptive control allocation.
 
-Subcommands: design, simulate (offline), run (the service), replay, demo.
+Subcommands: design, simulate (offline), run (the service), replay, demo, bench.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch).
@@ -216,6 +216,25 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench.processes import BenchError
+    from .bench.runner import format_table, run_bench
+
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        print(f"companion: error: --json {args.json}: directory {Path(args.json).resolve().parent} does not exist",
+              file=sys.stderr)
+        return 2
+    try:
+        results = run_bench(quick=args.quick)
+    except BenchError as exc:
+        print(f"companion: bench failed: {exc}", file=sys.stderr)
+        return 1
+    print(format_table(results))
+    if args.json:
+        write_atomic(Path(args.json), json.dumps(results, indent=2, allow_nan=False))
+    return 0
+
+
 def _positive(kind: type) -> object:
     """argparse type: a finite number > 0 of ``kind`` (int or float), errors naming the value."""
 
@@ -285,6 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
     demo.add_argument("--tlog", metavar="OUT.tlog", help="default: companion-demo/demo.tlog")
     demo.set_defaults(func=cmd_demo)
+
+    bench = sub.add_parser("bench", help="speed figures: allocator step, loop latency against peers, simulation")
+    bench.add_argument("--quick", action="store_true", help="short runs (under 2 minutes in all), same keys")
+    bench.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON (times in us)")
+    bench.set_defaults(func=cmd_bench)
     return parser
 
 

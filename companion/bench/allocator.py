@@ -1,0 +1,119 @@
+"""Cost of one controller step, in process: adaptive vs pseudo-inverse vs a bare mat-vec.
+
+For each size ``n x l`` the step is :meth:`mixers.controller.RateController.step`, the one
+the service runs per sample: adaptive = update law (10) + v_d (9) + allocation (4) +
+clipping + reference model (8); pseudo-inverse = the same without (10) and with
+``theta_hat = 0``; floor = one ``numpy.matmul(M^+, v, out=...)`` of the same size.
+
+Sizes: 3x6 (the paper's hexacopter at 10 Hz), 4x6 and 4x8 (hex X and octo X with the
+collective-thrust row the thrust axis adds, 250 Hz), 6x12 (a fully actuated 6-axis
+vehicle with 12 actuators, a fixed random full-rank matrix, 250 Hz). The benchmark
+design for each is the paper's construction in n axes: A = I, B = dt diag(1/J),
+A_r = expm(-5 I dt) (the paper's own A_m for 3x6), K1, K2 of (23)-(24), P from R = I, eta0
+at half the bound (19) for a 0.1 rad/s command envelope. Motor limits are wide enough
+never to clip, so the adaptive step adapts every time.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+import scipy.linalg
+
+from mixers.controller import RateController, make_controller
+from mixers.design import (
+    Design,
+    feedback_gains,
+    learning_rate_bound,
+    lyapunov_P,
+    m_star,
+    worst_case_envelope,
+)
+from mixers.geometry import effectiveness_matrix, load_frame, thrust_vector
+from mixers.scenario import load_scenario
+
+SIZES = ("3x6", "4x6", "4x8", "6x12")
+_BENCH_RATE_HZ = 250.0
+_ENVELOPE_RAD_S = 0.1
+_BATCHES = 7
+
+
+def _design(M: np.ndarray, inertia: np.ndarray, period_s: float, continuous_A: np.ndarray) -> Design:
+    """The paper's design (Section III) in ``n = M.shape[0]`` axes; see the module docstring."""
+    n = M.shape[0]
+    A, B = np.eye(n), period_s * np.diag(1.0 / inertia)
+    A_r = scipy.linalg.expm(continuous_A * period_s)
+    K1, K2, B_r = feedback_gains(A, B, A_r)
+    R = np.eye(n)
+    P = lyapunov_P(A_r, R)
+    r_star = _ENVELOPE_RAD_S * np.sqrt(n)
+    x_r_star = worst_case_envelope(A_r, B_r, r_star)
+    m = m_star(K1, K2, P, r_star, x_r_star)
+    return Design(period_s=period_s, M=M, A=A, B=B, A_r=A_r, B_r=B_r, K1=K1, K2=K2, R=R, P=P,
+                  r_star=r_star, x_r_star=x_r_star, m_star=m, eta0_max=learning_rate_bound(M, m))
+
+
+def _with_thrust_row(frame_name: str) -> tuple[np.ndarray, np.ndarray]:
+    frame = load_frame(frame_name)
+    assert frame.mass_kg is not None  # shipped frames all have a mass
+    M = np.vstack([effectiveness_matrix(frame), thrust_vector(frame)])
+    return M, np.append(np.diag(frame.inertia_kg_m2), frame.mass_kg)
+
+
+def bench_design(size: str) -> Design:
+    """The benchmark design of one of :data:`SIZES`."""
+    if size == "3x6":
+        return load_scenario("paper").design()
+    period_s = 1.0 / _BENCH_RATE_HZ
+    if size in ("4x6", "4x8"):
+        M, inertia = _with_thrust_row("hex_x" if size == "4x6" else "octo_x")
+    elif size == "6x12":
+        rng = np.random.default_rng(12)
+        M = rng.normal(0.0, 1e-5, (6, 12))
+        inertia = np.array([0.05, 0.05, 0.09, 2.0, 2.0, 2.0])
+    else:
+        raise ValueError(f"allocator size {size!r}: expected one of {', '.join(SIZES)}")
+    n = M.shape[0]
+    return _design(M, inertia, period_s, -5.0 * np.eye(n))
+
+
+def _controller(design: Design, *, adaptive: bool) -> RateController:
+    l = design.M.shape[1]
+    return make_controller(design, adaptive=adaptive, eta0=0.5 * design.eta0_max if adaptive else None,
+                           u_min=np.full(l, -1e12), u_max=np.full(l, 1e12))
+
+
+def median_call_us(function: Callable[[], object], calls: int) -> float:
+    """Median over :data:`_BATCHES` batches of the mean time per call, in microseconds."""
+    function()  # warm: first-call allocations and caches out of the figure
+    means = []
+    for _ in range(_BATCHES):
+        start = time.perf_counter()
+        for _ in range(calls):
+            function()
+        means.append((time.perf_counter() - start) / calls)
+    return statistics.median(means) * 1e6
+
+
+def bench_allocator(size: str, calls: int) -> dict[str, float]:
+    """``{adaptive_us, pinv_us, floor_us}`` for one size."""
+    design = bench_design(size)
+    n, l = design.M.shape
+    x = np.full(n, 0.01)
+    r = np.full(n, _ENVELOPE_RAD_S / 2)
+    adaptive, baseline = _controller(design, adaptive=True), _controller(design, adaptive=False)
+    adaptive.step(x, r)  # from now on every step adapts (have_prev, never saturated)
+    pinv, v, u = np.linalg.pinv(design.M), np.full(n, 1e-3), np.empty(l)
+    return {
+        "adaptive_us": median_call_us(lambda: adaptive.step(x, r), calls),
+        "pinv_us": median_call_us(lambda: baseline.step(x, r), calls),
+        "floor_us": median_call_us(lambda: np.matmul(pinv, v, out=u), calls),
+    }
+
+
+def run(quick: bool) -> dict[str, dict[str, float]]:
+    calls = 2_000 if quick else 20_000
+    return {size: bench_allocator(size, calls) for size in SIZES}

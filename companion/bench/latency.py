@@ -1,0 +1,102 @@
+"""Loop latency over loopback UDP, seen from a separate process playing the autopilot.
+
+For each rate the fake autopilot (:mod:`.peers` ``autopilot``) streams ATTITUDE and times
+the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against, one after the other:
+
+- ``companion run`` as it ships (udpin, the paper's hexacopter scenario at that rate,
+  ``eta0: max``): the keys ``p50_us``, ``p99_us``, ``max_us``, ``missed``, ``cpu_percent``;
+- the floor, a bare pymavlink echo: ``echo_*``;
+- MAVSDK-Python MavlinkDirect answering from its callback thread: ``mavsdk_*``, and
+  through its asyncio API: ``mavsdk_asyncio_*``;
+- MAVSDK's ``Offboard.set_actuator_control`` once per sample:
+  ``mavsdk_set_actuator_control_on_wire_percent``, the share of samples that put a
+  #139 on the wire.
+
+CPU is that of the answering process only, over the measured window.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+
+from mixers.scenario import resolve_scenario_path
+
+from .processes import BenchError, free_udp_port, listening_port, python_module, run_json, started
+
+RATES_HZ = (100, 250, 1000)
+_PEERS = "companion.bench.peers"
+_QUICK_SECONDS = 2.0
+_FULL_SECONDS = 60.0
+_WARMUP_S = 0.5
+
+
+def bench_scenario(folder: Path, rate_hz: float) -> Path:
+    """The paper's scenario at ``rate_hz`` with ``eta0: max`` (its bound at that rate)."""
+    mapping = yaml.safe_load(resolve_scenario_path("paper").read_text(encoding="utf-8"))
+    mapping["rate_hz"] = rate_hz
+    mapping["adaptation"].update(eta0="max", eta0_override=False)
+    path = folder / f"bench_paper_{rate_hz:g}hz.yaml"
+    path.write_text(yaml.safe_dump(mapping), encoding="utf-8")
+    return path
+
+
+def _autopilot(port: int, pid: int, rate_hz: float, samples: int, what: str) -> dict[str, float]:
+    command = python_module(_PEERS, "autopilot", "--target", f"127.0.0.1:{port}", "--rate-hz", str(rate_hz),
+                            "--samples", str(samples), "--warmup", str(max(50, round(_WARMUP_S * rate_hz))),
+                            "--watch-pid", str(pid))
+    result = run_json(command, f"autopilot against {what}", timeout_s=60.0 + 3.0 * samples / rate_hz)
+    if result["answered"] + result["missed"] != samples:
+        raise BenchError(f"{what}: {result['answered']} answered + {result['missed']} missed != {samples} samples")
+    return result
+
+
+def measure_listening(command: Sequence[str], what: str, rate_hz: float, samples: int) -> dict[str, float]:
+    """Round trips against a peer that prints ``listening on udpin://HOST:PORT``."""
+    with started(command) as (process, stderr):
+        port = listening_port(process, what, stderr)
+        return _autopilot(port, process.pid, rate_hz, samples, what)
+
+
+def measure_mavsdk(role: str, rate_hz: float, samples: int, duration_s: float) -> dict[str, float]:
+    """Round trips against a MAVSDK peer listening on a port chosen here."""
+    port = free_udp_port()
+    with started(python_module(_PEERS, role, "--port", str(port), "--duration", str(duration_s))) as (process, _):
+        return _autopilot(port, process.pid, rate_hz, samples, f"MAVSDK {role}")
+
+
+def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, float]:
+    samples = round(seconds * rate_hz)
+    duration_s = str(120.0 + 3.0 * seconds)  # every peer stops by itself, even if never told to
+    scenario = bench_scenario(folder, rate_hz)
+    ours = measure_listening(
+        python_module("companion", "--log-level", "ERROR", "run", "--scenario", str(scenario),
+                      "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
+        "companion run", rate_hz, samples)
+    echo = measure_listening(python_module(_PEERS, "echo", "--duration", duration_s), "bare echo", rate_hz, samples)
+    callback = measure_mavsdk("mavsdk-callback", rate_hz, samples, float(duration_s))
+    asyncio_api = measure_mavsdk("mavsdk-asyncio", rate_hz, samples, float(duration_s))
+    offboard = measure_mavsdk("mavsdk-offboard", rate_hz, samples, float(duration_s))
+    return {
+        "samples": samples,
+        "p50_us": ours["p50_us"], "p99_us": ours["p99_us"], "max_us": ours["max_us"],
+        "answered": ours["answered"], "missed": ours["missed"], "cpu_percent": ours["cpu_percent"],
+        "echo_p50_us": echo["p50_us"], "echo_p99_us": echo["p99_us"], "echo_max_us": echo["max_us"],
+        "echo_missed": echo["missed"], "echo_cpu_percent": echo["cpu_percent"],
+        "mavsdk_p50_us": callback["p50_us"], "mavsdk_p99_us": callback["p99_us"],
+        "mavsdk_max_us": callback["max_us"], "mavsdk_missed": callback["missed"],
+        "mavsdk_cpu_percent": callback["cpu_percent"],
+        "mavsdk_asyncio_p50_us": asyncio_api["p50_us"], "mavsdk_asyncio_p99_us": asyncio_api["p99_us"],
+        "mavsdk_asyncio_max_us": asyncio_api["max_us"], "mavsdk_asyncio_missed": asyncio_api["missed"],
+        "mavsdk_asyncio_cpu_percent": asyncio_api["cpu_percent"],
+        "mavsdk_set_actuator_control_on_wire_percent": 100.0 * offboard["replies_139"] / samples,
+    }
+
+
+def run(quick: bool) -> dict[str, dict[str, float]]:
+    seconds = _QUICK_SECONDS if quick else _FULL_SECONDS
+    with tempfile.TemporaryDirectory(prefix="companion-bench-") as folder:
+        return {str(rate): bench_rate(rate, seconds, Path(folder)) for rate in RATES_HZ}

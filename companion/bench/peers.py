@@ -1,0 +1,362 @@
+"""The processes a latency run starts: ``python -m companion.bench.peers ROLE ...``.
+
+Roles:
+
+- ``autopilot``: plays the autopilot. Sends HEARTBEAT (1 Hz) and ATTITUDE at ``--rate-hz``
+  to ``--target``, times every SET_ACTUATOR_CONTROL_TARGET (#139) that answers a sample
+  (matched by ``time_usec = time_boot_ms * 1000``, the sample's own time) and prints one
+  JSON object: round trips in microseconds, samples, answered, missed, #139 received, and
+  the CPU use of ``--watch-pid`` over the measured window (``/proc/PID/stat``
+  utime + stime, all threads).
+- ``echo``: the floor. A bare asyncio DatagramProtocol with pymavlink that answers each
+  ATTITUDE with a fixed #139 (no control work), on the event loop the companion runs on
+  (:mod:`mavio.eventloop`).
+- ``mavsdk-callback``, ``mavsdk-asyncio``: the same echo written with MAVSDK-Python 4.x
+  MavlinkDirect, answering from its callback thread (its fastest path) or through its
+  asyncio API.
+- ``mavsdk-offboard``: answers each ATTITUDE with ``Offboard.set_actuator_control`` (from
+  the callback thread); the autopilot counts how many #139 reach the wire.
+
+``echo`` prints ``listening on udpin://HOST:PORT``; the MAVSDK roles listen on the port
+they are given (``--port``). Every role ends after ``--duration`` seconds or on SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+#: MAVLink 2 framing: magic, then len, incompat, compat, seq, sysid, compid, msgid (3 bytes).
+_MAGIC_V2 = 0xFD
+_HEADER_LEN_V2 = 10
+_MSG_ID_SET_ACTUATOR_CONTROL_TARGET = 139
+#: Any fixed command will do for the floor: it does no control work.
+FIXED_CONTROLS = [0.5] * 6 + [0.0] * 2
+AUTOPILOT_SYSTEM_ID = 1
+AUTOPILOT_COMPONENT_ID = 1
+_HANDSHAKE_PERIOD_S = 0.02
+_HANDSHAKE_TIMEOUT_S = 30.0
+_DRAIN_S = 0.25
+_HEARTBEAT_PERIOD_S = 1.0
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid``, all its threads (``/proc/PID/stat``)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as stat:
+        # Fields after the parenthesised name (which may hold spaces): utime is field 14.
+        fields = stat.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def percentile_us(sorted_ns: Sequence[int], fraction: float) -> float:
+    """Nearest-rank percentile of sorted nanosecond values, in microseconds."""
+    if not sorted_ns:
+        return math.nan
+    rank = max(1, math.ceil(fraction * len(sorted_ns)))
+    return sorted_ns[rank - 1] / 1000.0
+
+
+def reply_time_usec(data: bytes) -> int | None:
+    """``time_usec`` of a MAVLink 2 #139 datagram, else None (header read by hand: the
+    autopilot must not spend its time in pymavlink while it times the peer)."""
+    if len(data) < _HEADER_LEN_V2 + 1 or data[0] != _MAGIC_V2:
+        return None
+    if int.from_bytes(data[7:10], "little") != _MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+        return None
+    payload = data[_HEADER_LEN_V2:_HEADER_LEN_V2 + data[1]]
+    # MAVLink 2 trims trailing zero bytes of a payload; time_usec is its first field.
+    return int.from_bytes(payload[:8].ljust(8, b"\0"), "little")
+
+
+# --------------------------------------------------------------------------- autopilot
+
+
+class FakeAutopilot:
+    """Sends telemetry on a blocking UDP socket and times the answers (see module docstring)."""
+
+    def __init__(self, target: tuple[str, int], rate_hz: float) -> None:
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self._mavlink = mavlink
+        self.mav = mavlink.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=AUTOPILOT_COMPONENT_ID)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.target = target
+        self.period_s = 1.0 / rate_hz
+        self.sample_ms = 1000.0  # time_boot_ms of the next sample
+        self.next_heartbeat_s = 0.0
+        self.replies_139 = 0
+        self.sent_ns: dict[int, int] = {}  # time_usec -> send time, for the measured samples
+        self.round_trips_ns: list[int] = []
+
+    def _send(self, msg: object) -> None:
+        self.sock.sendto(msg.pack(self.mav), self.target)  # type: ignore[attr-defined]
+        self.mav.seq = (self.mav.seq + 1) % 256
+
+    def _heartbeat_if_due(self, now_s: float) -> None:
+        if now_s >= self.next_heartbeat_s:
+            self.next_heartbeat_s = now_s + _HEARTBEAT_PERIOD_S
+            m = self._mavlink
+            self._send(m.MAVLink_heartbeat_message(m.MAV_TYPE_HEXAROTOR, m.MAV_AUTOPILOT_PX4,
+                                                   m.MAV_MODE_FLAG_SAFETY_ARMED, 0, m.MAV_STATE_ACTIVE, 3))
+
+    def _send_sample(self, measured: bool) -> None:
+        time_boot_ms = round(self.sample_ms)
+        self.sample_ms += self.period_s * 1000.0
+        phase = time_boot_ms * 1e-3
+        msg = self._mavlink.MAVLink_attitude_message(
+            time_boot_ms, 0.0, 0.0, 0.0, 0.01 * math.sin(phase), 0.01 * math.cos(phase), 0.005)
+        packet = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        sent_ns = time.perf_counter_ns()
+        self.sock.sendto(packet, self.target)
+        if measured:
+            self.sent_ns[time_boot_ms * 1000] = sent_ns
+
+    def _receive_until(self, deadline_s: float) -> bool:
+        """Read answers until ``deadline_s`` (perf_counter seconds); True if any #139 came."""
+        answered = False
+        while True:
+            timeout = deadline_s - time.perf_counter()
+            if timeout <= 0.0:
+                return answered
+            readable, _, _ = select.select([self.sock], [], [], timeout)
+            if not readable:
+                return answered
+            while True:
+                try:
+                    data = self.sock.recv(2048)
+                except BlockingIOError:
+                    break
+                received_ns = time.perf_counter_ns()
+                time_usec = reply_time_usec(data)
+                if time_usec is None:
+                    continue
+                answered = True
+                self.replies_139 += 1
+                sent_ns = self.sent_ns.pop(time_usec, None)
+                if sent_ns is not None:
+                    self.round_trips_ns.append(received_ns - sent_ns)
+
+    def handshake(self) -> None:
+        """HEARTBEAT and ATTITUDE every 20 ms until the peer answers (it has found us)."""
+        deadline = time.perf_counter() + _HANDSHAKE_TIMEOUT_S
+        while time.perf_counter() < deadline:
+            self._heartbeat_if_due(time.perf_counter())
+            self.next_heartbeat_s = min(self.next_heartbeat_s, time.perf_counter() + _HANDSHAKE_PERIOD_S)
+            self._send_sample(measured=False)
+            self.sample_ms += _HANDSHAKE_PERIOD_S * 1000.0
+            if self._receive_until(time.perf_counter() + _HANDSHAKE_PERIOD_S):
+                return
+        raise TimeoutError(f"no SET_ACTUATOR_CONTROL_TARGET from {self.target} within {_HANDSHAKE_TIMEOUT_S:g} s")
+
+    def stream(self, samples: int, *, measured: bool) -> None:
+        """``samples`` ATTITUDE at the rate; answers read in between. A send that falls
+        more than a period behind restarts the schedule rather than bursting."""
+        next_s = time.perf_counter()
+        for _ in range(samples):
+            now = time.perf_counter()
+            self._heartbeat_if_due(now)
+            if now - next_s > self.period_s:
+                next_s = now
+            self._receive_until(next_s)
+            self._send_sample(measured)
+            next_s += self.period_s
+        self._receive_until(next_s)
+
+
+def run_autopilot(args: argparse.Namespace) -> int:
+    host, port = args.target.rsplit(":", 1)
+    autopilot = FakeAutopilot((host, int(port)), args.rate_hz)
+    autopilot.handshake()
+    autopilot.stream(args.warmup, measured=False)
+    autopilot.replies_139 = 0
+    cpu_start_s, wall_start_s = process_cpu_s(args.watch_pid), time.perf_counter()
+    autopilot.stream(args.samples, measured=True)
+    drain_deadline = time.perf_counter() + _DRAIN_S
+    while autopilot.sent_ns and time.perf_counter() < drain_deadline:
+        autopilot._receive_until(min(drain_deadline, time.perf_counter() + 0.01))
+    cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
+    trips = sorted(autopilot.round_trips_ns)
+    result = {
+        "samples": args.samples,
+        "answered": len(trips),
+        "missed": args.samples - len(trips),
+        "replies_139": autopilot.replies_139,
+        "p50_us": percentile_us(trips, 0.50),
+        "p99_us": percentile_us(trips, 0.99),
+        "max_us": trips[-1] / 1000.0 if trips else math.nan,
+        "cpu_percent": 100.0 * (cpu_end_s - cpu_start_s) / (wall_end_s - wall_start_s),
+        "wall_s": wall_end_s - wall_start_s,
+    }
+    print(json.dumps(result), flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------- echo
+
+
+def run_echo(args: argparse.Namespace) -> int:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from mavio import eventloop
+
+    class EchoProtocol(asyncio.DatagramProtocol):
+        def __init__(self) -> None:
+            self.parser = mavlink.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=191)
+            self.parser.robust_parsing = True
+            self.encoder = mavlink.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=191)
+            self.transport: asyncio.DatagramTransport | None = None
+
+        def connection_made(self, transport: asyncio.BaseTransport) -> None:
+            self.transport = transport  # type: ignore[assignment]
+
+        def datagram_received(self, data: bytes, addr: tuple) -> None:
+            for msg in self.parser.parse_buffer(data) or ():
+                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+                    answer = mavlink.MAVLink_set_actuator_control_target_message(
+                        msg.time_boot_ms * 1000, 0, msg.get_srcSystem(), msg.get_srcComponent(), FIXED_CONTROLS)
+                    self.transport.sendto(answer.pack(self.encoder), addr)  # type: ignore[union-attr]
+
+    async def serve() -> None:
+        loop = asyncio.get_running_loop()
+        transport, _ = await loop.create_datagram_endpoint(EchoProtocol, local_addr=("127.0.0.1", 0))
+        stop = asyncio.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(signum, stop.set)
+        host, port = transport.get_extra_info("sockname")[:2]
+        print(f"echo: listening on udpin://{host}:{port}", flush=True)
+        try:
+            async with asyncio.timeout(args.duration):
+                await stop.wait()
+        except TimeoutError:
+            pass
+        transport.close()
+
+    eventloop.run(serve())
+    return 0
+
+
+# --------------------------------------------------------------------------- MAVSDK
+
+
+def _answer_json(fields_json: str, target_system: int, target_component: int) -> str:
+    time_boot_ms = json.loads(fields_json)["time_boot_ms"]
+    return json.dumps({"time_usec": time_boot_ms * 1000, "group_mlx": 0, "target_system": target_system,
+                       "target_component": target_component, "controls": FIXED_CONTROLS})
+
+
+def _wait_for_sigterm(duration_s: float) -> None:
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    stop.wait(duration_s)
+
+
+def run_mavsdk_threaded(args: argparse.Namespace) -> int:
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+    from mavsdk.plugins.offboard import ActuatorControl, ActuatorControlGroup, Offboard
+
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    sdk.add_any_connection(f"udpin://127.0.0.1:{args.port}")
+    system = sdk.first_autopilot(timeout_s=_HANDSHAKE_TIMEOUT_S)
+    if system is None:
+        print("mavsdk: no autopilot heartbeat", file=sys.stderr)
+        return 1
+    direct = MavlinkDirect(system)
+    if args.role == "mavsdk-offboard":
+        offboard = Offboard(system)
+        command = ActuatorControl([ActuatorControlGroup(FIXED_CONTROLS)])
+
+        def on_attitude(message: MavlinkMessage, _user_data: object) -> None:
+            offboard.set_actuator_control(command)
+    else:
+        def on_attitude(message: MavlinkMessage, _user_data: object) -> None:
+            direct.send_message(MavlinkMessage(
+                "SET_ACTUATOR_CONTROL_TARGET", 0, 0, message.system_id, message.component_id,
+                _answer_json(message.fields_json, message.system_id, message.component_id)))
+
+    handle = direct.subscribe_message("ATTITUDE", on_attitude)
+    _wait_for_sigterm(args.duration)
+    direct.unsubscribe_message(handle)
+    sdk.destroy()
+    return 0
+
+
+def run_mavsdk_asyncio(args: argparse.Namespace) -> int:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+    from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+    async def serve() -> None:
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(signum, stop.set)
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{args.port}")
+            system = await sdk.first_autopilot(timeout_s=_HANDSHAKE_TIMEOUT_S)
+            if system is None:
+                raise TimeoutError("mavsdk: no autopilot heartbeat")
+            direct = MavlinkDirectAsync(system)
+
+            async def echo() -> None:
+                async for message in direct.subscribe_message("ATTITUDE"):
+                    await direct.send_message(MavlinkMessage(
+                        "SET_ACTUATOR_CONTROL_TARGET", 0, 0, message.system_id, message.component_id,
+                        _answer_json(message.fields_json, message.system_id, message.component_id)))
+
+            task = asyncio.create_task(echo())
+            try:
+                async with asyncio.timeout(args.duration):
+                    await stop.wait()
+            except TimeoutError:
+                pass
+            task.cancel()
+            direct.destroy()
+
+    asyncio.run(serve())
+    return 0
+
+
+# --------------------------------------------------------------------------- CLI
+
+_ROLES = {"autopilot": run_autopilot, "echo": run_echo, "mavsdk-callback": run_mavsdk_threaded,
+          "mavsdk-offboard": run_mavsdk_threaded, "mavsdk-asyncio": run_mavsdk_asyncio}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m companion.bench.peers", description=__doc__.splitlines()[0])
+    parser.add_argument("role", choices=sorted(_ROLES))
+    parser.add_argument("--duration", type=float, default=600.0, help="seconds before a peer stops by itself")
+    parser.add_argument("--port", type=int, default=0, help="MAVSDK roles: UDP port to listen on")
+    parser.add_argument("--target", metavar="HOST:PORT", help="autopilot: where the peer listens")
+    parser.add_argument("--rate-hz", type=float, default=1000.0, help="autopilot: ATTITUDE rate")
+    parser.add_argument("--samples", type=int, default=1000, help="autopilot: measured samples")
+    parser.add_argument("--warmup", type=int, default=200, help="autopilot: samples sent before measuring")
+    parser.add_argument("--watch-pid", type=int, help="autopilot: the answering process, for its CPU use")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.role == "autopilot" and (args.target is None or args.watch_pid is None):
+        print("companion.bench.peers: autopilot needs --target and --watch-pid", file=sys.stderr)
+        return 2
+    return _ROLES[args.role](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""``companion bench [--quick] [--json OUT.json]``: every figure in one run, a table, JSON.
+
+JSON keys (times in microseconds)::
+
+    allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
+    loop.<rate_hz>.{p50_us, p99_us, max_us, missed, cpu_percent, echo_p50_us, echo_p99_us,
+                    echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent, ...}
+    sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime}
+    machine.{...}  (versions, cores, load average, duration of the run)
+
+``--quick`` runs 2 s per latency figure and 20 simulated seconds per throughput figure
+(about a minute in all); the full run 60 s and 120 s.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import time
+from importlib import metadata
+from typing import Any
+
+from . import allocator, latency, throughput
+from .processes import BenchError
+
+_PACKAGES = ("numpy", "scipy", "pymavlink", "fastcrc", "uvloop", "mavsdk")
+
+
+def machine_info(started_s: float) -> dict[str, object]:
+    versions = {}
+    for name in _PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": os.getloadavg()[0],
+        "versions": versions,
+        # pymavlink computes CRCs with fastcrc when it could import it, else in pure Python.
+        "fastcrc_used_by_pymavlink": ardupilotmega.mcrf4xx is not None,
+        "duration_s": time.monotonic() - started_s,
+    }
+
+
+def _check_finite(results: dict[str, object], where: str = "") -> None:
+    for key, value in results.items():
+        name = f"{where}.{key}" if where else key
+        if isinstance(value, dict):
+            _check_finite(value, name)
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise BenchError(f"{name} is {value}: a figure could not be measured")
+
+
+def run_bench(quick: bool) -> dict[str, Any]:
+    """All figures; raises :class:`BenchError` when a process fails or a figure is missing."""
+    started_s = time.monotonic()
+    results: dict[str, Any] = {
+        "quick": quick,
+        "allocator": allocator.run(quick),
+        "loop": latency.run(quick),
+        "sim": throughput.run(quick),
+    }
+    results["machine"] = machine_info(started_s)
+    _check_finite(results)
+    return results
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """The figures as plain-text tables (what ``companion bench`` prints)."""
+    lines = ["allocator step (us, median)      adaptive      pinv     floor  adaptive/pinv"]
+    for size, row in results["allocator"].items():
+        lines.append(f"  {size:<30s} {row['adaptive_us']:9.2f} {row['pinv_us']:9.2f} {row['floor_us']:9.2f} "
+                     f"{row['adaptive_us'] / row['pinv_us']:14.2f}")
+    lines.append("")
+    lines.append("loop round trip (us), CPU (%)     p50      p99      max  missed   CPU")
+    for rate, row in results["loop"].items():
+        lines.append(f"  {rate} Hz, {row['samples']} samples")
+        for label, prefix in (("companion run", ""), ("bare echo (floor)", "echo_"),
+                              ("MAVSDK callback thread", "mavsdk_"), ("MAVSDK asyncio", "mavsdk_asyncio_")):
+            missed = row["missed"] if not prefix else row[f"{prefix}missed"]
+            lines.append(f"    {label:<26s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
+                         f"{row[f'{prefix}max_us']:8.0f} {missed:7d} {row[f'{prefix}cpu_percent']:5.1f}")
+        added = row["p50_us"] - row["echo_p50_us"]
+        mavsdk_added = row["mavsdk_p50_us"] - row["echo_p50_us"]
+        lines.append(f"    added over the echo: p50 {added:.0f} us (MAVSDK {mavsdk_added:.0f} us), "
+                     f"p99 {row['p99_us'] - row['echo_p99_us']:.0f} us, "
+                     f"CPU {row['cpu_percent'] - row['echo_cpu_percent']:.1f} % "
+                     f"(MAVSDK {row['mavsdk_cpu_percent'] - row['echo_cpu_percent']:.1f} %)")
+        lines.append(f"    MAVSDK set_actuator_control: {row['mavsdk_set_actuator_control_on_wire_percent']:.2f} % "
+                     f"of samples reached the wire")
+    lines.append("")
+    sim = results["sim"]
+    lines.append("simulation (simulated s per wall s)")
+    lines.append(f"  linear, offline                 {sim['linear_x_realtime']:8.1f}")
+    lines.append(f"  rigid_body, offline             {sim['rigid_body_x_realtime']:8.1f}")
+    lines.append(f"  rigid_body, lockstep over UDP   {sim['rigid_body_lockstep_x_realtime']:8.1f}")
+    machine = results["machine"]
+    lines.append("")
+    lines.append(f"machine: {machine['platform']}, {machine['cpu_count']} cores, "
+                 f"load {machine['load_average_1min']:.2f} at the end, Python {machine['python']}; "
+                 f"run took {machine['duration_s']:.0f} s")
+    return "\n".join(lines)
