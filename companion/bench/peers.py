@@ -10,7 +10,8 @@ Roles:
   utime + stime, all threads).
 - ``echo``: the floor. A bare asyncio DatagramProtocol with pymavlink that answers each
   ATTITUDE with a fixed #139 (no control work), on the event loop the companion runs on
-  (:mod:`mavio.eventloop`).
+  (:mod:`mavio.eventloop`); it answers a vehicle's HEARTBEAT (a lockstep stub waits for
+  one) and with ``--report-after N`` prints the wall time from its 1st to its Nth answer.
 - ``mavsdk-callback``, ``mavsdk-asyncio``: the same echo written with MAVSDK-Python 4.x
   MavlinkDirect, answering from its callback thread (its fastest path) or through its
   asyncio API.
@@ -218,16 +219,34 @@ def run_echo(args: argparse.Namespace) -> int:
             self.parser.robust_parsing = True
             self.encoder = mavlink.MAVLink(None, srcSystem=AUTOPILOT_SYSTEM_ID, srcComponent=191)
             self.transport: asyncio.DatagramTransport | None = None
+            self.answers = 0
+            self.first_answer_s = 0.0
 
         def connection_made(self, transport: asyncio.BaseTransport) -> None:
             self.transport = transport  # type: ignore[assignment]
 
         def datagram_received(self, data: bytes, addr: tuple) -> None:
             for msg in self.parser.parse_buffer(data) or ():
-                if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+                msg_id = msg.get_msgId()
+                if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
                     answer = mavlink.MAVLink_set_actuator_control_target_message(
                         msg.time_boot_ms * 1000, 0, msg.get_srcSystem(), msg.get_srcComponent(), FIXED_CONTROLS)
                     self.transport.sendto(answer.pack(self.encoder), addr)  # type: ignore[union-attr]
+                    self._count_answer()
+                elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and msg.type != mavlink.MAV_TYPE_ONBOARD_CONTROLLER:
+                    # A lockstep stub waits for its peer's heartbeat before its first sample.
+                    beat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                             mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+                    self.transport.sendto(beat.pack(self.encoder), addr)  # type: ignore[union-attr]
+
+        def _count_answer(self) -> None:
+            """With ``--report-after N``: print the wall seconds from the 1st to the Nth answer."""
+            self.answers += 1
+            if self.answers == 1:
+                self.first_answer_s = time.perf_counter()
+            elif self.answers == args.report_after:
+                wall_s = time.perf_counter() - self.first_answer_s
+                print(json.dumps({"answers": self.answers, "wall_s": wall_s}), flush=True)
 
     async def serve() -> None:
         loop = asyncio.get_running_loop()
@@ -341,6 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m companion.bench.peers", description=__doc__.splitlines()[0])
     parser.add_argument("role", choices=sorted(_ROLES))
     parser.add_argument("--duration", type=float, default=600.0, help="seconds before a peer stops by itself")
+    parser.add_argument("--report-after", type=int, default=0, metavar="N",
+                        help="echo: print the wall time from the 1st to the Nth answer (JSON)")
     parser.add_argument("--port", type=int, default=0, help="MAVSDK roles: UDP port to listen on")
     parser.add_argument("--target", metavar="HOST:PORT", help="autopilot: where the peer listens")
     parser.add_argument("--rate-hz", type=float, default=1000.0, help="autopilot: ATTITUDE rate")

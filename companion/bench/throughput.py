@@ -7,11 +7,14 @@ body, a square-wave command on degraded motors, adaptive allocation at ``eta0: m
 - in lockstep over loopback UDP with ``model: rigid_body``: ``sitl-stub --lockstep`` and
   ``companion run`` as separate processes, one control period per command. The wall time
   is the span between the first and the last command in the companion's ``.tlog``, so
-  process start-up and shutdown stay out of the figure.
+  process start-up and shutdown stay out of the figure;
+- the same lockstep run answered by the bare echo instead of the companion
+  (``rigid_body_lockstep_echo_x_realtime``): the stub's own share.
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import tempfile
 import time
@@ -23,7 +26,7 @@ from mavio.tlog import read_tlog
 from mixers.scenario import load_scenario
 
 from ..simulation import simulate
-from .processes import BenchError, listening_port, python_module, started
+from .processes import BenchError, listening_port, python_module, started, wait_for_line
 
 _SET_ACTUATOR_CONTROL_TARGET = "SET_ACTUATOR_CONTROL_TARGET"
 
@@ -80,6 +83,21 @@ def lockstep_x_realtime(scenario_path: Path, tlog: Path) -> float:
     return (steps - 1) * scenario.period_s / wall_s
 
 
+def lockstep_echo_x_realtime(scenario_path: Path) -> float:
+    """The stub alone: the same lockstep run answered by the bare echo (no control work)."""
+    scenario = load_scenario(scenario_path)
+    steps = scenario.step_count
+    echo_cmd = python_module("companion.bench.peers", "echo", "--report-after", str(steps),
+                             "--duration", str(120.0 + scenario.duration_s))
+    with started(echo_cmd) as (echo, stderr):
+        port = listening_port(echo, "bare echo", stderr)
+        stub_cmd = python_module("sitl_stub", "--scenario", str(scenario_path), "--connect",
+                                 f"udpout://127.0.0.1:{port}", "--lockstep", "--duration", str(scenario.duration_s + 1))
+        with started(stub_cmd):
+            report = json.loads(wait_for_line(echo, '"wall_s"', "bare echo (lockstep)", stderr))
+    return (steps - 1) * scenario.period_s / report["wall_s"]
+
+
 def run(quick: bool) -> dict[str, float]:
     duration_s = 20.0 if quick else 120.0
     with tempfile.TemporaryDirectory(prefix="companion-bench-") as name:
@@ -89,4 +107,5 @@ def run(quick: bool) -> dict[str, float]:
             "linear_x_realtime": offline_x_realtime(write_scenario(folder, "linear", duration_s)),
             "rigid_body_x_realtime": offline_x_realtime(rigid_body),
             "rigid_body_lockstep_x_realtime": lockstep_x_realtime(rigid_body, folder / "lockstep.tlog"),
+            "rigid_body_lockstep_echo_x_realtime": lockstep_echo_x_realtime(rigid_body),
         }

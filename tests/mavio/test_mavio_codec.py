@@ -1,0 +1,164 @@
+"""The lean datagram path of :class:`mavio.codec.MavlinkCodec` builds what pymavlink builds.
+
+Every message type of the ardupilotmega dialect (random field values, strings and arrays
+included) is parsed both ways and compared field by field, with header, raw bytes, CRC and
+the bad/unknown counters, also for the inputs the lean path hands on (MAVLink 1, signed,
+junk, truncated, bad CRC, unknown ids, several packets per datagram).
+"""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavio.codec import MavlinkCodec
+
+_INT_RANGES = {
+    "int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
+    "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+}
+
+
+def random_value(kind: str, rng: random.Random) -> object:
+    if kind == "char":
+        return b"x"
+    if kind in ("float", "double"):
+        return rng.choice([0.0, rng.uniform(-1e3, 1e3)])
+    low, high = _INT_RANGES[kind]
+    return rng.choice([0, low, high, rng.randint(low, high)])
+
+
+def random_message(cls: type, rng: random.Random) -> mavlink.MAVLink_message:
+    args: list[object] = []
+    # fieldtypes are in declaration order, array_lengths in wire order (orders maps one to the other)
+    for kind, wire_index in zip(cls.fieldtypes, cls.orders, strict=True):
+        length = cls.array_lengths[wire_index]
+        if kind == "char" and length:
+            args.append("".join(rng.choice("ab c") for _ in range(rng.randint(0, length))).encode())
+        elif length:
+            args.append([random_value(kind, rng) for _ in range(length)])
+        else:
+            args.append(random_value(kind, rng))
+    return cls(*args)
+
+
+def reference_parse(data: bytes) -> tuple[list[mavlink.MAVLink_message], int, int]:
+    """pymavlink's own parser, robust mode, with the codec's counting."""
+    parser = mavlink.MAVLink(None, 1, 191)
+    parser.robust_parsing = True
+    msgs = parser.parse_buffer(data) or []
+    good = [m for m in msgs if not isinstance(m, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown))]
+    unknown = sum(isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
+    return good, len(msgs) - len(good) - unknown, unknown
+
+
+def lean_parse(data: bytes) -> tuple[list[mavlink.MAVLink_message], int, int]:
+    codec = MavlinkCodec(1, 191, dialect="ardupilotmega")
+    msgs = codec.parse(data, ("127.0.0.1", 1), datagram=True)
+    return msgs, codec.bad_packets, codec.unknown_messages
+
+
+def assert_same(lean: mavlink.MAVLink_message, reference: mavlink.MAVLink_message) -> None:
+    assert type(lean) is type(reference)
+    assert lean.to_dict() == reference.to_dict()
+    for name in reference.get_fieldnames():
+        assert getattr(lean, name) == getattr(reference, name), name
+    assert vars(lean.get_header()) == vars(reference.get_header())
+    assert lean.get_msgbuf() == reference.get_msgbuf()
+    assert lean.get_payload() == reference.get_payload()
+    assert (lean.get_crc(), lean.get_signed()) == (reference.get_crc(), reference.get_signed())
+    assert lean == reference
+
+
+def assert_parses_alike(data: bytes) -> list[mavlink.MAVLink_message]:
+    lean, lean_bad, lean_unknown = lean_parse(data)
+    reference, bad, unknown = reference_parse(data)
+    assert (lean_bad, lean_unknown) == (bad, unknown)
+    assert len(lean) == len(reference)
+    for a, b in zip(lean, reference, strict=True):
+        assert_same(a, b)
+    return lean
+
+
+@pytest.mark.parametrize("msg_id", sorted(mavlink.mavlink_map))
+def test_every_message_type_decodes_as_pymavlink_decodes_it(msg_id: int) -> None:
+    rng = random.Random(msg_id)
+    sender = mavlink.MAVLink(None, rng.randint(1, 255), rng.randint(0, 255))
+    for _ in range(3):
+        msg = random_message(mavlink.mavlink_map[msg_id], rng)
+        sender.seq = rng.randint(0, 255)
+        (parsed,) = assert_parses_alike(msg.pack(sender))
+        assert parsed.get_msgId() == msg_id
+
+
+def packet(msg: mavlink.MAVLink_message, **sender: int) -> bytes:
+    return msg.pack(mavlink.MAVLink(None, sender.get("system", 1), sender.get("component", 1)))
+
+
+ATTITUDE = mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 0.3, 0.01, -0.02, 0.005)
+COMMAND = mavlink.MAVLink_set_actuator_control_target_message(99, 0, 1, 1, [0.5] * 6 + [0.0] * 2)
+
+
+def corrupted(data: bytes, index: int) -> bytes:
+    return data[:index] + bytes([data[index] ^ 0xFF]) + data[index + 1:]
+
+
+def unknown_id_packet() -> bytes:
+    data = bytearray(packet(ATTITUDE))
+    data[7:10] = (0xFFFFF0).to_bytes(3, "little")  # not in the dialect
+    return bytes(data)
+
+
+def mavlink1_packet() -> bytes:
+    sender = mavlink.MAVLink(None, 1, 1)
+    return ATTITUDE.pack(sender, force_mavlink1=True)
+
+
+def signed_packet() -> bytes:
+    sender = mavlink.MAVLink(None, 1, 1)
+    sender.signing.secret_key = bytes(range(32))
+    sender.signing.sign_outgoing = True
+    return ATTITUDE.pack(sender)
+
+
+@pytest.mark.parametrize("data", [
+    packet(ATTITUDE) + packet(COMMAND) + packet(ATTITUDE, system=7),   # several packets
+    corrupted(packet(ATTITUDE), 12),                                    # bad CRC (payload byte)
+    corrupted(packet(ATTITUDE), len(packet(ATTITUDE)) - 1) + packet(COMMAND),  # bad CRC, then good
+    packet(ATTITUDE)[:-3],                                              # truncated
+    packet(ATTITUDE) + packet(COMMAND)[:15],                            # good, then truncated
+    b"\x00\x01junk" + packet(ATTITUDE),                                 # junk first
+    packet(ATTITUDE) + b"\x00junk",                                     # junk after
+    unknown_id_packet() + packet(ATTITUDE),                             # unknown id
+    mavlink1_packet() + packet(ATTITUDE),                               # MAVLink 1
+    signed_packet(),                                                    # signed (no key here)
+    b"",
+], ids=["three", "bad-crc", "bad-crc-then-good", "truncated", "good-then-truncated", "junk-first",
+        "junk-after", "unknown-id", "mavlink1", "signed", "empty"])
+def test_awkward_datagrams_give_the_same_messages_and_counts(data: bytes) -> None:
+    assert_parses_alike(data)
+
+
+def test_a_parser_with_a_signing_key_keeps_pymavlink_checking_signatures() -> None:
+    codec = MavlinkCodec(1, 191, dialect="ardupilotmega")
+    source = ("127.0.0.1", 9)
+    codec.parse(b"", source, datagram=True)  # creates the source's parser
+    parser = codec._parsers[source]
+    parser.signing.secret_key = bytes(32)  # a key the sender does not have; unsigned refused
+    assert codec.parse(packet(ATTITUDE), source, datagram=True) == []
+    assert codec.bad_packets == 1
+
+
+def test_whole_unsigned_packets_take_the_lean_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    codec = MavlinkCodec(1, 191, dialect="ardupilotmega")
+
+    def pymavlink_parser(*args: object) -> list[mavlink.MAVLink_message]:
+        raise AssertionError("handed to pymavlink's parser")
+
+    monkeypatch.setattr(codec, "_parse_stream", pymavlink_parser)
+    msgs = codec.parse(packet(ATTITUDE) + packet(COMMAND), ("127.0.0.1", 1), datagram=True)
+    assert [m.get_type() for m in msgs] == ["ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET"]
+    assert msgs[0].rollspeed == pytest.approx(0.01, rel=1e-7)  # float32 on the wire
