@@ -2,8 +2,8 @@
 
 uvloop's libuv-based loop cuts the per-datagram overhead of the receive and send
 path: the SITL stub in lockstep over loopback UDP went from 44.5x to 52x real
-time with it (benchmarks/bench_stub.py), and the companion answers from inside
-the same callbacks.
+time with it (an in-process lockstep benchmark since replaced by ``companion bench``),
+and the companion answers from inside the same callbacks.
 """
 
 from __future__ import annotations
