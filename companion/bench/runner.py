@@ -5,7 +5,8 @@ JSON keys (times in microseconds)::
     allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
     loop.<rate_hz>.{p50_us, p99_us, max_us, missed, cpu_percent, echo_p50_us, echo_p99_us,
                     echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent, ...}
-    sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime}
+    sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime,
+         rigid_body_lockstep_echo_x_realtime}
     machine.{...}  (versions, cores, load average, duration of the run)
 
 ``--quick`` runs 2 s per latency figure and 20 simulated seconds per throughput figure
@@ -97,9 +98,10 @@ def format_table(results: dict[str, Any]) -> str:
     lines.append("")
     sim = results["sim"]
     lines.append("simulation (simulated s per wall s)")
-    lines.append(f"  linear, offline                 {sim['linear_x_realtime']:8.1f}")
-    lines.append(f"  rigid_body, offline             {sim['rigid_body_x_realtime']:8.1f}")
-    lines.append(f"  rigid_body, lockstep over UDP   {sim['rigid_body_lockstep_x_realtime']:8.1f}")
+    for label, key in (("linear, offline", "linear_x_realtime"), ("rigid_body, offline", "rigid_body_x_realtime"),
+                       ("rigid_body, lockstep over UDP (stub + companion run)", "rigid_body_lockstep_x_realtime"),
+                       ("rigid_body, lockstep, stub + bare echo", "rigid_body_lockstep_echo_x_realtime")):
+        lines.append(f"  {label:<54s} {sim[key]:8.1f}")
     machine = results["machine"]
     lines.append("")
     lines.append(f"machine: {machine['platform']}, {machine['cpu_count']} cores, "
