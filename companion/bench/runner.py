@@ -28,6 +28,17 @@ from .processes import BenchError
 _PACKAGES = ("numpy", "scipy", "pymavlink", "fastcrc", "uvloop", "mavsdk")
 
 
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def machine_info(started_s: float) -> dict[str, object]:
     versions = {}
     for name in _PACKAGES:
@@ -40,6 +51,7 @@ def machine_info(started_s: float) -> dict[str, object]:
     return {
         "python": platform.python_version(),
         "platform": platform.platform(),
+        "cpu_model": _cpu_model(),
         "cpu_count": os.cpu_count(),
         "load_average_1min": os.getloadavg()[0],
         "versions": versions,
@@ -104,7 +116,7 @@ def format_table(results: dict[str, Any]) -> str:
         lines.append(f"  {label:<54s} {sim[key]:8.1f}")
     machine = results["machine"]
     lines.append("")
-    lines.append(f"machine: {machine['platform']}, {machine['cpu_count']} cores, "
+    lines.append(f"machine: {machine['cpu_model']}, {machine['platform']}, {machine['cpu_count']} cores, "
                  f"load {machine['load_average_1min']:.2f} at the end, Python {machine['python']}; "
                  f"run took {machine['duration_s']:.0f} s")
     return "\n".join(lines)
