@@ -125,7 +125,7 @@ class FakeAutopilot:
         if measured:
             self.sent_ns[time_boot_ms * 1000] = sent_ns
 
-    def _receive_until(self, deadline_s: float) -> bool:
+    def receive_until(self, deadline_s: float) -> bool:
         """Read answers until ``deadline_s`` (perf_counter seconds); True if any #139 came."""
         answered = False
         while True:
@@ -158,7 +158,7 @@ class FakeAutopilot:
             self.next_heartbeat_s = min(self.next_heartbeat_s, time.perf_counter() + _HANDSHAKE_PERIOD_S)
             self._send_sample(measured=False)
             self.sample_ms += _HANDSHAKE_PERIOD_S * 1000.0
-            if self._receive_until(time.perf_counter() + _HANDSHAKE_PERIOD_S):
+            if self.receive_until(time.perf_counter() + _HANDSHAKE_PERIOD_S):
                 return
         raise TimeoutError(f"no SET_ACTUATOR_CONTROL_TARGET from {self.target} within {_HANDSHAKE_TIMEOUT_S:g} s")
 
@@ -171,10 +171,10 @@ class FakeAutopilot:
             self._heartbeat_if_due(now)
             if now - next_s > self.period_s:
                 next_s = now
-            self._receive_until(next_s)
+            self.receive_until(next_s)
             self._send_sample(measured)
             next_s += self.period_s
-        self._receive_until(next_s)
+        self.receive_until(next_s)
 
 
 def run_autopilot(args: argparse.Namespace) -> int:
@@ -187,7 +187,7 @@ def run_autopilot(args: argparse.Namespace) -> int:
     autopilot.stream(args.samples, measured=True)
     drain_deadline = time.perf_counter() + _DRAIN_S
     while autopilot.sent_ns and time.perf_counter() < drain_deadline:
-        autopilot._receive_until(min(drain_deadline, time.perf_counter() + 0.01))
+        autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
     cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
     trips = sorted(autopilot.round_trips_ns)
     result = {

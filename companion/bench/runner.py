@@ -70,8 +70,20 @@ def _check_finite(results: dict[str, object], where: str = "") -> None:
             raise BenchError(f"{name} is {value}: a figure could not be measured")
 
 
+def check_peers_installed() -> None:
+    """The MAVSDK peer needs MAVSDK-Python 4.x (ctypes MavlinkDirect), a test dependency only."""
+    try:
+        version = metadata.version("mavsdk")
+    except metadata.PackageNotFoundError:
+        raise BenchError("MAVSDK-Python is not installed (the peer figures need it): "
+                         "pip install 'mavsdk>=4'") from None
+    if int(version.split(".", 1)[0]) < 4:
+        raise BenchError(f"MAVSDK-Python {version} is installed; the peer figures need 4.x: pip install 'mavsdk>=4'")
+
+
 def run_bench(quick: bool) -> dict[str, Any]:
     """All figures; raises :class:`BenchError` when a process fails or a figure is missing."""
+    check_peers_installed()
     started_s = time.monotonic()
     results: dict[str, Any] = {
         "quick": quick,
