@@ -73,7 +73,7 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, float]
     duration_s = str(120.0 + 3.0 * seconds)  # every peer stops by itself, even if never told to
     scenario = bench_scenario(folder, rate_hz)
     ours = measure_listening(
-        python_module("companion", "--log-level", "ERROR", "run", "--scenario", str(scenario),
+        python_module("companion", "run", "--scenario", str(scenario),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
         "companion run", rate_hz, samples)
     echo = measure_listening(python_module(_PEERS, "echo", "--duration", duration_s), "bare echo", rate_hz, samples)

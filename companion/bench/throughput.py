@@ -62,7 +62,7 @@ def offline_x_realtime(scenario_path: Path) -> float:
 def lockstep_x_realtime(scenario_path: Path, tlog: Path) -> float:
     scenario = load_scenario(scenario_path)
     steps = scenario.step_count
-    companion_cmd = python_module("companion", "--log-level", "ERROR", "run", "--scenario", str(scenario_path),
+    companion_cmd = python_module("companion", "run", "--scenario", str(scenario_path),
                                   "--connect", "udpin://127.0.0.1:0", "--tlog", str(tlog), "--max-steps", str(steps),
                                   "--duration", str(120.0 + scenario.duration_s))
     with started(companion_cmd) as (companion, stderr):
