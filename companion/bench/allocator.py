@@ -11,13 +11,15 @@ vehicle with 12 actuators, a fixed random full-rank matrix, 250 Hz). The benchma
 design for each is the paper's construction in n axes: A = I, B = dt diag(1/J),
 A_r = expm(-5 I dt) (the paper's own A_m for 3x6), K1, K2 of (23)-(24), P from R = I, eta0
 at half the bound (19) for a 0.1 rad/s command envelope. Motor limits are wide enough
-never to clip, so the adaptive step adapts every time.
+never to clip, so the adaptive step adapts every time. ``adaptive_peak_alloc_bytes`` is the
+peak of traced memory over 1000 adaptive steps: the temporaries one step makes.
 """
 
 from __future__ import annotations
 
 import statistics
 import time
+import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
@@ -98,8 +100,21 @@ def median_call_us(function: Callable[[], object], calls: int) -> float:
     return statistics.median(means) * 1e6
 
 
+def peak_traced_bytes(function: Callable[[], object], calls: int) -> int:
+    """Peak of Python-traced memory over ``calls`` calls (temporaries included): 0 would mean
+    the step allocates nothing; a leak would grow with ``calls``."""
+    function()
+    tracemalloc.start()
+    try:
+        for _ in range(calls):
+            function()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 def bench_allocator(size: str, calls: int) -> dict[str, float]:
-    """``{adaptive_us, pinv_us, floor_us}`` for one size."""
+    """``{adaptive_us, pinv_us, floor_us, adaptive_peak_alloc_bytes}`` for one size."""
     design = bench_design(size)
     n, l = design.M.shape
     x = np.full(n, 0.01)
@@ -111,6 +126,7 @@ def bench_allocator(size: str, calls: int) -> dict[str, float]:
         "adaptive_us": median_call_us(lambda: adaptive.step(x, r), calls),
         "pinv_us": median_call_us(lambda: baseline.step(x, r), calls),
         "floor_us": median_call_us(lambda: np.matmul(pinv, v, out=u), calls),
+        "adaptive_peak_alloc_bytes": float(peak_traced_bytes(lambda: adaptive.step(x, r), 1000)),
     }
 
 
