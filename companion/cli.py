@@ -1,7 +1,7 @@
 """companion: MAVLink companion service running discrete adaptive control allocation.
 
 Subcommands: design, simulate (offline), campaign (many simulations), run (the service), replay,
-demo, bridge.
+demo, bridge, bench.
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch) or ``run`` lost its link with
@@ -271,6 +271,27 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench.processes import BenchError
+    from .bench.runner import format_table, run_bench
+
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        print(f"companion: error: --json {args.json}: directory {Path(args.json).resolve().parent} does not exist",
+              file=sys.stderr)
+        return 2
+    try:
+        results = run_bench(quick=args.quick)
+    except BenchError as exc:
+        print(f"companion: bench failed: {exc}", file=sys.stderr)
+        return 1
+    print(format_table(results))
+    if args.json:
+        write_atomic(Path(args.json), json.dumps(results, indent=2, allow_nan=False))
+    return 0
+
+
+
+
 def _demo_ardupilot(args: argparse.Namespace) -> int:
     from .demo import ARDUPILOT_RUNS, DEFAULT_ARDUPILOT_SCENARIO, DemoError, run_ardupilot_demo
 
@@ -392,6 +413,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_demo)
 
     add_bridge_parser(sub)
+    bench = sub.add_parser("bench", help="speed figures: allocator step, loop latency against peers, simulation")
+    bench.add_argument("--quick", action="store_true", help="short runs (under 2 minutes in all), same keys")
+    bench.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON (times in us)")
+    bench.set_defaults(func=cmd_bench)
     return parser
 
 
