@@ -179,7 +179,7 @@ def test_companion_killed_mid_flight_script_returns_to_nominal_and_vehicle_flies
     assert nominal_from - last_table_s <= SCRIPT_TIMEOUT_S + SCRIPT_RAMP_S + 3 * SCRIPT_TICK_S
     assert nominal_from - last_table_s >= SCRIPT_TIMEOUT_S + SCRIPT_RAMP_S - 3 * SCRIPT_TICK_S
     assert adapted_until == pytest.approx(last_table_s + SCRIPT_TIMEOUT_S, abs=3 * SCRIPT_TICK_S)
-    assert any("no valid table" in text and "ramping" in text for _, text in texts)
+    assert any(text.startswith("AAC: no table") and "to nominal in" in text for _, text in texts)  # the script says so
     assert any("nominal factors restored" in text for _, text in texts)
     # It flies on: samples to the end, rates bounded by those flown while adapted (the square wave's
     # transients), and the personality's RMS after the fault finite.
