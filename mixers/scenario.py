@@ -27,6 +27,8 @@ values are errors naming the key::
       eta0_override: false             # allow eta0 at or above the bound
       R: 1.0                           # scalar (times identity) or n x n
       theta_bound: 1.0e6               # optional projection radius (Frobenius)
+      window_s: 0                      # adaptation window (s), one number or [roll, pitch, yaw]; 0: one step,
+                                       # the paper's law (10); else the windowed law (mixers.allocation.windowed)
     simulation:                        # optional, SITL stub only
       physics_rate_hz: 1000
       gyro_noise_deg_s: 0.0
@@ -45,6 +47,7 @@ import numpy as np
 
 from .actuation import MotorCommandMap
 from .allocation import ALLOCATORS
+from .allocation.windowed import window_steps
 from .controller import RateController, make_controller
 from .design import ETA0_MAX_FRACTION, Design, check_effectiveness, make_design
 from .errors import ConfigError, DesignError
@@ -84,6 +87,7 @@ class Adaptation:
     eta0_override: bool
     R: np.ndarray
     theta_bound: float | None
+    window_s: np.ndarray = field(default_factory=lambda: np.zeros(AXES))  # per rate axis; 0: one step
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -161,6 +165,10 @@ class Scenario:
             return auto_learning_rate(inputs)
         return float(self.adaptation.eta0)
 
+    def window_steps(self) -> tuple[int, ...]:
+        """Adaptation window per rate axis in control steps, ``max(1, round(window_s * rate_hz))``."""
+        return tuple(window_steps(float(w), self.rate_hz) for w in self.adaptation.window_s)
+
     def command_map(self) -> MotorCommandMap | None:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
         return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
@@ -177,6 +185,7 @@ class Scenario:
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
             theta_bound=self.adaptation.theta_bound,
+            window_steps=self.window_steps(),
             u_min=limits[0],
             u_max=limits[1],
         )
@@ -340,9 +349,20 @@ def _adaptation(s: Section) -> Adaptation:
         eta0_override=s.boolean("eta0_override", False),
         R=R,
         theta_bound=s.number("theta_bound", None, positive=True),
+        window_s=_window_s(s),
     )
     s.finish()
     return adaptation
+
+
+def _window_s(s: Section) -> np.ndarray:
+    """``adaptation.window_s``: one number for every rate axis or [roll, pitch, yaw], seconds >= 0."""
+    if isinstance(s.raw("window_s", 0.0), list):
+        window = s.vector("window_s", np.zeros(AXES), length=AXES)
+        if np.any(window < 0.0):
+            raise ConfigError(f"scenario.adaptation.window_s: expected numbers >= 0, found {window.tolist()}")
+        return window
+    return np.full(AXES, s.number("window_s", 0.0, minimum=0.0))
 
 
 def _simulation(s: Section) -> SimulationSettings:

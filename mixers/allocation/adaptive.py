@@ -80,6 +80,8 @@ class AdaptiveAllocator:
         self.theta_bound = theta_bound
         self._pinv = np.linalg.pinv(M_v)
         self._gain = self.eta0 * M.T @ B_inv  # (l, n): eta0 M^T B^-1
+        self._M = M.copy()
+        self._B_inv = B_inv
         self._A_r = A_r.copy()
         self._P = P.copy()
         self._theta = np.zeros((l, n_v))
@@ -119,6 +121,10 @@ class AdaptiveAllocator:
         direction /= normaliser
         np.multiply.outer(direction, v_d_prev, out=self._rank1)
         self._theta -= self._rank1
+        self._project()
+
+    def _project(self) -> None:
+        """Scale ``theta_hat`` back to ``||theta_hat||_F <= theta_bound`` (if a bound is set)."""
         if self.theta_bound is not None:
             norm = float(np.linalg.norm(self._theta))
             if norm > self.theta_bound:
