@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .allocation import Allocator, AllocatorRequest, build_allocator
+from .allocation.noise_robust import NoiseRobustness
 from .design import Design
 from .errors import DesignError
 from .virtual_inputs import SquaredSpeeds, VirtualInputs, moment_inputs
@@ -175,7 +176,7 @@ def make_controller(
     eta0: float | None = None,
     eta0_override: bool = False,
     theta_bound: float | None = None,
-    window_steps: tuple[int, ...] | None = None,
+    robustness: NoiseRobustness | None = None,
     u_min: np.ndarray | None = None,
     u_max: np.ndarray | None = None,
 ) -> RateController:
@@ -183,10 +184,10 @@ def make_controller(
 
     ``inputs`` chooses moments (the paper, the default) or moments and thrust; an adaptive
     allocator checks ``eta0`` against ``inputs.eta0_max`` (bound (19) or (19')), a static one
-    ignores it. ``window_steps`` (one int per rate axis) selects the windowed update law
-    (:mod:`mixers.allocation.windowed`); None or all 1 is the one-step law (10).
+    ignores it. ``robustness`` selects the noise-robust update law (window, axis gains, leak,
+    :mod:`mixers.allocation.noise_robust`); None or plain is the one-step law (10).
     """
     inputs = moment_inputs(design) if inputs is None else inputs
     request = AllocatorRequest(design=design, inputs=inputs, eta0=eta0, eta0_override=eta0_override,
-                               theta_bound=theta_bound, window_steps=window_steps)
+                               theta_bound=theta_bound, robustness=robustness)
     return RateController(design, build_allocator(allocator, request), inputs=inputs, u_min=u_min, u_max=u_max)

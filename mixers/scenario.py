@@ -27,8 +27,10 @@ values are errors naming the key::
       eta0_override: false             # allow eta0 at or above the bound
       R: 1.0                           # scalar (times identity) or n x n
       theta_bound: 1.0e6               # optional projection radius (Frobenius)
-      window_s: 0                      # adaptation window (s), one number or [roll, pitch, yaw]; 0: one step,
-                                       # the paper's law (10); else the windowed law (mixers.allocation.windowed)
+      window_s: auto                   # noise robustness (mixers.allocation.noise_robust): adaptation window (s),
+      axis_gain: auto                  #   per-axis gain [roll, pitch, yaw] in (0, 1], moment-column leak time
+      leak_time_s: auto                #   constant (s, null: none); auto: the law (10) itself for axes: moments,
+                                       #   the noise-robust defaults for moments_and_thrust
     simulation:                        # optional, SITL stub only
       physics_rate_hz: 1000
       gyro_noise_deg_s: 0.0
@@ -47,7 +49,14 @@ import numpy as np
 
 from .actuation import MotorCommandMap
 from .allocation import ALLOCATORS
-from .allocation.windowed import window_steps
+from .allocation.noise_robust import (
+    AUTO_LEAK_TIME_S,
+    NoiseRobustness,
+    auto_axis_gain,
+    auto_noise_robustness,
+    leak_per_update,
+    window_steps,
+)
 from .controller import RateController, make_controller
 from .design import ETA0_MAX_FRACTION, Design, check_effectiveness, make_design
 from .errors import ConfigError, DesignError
@@ -87,7 +96,9 @@ class Adaptation:
     eta0_override: bool
     R: np.ndarray
     theta_bound: float | None
-    window_s: np.ndarray = field(default_factory=lambda: np.zeros(AXES))  # per rate axis; 0: one step
+    window_s: float | str = "auto"        # s, or "auto"
+    axis_gain: np.ndarray | str = "auto"  # (3,) in (0, 1], or "auto"
+    leak_time_s: float | str | None = "auto"  # s, None (no leak), or "auto"
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -165,9 +176,26 @@ class Scenario:
             return auto_learning_rate(inputs)
         return float(self.adaptation.eta0)
 
-    def window_steps(self) -> tuple[int, ...]:
-        """Adaptation window per rate axis in control steps, ``max(1, round(window_s * rate_hz))``."""
-        return tuple(window_steps(float(w), self.rate_hz) for w in self.adaptation.window_s)
+    def noise_robustness(self) -> NoiseRobustness:
+        """The update law's window, axis gains and leak (:mod:`mixers.allocation.noise_robust`): each
+        ``auto`` is the law (10) itself for ``axes: moments`` (the paper, bit for bit) and the
+        noise-robust default for ``moments_and_thrust``."""
+        a = self.adaptation
+        robust = self.allocation.axes == "moments_and_thrust"
+        auto = auto_noise_robustness(self.frame, self.rate_hz) if robust else None
+        if a.window_s == "auto":
+            steps = 1 if auto is None else auto.window_steps
+        else:
+            steps = window_steps(float(a.window_s), self.rate_hz)
+        if isinstance(a.axis_gain, str):
+            gain = np.ones(AXES) if auto is None else auto_axis_gain(self.frame)
+        else:
+            gain = a.axis_gain
+        if a.leak_time_s == "auto":
+            leak = 0.0 if auto is None else leak_per_update(AUTO_LEAK_TIME_S, steps, self.rate_hz)
+        else:
+            leak = leak_per_update(None if a.leak_time_s is None else float(a.leak_time_s), steps, self.rate_hz)
+        return NoiseRobustness(window_steps=steps, axis_gain=gain, leak_per_update=leak)
 
     def command_map(self) -> MotorCommandMap | None:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
@@ -185,7 +213,7 @@ class Scenario:
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
             theta_bound=self.adaptation.theta_bound,
-            window_steps=self.window_steps(),
+            robustness=self.noise_robustness() if self.allocator_name == "adaptive" else None,
             u_min=limits[0],
             u_max=limits[1],
         )
@@ -349,20 +377,29 @@ def _adaptation(s: Section) -> Adaptation:
         eta0_override=s.boolean("eta0_override", False),
         R=R,
         theta_bound=s.number("theta_bound", None, positive=True),
-        window_s=_window_s(s),
+        window_s=_auto_or(s, "window_s", minimum=0.0),
+        axis_gain=_axis_gain(s),
+        leak_time_s=None if s.raw("leak_time_s", "auto") is None else _auto_or(s, "leak_time_s", positive=True),
     )
     s.finish()
     return adaptation
 
 
-def _window_s(s: Section) -> np.ndarray:
-    """``adaptation.window_s``: one number for every rate axis or [roll, pitch, yaw], seconds >= 0."""
-    if isinstance(s.raw("window_s", 0.0), list):
-        window = s.vector("window_s", np.zeros(AXES), length=AXES)
-        if np.any(window < 0.0):
-            raise ConfigError(f"scenario.adaptation.window_s: expected numbers >= 0, found {window.tolist()}")
-        return window
-    return np.full(AXES, s.number("window_s", 0.0, minimum=0.0))
+def _auto_or(s: Section, key: str, *, positive: bool = False, minimum: float | None = None) -> float | str:
+    """``auto`` or a number (``minimum``/``positive`` as for :meth:`Section.number`)."""
+    if s.raw(key, "auto") == "auto":
+        return "auto"
+    return s.number(key, positive=positive, minimum=minimum)
+
+
+def _axis_gain(s: Section) -> np.ndarray | str:
+    """``adaptation.axis_gain``: ``auto`` or [roll, pitch, yaw], each in (0, 1]."""
+    if s.raw("axis_gain", "auto") == "auto":
+        return "auto"
+    gain = s.vector("axis_gain", length=AXES)
+    if not np.all((gain > 0.0) & (gain <= 1.0)):
+        raise ConfigError(f"scenario.adaptation.axis_gain: expected numbers in (0, 1], found {gain.tolist()}")
+    return gain
 
 
 def _simulation(s: Section) -> SimulationSettings:

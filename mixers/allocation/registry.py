@@ -20,8 +20,8 @@ from ..errors import DesignError
 from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
+from .noise_robust import NoiseRobustAdaptiveAllocator, NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
-from .windowed import WindowedAdaptiveAllocator
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -35,8 +35,8 @@ class AllocatorRequest:
     eta0 : float or None     learning rate (None: not given; an adaptive allocator refuses it)
     eta0_override : bool     admit eta0 at or slightly above the bound (logged by the caller)
     theta_bound : float or None  projection radius for theta_hat (Frobenius norm)
-    window_steps : tuple of int or None  adaptation window per rate axis (control steps); None or all 1:
-                   the one-step law (10), else the windowed law (10w) of :mod:`mixers.allocation.windowed`
+    robustness : NoiseRobustness or None  window, axis gains and leak of the noise-robust law
+                   (:mod:`mixers.allocation.noise_robust`); None or plain: the one-step law (10)
     """
 
     design: Design
@@ -44,7 +44,7 @@ class AllocatorRequest:
     eta0: float | None = None
     eta0_override: bool = False
     theta_bound: float | None = None
-    window_steps: tuple[int, ...] | None = None
+    robustness: NoiseRobustness | None = None
 
 
 def _pseudo_inverse(request: AllocatorRequest) -> Allocator:
@@ -56,10 +56,10 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
         raise DesignError("eta0: required for the adaptive allocator")
     check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
     design, inputs = request.design, request.inputs
-    if request.window_steps is not None and max(request.window_steps) > 1:
-        return WindowedAdaptiveAllocator(inputs.M_v, window_steps=request.window_steps, M=inputs.M, B=inputs.B,
-                                         A_r=design.A_r, P=design.P, eta0=request.eta0,
-                                         theta_bound=request.theta_bound)
+    if request.robustness is not None and not request.robustness.is_plain:
+        return NoiseRobustAdaptiveAllocator(inputs.M_v, robustness=request.robustness, M=inputs.M, B=inputs.B,
+                                            A_r=design.A_r, P=design.P, eta0=request.eta0,
+                                            theta_bound=request.theta_bound)
     return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, A_r=design.A_r, P=design.P, eta0=request.eta0,
                              theta_bound=request.theta_bound)
 

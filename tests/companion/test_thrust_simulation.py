@@ -46,7 +46,8 @@ def test_hover_with_a_motor_at_65_percent(name, motor):
           f"{thrust['final_error_rad_s']:.3g} rad/s, EFF {np.round(thrust['effectiveness_estimate'], 4).tolist()}; "
           f"paper form tilt {paper['max_tilt_deg']:.1f} deg, final {paper['final_error_rad_s']:.3g}; "
           f"pseudo-inverse tilt {baseline['max_tilt_deg']:.1f} deg, final {baseline['final_error_rad_s']:.3g}")
-    # The issue's targets: tilt < 2 deg, final ||e|| < 0.01 rad/s (measured at most 0.78 deg and 5e-5).
+    # The issue's targets: tilt < 2 deg, final ||e|| < 0.01 rad/s (measured with the noise-robust default law at
+    # most 0.81 deg and 2.3e-4 on paper_hexacopter, 1.36 deg and 3.8e-4 on hex_x).
     assert thrust["max_tilt_deg"] < 2.0
     assert thrust["final_error_rad_s"] < 0.01
     # The diagnosis names the failed motor and is within 0.05 of the truth on every motor
@@ -67,7 +68,7 @@ def test_square_fault_on_the_rigid_body(name):
     scenario = load_scenario(name)
     assert scenario.model == "rigid_body" and scenario.rate_hz >= 100.0
     trajectory, summary = fly(scenario)
-    # Issue 9: RMS < 0.05 and final < 1e-3 rad/s (measured 2.8e-3 / 7.6e-6 at 100 Hz, 1.4e-3 / 9.8e-6 on hex_x).
+    # Issue 9: RMS < 0.05 and final < 1e-3 rad/s (measured 2.8e-3 / 1.2e-5 at 100 Hz, 4.2e-3 / 1.1e-5 on hex_x).
     assert summary["rms_error_rad_s"] < 0.05
     assert summary["final_error_rad_s"] < 1e-3
     assert trajectory.theta_hat.shape[1:] == (6, 4)
@@ -98,10 +99,14 @@ def test_generalised_lyapunov_function_never_increases(name, gamma):
     """On the linear model (the proof's world), whose moment includes the trim moment M Lambda w_h^2
     when it is given absolute squared speeds: the thrust column of theta* absorbs it."""
     scenario = configured(name, axes="moments_and_thrust", allocator="adaptive", eta0=None)
-    scenario = dataclasses.replace(scenario, faults=())  # (15) assumes a constant Lambda
+    # (15) assumes a constant Lambda; the one-step law (10') itself, without the noise-robust window, axis
+    # gains and leak (their own Lyapunov argument: tests/companion/test_gyro_noise.py).
+    plain = dataclasses.replace(scenario.adaptation, window_s=0.0, axis_gain=np.ones(3), leak_time_s=None)
+    scenario = dataclasses.replace(scenario, faults=(), adaptation=plain)
     design = scenario.design()
     controller = scenario.controller(design)
     eta0 = controller.allocator.learning_rate
+    assert type(controller.allocator).__name__ == "AdaptiveAllocator"
     trajectory = simulate(scenario, design=design, controller=controller)
     assert trajectory.theta_hat.shape[1:] == (6, 4)
     V = lyapunov_values(scenario, trajectory, controller, eta0, gamma)
@@ -121,14 +126,3 @@ def test_paper_unchanged_bit_for_bit():
     assert summary["rms_error_rad_s"] == 0.005293104576851862
     assert summary["theta_hat"][0] == [-41.97025418302832, 158.90120529651315, 29.52131216625128]
     assert summary["eta0"] == 8.3585e5 and summary["eta0_max"] == 834909.1680486522
-
-
-@pytest.mark.xfail(strict=True, reason="open: with gyro noise the moment columns of theta_hat drift (the regressor "
-                   "D tau_d = -D K1 x carries the same noise as the prediction error), hex_x at 400 Hz diverges; "
-                   "see docs/thrust_allocation.md, 'Gyro noise'")
-def test_hover_with_gyro_noise_on_the_small_fast_vehicle():
-    scenario = load_scenario("hover_motor_fault_hex_x")
-    scenario = dataclasses.replace(scenario, simulation=dataclasses.replace(
-        scenario.simulation, gyro_noise_rad_s=np.deg2rad(0.05), seed=1))
-    _, summary = fly(scenario)
-    assert summary["max_tilt_deg"] < 2.0 and summary["final_error_rad_s"] < 0.01
