@@ -63,8 +63,8 @@ when ``||X||_Lambda >= ||Y||_Lambda``. Hence at every update
 
 so ``theta_hat`` stays bounded (sigma-modification). The price is a bias: the moment columns settle
 short of ``theta*`` where the leak balances the gradient, so ``e`` tends to a small non-zero value
-instead of 0 (measured final ``||e||`` 2e-4 to 4e-3 rad/s noise-free in the hover test, against
-1.5e-5 to 5e-5 without the leak). ``tests/companion/test_gyro_noise.py`` checks both statements along
+instead of 0 (measured final ``||e||`` 2.3e-4 to 3.8e-4 rad/s noise-free in the hover test, against
+1.5e-5 to 5e-5 with the one-step law). ``tests/companion/test_gyro_noise.py`` checks both statements along
 simulated runs.
 """
 
@@ -81,10 +81,12 @@ from .adaptive import AdaptiveAllocator
 
 #: ``window_s: auto`` for ``moments_and_thrust``: 5 ms, i.e. one step at 100 Hz and two at 400 Hz.
 #: Measured (hover, motor at 65 %): a one-step window does not hold ``hex_x`` at 400 Hz with 0.2 deg/s
-#: of noise, and every extra step of window costs tilt (about 1 deg per 10 ms on both frames).
+#: of noise, and a longer window costs tilt (noise-free: ``paper_hexacopter`` 0.77, 1.73, 3.07 deg with
+#: 1, 2, 3 steps at 100 Hz; ``hex_x`` 1.28, 2.6 deg with 2, 3 steps at 400 Hz).
 AUTO_WINDOW_S = 0.005
-#: ``leak_time_s: auto`` for ``moments_and_thrust`` (s): 0.3 s held both frames at 0.2 deg/s where 1 s
-#: did not hold ``hex_x`` at 0.5 deg/s; the moment columns of the shipped scenarios are learnt within it.
+#: ``leak_time_s: auto`` for ``moments_and_thrust`` (s). Measured with the auto window and gains: both
+#: frames hold at 0.2 deg/s with 0.3 s and 1 s; at 0.5 deg/s ``hex_x`` tilts 8.1 deg with 0.3 s, 22 deg
+#: with 1 s; without a leak the moment columns drift (the feedback gain changes sign within 20 s).
 AUTO_LEAK_TIME_S = 0.3
 
 
@@ -142,8 +144,9 @@ def auto_axis_gain(frame: Frame) -> np.ndarray:
     (rad/s^2 per unit of commanded squared speed spread of one hover trim). The noise moment a
     dead-beat update injects on axis i, relative to that authority, is ``gamma_i sigma / (dt alpha_i)``;
     ``gamma_i = alpha_i / alpha_max`` would equalise it over the axes, the square root splits the
-    difference with the learning speed of the weak axis (measured: 0.04 for yaw on ``hex_x`` with the
-    full ratio left the yaw part of a fault unlearnt for seconds). Needs ``frame.mass_kg`` (hover trim).
+    difference with the learning speed of the weak axis (the full ratio, 0.04 for yaw on ``hex_x``, left
+    the final ``||e||`` at 0.1 rad/s with a 3-step window). Gives [0.93, 1, 0.28] for ``paper_hexacopter``
+    and [1, 0.81, 0.20] for ``hex_x``. Needs ``frame.mass_kg`` (hover trim).
     """
     M = effectiveness_matrix(frame)
     alpha = (np.abs(M) @ hover_speed_squared(frame)) / np.diag(frame.inertia_kg_m2)

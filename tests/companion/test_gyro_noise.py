@@ -179,7 +179,7 @@ def test_auto_is_the_paper_law_for_moments_and_robust_for_moments_and_thrust():
     thrust = scenario_from_mapping({**BASE, "allocation": {"axes": "moments_and_thrust"}})
     robust = thrust.noise_robustness()
     assert robust.window_steps == 2 and robust.leak_per_update == pytest.approx(2 / (400 * 0.3))
-    # sqrt of the authority ratio: roll and pitch near 1, yaw much lower (measured 0.94, 1.0, 0.28).
+    # sqrt of the authority ratio: roll and pitch near 1, yaw much lower (measured 0.93, 1.0, 0.28).
     assert robust.axis_gain.max() == 1.0 and robust.axis_gain[2] < 0.5
     assert isinstance(thrust.controller(thrust.design()).allocator, NoiseRobustAdaptiveAllocator)
 
