@@ -9,8 +9,9 @@ never a branch in an old one. Build one by name with
 
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
+from .noise_robust import NoiseRobustAdaptiveAllocator, NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
 from .registry import ALLOCATORS, AllocatorRequest, build_allocator
 
-__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "PseudoInverseAllocator",
-           "build_allocator"]
+__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "NoiseRobustAdaptiveAllocator",
+           "NoiseRobustness", "PseudoInverseAllocator", "build_allocator"]
