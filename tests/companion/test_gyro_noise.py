@@ -62,7 +62,8 @@ def check_hover(summary, motor):
 @pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
 def test_hover_with_gyro_noise_on_both_frames(name):
     """Motor 1 at 65 %, 0.2 deg/s of gyro noise, eta0: auto and the default (auto) robustness: the one-step law
-    diverged here (54 and 91 rad/s); measured tilt 0.72 / 1.42 deg, final 1.37 / 0.97 times the noise floor."""
+    diverged here (54 and 91 rad/s); measured tilt 0.72 / 1.42 deg, final 1.37 / 0.97 times the noise floor.
+    Seed 1; over seeds 1-8 hex_x reaches 2.005 deg (seed 3, attitude wander at the end of the run)."""
     scenario = hover_with_noise(name, 1)
     assert scenario.adaptation.eta0 == "auto" and scenario.adaptation.window_s == "auto"
     _, summary, controller = fly(scenario)
