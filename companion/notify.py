@@ -15,11 +15,10 @@ Each notification is one datagram of newline-separated ``KEY=VALUE`` lines
 (``READY=1``, ``WATCHDOG=1``, ``STATUS=...``, ``STOPPING=1``), as in
 sd_notify(3). Without ``NOTIFY_SOCKET`` (run by hand, in a container) every
 method is a no-op. A send never raises and never blocks: the service's
-supervise task calls :meth:`SystemdNotifier.watchdog` from a timer, every
-:meth:`~SystemdNotifier.watchdog_interval_s`, and a full or vanished socket must
-not stop it; failures are counted in :attr:`SystemdNotifier.failures` instead.
-The keep-alive proves that the event loop runs, not that samples are answered
-(stale telemetry shows in HEARTBEAT and the health file instead).
+supervise task considers a keep-alive every :meth:`~SystemdNotifier.watchdog_interval_s`
+and sends it only when samples are being answered (:mod:`companion.progress`), and a
+full or vanished socket must not stop it; failures are counted in
+:attr:`SystemdNotifier.failures` instead.
 
 Usage (the service)::
 
@@ -27,7 +26,7 @@ Usage (the service)::
     ...                                  # link up, first heartbeat seen
     notifier.ready(status="flying paper, eta0 8.3585e5")
     period_s = notifier.watchdog_interval_s()   # None: no watchdog wanted
-    ...                                  # from a timer, every period_s:
+    ...                                  # every period_s, while samples are answered:
     notifier.watchdog()
     ...
     notifier.stopping()
@@ -99,7 +98,7 @@ class SystemdNotifier:
         return self.notify(*lines)
 
     def watchdog(self) -> bool:
-        """``WATCHDOG=1``: the event loop is alive (sent from a timer, not per sample)."""
+        """``WATCHDOG=1``: the service is answering (the caller decides, see companion.progress)."""
         return self.notify("WATCHDOG=1")
 
     def stopping(self) -> bool:
