@@ -277,12 +277,14 @@ class StubLog:
 
 
 @contextlib.contextmanager
-def companion_under_supervisor(tmp_path: Path):
-    """(stub, supervisor) with the companion READY and commanding the stub."""
+def companion_under_supervisor(tmp_path: Path, *, stuck_on_sigusr1: bool = False):
+    """(stub, supervisor) with the companion READY and commanding the stub: the installed
+    ``companion`` script, or the same CLI with the SIGUSR1 hook."""
     stub = StubLog("sine", duration_s=50.0)
     stub.wait_for(FALLBACK, 10.0)  # no commands yet: the stub flies on its own controller
+    program = [PYTHON, "-c", STUCK_ON_SIGUSR1] if stuck_on_sigusr1 else [str(Path(PYTHON).parent / "companion")]
     supervisor = NotifySupervisor(
-        [PYTHON, "-c", STUCK_ON_SIGUSR1, "run", "--scenario", "sine", "--connect", f"udpout://127.0.0.1:{stub.port}"],
+        [*program, "run", "--scenario", "sine", "--connect", f"udpout://127.0.0.1:{stub.port}"],
         tmp_path, watchdog_s=WATCHDOG_S)
     supervisor.start()
     try:
@@ -302,7 +304,7 @@ def show(supervisor: NotifySupervisor, t0_s: float) -> str:
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize("wedge", ["SIGSTOP", "stuck control path"])
 def test_a_wedged_companion_is_killed_by_the_watchdog_and_restarted(tmp_path: Path, wedge: str) -> None:
-    with companion_under_supervisor(tmp_path) as (stub, supervisor):
+    with companion_under_supervisor(tmp_path, stuck_on_sigusr1=wedge != "SIGSTOP") as (stub, supervisor):
         first = supervisor.process
         assert first is not None
         mark = len(supervisor.events)
@@ -329,6 +331,8 @@ def test_a_wedged_companion_is_killed_by_the_watchdog_and_restarted(tmp_path: Pa
         assert stub.count(FALLBACK, after_s=wedged_s) >= 1
         assert answered_s > ready.t_s - 0.5
         assert [e.what for e in supervisor.events].count("restart") == 1
+    if wedge != "SIGSTOP":  # a running process says why it stopped feeding
+        assert "control path stuck" in (tmp_path / "start-1.log").read_text()
 
 
 @pytest.mark.slow
