@@ -284,7 +284,7 @@ def companion_under_supervisor(tmp_path: Path, *, stuck_on_sigusr1: bool = False
     stub.wait_for(FALLBACK, 10.0)  # no commands yet: the stub flies on its own controller
     program = [PYTHON, "-c", STUCK_ON_SIGUSR1] if stuck_on_sigusr1 else [str(Path(PYTHON).parent / "companion")]
     supervisor = NotifySupervisor(
-        [*program, "run", "--scenario", "sine", "--connect", f"udpout://127.0.0.1:{stub.port}"],
+        [*program, "run", "--scenario", "sine", "--connect", f"udpout://127.0.0.1:{stub.port}", "--duration", "60"],
         tmp_path, watchdog_s=WATCHDOG_S)
     supervisor.start()
     try:
