@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actuation import SquaredSpeeds
+from .allocation.noise_robust import NoiseRobustness
 from .design import Design, check_learning_rate, learning_rate_bound, m_star, make_design
 from .errors import DesignError
 from .estimation import estimate_effectiveness
@@ -57,8 +58,12 @@ def group_key(scenario: Scenario) -> tuple:
         scenario.duration_s,
         scenario.continuous_A.tobytes(), scenario.adaptation.R.tobytes(), scenario.adaptation.theta_bound,
         type(scenario.reference).__name__, sim.physics_rate_hz, sim.gyro_noise_rad_s, sim.gyro_bias_rad_s.tobytes(),
-        sim.accel_noise_m_s2,
+        sim.accel_noise_m_s2, _robustness_key(scenario.noise_robustness()),
     )
+
+
+def _robustness_key(robustness: NoiseRobustness) -> tuple:
+    return robustness.window_steps, np.asarray(robustness.axis_gain, dtype=float).tobytes(), robustness.leak_per_update
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -248,12 +253,16 @@ class BatchController:
         D, the scale of the moment entries of v (ones for the paper's form).
     theta_bound : float or None
         Projection radius on ``||theta_hat||_F``.
+    robustness : NoiseRobustness
+        Window N, axis gains Gamma and leak of the update law, shared by the batch
+        (:class:`mixers.allocation.noise_robust.NoiseRobustAdaptiveAllocator`; plain: (10) itself).
     u_min, u_max : ndarray, shape (l,), optional
         Motor limits on ``u`` (in the units the inputs' ``speeds`` says).
     """
 
     def __init__(self, design: Design, members: MemberInputs, *, moment_scale: np.ndarray,
-                 theta_bound: float | None, u_min: np.ndarray | None, u_max: np.ndarray | None) -> None:
+                 theta_bound: float | None, u_min: np.ndarray | None, u_max: np.ndarray | None,
+                 robustness: NoiseRobustness) -> None:
         count, l, n_v = members.pinv.shape
         n = design.M.shape[0]
         self.count = count
@@ -273,6 +282,46 @@ class BatchController:
         self._e_prev = np.zeros((count, n))
         self._v_prev = np.zeros((count, n_v))
         self._may_adapt = np.zeros(count, dtype=bool)
+        self._windowed = not robustness.is_plain
+        if self._windowed:
+            steps = robustness.window_steps
+            gain = np.asarray(robustness.axis_gain, dtype=float)
+            # As NoiseRobustAdaptiveAllocator: eta0 M^T Gamma B^-1 / N^2, member by member.
+            self._window_gain = np.array([(eta0 * inputs.M.T) @ (gain[:, None] * np.linalg.inv(inputs.B))
+                                          / float(steps) ** 2
+                                          for eta0, inputs in zip(members.eta0, members.inputs, strict=True)])
+            self._window_steps = steps
+            self._keep = 1.0 - robustness.leak_per_update
+            self._sum_error = np.zeros((count, n))
+            self._sum_v = np.zeros((count, n_v))
+            self._window_normaliser = np.ones(count)
+            self._window_count = np.zeros(count, dtype=int)
+
+    def _update(self, adapt: np.ndarray, prediction_error: np.ndarray, normaliser: np.ndarray) -> np.ndarray:
+        """theta_hat after (10) for the members in ``adapt`` (or, windowed, (10w)/(10l) for those
+        whose window ends now); shape (C, l, n_v)."""
+        if not self._windowed:
+            direction = np.einsum("cln,cn->cl", self._gain, prediction_error)
+            direction /= normaliser[:, None]
+            return self.theta - direction[:, :, None] * self._v_prev[:, None, :]
+        mask = adapt[:, None]
+        self._sum_error += np.where(mask, prediction_error, 0.0)
+        self._sum_v += np.where(mask, self._v_prev, 0.0)
+        self._window_normaliser = np.where(adapt, np.maximum(self._window_normaliser, normaliser),
+                                           self._window_normaliser)
+        self._window_count += adapt
+        ends = self._window_count >= self._window_steps
+        direction = np.einsum("cln,cn->cl", self._window_gain, self._sum_error)
+        direction /= self._window_normaliser[:, None]
+        updated = self.theta - direction[:, :, None] * self._sum_v[:, None, :]
+        if self._keep != 1.0:
+            updated[:, :, :self._n] *= self._keep
+        adapt &= ends  # only members whose window ends are updated (in place: the caller's mask)
+        self._sum_error[ends] = 0.0
+        self._sum_v[ends] = 0.0
+        self._window_normaliser[ends] = 1.0
+        self._window_count[ends] = 0
+        return updated
 
     def step(self, x: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control period; ``x``, ``r`` of shape (C, n) in rad/s.
@@ -284,9 +333,7 @@ class BatchController:
         if adapt.any():
             prediction_error = e - self._e_prev @ self._A_rT
             normaliser = 1.0 + np.einsum("cn,cn->c", self._e_prev @ self._P, self._e_prev)
-            direction = np.einsum("cln,cn->cl", self._gain, prediction_error)
-            direction /= normaliser[:, None]
-            updated = self.theta - direction[:, :, None] * self._v_prev[:, None, :]
+            updated = self._update(adapt, prediction_error, normaliser)
             if self._theta_bound is not None:
                 norm = np.sqrt(np.einsum("clv,clv->c", updated, updated))
                 over = norm > self._theta_bound
@@ -579,7 +626,8 @@ def run_batch(
     command_map = head.command_map()
     u_min, u_max = (None, None) if command_map is None else command_map.limits(speeds)
     controller = BatchController(design, members, moment_scale=members.inputs[0].moment_scale,
-                                 theta_bound=head.adaptation.theta_bound, u_min=u_min, u_max=u_max)
+                                 theta_bound=head.adaptation.theta_bound, u_min=u_min, u_max=u_max,
+                                 robustness=head.noise_robustness())
     plant: BatchLinearPlant | BatchRigidBodyPlant
     if head.model == "linear":
         plant = BatchLinearPlant(design, count)
