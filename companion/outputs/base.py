@@ -80,9 +80,13 @@ class AutopilotOutput(Protocol):
     safe_radius: float
     applied_u: np.ndarray
     recorder: TrajectoryRecorder | None
-    last_error_norm_rad_s: float
     saturated: bool  # the last response was clipped to a limit
     events: deque[tuple[int, str]]  # (MAV_SEVERITY, text) to send as STATUSTEXT; the loop's queue
+
+    @property
+    def last_error_norm_rad_s(self) -> float:
+        """``||x - x_r||`` (rad/s) of the last response."""
+        ...
 
     def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
         """``(t_s, p, q, r)`` (s on the autopilot clock, rad/s) of a sample message, None if it is none."""

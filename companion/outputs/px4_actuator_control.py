@@ -85,7 +85,6 @@ class Px4ActuatorControl:
         self.checkpoint_M = controller.inputs.M_v
         self.speeds = controller.inputs.speeds
         self.recorder: TrajectoryRecorder | None = None
-        self.last_error_norm_rad_s = 0.0
         self.saturated = False
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # the loop replaces it with its own
         self._highres = telemetry == "highres_imu"
@@ -106,6 +105,12 @@ class Px4ActuatorControl:
             return msg.time_usec * 1e-6, msg.xgyro, msg.ygyro, msg.zgyro
         return msg.time_boot_ms * 1e-3, msg.rollspeed, msg.pitchspeed, msg.yawspeed
 
+    @property
+    def last_error_norm_rad_s(self) -> float:
+        """``||x - x_r||`` of the last step (computed when asked: the health task, not every sample)."""
+        e = self.controller.output.e
+        return math.sqrt(float(e @ e))
+
     def _observe(self, msg: mavlink.MAVLink_message) -> None:
         """What a validated sample carries beyond the rates: zacc (HIGHRES_IMU) or the tilt (ATTITUDE)."""
         if self._highres:
@@ -124,7 +129,6 @@ class Px4ActuatorControl:
         else:
             np.copyto(self.applied_u, output.u)
         self.saturated = output.saturated
-        self.last_error_norm_rad_s = float(np.sqrt(output.e @ output.e))
         commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
         self._recent_speed_squared.append(commands * self.command_map.max_speed_squared)
         if self.recorder is not None:
@@ -134,8 +138,8 @@ class Px4ActuatorControl:
         messages = []
         for g, (group, controls) in enumerate(self._groups):
             start = g * CONTROLS_PER_GROUP
-            for i, value in enumerate(commands[start:start + CONTROLS_PER_GROUP]):
-                controls[i] = float(value)
+            chunk = commands[start:start + CONTROLS_PER_GROUP].tolist()
+            controls[:len(chunk)] = chunk  # same length in, same length out: the list keeps its 8 entries
             messages.append(mavlink.MAVLink_set_actuator_control_target_message(
                 time_usec, group, target[0], target[1], controls))
         return messages
