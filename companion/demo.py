@@ -33,8 +33,8 @@ from mixers.errors import ConfigError
 from mixers.fields import load_yaml_mapping
 from mixers.scenario import load_scenario, resolve_scenario_path
 
+from .atomic import write_atomic
 from .bridge.ardupilot.install import install_script
-from .checkpoint import write_atomic
 from .config import ServiceConfig
 from .outputs.ardupilot_lua import SAMPLE_NAME, TABLE_NAME
 from .trajectory import plotting_available

@@ -18,7 +18,7 @@ from mixers.ardupilot import nominal_factor_table
 from mixers.errors import ConfigError
 from mixers.geometry import Frame
 
-from ...checkpoint import write_atomic
+from ...atomic import write_atomic
 
 __all__ = [
     "PLACEHOLDER",
