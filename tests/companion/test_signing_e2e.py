@@ -178,7 +178,7 @@ def test_signed_flight_through_mavproxy_with_the_same_passphrase(tmp_path: Path)
     # Lockstep: the stub stepped only on commands it accepted, signed by the companion and
     # passed on by MAVProxy; the companion accepted the stub's signatures MAVProxy forwarded.
     # (MAVProxy forwards already-signed packets as they are; that its own key agrees with ours
-    # is shown by tests/sitl_stub/test_signing_mavproxy.py, where it signs what it forwards.)
+    # is shown by tests/sitl_stub/test_peers.py (signed), where it signs what it forwards.)
     assert summary["counters"]["commands"] == 600
     assert summary["refused_packets"]["bad_signature"] == 0 and summary["refused_packets"]["replay"] == 0
     print(f"through MAVProxy, signed: refused {summary['refused_packets']}")

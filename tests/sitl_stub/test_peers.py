@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import os
 import socket
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +17,7 @@ from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavio.codec import MavlinkCodec
+from mavio.signing import SigningGuard
 from mavio.transport import open_link
 from mixers.design import plant_matrices
 from mixers.geometry import effectiveness_matrix
@@ -24,7 +26,6 @@ from mixers.scenario import load_scenario
 from sitl_stub.endpoint import StubEndpoint
 from sitl_stub.vehicle import Vehicle, VehicleConfig
 
-MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 MAVPROXY_START_TIMEOUT_S = 20.0  # it imports its default modules first (~0.4 s here)
 INITIAL_RATES_RAD_S = (0.1, -0.2, 0.05)
 
@@ -86,11 +87,18 @@ def free_udp_port() -> int:
         return sock.getsockname()[1]
 
 
+#: MAVProxy's `signing key PASSPHRASE` derives the key sha256(PASSPHRASE), as mavio.signing does.
+PASSPHRASE = "shared-secret-for-the-test"
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.slow
-def test_mavproxy_routes_telemetry_out_and_parameters_both_ways(tmp_path: Path) -> None:
-    if not MAVPROXY.exists():
-        pytest.fail(f"{MAVPROXY} not installed: pip install --no-deps MAVProxy && pip install pynmeagps defusedxml")
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_mavproxy_routes_telemetry_out_and_parameters_both_ways(tmp_path: Path, mavproxy: list[str],
+                                                                signed: bool) -> None:
+    """MAVProxy between the stub and a ground client (unsigned behind its --out). Signed: the stub
+    signs with the key of MAVProxy's passphrase, so telemetry arriving means MAVProxy accepted the
+    stub's signatures, and the PARAM_SET reaching the vehicle means it signed what it forwarded."""
 
     async def scenario_run() -> None:
         codec = MavlinkCodec(255, 190)
@@ -113,15 +121,18 @@ def test_mavproxy_routes_telemetry_out_and_parameters_both_ways(tmp_path: Path) 
                         await asyncio.wait_for(arrived.wait(), 0.5)
 
         master_port = free_udp_port()
+        guard = SigningGuard(hashlib.sha256(PASSPHRASE.encode()).digest()) if signed else None
         async with await open_link("udpin://127.0.0.1:0", on_bytes=on_bytes) as client:
             proxy = await asyncio.create_subprocess_exec(
-                str(MAVPROXY), f"--master=udpin:127.0.0.1:{master_port}",
+                *mavproxy, f"--master=udpin:127.0.0.1:{master_port}",
                 f"--out=udpout:127.0.0.1:{client.local_address[1]}",
+                *([f"--cmd=signing key {PASSPHRASE}"] if signed else []),
                 "--non-interactive", f"--state-basedir={tmp_path}",
                 cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                env={**os.environ, "MAVLINK20": "1"},
             )
             vehicle = Vehicle(load_scenario("paper"), VehicleConfig())
-            endpoint = await StubEndpoint.open(vehicle, f"udpout://127.0.0.1:{master_port}")
+            endpoint = await StubEndpoint.open(vehicle, f"udpout://127.0.0.1:{master_port}", signing=guard)
             task = asyncio.create_task(endpoint.run())
             try:
                 attitude = await wait_for("ATTITUDE", MAVPROXY_START_TIMEOUT_S)
@@ -132,6 +143,8 @@ def test_mavproxy_routes_telemetry_out_and_parameters_both_ways(tmp_path: Path) 
                 reply = await wait_for("PARAM_VALUE", 5.0)
                 assert (reply.param_id, reply.param_value) == ("SIM_MOT2_EFF", 0.25)
                 assert vehicle.effectiveness[1] == 0.25
+                if guard is not None:
+                    assert guard.refused["bad_signature"] == 0 and guard.refused["replay"] == 0
             finally:
                 endpoint.stop()
                 await task
