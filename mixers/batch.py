@@ -40,6 +40,7 @@ from .design import Design, check_learning_rate, learning_rate_bound, m_star, ma
 from .errors import DesignError
 from .estimation import estimate_effectiveness
 from .geometry import effectiveness_matrix, hover_speed_squared, thrust_vector
+from .plants.rigid_body import stage_basis
 from .references import ConstantReference, SineReference, SquareReference
 from .scenario import AXES, Scenario
 from .virtual_inputs import VirtualInputs
@@ -397,15 +398,8 @@ class BatchRigidBodyPlant:
         inertia = np.array(frame.inertia_kg_m2, dtype=float)
         self._inertia = inertia.tolist()
         self._inverse = np.linalg.inv(inertia).tolist()
-        n, h, tm = self.substeps, self.substep_s, frame.motor_time_constant_s
-        e = np.exp(-np.arange(n + 1) * h / tm)
-        boundary = np.column_stack([np.ones(n + 1), e, e * e])
-        mean = boundary[:-1] * [1.0, -math.expm1(-h / tm) * tm / h, -math.expm1(-2.0 * h / tm) * tm / (2.0 * h)]
-        middle = (6.0 * mean - boundary[:-1] - boundary[1:]) / 4.0
-        self._stage_basis = np.empty((2 * n + 1, 3))
-        self._stage_basis[0::2] = boundary
-        self._stage_basis[1::2] = middle
-        self._decay_per_period = math.exp(-scenario.period_s / tm)
+        self._stage_basis = stage_basis(self.substeps, self.substep_s, frame.motor_time_constant_s)
+        self._decay_per_period = math.exp(-scenario.period_s / frame.motor_time_constant_s)
         self.state = np.zeros((7, count))
         self.state[3] = 1.0
         self.omega = np.tile(np.sqrt(self.hover_speed_squared), (count, 1))

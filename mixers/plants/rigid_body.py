@@ -85,6 +85,25 @@ def _rigid_body_derivative(inertia: np.ndarray) -> _Derivative:
     return derivative
 
 
+def stage_basis(substeps: int, substep_s: float, motor_time_constant_s: float) -> np.ndarray:
+    """Weights of ``[1, e, e^2]`` (``e = exp(-t / T_m)`` from the period start) at every RK4 stage.
+
+    ``omega^2(t) = c^2 + 2 c (omega_0 - c) e + (omega_0 - c)^2 e^2``, so each stage moment is
+    these weights times per-period coefficients. Rows (shape (2 n + 1, 3)): the substep
+    boundaries (even rows) and the RK4 middle values (odd rows), chosen so that the weighted sum
+    1/6, 4/6, 1/6 equals the exact mean over each substep (see the module docstring).
+    """
+    n, h, tm = substeps, substep_s, motor_time_constant_s
+    e = np.exp(-np.arange(n + 1) * h / tm)
+    boundary = np.column_stack([np.ones(n + 1), e, e * e])
+    mean = boundary[:-1] * [1.0, -math.expm1(-h / tm) * tm / h, -math.expm1(-2.0 * h / tm) * tm / (2.0 * h)]
+    middle = (6.0 * mean - boundary[:-1] - boundary[1:]) / 4.0
+    basis = np.empty((2 * n + 1, 3))
+    basis[0::2] = boundary
+    basis[1::2] = middle
+    return basis
+
+
 class RigidBodyPlant:
     """Multirotor rate plant: nonlinear rigid body with rotor lag, effectiveness and a noisy gyro.
 
@@ -161,18 +180,8 @@ class RigidBodyPlant:
         self._wrench_matrix = np.vstack([thrust_vector(frame), effectiveness_matrix(frame)])
         self._derivative = _rigid_body_derivative(self.inertia_kg_m2)
 
-        # omega^2(t) = c^2 + 2 c (omega_0 - c) e + (omega_0 - c)^2 e^2 with e = exp(-t / T_m) from the
-        # period start, so every stage moment is [1, e, e^2]-weights times per-period coefficients.
-        # _stage_basis rows: substep boundaries (even rows) and RK4 middle values (odd rows).
-        n, h, tm = self.substeps, self.substep_s, frame.motor_time_constant_s
-        e = np.exp(-np.arange(n + 1) * h / tm)
-        boundary = np.column_stack([np.ones(n + 1), e, e * e])
-        mean = boundary[:-1] * [1.0, -math.expm1(-h / tm) * tm / h, -math.expm1(-2.0 * h / tm) * tm / (2.0 * h)]
-        middle = (6.0 * mean - boundary[:-1] - boundary[1:]) / 4.0
-        self._stage_basis = np.empty((2 * n + 1, 3))
-        self._stage_basis[0::2] = boundary
-        self._stage_basis[1::2] = middle
-        self._decay_per_period = math.exp(-self.control_period_s / tm)
+        self._stage_basis = stage_basis(self.substeps, self.substep_s, frame.motor_time_constant_s)
+        self._decay_per_period = math.exp(-self.control_period_s / frame.motor_time_constant_s)
         self._speed_terms = np.empty((3, self.motor_count))
 
         w0 = np.zeros(3) if initial_rates_rad_s is None else _vector3(initial_rates_rad_s, "initial_rates_rad_s")
