@@ -85,3 +85,24 @@ def fly(scenario_name: str = "paper", tamper: Tamper = honest, *, config: Servic
 def flight():
     """``flight(scenario_name, tamper, config=..., duration_s=...)``: see :func:`fly`."""
     return fly
+
+
+def lyapunov_series(e: np.ndarray, theta_hat: np.ndarray, theta_star: np.ndarray, *, P: np.ndarray,
+                    B: np.ndarray, lam: np.ndarray, eta0: float, gamma: float, lambda_max_mmt: float,
+                    m_star: float) -> np.ndarray:
+    """V(k) = ln(1 + e^T P e) + (xi / eta0) tr(theta~^T Lambda theta~) of eq. (15) along a run,
+    theta~ = theta_hat(k) - theta*, with xi = (1/gamma + lambda_max(B^T P B)) / (2 - eta0 lambda_max(M M^T) m*)
+    (Section III-C). e: (N, n); theta_hat: (N, l, n_v); theta_star: (l, n_v)."""
+    xi = (1.0 / gamma + np.linalg.eigvalsh(B.T @ P @ B).max()) / (2.0 - eta0 * lambda_max_mmt * m_star)
+    assert xi > 0
+    values = []
+    for e_k, theta_hat_k in zip(e, theta_hat, strict=True):
+        tilde = theta_hat_k - theta_star
+        values.append(np.log1p(e_k @ P @ e_k) + xi / eta0 * np.trace(tilde.T @ lam @ tilde))
+    return np.array(values)
+
+
+@pytest.fixture(scope="session")
+def lyapunov():
+    """:func:`lyapunov_series` for the tests of the adaptive laws (test modules cannot import each other)."""
+    return lyapunov_series

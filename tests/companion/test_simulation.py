@@ -74,32 +74,20 @@ def test_fault_changes_lambda_at_the_scheduled_step():
     assert trajectory.effectiveness[k, 2] == pytest.approx(0.4)
 
 
-def lyapunov_values(scenario, trajectory, design, eta0, gamma):
-    """V(k) of eq. (15) with the true theta = (M Lambda)^+ - M^+ known in simulation."""
-    M, P, B = design.M, design.P, design.B
-    lam = np.diag(scenario.effectiveness)
-    theta = np.linalg.pinv(M @ lam) - np.linalg.pinv(M)
-    lambda_max_mmt = np.linalg.eigvalsh(M @ M.T).max()
-    xi = (1.0 / gamma + np.linalg.eigvalsh(B.T @ P @ B).max()) / (2.0 - eta0 * lambda_max_mmt * design.m_star)
-    assert xi > 0
-    e = trajectory.x - trajectory.x_r
-    values = []
-    for e_k, theta_hat_k in zip(e, trajectory.theta_hat, strict=True):
-        tilde = theta_hat_k - theta
-        values.append(np.log1p(e_k @ P @ e_k) + xi / eta0 * np.trace(tilde.T @ lam @ tilde))
-    return np.array(values)
-
-
 @pytest.mark.parametrize("name", ["paper", "square_fault", "sine"])
 @pytest.mark.parametrize("gamma", [0.1, 1.0, 5.0])
-def test_lyapunov_function_never_increases(name, gamma):
+def test_lyapunov_function_never_increases(name, gamma, lyapunov):
+    """V(k) of eq. (15) with the true theta = (M Lambda)^+ - M^+ known in simulation."""
     scenario = load_scenario(name)
     scenario = dataclasses.replace(scenario, faults=())  # (15) assumes a constant Lambda
     scenario = with_adaptation(scenario, eta0=None, eta0_override=False)  # just under the bound (19)
     design = scenario.design()
     eta0 = scenario.learning_rate(design)
     trajectory = simulate(scenario, design=design)
-    V = lyapunov_values(scenario, trajectory, design, eta0, gamma)
+    M, lam = design.M, np.diag(scenario.effectiveness)
+    V = lyapunov(trajectory.x - trajectory.x_r, trajectory.theta_hat, np.linalg.pinv(M @ lam) - np.linalg.pinv(M),
+                 P=design.P, B=design.B, lam=lam, eta0=eta0, gamma=gamma,
+                 lambda_max_mmt=np.linalg.eigvalsh(M @ M.T).max(), m_star=design.m_star)
     increase = np.diff(V)
     # Floating-point noise on V ~ 1e2: allow 1e-12 relative, nothing more.
     assert increase.max() <= 1e-12 * np.abs(V).max(), f"V rose by {increase.max():.3g}"

@@ -74,29 +74,12 @@ def test_square_fault_on_the_rigid_body(name):
     assert trajectory.theta_hat.shape[1:] == (6, 4)
 
 
-def lyapunov_values(scenario, trajectory, controller, eta0, gamma):
-    """V(k) of (15) in the scaled coordinates of the generalised law, with a theta* known in simulation:
-    theta* = (M Lambda)^+ [I 0] - M_T^+ satisfies M Lambda (M_T^+ + theta*) = [I 0]."""
-    inputs, design = controller.inputs, controller.design
-    M, B, P = inputs.M, inputs.B, design.P
-    lam = np.diag(scenario.effectiveness)
-    E = np.eye(3, 4)
-    theta = np.linalg.pinv(M @ lam) @ E - np.linalg.pinv(inputs.M_v)
-    lambda_max_mmt = np.linalg.eigvalsh(M @ M.T).max()
-    xi = (1.0 / gamma + np.linalg.eigvalsh(B.T @ P @ B).max()) / (2.0 - eta0 * lambda_max_mmt * inputs.m_star)
-    assert xi > 0
-    e = trajectory.x - trajectory.x_r
-    values = []
-    for e_k, theta_hat_k in zip(e, trajectory.theta_hat, strict=True):
-        tilde = theta_hat_k - theta
-        values.append(np.log1p(e_k @ P @ e_k) + xi / eta0 * np.trace(tilde.T @ lam @ tilde))
-    return np.array(values)
-
-
 @pytest.mark.parametrize("name", ["paper", "square_fault", "sine"])
 @pytest.mark.parametrize("gamma", [0.1, 1.0, 5.0])
-def test_generalised_lyapunov_function_never_increases(name, gamma):
-    """On the linear model (the proof's world), whose moment includes the trim moment M Lambda w_h^2
+def test_generalised_lyapunov_function_never_increases(name, gamma, lyapunov):
+    """V(k) of (15) in the scaled coordinates of the generalised law, with a theta* known in simulation:
+    theta* = (M Lambda)^+ [I 0] - M_T^+ satisfies M Lambda (M_T^+ + theta*) = [I 0].
+    On the linear model (the proof's world), whose moment includes the trim moment M Lambda w_h^2
     when it is given absolute squared speeds: the thrust column of theta* absorbs it."""
     scenario = configured(name, axes="moments_and_thrust", allocator="adaptive", eta0=None)
     # (15) assumes a constant Lambda; the one-step law (10') itself, without the noise-robust window, axis
@@ -109,7 +92,10 @@ def test_generalised_lyapunov_function_never_increases(name, gamma):
     assert type(controller.allocator).__name__ == "AdaptiveAllocator"
     trajectory = simulate(scenario, design=design, controller=controller)
     assert trajectory.theta_hat.shape[1:] == (6, 4)
-    V = lyapunov_values(scenario, trajectory, controller, eta0, gamma)
+    inputs, M, lam = controller.inputs, controller.inputs.M, np.diag(scenario.effectiveness)
+    theta_star = np.linalg.pinv(M @ lam) @ np.eye(3, 4) - np.linalg.pinv(inputs.M_v)
+    V = lyapunov(trajectory.x - trajectory.x_r, trajectory.theta_hat, theta_star, P=design.P, B=inputs.B, lam=lam,
+                 eta0=eta0, gamma=gamma, lambda_max_mmt=np.linalg.eigvalsh(M @ M.T).max(), m_star=inputs.m_star)
     increase = np.diff(V)
     assert increase.max() <= 1e-12 * np.abs(V).max(), f"V rose by {increase.max():.3g}"
     assert V[-1] < V[0]
