@@ -60,6 +60,7 @@ class LoopState(enum.IntEnum):
 
 @dataclass(slots=True)
 class LoopCounters:
+    samples_arrived: int = 0  # sample messages from the locked autopilot, counted before any check
     samples: int = 0
     commands: int = 0
     skipped_non_finite: int = 0
@@ -168,6 +169,7 @@ class ControlLoop:
                 self.counters.foreign_messages += 1
             return []
         if msg_id == self._sample_id:
+            self.counters.samples_arrived += 1
             sample = self.output.read_sample(msg)
             if sample is not None:
                 return self._on_sample(msg, sample, arrival_s)
@@ -232,7 +234,7 @@ class ControlLoop:
             self.gate.reset()
             self._resync(x, f"companion: {t_s - last:.3f} s gap in telemetry: tracking re-synchronised")
         else:
-            verdict = self.gate.check(t_s, x)
+            verdict = self.gate.check(t_s, (p, q, r))
             if verdict is GateVerdict.EARLY:
                 counters.skipped_early += 1
                 return []
@@ -261,7 +263,7 @@ class ControlLoop:
         messages = self.output.respond(msg, t_s=t_s, x=x, r=self._r, reference_t_s=reference_t_s,
                                        target=self.autopilot, adapt=verdict is GateVerdict.ACCEPT)
         self._watch_adaptation(implausible=False)
-        self.gate.commit(t_s, x, self.output.applied_u)
+        self.gate.commit(t_s, (p, q, r), self.output.applied_u)
         if self.output.saturated:
             counters.saturated_steps += 1
         counters.commands += 1
@@ -294,6 +296,15 @@ class ControlLoop:
         self.events.append((mavlink.MAV_SEVERITY_NOTICE, text))
 
     # --- time-driven checks (called by the service, or by replay with log times) ----------
+
+    @property
+    def stale_deadline_s(self) -> float | None:
+        """Arrival time (s, the clock ``handle`` is given) after which, with no further valid
+        sample, :meth:`check_stale` turns ACTIVE into STALE; None when not ACTIVE."""
+        last = self._last_valid_arrival_s
+        if self.state is not LoopState.ACTIVE or last is None:
+            return None
+        return last + self._gap_s
 
     def check_stale(self, now_s: float) -> None:
         """ACTIVE -> STALE when no valid sample arrived for ``stale_after_periods`` periods."""

@@ -7,8 +7,11 @@ wake ~0.6 ms late). Periodic tasks in one TaskGroup:
 - ``heartbeat``  1 Hz HEARTBEAT (component 191, MAV_TYPE_ONBOARD_CONTROLLER,
   autopilot INVALID, system_status from the loop's true state);
 - ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz``;
-- ``supervise``  stale-telemetry check every control period, STATUSTEXT for loop
-  events, theta_hat checkpoints, the health file and the systemd watchdog.
+- ``supervise``  stale-telemetry check at the moment the loop would go stale, STATUSTEXT
+  for loop events, theta_hat checkpoints, the health file and the systemd watchdog.
+  It sleeps until the next of those is due (at most :data:`SUPERVISE_MAX_SLEEP_S`), not
+  every control period: at 1 kHz a wake per period cost as much as the control step.
+  Events and state changes from the receive path are reported from there at once.
 """
 
 from __future__ import annotations
@@ -57,6 +60,10 @@ RECONNECT_FIRST_S = 0.1
 RECONNECT_MAX_S = 1.0
 #: Loop events sent as STATUSTEXT (and logged) per second at most; the rest are counted.
 STATUSTEXT_PER_S = 5
+#: The supervisor looks at the loop at least this often (s), whatever else is due.
+SUPERVISE_MAX_SLEEP_S = 0.1
+#: ... and sleeps at least this long (s), so a deadline due now cannot make it spin.
+SUPERVISE_MIN_SLEEP_S = 1e-4
 
 
 def _check_output_directories(config: ServiceConfig) -> None:
@@ -110,7 +117,6 @@ class Service:
         self._suppressed = 0
         self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
-        self.samples_arrived = 0  # rate samples from the locked autopilot handed to the loop
         self.reconnects = 0
         self.reconnect_times_s: list[float] = []  # link lost -> open again, per reconnect
         self.exit_code = 0  # 1: the link was lost and reconnect is off
@@ -240,8 +246,6 @@ class Service:
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
-            if locked_before and loop.sample_time_s(msg) is not None:
-                self.samples_arrived += 1
             commands = loop.handle(msg, arrival_s, source)
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
@@ -253,6 +257,8 @@ class Service:
                 if self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
                     self._end_actuator_stream()
                     self.stop()
+            if loop.events or loop.state is not self._reported_state:
+                self._report_loop(arrival_s)  # after the commands: they go first
 
     def _on_locked(self, source: object) -> None:
         assert self.link is not None and self.loop.autopilot is not None
@@ -315,24 +321,27 @@ class Service:
             for msg in self.loop.health_messages(time_boot_ms):
                 self._send(msg)
 
+    def _report_loop(self, now: float) -> None:
+        """HEARTBEAT at once when the loop's state changed, then its events."""
+        if self.loop.state is not self._reported_state:
+            self._send_heartbeat()
+        self._report_events(now)
+
     async def _supervise(self) -> None:
-        period_s = self.scenario.period_s
         checkpoint_s = self.config.checkpoint.interval_s
         watchdog_s = self.notifier.watchdog_interval_s()
         next_checkpoint = next_watchdog = next_second = time.monotonic()
         while True:
             now = time.monotonic()
             self.loop.check_stale(now)
-            if self.loop.state is not self._reported_state:
-                self._send_heartbeat()  # system_status follows the loop within one period
-            self._report_events(now)
+            self._report_loop(now)
             if now >= next_checkpoint + checkpoint_s:
                 next_checkpoint = now
                 self._save_checkpoint()
             if watchdog_s is not None and now >= next_watchdog:
                 next_watchdog = now + watchdog_s
                 counters = self.loop.counters
-                if self._progress.should_feed(arrived=self.samples_arrived,
+                if self._progress.should_feed(arrived=counters.samples_arrived,
                                               handled=counters.commands + counters.skipped):
                     self.notifier.watchdog()
                 else:
@@ -344,7 +353,13 @@ class Service:
                     self.tlog.flush()  # a crash loses at most the last second, even when traffic stops
                 if self.config.health_file is not None:
                     self._write_health_file()
-            await asyncio.sleep(min(period_s, 0.1))
+            wake = min(now + SUPERVISE_MAX_SLEEP_S, next_second, next_checkpoint + checkpoint_s)
+            if watchdog_s is not None:
+                wake = min(wake, next_watchdog)
+            stale_deadline = self.loop.stale_deadline_s
+            if stale_deadline is not None:
+                wake = min(wake, stale_deadline)
+            await asyncio.sleep(max(wake - time.monotonic(), SUPERVISE_MIN_SLEEP_S))
 
     # --- persistence ---------------------------------------------------------------------------
 

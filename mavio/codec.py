@@ -11,11 +11,19 @@ builds (tests compare every message type of the dialect), in under half of its t
 (ATTITUDE 0.47, SET_ACTUATOR_CONTROL_TARGET 0.43 of pymavlink's time, measured here).
 Anything else (MAVLink 1, signed packets, junk, a truncated packet, a parser with a
 signing key) goes through pymavlink's parser, as before.
+
+Encoding without signing takes the same kind of lean path: the message's fields in wire
+order through its class's ``struct.Struct``, trailing zeros trimmed, header and fastcrc
+CRC, and the packet bookkeeping pymavlink's ``pack`` leaves on the message (header,
+payload, buffer, CRC), byte for byte pymavlink's packet (tests compare every message
+type), in three quarters of ``pack``'s time (#139: 1.9 against 2.5 us warm, measured here);
+with signing on, ``pack`` signs as before.
 """
 
 from __future__ import annotations
 
 import importlib
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
@@ -37,10 +45,12 @@ _MIN_PACKET_LEN_V2 = _HEADER_LEN_V2 + _CRC_LEN
 
 @dataclass(frozen=True, slots=True)
 class _MessageLayout:
-    """What the lean decoder needs of one pymavlink message class.
+    """What the lean decoder and encoder need of one pymavlink message class.
 
     ``fields`` gives, in declaration (constructor) order, each field's index in the
-    unpacked wire tuple and its element count (1: a scalar or a string).
+    unpacked wire tuple and its element count (1: a scalar or a string). ``wire_values``
+    reads a message's fields in wire order (a char field as the raw bytes pymavlink packs);
+    ``arrays`` gives the position and element count of each numeric array among them.
     """
 
     cls: type
@@ -48,6 +58,9 @@ class _MessageLayout:
     unpacker: Any
     fields: tuple[tuple[int, int], ...]
     string_fields: tuple[int, ...]
+    wire_values: Callable[[Any], tuple[Any, ...]]
+    arrays: tuple[tuple[int, int], ...]
+    msg_id_bytes: bytes
 
 
 def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
@@ -55,11 +68,22 @@ def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
     for msg_id, cls in module.mavlink_map.items():
         # orders: declaration index -> wire index; lengths (wire order): elements per field
         starts = [sum(cls.lengths[:wire]) for wire in range(len(cls.lengths))]
+        wire_kinds = [""] * len(cls.orders)
+        for kind, wire in zip(cls.fieldtypes, cls.orders, strict=True):
+            wire_kinds[wire] = kind
+        # pymavlink's generated pack() reads a char field from _<name>_raw
+        names = [f"_{name}_raw" if kind == "char" else name
+                 for name, kind in zip(cls.ordered_fieldnames, wire_kinds, strict=True)]
+        getter = operator.attrgetter(*names)
         layouts[msg_id] = _MessageLayout(
             cls=cls, crc_extra=bytes([cls.crc_extra]), unpacker=cls.unpacker,
             fields=tuple((starts[wire], cls.lengths[wire]) for wire in cls.orders),
             # char fields unpack to bytes, which pymavlink strips of trailing NULs
-            string_fields=tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char"))
+            string_fields=tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char"),
+            wire_values=getter if len(names) > 1 else (lambda msg, get=getter: (get(msg),)),
+            arrays=tuple((wire, cls.array_lengths[wire]) for wire, kind in enumerate(wire_kinds)
+                         if cls.array_lengths[wire] and kind != "char"),
+            msg_id_bytes=msg_id.to_bytes(3, "little"))
     return layouts
 
 
@@ -142,13 +166,38 @@ class MavlinkCodec:
 
     def encode(self, msg: MAVLink_message) -> bytes:
         """Pack ``msg`` into a MAVLink 2 packet and advance the sequence number."""
-        if self.signing is not None:
-            self.signing.refresh_timestamp()
-        data = msg.pack(self.mav)
+        layout = self._layouts.get(msg.get_msgId()) if self.signing is None else None
+        if layout is not None:
+            data = self._encode_lean(msg, layout)
+        else:
+            if self.signing is not None:
+                self.signing.refresh_timestamp()
+            data = msg.pack(self.mav)
         # pack() alone does not advance seq (MAVLink.send would); receivers use
         # seq gaps to measure packet loss.
         self.mav.seq = (self.mav.seq + 1) % 256
         return data
+
+    def _encode_lean(self, msg: MAVLink_message, layout: _MessageLayout) -> bytes:
+        """pymavlink's ``pack`` for an unsigned MAVLink 2 packet (see the module docstring)."""
+        values = layout.wire_values(msg)
+        for wire, count in reversed(layout.arrays):  # right to left: earlier positions stay valid
+            values = values[:wire] + tuple(values[wire][:count]) + values[wire + 1:]  # elements 0..count-1
+        payload = layout.unpacker.pack(*values)
+        # MAVLink 2 trims trailing zero bytes, keeping at least one.
+        payload = payload.rstrip(b"\x00") or payload[:1]
+        mav = self.mav
+        header = bytes((_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent)) + layout.msg_id_bytes
+        crc16 = self._crc16
+        assert crc16 is not None  # layouts exist only with fastcrc
+        crc = crc16(layout.crc_extra, crc16(header[1:] + payload))
+        packet = header + payload + crc.to_bytes(2, "little")
+        msg._payload = payload
+        msg._header = self._header_type(msg.get_msgId(), 0, 0, len(payload), mav.seq, mav.srcSystem,
+                                        mav.srcComponent)
+        msg._msgbuf = bytearray(packet)
+        msg._crc = crc
+        return packet
 
     def _parser(self, source: object, datagram: bool):
         parser = self._parsers.get(source)

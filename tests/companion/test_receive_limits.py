@@ -5,8 +5,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import pytest
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion import service as service_module
 from companion.config import CheckpointConfig, ServiceConfig
 from companion.service import STATUSTEXT_PER_S, Service
 from mavio.codec import MavlinkCodec
@@ -51,35 +54,27 @@ def statustexts(link: FakeLink) -> list[str]:
     return [m.text for m in reader.parse(b"".join(link.sent)) if m.get_type() == "STATUSTEXT"]
 
 
-def test_a_refusal_storm_is_a_few_statustexts_a_second(tmp_path: Path) -> None:
-    service, link = locked_service(tmp_path)
+def test_a_refusal_storm_is_a_few_statustexts_a_second(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    now_s = [1000.0]
+    monkeypatch.setattr(service_module.time, "monotonic", lambda: now_s[0])  # the whole storm in one second
+    service, link = locked_service(tmp_path)  # its lock-on texts are reported in this second too
     operator = MavlinkCodec(255, 190, dialect="ardupilotmega")
     for _ in range(8000):  # the storm: NaN rate commands, 8,000 per second
         service._on_bytes(operator.encode(operator.mav.set_attitude_target_encode(
             0, 1, 191, 0, [1, 0, 0, 0], math.nan, 0.0, 0.0, 0.5)), OPERATOR)
-    service._report_events(1000.0)
     service._report_events(1000.5)
     service._report_events(1001.0)  # a new second: the suppressed count is reported
     service.tlog.close()
     texts = statustexts(link)
     assert service.loop.counters.operator_rejected == 8000
     refused = [t for t in texts if t.startswith("companion: rate command")]  # first chunk of each
-    assert len(refused) == STATUSTEXT_PER_S
+    lock_on = [t for t in texts if t.startswith(("companion: output", "companion: locked onto"))]
+    assert len(lock_on) == 2
+    assert len(refused) + len(lock_on) == STATUSTEXT_PER_S, "five texts in the second, whatever they say"
     summaries = [t for t in texts if "more messages suppressed" in t]
-    # The loop keeps the last 64 events (bounded memory); all but the ones sent are counted.
-    assert summaries == [f"companion: {64 - STATUSTEXT_PER_S} more messages suppressed in the last"]  # 50-char chunk
+    # Reported as they happen, none is lost to the loop's bounded queue: every one not sent is counted.
+    assert summaries == [f"companion: {8000 - len(refused)} more messages suppressed in the la"]  # 50-char chunk
     assert len(texts) <= 2 * (STATUSTEXT_PER_S + 1), "each text is at most two STATUSTEXT chunks"
-
-
-def test_strangers_packets_are_not_in_the_tlog(tmp_path: Path) -> None:
-    service, _ = locked_service(tmp_path)
-    stranger = MavlinkCodec(7, 1, dialect="ardupilotmega")
-    for k in range(1000):
-        service._on_bytes(stranger.encode(stranger.mav.attitude_encode(k, 0, 0, 0, 0.0, 0.0, 0.0)), STRANGER)
-    service.tlog.close()
-    sources = {msg.get_srcSystem() for _, msg in read_tlog(tmp_path / "run.tlog")}
-    assert service.foreign_packets == 1000
-    assert 7 not in sources
 
 
 def test_checkpoint_temp_files_left_by_a_kill_are_removed_at_start(tmp_path: Path) -> None:

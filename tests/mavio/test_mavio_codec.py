@@ -174,3 +174,45 @@ def test_whole_unsigned_packets_take_the_lean_path(monkeypatch: pytest.MonkeyPat
     msgs = codec.parse(packet(ATTITUDE) + packet(COMMAND), ("127.0.0.1", 1), datagram=True)
     assert [m.get_type() for m in msgs] == ["ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET"]
     assert msgs[0].rollspeed == pytest.approx(0.01, rel=1e-7)  # float32 on the wire
+
+
+def zero_message(cls: type) -> mavlink.MAVLink_message:
+    """Every field zero or empty: the payload trims to one byte."""
+    rng = random.Random(0)
+    msg = random_message(cls, rng)
+    args = []
+    for name, kind in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        value = getattr(msg, name)
+        args.append(b"" if kind == "char" else [0] * len(value) if isinstance(value, list) else 0)
+    return cls(*args)
+
+
+@pytest.mark.parametrize("msg_id", sorted(mavlink.mavlink_map))
+def test_every_message_type_encodes_as_pymavlink_packs_it(msg_id: int) -> None:
+    cls = mavlink.mavlink_map[msg_id]
+    for trial in range(4):
+        rng = random.Random(msg_id * 10 + trial)
+        system, component, seq = rng.randint(1, 255), rng.randint(0, 255), rng.randint(0, 255)
+        make = (lambda: zero_message(cls)) if trial == 0 else (lambda: random_message(cls, random.Random(trial)))
+        ours, theirs = make(), make()
+        codec = MavlinkCodec(system, component, dialect="ardupilotmega")
+        codec.mav.seq = seq
+        reference = mavlink.MAVLink(None, system, component)
+        reference.seq = seq
+        expected = theirs.pack(reference)
+        assert codec.encode(ours) == expected
+        assert codec.mav.seq == (seq + 1) % 256
+        assert vars(ours.get_header()) == vars(theirs.get_header())
+        assert (ours.get_msgbuf(), ours.get_payload(), ours.get_crc()) == (
+            theirs.get_msgbuf(), theirs.get_payload(), theirs.get_crc())
+
+
+def test_unsigned_encoding_takes_the_lean_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    def pymavlink_pack(*args: object) -> bytes:
+        raise AssertionError("packed by pymavlink")
+
+    monkeypatch.setattr(mavlink.MAVLink_set_actuator_control_target_message, "pack", pymavlink_pack)
+    codec = MavlinkCodec(1, 191, dialect="ardupilotmega")
+    msg = mavlink.MAVLink_set_actuator_control_target_message(99, 0, 1, 1, [0.5] * 6 + [0.0] * 2)
+    (decoded,) = MavlinkCodec(2, 1).parse(codec.encode(msg), "peer", datagram=True)
+    assert decoded.controls == [0.5] * 6 + [0.0] * 2
