@@ -63,6 +63,11 @@ class _MessageLayout:
     msg_id_bytes: bytes
 
 
+def _as_tuple(getter: Callable[[Any], Any]) -> Callable[[Any], tuple[Any, ...]]:
+    """attrgetter of one name returns the value itself; the encoder wants a tuple."""
+    return lambda msg: (getter(msg),)
+
+
 def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
     layouts = {}
     for msg_id, cls in module.mavlink_map.items():
@@ -74,13 +79,13 @@ def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
         # pymavlink's generated pack() reads a char field from _<name>_raw
         names = [f"_{name}_raw" if kind == "char" else name
                  for name, kind in zip(cls.ordered_fieldnames, wire_kinds, strict=True)]
-        getter = operator.attrgetter(*names)
+        getter: Callable[[Any], Any] = operator.attrgetter(*names)
         layouts[msg_id] = _MessageLayout(
             cls=cls, crc_extra=bytes([cls.crc_extra]), unpacker=cls.unpacker,
             fields=tuple((starts[wire], cls.lengths[wire]) for wire in cls.orders),
             # char fields unpack to bytes, which pymavlink strips of trailing NULs
             string_fields=tuple(i for i, kind in enumerate(cls.fieldtypes) if kind == "char"),
-            wire_values=getter if len(names) > 1 else (lambda msg, get=getter: (get(msg),)),
+            wire_values=getter if len(names) > 1 else _as_tuple(getter),
             arrays=tuple((wire, cls.array_lengths[wire]) for wire, kind in enumerate(wire_kinds)
                          if cls.array_lengths[wire] and kind != "char"),
             msg_id_bytes=msg_id.to_bytes(3, "little"))

@@ -6,14 +6,13 @@ import math
 from pathlib import Path
 
 import pytest
-
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion import service as service_module
 from companion.config import CheckpointConfig, ServiceConfig
 from companion.service import STATUSTEXT_PER_S, Service
 from mavio.codec import MavlinkCodec
-from mavio.tlog import TlogWriter, read_tlog
+from mavio.tlog import TlogWriter
 from mavio.url import parse_url
 from mixers.scenario import load_scenario
 

@@ -193,8 +193,8 @@ def test_every_message_type_encodes_as_pymavlink_packs_it(msg_id: int) -> None:
     for trial in range(4):
         rng = random.Random(msg_id * 10 + trial)
         system, component, seq = rng.randint(1, 255), rng.randint(0, 255), rng.randint(0, 255)
-        make = (lambda: zero_message(cls)) if trial == 0 else (lambda: random_message(cls, random.Random(trial)))
-        ours, theirs = make(), make()
+        ours, theirs = ((zero_message(cls), zero_message(cls)) if trial == 0 else
+                        (random_message(cls, random.Random(trial)), random_message(cls, random.Random(trial))))
         codec = MavlinkCodec(system, component, dialect="ardupilotmega")
         codec.mav.seq = seq
         reference = mavlink.MAVLink(None, system, component)
