@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import gc
 import json
 import logging
 import signal
@@ -220,6 +221,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             loop.add_signal_handler(signum, service.stop)
         await service.run()
 
+    # What was built so far lives as long as the process: keep it out of the cyclic collector,
+    # whose full pass over it (~70 000 objects) took 17 ms, 17 samples at 1 kHz, when it came.
+    gc.freeze()
     eventloop.run(main_async())
     trajectory = service.trajectory()
     if trajectory is not None and args.trajectory:

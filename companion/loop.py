@@ -28,6 +28,7 @@ import dataclasses
 import enum
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,9 +152,14 @@ class ControlLoop:
 
     # --- message entry point -------------------------------------------------------------
 
-    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float,
-               address: object = None) -> list[mavlink.MAVLink_message]:
-        """Process one received message (from link ``address``); returns the messages to send (often none)."""
+    def handle(self, msg: mavlink.MAVLink_message, arrival_s: float, address: object = None,
+               send: Callable[[mavlink.MAVLink_message], None] | None = None) -> list[mavlink.MAVLink_message]:
+        """Process one received message (from link ``address``); returns the messages to send (often none).
+
+        With ``send``, each of them is also handed to it the moment it is ready, before the
+        bookkeeping that only the next sample needs (the adaptation monitor, the sample
+        gate's prediction): the live service sends from there, replay collects the return value.
+        """
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         msg_id = msg.get_msgId()
         if self.autopilot is None:
@@ -172,7 +178,7 @@ class ControlLoop:
             self.counters.samples_arrived += 1
             sample = self.output.read_sample(msg)
             if sample is not None:
-                return self._on_sample(msg, sample, arrival_s)
+                return self._on_sample(msg, sample, arrival_s, send)
         return []
 
     def sample_time_s(self, msg: mavlink.MAVLink_message) -> float | None:
@@ -205,7 +211,8 @@ class ControlLoop:
     # --- the control step ------------------------------------------------------------------
 
     def _on_sample(self, msg: mavlink.MAVLink_message, sample: tuple[float, float, float, float],
-                   arrival_s: float) -> list[mavlink.MAVLink_message]:
+                   arrival_s: float, send: Callable[[mavlink.MAVLink_message], None] | None,
+                   ) -> list[mavlink.MAVLink_message]:
         t_s, p, q, r = sample
         counters = self.counters
         if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
@@ -262,6 +269,9 @@ class ControlLoop:
         assert self.autopilot is not None
         messages = self.output.respond(msg, t_s=t_s, x=x, r=self._r, reference_t_s=reference_t_s,
                                        target=self.autopilot, adapt=verdict is GateVerdict.ACCEPT)
+        if send is not None:
+            for message in messages:
+                send(message)
         self._watch_adaptation(implausible=False)
         self.gate.commit(t_s, (p, q, r), self.output.applied_u)
         if self.output.saturated:

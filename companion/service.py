@@ -7,11 +7,14 @@ wake ~0.6 ms late). Periodic tasks in one TaskGroup:
 - ``heartbeat``  1 Hz HEARTBEAT (component 191, MAV_TYPE_ONBOARD_CONTROLLER,
   autopilot INVALID, system_status from the loop's true state);
 - ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz``;
-- ``supervise``  stale-telemetry check at the moment the loop would go stale, STATUSTEXT
-  for loop events, theta_hat checkpoints, the health file and the systemd watchdog.
-  It sleeps until the next of those is due (at most :data:`SUPERVISE_MAX_SLEEP_S`), not
-  every control period: at 1 kHz a wake per period cost as much as the control step.
-  Events and state changes from the receive path are reported from there at once.
+- ``supervise``  STATUSTEXT for loop events, theta_hat checkpoints, the health file and
+  the systemd watchdog; it sleeps until the next of those is due (at most
+  :data:`SUPERVISE_MAX_SLEEP_S`), not every control period: at 1 kHz a wake per period
+  cost as much as the control step.
+
+Stale telemetry is caught by a timer armed for the moment the loop would go stale
+(:attr:`companion.loop.ControlLoop.stale_deadline_s`) and moved on when it fires early;
+events and state changes from the receive path are reported from there at once.
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ RECONNECT_MAX_S = 1.0
 STATUSTEXT_PER_S = 5
 #: The supervisor looks at the loop at least this often (s), whatever else is due.
 SUPERVISE_MAX_SLEEP_S = 0.1
-#: ... and sleeps at least this long (s), so a deadline due now cannot make it spin.
+#: ... and it and the stale timer wait at least this long (s): a deadline due now cannot spin.
 SUPERVISE_MIN_SLEEP_S = 1e-4
 
 
@@ -112,6 +115,7 @@ class Service:
         self._statustext = StatustextEncoder(mavlink)
         self._ready_sent = False
         self._reported_state = self.loop.state
+        self._stale_timer: asyncio.TimerHandle | None = None
         self._statustext_window_s = 0.0
         self._statustext_sent = 0
         self._suppressed = 0
@@ -210,6 +214,8 @@ class Service:
             self._send_statustext(mavlink.MAV_SEVERITY_NOTICE, STREAM_END_TEXT)
 
     async def _shutdown(self) -> None:
+        if self._stale_timer is not None:
+            self._stale_timer.cancel()
         self._end_actuator_stream()
         self.notifier.stopping()
         self.notifier.close()
@@ -246,12 +252,10 @@ class Service:
             if not self._answering:
                 continue
             locked_before = loop.autopilot is not None
-            commands = loop.handle(msg, arrival_s, source)
+            commands = loop.handle(msg, arrival_s, source, send=self._send)  # sends as soon as ready
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
             if commands:
-                for command in commands:
-                    self._send(command)
                 if self.latencies_ns is not None:
                     self.latencies_ns.append(time.perf_counter_ns() - received_ns)
                 if self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
@@ -322,10 +326,25 @@ class Service:
                 self._send(msg)
 
     def _report_loop(self, now: float) -> None:
-        """HEARTBEAT at once when the loop's state changed, then its events."""
+        """HEARTBEAT at once when the loop's state changed, then its events; an ACTIVE loop
+        gets its stale-telemetry timer."""
         if self.loop.state is not self._reported_state:
             self._send_heartbeat()
         self._report_events(now)
+        if self._stale_timer is None:
+            self._arm_stale_check()
+
+    def _arm_stale_check(self) -> None:
+        deadline = self.loop.stale_deadline_s
+        if deadline is not None:
+            self._stale_timer = asyncio.get_running_loop().call_later(
+                max(deadline - time.monotonic(), SUPERVISE_MIN_SLEEP_S), self._check_stale)
+
+    def _check_stale(self) -> None:
+        self._stale_timer = None
+        now = time.monotonic()
+        self.loop.check_stale(now)
+        self._report_loop(now)  # re-arms while samples keep the loop ACTIVE
 
     async def _supervise(self) -> None:
         checkpoint_s = self.config.checkpoint.interval_s
@@ -333,7 +352,7 @@ class Service:
         next_checkpoint = next_watchdog = next_second = time.monotonic()
         while True:
             now = time.monotonic()
-            self.loop.check_stale(now)
+            self.loop.check_stale(now)  # the timer's backstop
             self._report_loop(now)
             if now >= next_checkpoint + checkpoint_s:
                 next_checkpoint = now
@@ -356,9 +375,6 @@ class Service:
             wake = min(now + SUPERVISE_MAX_SLEEP_S, next_second, next_checkpoint + checkpoint_s)
             if watchdog_s is not None:
                 wake = min(wake, next_watchdog)
-            stale_deadline = self.loop.stale_deadline_s
-            if stale_deadline is not None:
-                wake = min(wake, stale_deadline)
             await asyncio.sleep(max(wake - time.monotonic(), SUPERVISE_MIN_SLEEP_S))
 
     # --- persistence ---------------------------------------------------------------------------

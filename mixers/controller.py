@@ -35,6 +35,8 @@ from .design import Design
 from .errors import DesignError
 from .virtual_inputs import SquaredSpeeds, VirtualInputs, moment_inputs
 
+_any_true = np.logical_or.reduce  # ndarray.any without its Python wrapper
+
 
 @dataclass(slots=True)
 class ControlOutput:
@@ -141,8 +143,9 @@ class RateController:
         self.allocator.allocate(out.v_d, out.u)
         out.saturated = False
         if self._u_min is not None and self._u_max is not None:
-            # Compare first, clip only when needed: the same u as np.clip, a third cheaper per step.
-            out.saturated = bool((out.u < self._u_min).any() or (out.u > self._u_max).any())
+            # Compare first, clip only when needed: the same u as np.clip, a third cheaper per step
+            # (the ufunc's own reduce: ndarray.any goes through a Python wrapper).
+            out.saturated = bool(_any_true(out.u < self._u_min) or _any_true(out.u > self._u_max))
             if out.saturated:
                 np.minimum(np.maximum(out.u, self._u_min, out=out.u), self._u_max, out=out.u)
         np.copyto(self._e_prev, out.e)

@@ -112,11 +112,12 @@ class Px4ActuatorControl:
         return math.sqrt(float(e @ e))
 
     def _observe(self, msg: mavlink.MAVLink_message) -> None:
-        """What a validated sample carries beyond the rates: zacc (HIGHRES_IMU) or the tilt (ATTITUDE)."""
+        """What a validated sample carries beyond the rates: zacc (HIGHRES_IMU) or, for the
+        recorder only, the tilt (ATTITUDE)."""
         if self._highres:
             if math.isfinite(msg.zacc):
                 self._recent_specific_force.append(float(msg.zacc))
-        else:
+        elif self.recorder is not None:
             # Body z from vertical for ZYX angles: R_zz = cos(roll) cos(pitch).
             self._tilt_rad = math.acos(max(-1.0, min(1.0, math.cos(msg.roll) * math.cos(msg.pitch))))
 

@@ -5,6 +5,8 @@ Registered as ``adaptive`` (:mod:`mixers.allocation.registry`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..design import check_effectiveness_matrix, check_square
@@ -126,7 +128,8 @@ class AdaptiveAllocator:
     def _project(self) -> None:
         """Scale ``theta_hat`` back to ``||theta_hat||_F <= theta_bound`` (if a bound is set)."""
         if self.theta_bound is not None:
-            norm = float(np.linalg.norm(self._theta))
+            flat = self._theta.ravel()  # np.linalg.norm's own arithmetic, sqrt(x . x), without its checks
+            norm = math.sqrt(float(flat.dot(flat)))
             if norm > self.theta_bound:
                 self._theta *= self.theta_bound / norm
 
