@@ -61,7 +61,6 @@ class LoopState(enum.IntEnum):
 
 @dataclass(slots=True)
 class LoopCounters:
-    samples_arrived: int = 0  # sample messages from the locked autopilot, counted before any check
     samples: int = 0
     commands: int = 0
     skipped_non_finite: int = 0
@@ -162,24 +161,29 @@ class ControlLoop:
         """
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         msg_id = msg.get_msgId()
-        if self.autopilot is None:
+        autopilot = self.identity.autopilot
+        if autopilot is None:
             if self.identity.lock(msg, address, arrival_s):
                 self.state = LoopState.ACTIVE
                 self.events.append((mavlink.MAV_SEVERITY_INFO,
                                     f"companion: locked onto autopilot {source[0]}/{source[1]}"))
             return []
-        if source != self.autopilot:
+        if source != autopilot:
             if msg_id == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET and self._reference is None:
                 self._on_operator_command(msg)
             else:
                 self.counters.foreign_messages += 1
             return []
         if msg_id == self._sample_id:
-            self.counters.samples_arrived += 1
             sample = self.output.read_sample(msg)
             if sample is not None:
-                return self._on_sample(msg, sample, arrival_s, send)
+                return self._on_sample(msg, sample, arrival_s, autopilot, send)
         return []
+
+    @property
+    def sample_message_id(self) -> int:
+        """The MAVLink message id that carries rate samples (the output's)."""
+        return self._sample_id
 
     def sample_time_s(self, msg: mavlink.MAVLink_message) -> float | None:
         """Timestamp (s, autopilot clock) of a rate sample from the locked autopilot, else None."""
@@ -211,8 +215,8 @@ class ControlLoop:
     # --- the control step ------------------------------------------------------------------
 
     def _on_sample(self, msg: mavlink.MAVLink_message, sample: tuple[float, float, float, float],
-                   arrival_s: float, send: Callable[[mavlink.MAVLink_message], None] | None,
-                   ) -> list[mavlink.MAVLink_message]:
+                   arrival_s: float, autopilot: tuple[int, int],
+                   send: Callable[[mavlink.MAVLink_message], None] | None) -> list[mavlink.MAVLink_message]:
         t_s, p, q, r = sample
         counters = self.counters
         if not (math.isfinite(p) and math.isfinite(q) and math.isfinite(r)):
@@ -266,9 +270,8 @@ class ControlLoop:
             self._reference.value_at(reference_t_s, self._r)
         else:
             self._r[:] = self._operator_r
-        assert self.autopilot is not None
         messages = self.output.respond(msg, t_s=t_s, x=x, r=self._r, reference_t_s=reference_t_s,
-                                       target=self.autopilot, adapt=verdict is GateVerdict.ACCEPT)
+                                       target=autopilot, adapt=verdict is GateVerdict.ACCEPT)
         if send is not None:
             for message in messages:
                 send(message)

@@ -121,6 +121,9 @@ class Service:
         self._suppressed = 0
         self._operator_commands = config.reference_source == "mavlink"
         self.foreign_packets = 0
+        # Rate samples from the locked autopilot handed to the loop, counted outside it: a
+        # handler that stops answering them shows as arrivals without answers (watchdog).
+        self.samples_arrived = 0
         self.reconnects = 0
         self.reconnect_times_s: list[float] = []  # link lost -> open again, per reconnect
         self.exit_code = 0  # 1: the link was lost and reconnect is off
@@ -234,6 +237,7 @@ class Service:
         arrival_s = time.monotonic()
         loop, identity, link = self.loop, self.identity, self.link
         assert link is not None
+        sample_id = loop.sample_message_id
         from_stranger = not identity.from_autopilot_address(source, arrival_s)
         for msg in self.codec.parse(data, source, datagram=link.datagrams):
             if from_stranger:
@@ -251,7 +255,11 @@ class Service:
                 self.tlog.write(msg.get_msgbuf())
             if not self._answering:
                 continue
-            locked_before = loop.autopilot is not None
+            autopilot = loop.autopilot
+            locked_before = autopilot is not None
+            if (locked_before and msg.get_msgId() == sample_id
+                    and (msg.get_srcSystem(), msg.get_srcComponent()) == autopilot):
+                self.samples_arrived += 1
             commands = loop.handle(msg, arrival_s, source, send=self._send)  # sends as soon as ready
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
@@ -360,7 +368,7 @@ class Service:
             if watchdog_s is not None and now >= next_watchdog:
                 next_watchdog = now + watchdog_s
                 counters = self.loop.counters
-                if self._progress.should_feed(arrived=counters.samples_arrived,
+                if self._progress.should_feed(arrived=self.samples_arrived,
                                               handled=counters.commands + counters.skipped):
                     self.notifier.watchdog()
                 else:

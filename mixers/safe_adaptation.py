@@ -159,7 +159,7 @@ class SampleGate:
         self._t_s = t_s
         x0, x1, x2 = x
         self._x = (float(x0), float(x1), float(x2))
-        b0, b1, b2 = np.matmul(self._BM, u, out=self._BMu_array).tolist()
+        b0, b1, b2 = self._BM.dot(u, self._BMu_array).tolist()
         self._BMu = (b0, b1, b2)
 
 

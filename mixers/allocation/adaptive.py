@@ -111,15 +111,15 @@ class AdaptiveAllocator:
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Eq. (4) with ``v_d`` the virtual input v (n_v,)."""
         np.add(self._pinv, self._theta, out=self._effective)
-        return np.matmul(self._effective, v_d, out=out)
+        return self._effective.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
 
     def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
         """Eq. (10) with ``e(k) = e_prev``, ``e(k+1) = e_now`` (n,), ``v(k) = v_d_prev`` (n_v,)."""
         prediction_error = self._work_n
-        np.matmul(self._A_r, e_prev, out=prediction_error)
+        self._A_r.dot(e_prev, prediction_error)
         np.subtract(e_now, prediction_error, out=prediction_error)
-        normaliser = 1.0 + float(e_prev @ self._P @ e_prev)
-        direction = np.matmul(self._gain, prediction_error, out=self._work_l)
+        normaliser = 1.0 + float(e_prev.dot(self._P).dot(e_prev))
+        direction = self._gain.dot(prediction_error, self._work_l)
         direction /= normaliser
         np.multiply.outer(direction, v_d_prev, out=self._rank1)
         self._theta -= self._rank1

@@ -188,15 +188,15 @@ class NoiseRobustAdaptiveAllocator(AdaptiveAllocator):
     def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
         """Add step k to the window (``eps(k)``, ``v(k)``, ``1 + e(k)^T P e(k)``); update at its end."""
         prediction_error = self._work_n
-        np.matmul(self._A_r, e_prev, out=prediction_error)
+        self._A_r.dot(e_prev, prediction_error)
         np.subtract(e_now, prediction_error, out=prediction_error)
         self._sum_error += prediction_error
         self._sum_v += v_d_prev
-        self._normaliser = max(self._normaliser, 1.0 + float(e_prev @ self._P @ e_prev))
+        self._normaliser = max(self._normaliser, 1.0 + float(e_prev.dot(self._P).dot(e_prev)))
         self._count += 1
         if self._count < self.robustness.window_steps:
             return
-        direction = np.matmul(self._window_gain, self._sum_error, out=self._work_l)
+        direction = self._window_gain.dot(self._sum_error, self._work_l)
         direction /= self._normaliser
         np.multiply.outer(direction, self._sum_v, out=self._rank1)
         self._theta -= self._rank1

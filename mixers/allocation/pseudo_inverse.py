@@ -42,7 +42,7 @@ class PseudoInverseAllocator:
         return self._zeros.copy()
 
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
-        return np.matmul(self._pinv, v_d, out=out)
+        return self._pinv.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
 
     def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
         """The baseline does not learn."""

@@ -215,7 +215,7 @@ def test_watchdog_is_fed_by_answered_samples_not_by_a_timer(tmp_path: Path) -> N
             await wait_for_commands(service, 20, 20.0)
             counts["answering"] = await watchdogs_during(1.0)
             real_handle = service.loop.handle
-            service.loop.handle = lambda msg, arrival_s, address=None: None  # type: ignore[method-assign]
+            service.loop.handle = lambda *args, **kwargs: None  # type: ignore[method-assign]
             await asyncio.sleep(0.25)  # the feed already on its way
             counts["stuck handler"] = await watchdogs_during(1.0)
             service.loop.handle = real_handle  # type: ignore[method-assign]

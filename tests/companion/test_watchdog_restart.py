@@ -41,7 +41,7 @@ import companion.loop
 from companion.cli import main
 
 def stick(signum, frame):
-    companion.loop.ControlLoop.handle = lambda self, msg, arrival_s, address=None: None
+    companion.loop.ControlLoop.handle = lambda *args, **kwargs: None
 
 signal.signal(signal.SIGUSR1, stick)
 sys.exit(main(sys.argv[1:]))
