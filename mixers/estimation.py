@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+# At import, not at the first estimate: importing scipy.optimize takes ~0.2 s, which stalled
+# the live loop at its first EFF_i health message.
+import scipy.optimize
+
 from .virtual_inputs import VirtualInputs
 
 
@@ -86,8 +90,6 @@ def effectiveness_from_thrust(inputs: VirtualInputs, theta_hat: np.ndarray, *, s
     ndarray, shape (l,)
         Estimated effectiveness per motor (1 = nominal).
     """
-    import scipy.optimize
-
     G = np.linalg.pinv(inputs.M_v) + theta_hat
     M = inputs.M
     l = M.shape[1]
