@@ -5,6 +5,14 @@ the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against, one after the
 
 - ``companion run`` as it ships (udpin, the paper's hexacopter scenario at that rate,
   ``eta0: max``): the keys ``p50_us``, ``p99_us``, ``max_us``, ``missed``, ``cpu_percent``;
+- ``companion run`` with the thrust axis (``allocation: {axes: moments_and_thrust}``, the
+  shipped ``hover_motor_fault`` scenario at that rate, a 4 x l allocation): ``thrust_*``;
+- ``companion run --output ardupilot-lua`` (the ``ardupilot_hex_fault`` scenario at that
+  rate, motor 3 at 60 % from the start) against the fake autopilot playing ArduPilot with the
+  Lua bridge (:mod:`.ardupilot_side`), which times each AAC_MIX table against the AAC_SAMP
+  whose ``time_usec`` it carries: ``ardupilot_lua_*``; ``missed`` counts the samples due a
+  table (every 4th, as the output counts them) that got none, and the run is refused unless
+  the output had its tables taken and none refused;
 - the floor, a bare pymavlink echo: ``echo_*``;
 - MAVSDK-Python MavlinkDirect answering from its callback thread: ``mavsdk_*``, and
   through its asyncio API: ``mavsdk_asyncio_*``;
@@ -20,6 +28,7 @@ from __future__ import annotations
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -34,41 +43,86 @@ _FULL_SECONDS = 60.0
 _WARMUP_S = 0.5
 
 
+#: The ArduPilot run's vehicle: motor 3 of hex_x at 60 % from the start (the fault of
+#: ``ardupilot_hex_fault``, without waiting 20 s for it), so that there is something to learn.
+ARDUPILOT_EFFECTIVENESS = [1.0, 1.0, 0.6, 1.0, 1.0, 1.0]
+
+
 def bench_scenario(folder: Path, rate_hz: float) -> Path:
     """The paper's scenario at ``rate_hz`` with ``eta0: max`` (its bound at that rate)."""
-    mapping = yaml.safe_load(resolve_scenario_path("paper").read_text(encoding="utf-8"))
-    mapping["rate_hz"] = rate_hz
+    mapping = _shipped_at("paper", rate_hz)
     mapping["adaptation"].update(eta0="max", eta0_override=False)
-    path = folder / f"bench_paper_{rate_hz:g}hz.yaml"
+    return _written(folder, "paper", rate_hz, mapping)
+
+
+def thrust_scenario(folder: Path, rate_hz: float) -> Path:
+    """``hover_motor_fault`` (paper hexacopter, ``axes: moments_and_thrust``) at ``rate_hz``."""
+    return _written(folder, "hover_motor_fault", rate_hz, _shipped_at("hover_motor_fault", rate_hz))
+
+
+def ardupilot_scenario(folder: Path, rate_hz: float) -> Path:
+    """``ardupilot_hex_fault`` at ``rate_hz`` with motor 3 degraded from the start."""
+    mapping = _shipped_at("ardupilot_hex_fault", rate_hz)
+    mapping.update(effectiveness=ARDUPILOT_EFFECTIVENESS, faults=[])
+    return _written(folder, "ardupilot_hex_fault", rate_hz, mapping)
+
+
+def _shipped_at(name: str, rate_hz: float) -> dict[str, Any]:
+    mapping: dict[str, Any] = yaml.safe_load(resolve_scenario_path(name).read_text(encoding="utf-8"))
+    mapping["rate_hz"] = rate_hz
+    return mapping
+
+
+def _written(folder: Path, name: str, rate_hz: float, mapping: dict[str, Any]) -> Path:
+    path = folder / f"bench_{name}_{rate_hz:g}hz.yaml"
     path.write_text(yaml.safe_dump(mapping), encoding="utf-8")
     return path
 
 
-def _autopilot(port: int, pid: int, rate_hz: float, samples: int, what: str) -> dict[str, float]:
-    command = python_module(_PEERS, "autopilot", "--target", f"127.0.0.1:{port}", "--rate-hz", str(rate_hz),
+def _autopilot(port: int, pid: int, rate_hz: float, samples: int, what: str,
+               role: str = "autopilot", extra: Sequence[str] = ()) -> dict[str, Any]:
+    command = python_module(_PEERS, role, "--target", f"127.0.0.1:{port}", "--rate-hz", str(rate_hz),
                             "--samples", str(samples), "--warmup", str(max(50, round(_WARMUP_S * rate_hz))),
-                            "--watch-pid", str(pid))
+                            "--watch-pid", str(pid), *extra)
     result = run_json(command, f"autopilot against {what}", timeout_s=60.0 + 3.0 * samples / rate_hz)
-    if result["answered"] + result["missed"] != samples:
-        raise BenchError(f"{what}: {result['answered']} answered + {result['missed']} missed != {samples} samples")
+    if result["answered"] + result["missed"] != result["due"]:
+        raise BenchError(f"{what}: {result['answered']} answered + {result['missed']} missed "
+                         f"!= {result['due']} samples due an answer")
     return result
 
 
-def measure_listening(command: Sequence[str], what: str, rate_hz: float, samples: int) -> dict[str, float]:
+def measure_listening(command: Sequence[str], what: str, rate_hz: float, samples: int,
+                      role: str = "autopilot", extra: Sequence[str] = ()) -> dict[str, Any]:
     """Round trips against a peer that prints ``listening on udpin://HOST:PORT``."""
     with started(command) as (process, stderr):
         port = listening_port(process, what, stderr)
-        return _autopilot(port, process.pid, rate_hz, samples, what)
+        return _autopilot(port, process.pid, rate_hz, samples, what, role, extra)
 
 
-def measure_mavsdk(role: str, rate_hz: float, samples: int, duration_s: float) -> dict[str, float]:
+def measure_ardupilot_lua(rate_hz: float, samples: int, folder: Path, duration_s: str) -> dict[str, Any]:
+    """``companion run --output ardupilot-lua`` against the fake ArduPilot; refused unless the
+    script side took tables and refused none (else the figure would time nothing real)."""
+    scenario = ardupilot_scenario(folder, rate_hz)
+    result = measure_listening(
+        python_module("companion", "run", "--output", "ardupilot-lua", "--scenario", str(scenario),
+                      "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
+        "companion run --output ardupilot-lua", rate_hz, samples, "autopilot-ardupilot",
+        ("--scenario", str(scenario)))
+    refused = sum(result["tables_refused"].values())
+    if result["tables_accepted"] == 0 or refused:
+        raise BenchError(f"companion run --output ardupilot-lua: {result['tables_accepted']} tables taken, "
+                         f"{refused} refused ({result['tables_refused']}); its texts: {result['texts']}")
+    return result
+
+
+def measure_mavsdk(role: str, rate_hz: float, samples: int, duration_s: float) -> dict[str, Any]:
     """Round trips against a MAVSDK peer listening on a port chosen here."""
     port = free_udp_port()
     with started(python_module(_PEERS, role, "--port", str(port), "--duration", str(duration_s))) as (process, _):
         return _autopilot(port, process.pid, rate_hz, samples, f"MAVSDK {role}")
 
 
-def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, float]:
+def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
     samples = round(seconds * rate_hz)
     duration_s = str(120.0 + 3.0 * seconds)  # every peer stops by itself, even if never told to
     scenario = bench_scenario(folder, rate_hz)
@@ -76,6 +130,11 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, float]
         python_module("companion", "run", "--scenario", str(scenario),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
         "companion run", rate_hz, samples)
+    thrust = measure_listening(
+        python_module("companion", "run", "--scenario", str(thrust_scenario(folder, rate_hz)),
+                      "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
+        "companion run, thrust axis", rate_hz, samples)
+    lua = measure_ardupilot_lua(rate_hz, samples, folder, duration_s)
     echo = measure_listening(python_module(_PEERS, "echo", "--duration", duration_s), "bare echo", rate_hz, samples)
     callback = measure_mavsdk("mavsdk-callback", rate_hz, samples, float(duration_s))
     asyncio_api = measure_mavsdk("mavsdk-asyncio", rate_hz, samples, float(duration_s))
@@ -93,10 +152,19 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, float]
         "mavsdk_asyncio_max_us": asyncio_api["max_us"], "mavsdk_asyncio_missed": asyncio_api["missed"],
         "mavsdk_asyncio_cpu_percent": asyncio_api["cpu_percent"],
         "mavsdk_set_actuator_control_on_wire_percent": 100.0 * offboard["replies_139"] / samples,
+        "thrust_p50_us": thrust["p50_us"], "thrust_p99_us": thrust["p99_us"], "thrust_max_us": thrust["max_us"],
+        "thrust_answered": thrust["answered"], "thrust_missed": thrust["missed"],
+        "thrust_cpu_percent": thrust["cpu_percent"],
+        "ardupilot_lua_p50_us": lua["p50_us"], "ardupilot_lua_p99_us": lua["p99_us"],
+        "ardupilot_lua_max_us": lua["max_us"], "ardupilot_lua_due": lua["due"],
+        "ardupilot_lua_answered": lua["answered"], "ardupilot_lua_missed": lua["missed"],
+        "ardupilot_lua_cpu_percent": lua["cpu_percent"],
+        "ardupilot_lua_tables_accepted": lua["tables_accepted"],
+        "ardupilot_lua_flown_change_from_nominal_max": lua["flown_change_from_nominal_max"],
     }
 
 
-def run(quick: bool) -> dict[str, dict[str, float]]:
+def run(quick: bool) -> dict[str, dict[str, Any]]:
     seconds = _QUICK_SECONDS if quick else _FULL_SECONDS
     with tempfile.TemporaryDirectory(prefix="companion-bench-") as folder:
         return {str(rate): bench_rate(rate, seconds, Path(folder)) for rate in RATES_HZ}

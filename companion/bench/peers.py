@@ -5,9 +5,12 @@ Roles:
 - ``autopilot``: plays the autopilot. Sends HEARTBEAT (1 Hz) and ATTITUDE at ``--rate-hz``
   to ``--target``, times every SET_ACTUATOR_CONTROL_TARGET (#139) that answers a sample
   (matched by ``time_usec = time_boot_ms * 1000``, the sample's own time) and prints one
-  JSON object: round trips in microseconds, samples, answered, missed, #139 received, and
-  the CPU use of ``--watch-pid`` over the measured window (``/proc/PID/stat``
-  utime + stime, all threads).
+  JSON object: round trips in microseconds, samples, due (samples due an answer),
+  answered, missed, #139 received, and the CPU use of ``--watch-pid`` over the measured
+  window (``/proc/PID/stat`` utime + stime, all threads).
+- ``autopilot-ardupilot``: the same, playing ArduPilot with the shipped Lua bridge
+  (:mod:`.ardupilot_side`): AAC_SAMP out, AAC_MIX tables back (``--scenario``: the
+  companion's, for the frame, rate and reference).
 - ``echo``: the floor. A bare asyncio DatagramProtocol with pymavlink that answers each
   ATTITUDE with a fixed #139 (no control work), on the event loop the companion runs on
   (:mod:`mavio.eventloop`); it answers a vehicle's HEARTBEAT (a lockstep stub waits for
@@ -83,7 +86,14 @@ def reply_time_usec(data: bytes) -> int | None:
 
 
 class FakeAutopilot:
-    """Sends telemetry on a blocking UDP socket and times the answers (see module docstring)."""
+    """Plays PX4: sends telemetry on a blocking UDP socket and times the answers (see module docstring).
+
+    Subclasses play another autopilot by overriding :meth:`heartbeat`, :meth:`sample_packet`,
+    :meth:`read_answer` and :data:`answer_every`.
+    """
+
+    #: The peer answers every this many samples it receives.
+    answer_every = 1
 
     def __init__(self, target: tuple[str, int], rate_hz: float) -> None:
         from pymavlink.dialects.v20 import common as mavlink
@@ -95,38 +105,60 @@ class FakeAutopilot:
         self.sock.setblocking(False)
         self.target = target
         self.period_s = 1.0 / rate_hz
-        self.sample_ms = 1000.0  # time_boot_ms of the next sample
+        self.sample_ms = 1000.0  # autopilot clock of the next sample (ms since boot)
         self.next_heartbeat_s = 0.0
         self.replies_139 = 0
-        self.sent_ns: dict[int, int] = {}  # time_usec -> send time, for the measured samples
+        self.sample_times: list[int] = []  # time key of every sample sent, in order
+        self.answered_times: set[int] = set()  # time keys the peer answered
+        self.sent_ns: dict[int, int] = {}  # time key -> send time, for the measured samples
         self.round_trips_ns: list[int] = []
 
     def _send(self, msg: object) -> None:
         self.sock.sendto(msg.pack(self.mav), self.target)  # type: ignore[attr-defined]
         self.mav.seq = (self.mav.seq + 1) % 256
 
-    def _heartbeat_if_due(self, now_s: float) -> None:
-        if now_s >= self.next_heartbeat_s:
-            self.next_heartbeat_s = now_s + _HEARTBEAT_PERIOD_S
-            m = self._mavlink
-            self._send(m.MAVLink_heartbeat_message(m.MAV_TYPE_HEXAROTOR, m.MAV_AUTOPILOT_PX4,
-                                                   m.MAV_MODE_FLAG_SAFETY_ARMED, 0, m.MAV_STATE_ACTIVE, 3))
+    def heartbeat(self) -> object:
+        m = self._mavlink
+        return m.MAVLink_heartbeat_message(m.MAV_TYPE_HEXAROTOR, m.MAV_AUTOPILOT_PX4,
+                                           m.MAV_MODE_FLAG_SAFETY_ARMED, 0, m.MAV_STATE_ACTIVE, 3)
 
-    def _send_sample(self, measured: bool) -> None:
+    def sample_packet(self) -> tuple[bytes, int]:
+        """The next rate sample (ATTITUDE at ``sample_ms``) and its time key, the ``time_usec``
+        of the #139 that answers it."""
         time_boot_ms = round(self.sample_ms)
-        self.sample_ms += self.period_s * 1000.0
         phase = time_boot_ms * 1e-3
         msg = self._mavlink.MAVLink_attitude_message(
             time_boot_ms, 0.0, 0.0, 0.0, 0.01 * math.sin(phase), 0.01 * math.cos(phase), 0.005)
-        packet = msg.pack(self.mav)
+        return msg.pack(self.mav), time_boot_ms * 1000
+
+    def read_answer(self, data: bytes) -> int | None:
+        """Time key of the sample an answer datagram answers, else None."""
+        time_usec = reply_time_usec(data)
+        if time_usec is not None:
+            self.replies_139 += 1
+        return time_usec
+
+    def report(self) -> dict[str, object]:
+        """What this autopilot saw beside the round trips (for the JSON line)."""
+        return {"replies_139": self.replies_139}
+
+    def _heartbeat_if_due(self, now_s: float) -> None:
+        if now_s >= self.next_heartbeat_s:
+            self.next_heartbeat_s = now_s + _HEARTBEAT_PERIOD_S
+            self._send(self.heartbeat())
+
+    def _send_sample(self, measured: bool) -> None:
+        packet, key = self.sample_packet()
+        self.sample_ms += self.period_s * 1000.0
         self.mav.seq = (self.mav.seq + 1) % 256
         sent_ns = time.perf_counter_ns()
         self.sock.sendto(packet, self.target)
+        self.sample_times.append(key)
         if measured:
-            self.sent_ns[time_boot_ms * 1000] = sent_ns
+            self.sent_ns[key] = sent_ns
 
     def receive_until(self, deadline_s: float) -> bool:
-        """Read answers until ``deadline_s`` (perf_counter seconds); True if any #139 came."""
+        """Read answers until ``deadline_s`` (perf_counter seconds); True if any answer came."""
         answered = False
         while True:
             timeout = deadline_s - time.perf_counter()
@@ -141,17 +173,17 @@ class FakeAutopilot:
                 except BlockingIOError:
                     break
                 received_ns = time.perf_counter_ns()
-                time_usec = reply_time_usec(data)
-                if time_usec is None:
+                key = self.read_answer(data)
+                if key is None:
                     continue
                 answered = True
-                self.replies_139 += 1
-                sent_ns = self.sent_ns.pop(time_usec, None)
+                self.answered_times.add(key)
+                sent_ns = self.sent_ns.pop(key, None)
                 if sent_ns is not None:
                     self.round_trips_ns.append(received_ns - sent_ns)
 
     def handshake(self) -> None:
-        """HEARTBEAT and ATTITUDE every 20 ms until the peer answers (it has found us)."""
+        """HEARTBEAT and a sample every 20 ms until the peer answers (it has found us)."""
         deadline = time.perf_counter() + _HANDSHAKE_TIMEOUT_S
         while time.perf_counter() < deadline:
             self._heartbeat_if_due(time.perf_counter())
@@ -160,10 +192,10 @@ class FakeAutopilot:
             self.sample_ms += _HANDSHAKE_PERIOD_S * 1000.0
             if self.receive_until(time.perf_counter() + _HANDSHAKE_PERIOD_S):
                 return
-        raise TimeoutError(f"no SET_ACTUATOR_CONTROL_TARGET from {self.target} within {_HANDSHAKE_TIMEOUT_S:g} s")
+        raise TimeoutError(f"no answer from {self.target} within {_HANDSHAKE_TIMEOUT_S:g} s")
 
     def stream(self, samples: int, *, measured: bool) -> None:
-        """``samples`` ATTITUDE at the rate; answers read in between. A send that falls
+        """``samples`` samples at the rate; answers read in between. A send that falls
         more than a period behind restarts the schedule rather than bursting."""
         next_s = time.perf_counter()
         for _ in range(samples):
@@ -177,12 +209,40 @@ class FakeAutopilot:
         self.receive_until(next_s)
 
 
+def due_and_missed(sample_times: Sequence[int], answered: set[int] | frozenset[int], first: int,
+                   every: int) -> tuple[int, int]:
+    """Samples from index ``first`` on that were due an answer, and how many of those got none.
+
+    A peer that answers every ``every``-th sample it counts is due on the sample ``every``
+    after the last one it answered (before ``first`` too). An answer off that grid means the
+    peer's count moved (a sample never reached it): the grid restarts there, and the due
+    sample before it counts as missed.
+    """
+    anchor = next((i for i in range(first - 1, -1, -1) if sample_times[i] in answered), None)
+    due = missed = 0
+    for i in range(first, len(sample_times)):
+        hit = sample_times[i] in answered
+        if hit and (anchor is None or (i - anchor) % every):
+            anchor = i
+        if anchor is not None and (i - anchor) % every == 0:
+            due += 1
+            missed += not hit
+    return due, missed
+
+
 def run_autopilot(args: argparse.Namespace) -> int:
     host, port = args.target.rsplit(":", 1)
-    autopilot = FakeAutopilot((host, int(port)), args.rate_hz)
+    target = (host, int(port))
+    if args.role == "autopilot-ardupilot":
+        from .ardupilot_side import FakeArdupilot
+
+        autopilot: FakeAutopilot = FakeArdupilot(target, args.rate_hz, args.scenario)
+    else:
+        autopilot = FakeAutopilot(target, args.rate_hz)
     autopilot.handshake()
     autopilot.stream(args.warmup, measured=False)
     autopilot.replies_139 = 0
+    first_measured = len(autopilot.sample_times)
     cpu_start_s, wall_start_s = process_cpu_s(args.watch_pid), time.perf_counter()
     autopilot.stream(args.samples, measured=True)
     drain_deadline = time.perf_counter() + _DRAIN_S
@@ -190,16 +250,19 @@ def run_autopilot(args: argparse.Namespace) -> int:
         autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
     cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
     trips = sorted(autopilot.round_trips_ns)
+    due, missed = due_and_missed(autopilot.sample_times, autopilot.answered_times, first_measured,
+                                 autopilot.answer_every)
     result = {
         "samples": args.samples,
+        "due": due,
         "answered": len(trips),
-        "missed": args.samples - len(trips),
-        "replies_139": autopilot.replies_139,
+        "missed": missed,
         "p50_us": percentile_us(trips, 0.50),
         "p99_us": percentile_us(trips, 0.99),
         "max_us": trips[-1] / 1000.0 if trips else math.nan,
         "cpu_percent": 100.0 * (cpu_end_s - cpu_start_s) / (wall_end_s - wall_start_s),
         "wall_s": wall_end_s - wall_start_s,
+        **autopilot.report(),
     }
     print(json.dumps(result), flush=True)
     return 0
@@ -352,8 +415,9 @@ def run_mavsdk_asyncio(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- CLI
 
-_ROLES = {"autopilot": run_autopilot, "echo": run_echo, "mavsdk-callback": run_mavsdk_threaded,
-          "mavsdk-offboard": run_mavsdk_threaded, "mavsdk-asyncio": run_mavsdk_asyncio}
+_ROLES = {"autopilot": run_autopilot, "autopilot-ardupilot": run_autopilot, "echo": run_echo,
+          "mavsdk-callback": run_mavsdk_threaded, "mavsdk-offboard": run_mavsdk_threaded,
+          "mavsdk-asyncio": run_mavsdk_asyncio}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -368,13 +432,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, default=1000, help="autopilot: measured samples")
     parser.add_argument("--warmup", type=int, default=200, help="autopilot: samples sent before measuring")
     parser.add_argument("--watch-pid", type=int, help="autopilot: the answering process, for its CPU use")
+    parser.add_argument("--scenario", metavar="SCENARIO",
+                        help="autopilot-ardupilot: the companion's scenario (frame, rate, reference)")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.role == "autopilot" and (args.target is None or args.watch_pid is None):
-        print("companion.bench.peers: autopilot needs --target and --watch-pid", file=sys.stderr)
+    if args.role.startswith("autopilot") and (args.target is None or args.watch_pid is None):
+        print(f"companion.bench.peers: {args.role} needs --target and --watch-pid", file=sys.stderr)
+        return 2
+    if args.role == "autopilot-ardupilot" and args.scenario is None:
+        print("companion.bench.peers: autopilot-ardupilot needs --scenario", file=sys.stderr)
         return 2
     return _ROLES[args.role](args)
 
