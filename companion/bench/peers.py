@@ -113,6 +113,9 @@ class FakeAutopilot:
         self.sent_ns: dict[int, int] = {}  # time key -> send time, for the measured samples
         self.round_trips_ns: list[int] = []
 
+    def close(self) -> None:
+        self.sock.close()
+
     def _send(self, msg: object) -> None:
         self.sock.sendto(msg.pack(self.mav), self.target)  # type: ignore[attr-defined]
         self.mav.seq = (self.mav.seq + 1) % 256
@@ -239,16 +242,19 @@ def run_autopilot(args: argparse.Namespace) -> int:
         autopilot: FakeAutopilot = FakeArdupilot(target, args.rate_hz, args.scenario)
     else:
         autopilot = FakeAutopilot(target, args.rate_hz)
-    autopilot.handshake()
-    autopilot.stream(args.warmup, measured=False)
-    autopilot.replies_139 = 0
-    first_measured = len(autopilot.sample_times)
-    cpu_start_s, wall_start_s = process_cpu_s(args.watch_pid), time.perf_counter()
-    autopilot.stream(args.samples, measured=True)
-    drain_deadline = time.perf_counter() + _DRAIN_S
-    while autopilot.sent_ns and time.perf_counter() < drain_deadline:
-        autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
-    cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
+    try:
+        autopilot.handshake()
+        autopilot.stream(args.warmup, measured=False)
+        autopilot.replies_139 = 0
+        first_measured = len(autopilot.sample_times)
+        cpu_start_s, wall_start_s = process_cpu_s(args.watch_pid), time.perf_counter()
+        autopilot.stream(args.samples, measured=True)
+        drain_deadline = time.perf_counter() + _DRAIN_S
+        while autopilot.sent_ns and time.perf_counter() < drain_deadline:
+            autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
+        cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
+    finally:
+        autopilot.close()
     trips = sorted(autopilot.round_trips_ns)
     due, missed = due_and_missed(autopilot.sample_times, autopilot.answered_times, first_measured,
                                  autopilot.answer_every)

@@ -4,13 +4,20 @@ JSON keys (times in microseconds)::
 
     allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
     loop.<rate_hz>.{p50_us, p99_us, max_us, missed, cpu_percent, echo_p50_us, echo_p99_us,
-                    echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent, ...}
+                    echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent,
+                    thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_missed, thrust_cpu_percent,
+                    ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us,
+                    ardupilot_lua_missed, ardupilot_lua_cpu_percent, ardupilot_lua_answered, ...}
     sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime,
          rigid_body_lockstep_echo_x_realtime}
     machine.{...}  (versions, cores, load average, duration of the run)
 
+``thrust_*``: ``companion run`` with ``allocation: {axes: moments_and_thrust}``;
+``ardupilot_lua_*``: ``companion run --output ardupilot-lua`` against a fake ArduPilot with
+the Lua bridge, one AAC_MIX per 4 AAC_SAMP (``missed`` of the samples due one).
+
 ``--quick`` runs 2 s per latency figure and 20 simulated seconds per throughput figure
-(about a minute in all); the full run 60 s and 120 s.
+(about a minute and a half in all); the full run 60 s and 120 s.
 """
 
 from __future__ import annotations
@@ -25,6 +32,10 @@ from typing import Any
 from . import allocator, latency, throughput
 from .processes import BenchError
 
+#: Rows of the loop table: label and the prefix of its keys.
+_LOOP_ROWS = (("companion run", ""), ("companion run, thrust axis", "thrust_"),
+              ("companion run, ardupilot-lua", "ardupilot_lua_"), ("bare echo (floor)", "echo_"),
+              ("MAVSDK callback thread", "mavsdk_"), ("MAVSDK asyncio", "mavsdk_asyncio_"))
 _PACKAGES = ("numpy", "scipy", "pymavlink", "fastcrc", "uvloop", "mavsdk")
 
 
@@ -103,14 +114,13 @@ def format_table(results: dict[str, Any]) -> str:
         lines.append(f"  {size:<30s} {row['adaptive_us']:9.2f} {row['pinv_us']:9.2f} {row['floor_us']:9.2f} "
                      f"{row['adaptive_us'] / row['pinv_us']:14.2f}")
     lines.append("")
-    lines.append("loop round trip (us), CPU (%)     p50      p99      max  missed   CPU")
+    lines.append("loop round trip (us), CPU (%)       p50      p99      max  missed   CPU")
     for rate, row in results["loop"].items():
         lines.append(f"  {rate} Hz, {row['samples']} samples")
-        for label, prefix in (("companion run", ""), ("bare echo (floor)", "echo_"),
-                              ("MAVSDK callback thread", "mavsdk_"), ("MAVSDK asyncio", "mavsdk_asyncio_")):
-            missed = row["missed"] if not prefix else row[f"{prefix}missed"]
-            lines.append(f"    {label:<26s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
-                         f"{row[f'{prefix}max_us']:8.0f} {missed:7d} {row[f'{prefix}cpu_percent']:5.1f}")
+        for label, prefix in _LOOP_ROWS:
+            lines.append(f"    {label:<28s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
+                         f"{row[f'{prefix}max_us']:8.0f} {row[f'{prefix}missed']:7d} "
+                         f"{row[f'{prefix}cpu_percent']:5.1f}")
         added = row["p50_us"] - row["echo_p50_us"]
         mavsdk_added = row["mavsdk_p50_us"] - row["echo_p50_us"]
         lines.append(f"    added over the echo: p50 {added:.0f} us (MAVSDK {mavsdk_added:.0f} us), "
@@ -119,6 +129,9 @@ def format_table(results: dict[str, Any]) -> str:
                      f"(MAVSDK {row['mavsdk_cpu_percent'] - row['echo_cpu_percent']:.1f} %)")
         lines.append(f"    MAVSDK set_actuator_control: {row['mavsdk_set_actuator_control_on_wire_percent']:.2f} % "
                      f"of samples reached the wire")
+        lines.append(f"    ardupilot-lua: {row['ardupilot_lua_answered']} of {row['ardupilot_lua_due']} tables due "
+                     f"answered, {row['ardupilot_lua_tables_accepted']} taken by the script, largest factor "
+                     f"change {row['ardupilot_lua_flown_change_from_nominal_max']:.3f} from nominal")
     lines.append("")
     sim = results["sim"]
     lines.append("simulation (simulated s per wall s)")

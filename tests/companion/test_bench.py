@@ -7,20 +7,36 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import select
+import socket
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
+from pymavlink.dialects.v20 import ardupilotmega as ardupilot_mavlink
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.bench.peers import percentile_us, reply_time_usec
+from companion.bench import latency
+from companion.bench.ardupilot_side import FakeArdupilot, table_refusal
+from companion.bench.peers import due_and_missed, percentile_us, reply_time_usec
+from companion.bridge.ardupilot.install import install_script
+from companion.outputs.ardupilot_lua import TABLE_EVERY_SAMPLES, table_payload
+from mixers.ardupilot import nominal_factor_table
+from mixers.scenario import load_scenario
 
 ALLOCATOR_SIZES = ("3x6", "4x6", "4x8", "6x12")
 ALLOCATOR_KEYS = ("adaptive_us", "pinv_us", "floor_us")
 RATES = ("100", "250", "1000")
 LOOP_KEYS = ("p50_us", "p99_us", "max_us", "missed", "cpu_percent", "echo_p50_us", "echo_p99_us",
              "echo_cpu_percent", "mavsdk_p50_us", "mavsdk_p99_us", "mavsdk_cpu_percent")
+THRUST_KEYS = ("thrust_p50_us", "thrust_p99_us", "thrust_max_us", "thrust_missed", "thrust_cpu_percent")
+ARDUPILOT_LUA_KEYS = ("ardupilot_lua_p50_us", "ardupilot_lua_p99_us", "ardupilot_lua_max_us", "ardupilot_lua_missed",
+                      "ardupilot_lua_cpu_percent", "ardupilot_lua_answered")
 SIM_KEYS = ("linear_x_realtime", "rigid_body_x_realtime", "rigid_body_lockstep_x_realtime")
 
 
@@ -51,6 +67,198 @@ def test_percentile_is_nearest_rank_in_microseconds() -> None:
     assert math.isnan(percentile_us([], 0.5))
 
 
+def test_due_and_missed_follows_the_peers_count_of_every_fourth_sample() -> None:
+    times = list(range(100, 120))  # samples 0..19; 0..7 before the measured window
+    # Answered 3 (warm-up), then 7, 11, 15, 19: every due sample answered.
+    assert due_and_missed(times, {103, 107, 111, 115, 119}, first=8, every=4) == (3, 0)
+    # 15 not answered: one missed of three due.
+    assert due_and_missed(times, {103, 107, 111, 119}, first=8, every=4) == (3, 1)
+    # Sample 13 never reached the peer: its count moved and it answered 16, then 20 would be
+    # next. 11 due and answered, 15 due and missed (the grid had not moved yet), 16 the new grid.
+    assert due_and_missed(times, {103, 107, 111, 116}, first=8, every=4) == (3, 1)
+    # Every sample due (PX4): the missed ones are the unanswered ones.
+    assert due_and_missed(times, set(times) - {110, 112}, first=8, every=1) == (12, 2)
+
+
+def test_due_and_missed_without_an_answer_before_the_window_starts_at_the_first_answer() -> None:
+    times = list(range(10))
+    assert due_and_missed(times, {6}, first=0, every=4) == (1, 0)
+    assert due_and_missed(times, set(), first=0, every=4) == (0, 0)
+
+
+NOMINAL_HEX = nominal_factor_table(load_scenario("ardupilot_hex_fault").frame)
+
+
+@pytest.mark.parametrize(("change", "why"), [
+    ({}, None),
+    ({"count": 4}, "motor count"),
+    ({"sequence": 0}, "old sequence"),
+    ({"sequence": 5, "last": 5}, "old sequence"),
+    ({"sequence": 1, "last": 65535}, None),  # wraps 65535 -> 1
+    ({"age_us": 200_001}, "stale time"),
+    ({"age_us": -1}, "stale time"),
+    ({"factor": (0, 0, math.nan)}, "non-finite"),
+    ({"factor": (0, 0, 1.01)}, "out of range"),
+    ({"factor": (0, 3, -0.01)}, "out of range"),  # throttle below 0
+    ({"factor": (0, 3, 1.0)}, None),
+])
+def test_table_refusal_has_the_scripts_reasons(change: dict, why: str | None) -> None:
+    table = NOMINAL_HEX.copy()
+    if "factor" in change:
+        motor, axis, value = change["factor"]
+        table[motor, axis] = value
+    data = table_payload(table)
+    if "count" in change:
+        data[0] = float(change["count"])
+    assert table_refusal(tuple(data), 6, change.get("sequence", 7), change.get("last", 6),
+                         change.get("age_us", 10_000)) == why
+
+
+@pytest.fixture
+def fake_ardupilot(tmp_path: Path) -> Iterator[FakeArdupilot]:
+    """Only its packets are used: nothing is sent to the (discard) port."""
+    autopilot = FakeArdupilot(("127.0.0.1", 9), 100.0, str(latency.ardupilot_scenario(tmp_path, 100.0)))
+    yield autopilot
+    autopilot.close()
+
+
+def test_fake_ardupilot_reads_the_outputs_table_and_flies_it_from_the_next_tick(fake_ardupilot: FakeArdupilot) -> None:
+    autopilot = fake_ardupilot
+    mav = ardupilot_mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    table = NOMINAL_HEX.copy()
+    table[:, :3] += 0.01  # the throttle column is at its upper limit 1 already
+    first, key = autopilot.sample_packet()
+    answer = ardupilot_mavlink.MAVLink_debug_float_array_message(key, b"AAC_MIX", 1, table_payload(table)).pack(mav)
+    assert autopilot.read_answer(answer) == key
+    decoder = ardupilot_mavlink.MAVLink(None)
+    before = decoder.parse_char(first)
+    after = decoder.parse_char(autopilot.sample_packet()[0])
+    assert (before.data[7], before.data[8]) == (0.0, 0.0)  # nominal in force, state nominal
+    assert (after.data[7], after.data[8], after.data[13], after.data[14]) == (1.0, 1.0, 0.0, 0.0)
+    assert autopilot.report()["tables_accepted"] == 1
+    assert autopilot.report()["flown_change_from_nominal_max"] == pytest.approx(0.01, abs=1e-6)  # float32
+
+
+def test_fake_ardupilot_counts_a_refused_table_in_its_samples(fake_ardupilot: FakeArdupilot) -> None:
+    autopilot = fake_ardupilot
+    mav = ardupilot_mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    _, key = autopilot.sample_packet()
+    stale = key - 300_000
+    autopilot.read_answer(ardupilot_mavlink.MAVLink_debug_float_array_message(
+        stale, b"AAC_MIX", 1, table_payload(NOMINAL_HEX)).pack(mav))
+    sample = ardupilot_mavlink.MAVLink(None).parse_char(autopilot.sample_packet()[0])
+    assert (sample.data[7], sample.data[14]) == (0.0, 1.0)
+    assert autopilot.report()["tables_refused"]["stale time"] == 1
+
+
+def test_fake_ardupilot_joins_statustext_chunks(fake_ardupilot: FakeArdupilot) -> None:
+    autopilot = fake_ardupilot
+    mav = ardupilot_mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    text = "companion: ArduPilot bridge answering, 6 motors, nominal table in force"
+    for seq, start in enumerate(range(0, len(text), 50)):
+        chunk = text[start:start + 50].encode()
+        assert autopilot.read_answer(ardupilot_mavlink.MAVLink_statustext_message(6, chunk, 7, seq).pack(mav)) is None
+    autopilot.read_answer(ardupilot_mavlink.MAVLink_statustext_message(6, b"short", 0, 0).pack(mav))
+    assert autopilot.report()["texts"] == [text, "short"]
+
+
+def test_bench_scenarios_allocate_thrust_and_degrade_the_ardupilot_vehicle(tmp_path: Path) -> None:
+    thrust = load_scenario(latency.thrust_scenario(tmp_path, 250.0))
+    assert thrust.allocation.axes == "moments_and_thrust" and thrust.rate_hz == 250.0
+    ardupilot = load_scenario(latency.ardupilot_scenario(tmp_path, 1000.0))
+    assert ardupilot.rate_hz == 1000.0 and not ardupilot.faults
+    assert ardupilot.effectiveness.tolist() == latency.ARDUPILOT_EFFECTIVENESS
+
+
+def test_fake_ardupilot_speaks_as_the_personality_running_the_shipped_script(
+        tmp_path: Path, fake_ardupilot: FakeArdupilot) -> None:
+    """The fake's HEARTBEAT and AAC_SAMP against those of sitl-stub --autopilot ardupilot, which
+    runs aac_bridge.lua itself: same ids, fields and slots (values differ: other vehicles)."""
+    scripts = tmp_path / "scripts"
+    install_script(scripts, load_scenario("ardupilot_hex_fault").frame)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        stub = subprocess.Popen(
+            [sys.executable, "-m", "sitl_stub", "--autopilot", "ardupilot", "--scenario", "ardupilot_hex_fault",
+             "--connect", f"udpout://127.0.0.1:{sock.getsockname()[1]}", "--scripts-dir", str(scripts),
+             "--duration", "20"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        try:
+            real = first_heartbeat_and_sample(sock)
+        finally:
+            stub.terminate()
+            stub.wait(timeout=15)
+    autopilot = fake_ardupilot
+    decoder = ardupilot_mavlink.MAVLink(None)
+    fake = {"HEARTBEAT": decoder.parse_char(autopilot.heartbeat().pack(autopilot.mav)),
+            "DEBUG_FLOAT_ARRAY": decoder.parse_char(autopilot.sample_packet()[0])}
+    for name in ("HEARTBEAT", "DEBUG_FLOAT_ARRAY"):
+        assert (fake[name].get_srcSystem(), fake[name].get_srcComponent()) == (
+            real[name].get_srcSystem(), real[name].get_srcComponent())
+    for field in ("type", "autopilot", "base_mode", "custom_mode", "system_status"):
+        assert getattr(fake["HEARTBEAT"], field) == getattr(real["HEARTBEAT"], field), field
+    fake_sample, real_sample = fake["DEBUG_FLOAT_ARRAY"], real["DEBUG_FLOAT_ARRAY"]
+    assert (fake_sample.name, fake_sample.array_id) == (real_sample.name, real_sample.array_id) == ("AAC_SAMP", 6)
+    fake_data, real_data = np.array(fake_sample.data), np.array(real_sample.data)
+    assert np.array_equal(np.isnan(fake_data), np.isnan(real_data))  # desired rates 10..12
+    assert np.array_equal(fake_data[7:9], real_data[7:9])  # at boot: nominal table (0), state nominal (0)
+    assert np.array_equal(fake_data[13:], real_data[13:])  # residual, refusals, unused slots
+    assert real_data[9] == pytest.approx(fake_data[9], abs=0.5)  # a_z about -g in hover
+
+
+def first_heartbeat_and_sample(sock: socket.socket) -> dict:
+    decoder = ardupilot_mavlink.MAVLink(None)
+    found: dict = {}
+    for _ in range(2000):
+        if not select.select([sock], [], [], 30.0)[0]:
+            break
+        for msg in decoder.parse_buffer(sock.recv(4096)) or ():
+            if msg.get_type() == "HEARTBEAT" or (msg.get_type() == "DEBUG_FLOAT_ARRAY" and msg.name == "AAC_SAMP"):
+                found.setdefault(msg.get_type(), msg)
+        if len(found) == 2:
+            return found
+    raise AssertionError(f"the personality sent no HEARTBEAT and AAC_SAMP: {sorted(found)}")
+
+
+def run_against_fake_ardupilot(tmp_path: Path, processes, effectiveness: list[float]) -> dict:
+    scenario = latency.ardupilot_scenario(tmp_path, 100.0)
+    mapping = yaml.safe_load(scenario.read_text())
+    mapping["effectiveness"] = effectiveness
+    scenario.write_text(yaml.safe_dump(mapping))
+    companion = subprocess.Popen([sys.executable, "-m", "companion", "run", "--output", "ardupilot-lua", "--scenario",
+                                  str(scenario), "--connect", "udpin://127.0.0.1:0", "--duration", "60"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        port = int(processes.wait_for_line(companion, "listening on ").rsplit(":", 1)[1])
+        done = subprocess.run([sys.executable, "-m", "companion.bench.peers", "autopilot-ardupilot", "--target",
+                               f"127.0.0.1:{port}", "--rate-hz", "100", "--samples", "200", "--warmup", "50",
+                               "--watch-pid", str(companion.pid), "--scenario", str(scenario)],
+                              capture_output=True, text=True, timeout=60, check=False)
+    finally:
+        processes.stop(companion)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.splitlines()[-1])
+
+
+@pytest.mark.timeout(120)
+def test_ardupilot_lua_figure_times_tables_the_script_takes_and_that_learn_the_weak_motor(tmp_path: Path,
+                                                                                         processes) -> None:
+    weak = run_against_fake_ardupilot(tmp_path, processes, latency.ARDUPILOT_EFFECTIVENESS)
+    # One table per TABLE_EVERY_SAMPLES samples: 50 of 200 due (51 if a lost sample moved the grid).
+    assert weak["due"] in (200 // TABLE_EVERY_SAMPLES, 200 // TABLE_EVERY_SAMPLES + 1)
+    assert weak["answered"] + weak["missed"] == weak["due"] and weak["answered"] > 0.9 * weak["due"]
+    assert math.isfinite(weak["p50_us"]) and weak["p50_us"] <= weak["p99_us"] <= weak["max_us"]
+    assert sum(weak["tables_refused"].values()) == 0
+    assert weak["tables_accepted"] >= weak["answered"] and weak["flown_sequence"] == weak["tables_accepted"]
+    assert "companion: ArduPilot bridge answering, 6 motors, nominal table in force" in weak["texts"]
+    assert not any("refused" in text for text in weak["texts"])
+    # Learnt: motor 3 at 60 % moved the flown table (measured 0.32 after 2.5 s); an intact
+    # vehicle leaves it nominal (measured 4e-10).
+    assert weak["flown_change_from_nominal_max"] > 0.1
+    intact = run_against_fake_ardupilot(tmp_path, processes, [1.0] * 6)
+    assert intact["tables_accepted"] > 0 and intact["flown_change_from_nominal_max"] < 1e-3
+
+
 def test_json_into_a_missing_directory_is_refused_before_running(tmp_path: Path) -> None:
     out = tmp_path / "missing" / "bench.json"
     done = subprocess.run([sys.executable, "-m", "companion", "bench", "--quick", "--json", str(out)],
@@ -67,7 +275,8 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
     done = subprocess.run([sys.executable, "-m", "companion", "bench", "--quick", "--json", str(out)],
                           capture_output=True, text=True, timeout=280, check=False)
     assert done.returncode == 0, done.stderr
-    assert "companion run" in done.stdout and "bare echo" in done.stdout  # the table
+    for label in ("companion run", "companion run, thrust axis", "companion run, ardupilot-lua", "bare echo"):
+        assert f"    {label} " in done.stdout, label  # the table
     results = json.loads(out.read_text())
 
     assert set(results["allocator"]) == set(ALLOCATOR_SIZES)
@@ -90,6 +299,17 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
             if row[f"{prefix}missed"] < samples:  # percentiles of what was answered, in order
                 assert row[f"{prefix}p50_us"] <= row[f"{prefix}p99_us"] <= row[f"{prefix}max_us"]
         assert 0.0 <= row["mavsdk_set_actuator_control_on_wire_percent"] <= 100.0 + 1e-9
+        for key in THRUST_KEYS + ARDUPILOT_LUA_KEYS:
+            assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (rate, key, row[key])
+        assert row["thrust_answered"] + row["thrust_missed"] == samples
+        # One table per TABLE_EVERY_SAMPLES samples (one more if a lost sample moved the grid).
+        assert row["ardupilot_lua_due"] in (samples // TABLE_EVERY_SAMPLES, samples // TABLE_EVERY_SAMPLES + 1)
+        assert row["ardupilot_lua_answered"] + row["ardupilot_lua_missed"] == row["ardupilot_lua_due"]
+        assert 0 < row["ardupilot_lua_answered"] <= row["ardupilot_lua_tables_accepted"]
+        # The tables learnt motor 3 at 60 % (measured 0.31-0.32 from nominal after 2.5 s).
+        assert row["ardupilot_lua_flown_change_from_nominal_max"] > 0.1
+        for prefix in ("thrust_", "ardupilot_lua_"):
+            assert row[f"{prefix}p50_us"] <= row[f"{prefix}p99_us"] <= row[f"{prefix}max_us"]
 
     assert set(SIM_KEYS) <= set(results["sim"])
     for key in SIM_KEYS:
