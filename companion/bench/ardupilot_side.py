@@ -184,6 +184,11 @@ class FakeArdupilot(FakeAutopilot):
             self._pending = (sequence, time_usec, tuple(factors))  # an older one in the queue is superseded
         return int(time_usec)
 
+    def awaiting_answers(self) -> bool:
+        """Until one of the last :data:`TABLE_EVERY_SAMPLES` samples is answered (the last one due):
+        the others are never answered."""
+        return not any(key in self.answered_times for key in self.sample_times[-TABLE_EVERY_SAMPLES:])
+
     def _keep_text(self, payload: bytes) -> None:
         """The first distinct STATUSTEXTs, their 50-character chunks joined (same ``id``, the
         last one shorter)."""

@@ -38,7 +38,7 @@ from .processes import BenchError, free_udp_port, listening_port, python_module,
 
 RATES_HZ = (100, 250, 1000)
 _PEERS = "companion.bench.peers"
-_QUICK_SECONDS = 2.0
+_QUICK_SECONDS = 1.5
 _FULL_SECONDS = 60.0
 _WARMUP_S = 0.5
 

@@ -141,6 +141,10 @@ class FakeAutopilot:
             self.replies_139 += 1
         return time_usec
 
+    def awaiting_answers(self) -> bool:
+        """Whether a measured sample may still be answered (after the last one was sent)."""
+        return bool(self.sent_ns)
+
     def report(self) -> dict[str, object]:
         """What this autopilot saw beside the round trips (for the JSON line)."""
         return {"replies_139": self.replies_139}
@@ -250,7 +254,7 @@ def run_autopilot(args: argparse.Namespace) -> int:
         cpu_start_s, wall_start_s = process_cpu_s(args.watch_pid), time.perf_counter()
         autopilot.stream(args.samples, measured=True)
         drain_deadline = time.perf_counter() + _DRAIN_S
-        while autopilot.sent_ns and time.perf_counter() < drain_deadline:
+        while autopilot.awaiting_answers() and time.perf_counter() < drain_deadline:
             autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
         cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
     finally:

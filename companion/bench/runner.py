@@ -16,8 +16,8 @@ JSON keys (times in microseconds)::
 ``ardupilot_lua_*``: ``companion run --output ardupilot-lua`` against a fake ArduPilot with
 the Lua bridge, one AAC_MIX per 4 AAC_SAMP (``missed`` of the samples due one).
 
-``--quick`` runs 2 s per latency figure and 20 simulated seconds per throughput figure
-(about a minute and a half in all); the full run 60 s and 120 s.
+``--quick`` runs 1.5 s per latency figure and 20 simulated seconds per throughput figure
+(about a minute in all); the full run 60 s and 120 s.
 """
 
 from __future__ import annotations

@@ -291,7 +291,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         for key in LOOP_KEYS:
             assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (rate, key, row[key])
         samples = row["samples"]
-        assert samples == round(2.0 * int(rate))  # --quick: 2 s per figure
+        assert samples == round(1.5 * int(rate))  # --quick: 1.5 s per figure
         assert row["answered"] + row["missed"] == samples
         for prefix in ("echo_", "mavsdk_", "mavsdk_asyncio_"):
             assert 0 <= row[f"{prefix}missed"] <= samples
@@ -306,7 +306,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         assert row["ardupilot_lua_due"] in (samples // TABLE_EVERY_SAMPLES, samples // TABLE_EVERY_SAMPLES + 1)
         assert row["ardupilot_lua_answered"] + row["ardupilot_lua_missed"] == row["ardupilot_lua_due"]
         assert 0 < row["ardupilot_lua_answered"] <= row["ardupilot_lua_tables_accepted"]
-        # The tables learnt motor 3 at 60 % (measured 0.31-0.32 from nominal after 2.5 s).
+        # The tables learnt motor 3 at 60 % (measured 0.31-0.32 from nominal after 2-2.5 s).
         assert row["ardupilot_lua_flown_change_from_nominal_max"] > 0.1
         for prefix in ("thrust_", "ardupilot_lua_"):
             assert row[f"{prefix}p50_us"] <= row[f"{prefix}p99_us"] <= row[f"{prefix}max_us"]
