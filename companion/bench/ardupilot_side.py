@@ -32,17 +32,17 @@ import struct
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.outputs import ardupilot_lua
 from mixers.ardupilot import nominal_factor_table
 from mixers.factor_adaptation import normalised_plant
 from mixers.scenario import load_scenario
 
 from .peers import FakeAutopilot
 
-SAMPLE_NAME = b"AAC_SAMP"
-TABLE_NAME = b"AAC_MIX"
-#: The output answers every this many samples (``companion.outputs.ardupilot_lua.TABLE_EVERY_SAMPLES``,
-#: copied: the bench plays the autopilot and must not import the output it measures).
-TABLE_EVERY_SAMPLES = 4
+SAMPLE_NAME = ardupilot_lua.SAMPLE_NAME.encode()
+TABLE_NAME = ardupilot_lua.TABLE_NAME.encode()
+#: The output answers every this many samples it counts.
+TABLE_EVERY_SAMPLES = ardupilot_lua.TABLE_EVERY_SAMPLES
 #: The script refuses a table computed from a sample older than this (its MAX_AGE_US).
 MAX_TABLE_AGE_US = 200_000
 #: Time constant of the fake's proportional rate loop on the nominal vehicle (s).
