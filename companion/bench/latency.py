@@ -12,7 +12,7 @@ the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against, one after the
   Lua bridge (:mod:`.ardupilot_side`), which times each AAC_MIX table against the AAC_SAMP
   whose ``time_usec`` it carries: ``ardupilot_lua_*``; ``missed`` counts the samples due a
   table (every 4th, as the output counts them) that got none, and the run is refused unless
-  the output had its tables taken and none refused;
+  the output had its tables taken and none refused but for their age;
 - the floor, a bare pymavlink echo: ``echo_*``;
 - MAVSDK-Python MavlinkDirect answering from its callback thread: ``mavsdk_*``, and
   through its asyncio API: ``mavsdk_asyncio_*``;
@@ -101,14 +101,15 @@ def measure_listening(command: Sequence[str], what: str, rate_hz: float, samples
 
 def measure_ardupilot_lua(rate_hz: float, samples: int, folder: Path, duration_s: str) -> dict[str, Any]:
     """``companion run --output ardupilot-lua`` against the fake ArduPilot; refused unless the
-    script side took tables and refused none (else the figure would time nothing real)."""
+    script side took tables and refused none for anything but their age (else the figure would
+    time nothing real; a table older than 200 ms is the script's answer to a stalled companion)."""
     scenario = ardupilot_scenario(folder, rate_hz)
     result = measure_listening(
         python_module("companion", "run", "--output", "ardupilot-lua", "--scenario", str(scenario),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
         "companion run --output ardupilot-lua", rate_hz, samples, "autopilot-ardupilot",
         ("--scenario", str(scenario)))
-    refused = sum(result["tables_refused"].values())
+    refused = sum(count for why, count in result["tables_refused"].items() if why != "stale time")
     if result["tables_accepted"] == 0 or refused:
         raise BenchError(f"companion run --output ardupilot-lua: {result['tables_accepted']} tables taken, "
                          f"{refused} refused ({result['tables_refused']}); its texts: {result['texts']}")
@@ -160,6 +161,7 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
         "ardupilot_lua_answered": lua["answered"], "ardupilot_lua_missed": lua["missed"],
         "ardupilot_lua_cpu_percent": lua["cpu_percent"],
         "ardupilot_lua_tables_accepted": lua["tables_accepted"],
+        "ardupilot_lua_tables_refused": sum(lua["tables_refused"].values()),
         "ardupilot_lua_flown_change_from_nominal_max": lua["flown_change_from_nominal_max"],
     }
 

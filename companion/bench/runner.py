@@ -130,8 +130,9 @@ def format_table(results: dict[str, Any]) -> str:
         lines.append(f"    MAVSDK set_actuator_control: {row['mavsdk_set_actuator_control_on_wire_percent']:.2f} % "
                      f"of samples reached the wire")
         lines.append(f"    ardupilot-lua: {row['ardupilot_lua_answered']} of {row['ardupilot_lua_due']} tables due "
-                     f"answered, {row['ardupilot_lua_tables_accepted']} taken by the script, largest factor "
-                     f"change {row['ardupilot_lua_flown_change_from_nominal_max']:.3f} from nominal")
+                     f"answered; the script took {row['ardupilot_lua_tables_accepted']}, refused "
+                     f"{row['ardupilot_lua_tables_refused']} (stale); largest factor change "
+                     f"{row['ardupilot_lua_flown_change_from_nominal_max']:.3f} from nominal")
     lines.append("")
     sim = results["sim"]
     lines.append("simulation (simulated s per wall s)")
