@@ -131,7 +131,8 @@ class Px4ActuatorControl:
             np.copyto(self.applied_u, output.u)
         self.saturated = output.saturated
         commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
-        self._recent_speed_squared.append(commands * self.command_map.max_speed_squared)
+        if self._highres:  # the thrust they produce is known only from HIGHRES_IMU's zacc
+            self._recent_speed_squared.append(commands * self.command_map.max_speed_squared)
         if self.recorder is not None:
             self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=r, u=output.u,
                                  theta_hat=self.theta_hat, tilt_rad=self._tilt_rad)
