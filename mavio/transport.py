@@ -15,6 +15,29 @@ bound: packets that cannot be sent are dropped and counted.
 * serial: the device path.
 
 Parsing and encoding live in :mod:`mavio.codec`.
+
+Answer polling (UDP links)
+--------------------------
+A lockstep peer (``sitl-stub --lockstep``) sends its next datagram only after it
+received our answer, a few tens of microseconds later; waiting for it in the event
+loop costs a process wake-up per step, which is most of a lockstep step. So a UDP link
+may busy-poll its socket (non-blocking ``recvfrom`` in a loop) after its receiver
+answered a datagram, by the rule of its :class:`AnswerPoll` (:attr:`Link.answer_poll`):
+
+* an *answer* is any ``send`` that reached the peer from inside ``on_bytes``;
+* after an answer the link spins only when the datagram just answered arrived at most
+  ``peer_gap_s`` after the previous answer left (the peer answers us at once: a
+  lockstep peer). The default :data:`ADAPTIVE_POLL` has ``peer_gap_s`` = 250 us: a
+  real-time stream at up to 1 kHz arrives a period after the previous sample, about
+  ``1 ms - latency`` after our answer, and is never polled, so its CPU use does not
+  change; ``peer_gap_s = inf`` (:data:`LOCKSTEP_POLL`) spins after every answer;
+* one spin waits at most ``spin_s`` for the next datagram, then the event loop waits as
+  before. A datagram found by polling is handled exactly as one the loop delivers (same
+  receiver, same counters, same order: one thread reads one socket); if it is answered
+  and itself passes the rule, the spin starts again, for at most ``burst_s`` in a row
+  before the event loop runs again (timers, signals, other sockets);
+* polling stops at once when the link is closing or its transport is lost, so
+  ``close`` and the companion's reconnect handling see the link as before.
 """
 
 from __future__ import annotations
@@ -22,9 +45,12 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import math
 import os
 import socket
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, cast
 
@@ -34,7 +60,10 @@ from mavio.errors import LinkClosedError, LinkConfigError
 from mavio.url import LinkAddress, parse_url
 
 __all__ = [
+    "ADAPTIVE_POLL",
+    "LOCKSTEP_POLL",
     "WRITE_BUFFER_LIMIT_BYTES",
+    "AnswerPoll",
     "Link",
     "Receiver",
     "open_link",
@@ -45,8 +74,44 @@ _log = logging.getLogger(__name__)
 #: Per-destination bytes a socket transport may buffer before packets are dropped.
 WRITE_BUFFER_LIMIT_BYTES = 256 * 1024
 _SERIAL_READ_CHUNK_BYTES = 4096
+_MAX_DATAGRAM_BYTES = 65535
 
 Receiver = Callable[[bytes, object], None]
+
+
+@dataclass(frozen=True, slots=True)
+class AnswerPoll:
+    """When a UDP link busy-polls its socket after answering (see "Answer polling" above).
+
+    Attributes
+    ----------
+    peer_gap_s : float
+        Spin only after answering a datagram that arrived at most this long (s) after our
+        previous answer; ``math.inf``: after every answer.
+    spin_s : float
+        Longest one spin waits for the next datagram (s).
+    burst_s : float
+        Longest run of polled datagrams (s) before the event loop runs again.
+    """
+
+    peer_gap_s: float
+    spin_s: float
+    burst_s: float
+
+    def __post_init__(self) -> None:
+        for name in ("peer_gap_s", "spin_s", "burst_s"):
+            value = getattr(self, name)
+            if not value >= 0.0:  # NaN fails too
+                raise LinkConfigError(f"answer poll {name}: expected a number >= 0, found {value!r}")
+        for name in ("spin_s", "burst_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise LinkConfigError(f"answer poll {name}: a spin must be bounded, found {getattr(self, name)!r}")
+
+
+#: Default of UDP links: poll only a peer that answers within 250 us (never a <= 1 kHz stream).
+ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, spin_s=250e-6, burst_s=5e-3)
+#: For a side that has nothing to do until the peer answers (the lockstep stub): spin after every answer.
+LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, spin_s=1e-3, burst_s=5e-3)
 
 
 def _discard(data: bytes, source: object) -> None:
@@ -131,6 +196,16 @@ class Link:
         return None
 
     @property
+    def answer_poll(self) -> AnswerPoll | None:
+        """When the link busy-polls after answering (UDP links; ``None``: never, see the module docstring)."""
+        return None
+
+    @answer_poll.setter
+    def answer_poll(self, policy: AnswerPoll | None) -> None:
+        if policy is not None:
+            raise LinkConfigError(f"answer polling needs a UDP link, not {self.address.scheme!r} ({self.address})")
+
+    @property
     def closed(self) -> bool:
         """True once the link was closed or its connection/device was lost."""
         return self._closed_event.is_set()
@@ -189,11 +264,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
-        link = self.link
-        link.bytes_in += len(data)
-        if not link._locked:
-            link._peer = addr
-        link._receiver(data, addr)
+        self.link._on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP errors (e.g. peer not listening yet) are normal on UDP; the next
@@ -202,12 +273,21 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.link._transport = None
+        self.link._release_poll_socket()
         self.link._closed_event.set()
         self.lost.set_result(None)
 
 
 class _UdpLink(Link):
-    """udpin (learn/lock the peer) or udpout (fixed peer) endpoint."""
+    """udpin (learn/lock the peer) or udpout (fixed peer) endpoint.
+
+    Attributes (besides :class:`Link`'s)
+    ------------------------------------
+    spins : int
+        Answer polls started (see the module docstring).
+    polled : int
+        Datagrams received by polling rather than from the event loop.
+    """
 
     def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
         super().__init__(address, on_bytes)
@@ -217,6 +297,12 @@ class _UdpLink(Link):
         # udpout never learns its destination from received datagrams.
         self._locked = address.scheme == "udpout"
         self._local: tuple[str, int] | None = None
+        self._answer_poll: AnswerPoll | None = ADAPTIVE_POLL
+        # A duplicate of the transport's socket, read only while the loop is inside our callback.
+        self._poll_socket: socket.socket | None = None
+        self._answered_s = -math.inf
+        self.spins = 0
+        self.polled = 0
 
     async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
         host, port = self.address.host, self.address.port
@@ -232,6 +318,70 @@ class _UdpLink(Link):
             lambda: _UdpProtocol(self), **kwargs
         )
         self._local = self._transport.get_extra_info("sockname")[:2]
+        # The loop made the socket non-blocking; the duplicate shares that file status.
+        fd = self._transport.get_extra_info("socket").fileno()
+        self._poll_socket = socket.socket(fileno=os.dup(fd))
+
+    def _release_poll_socket(self) -> None:
+        if self._poll_socket is not None:
+            self._poll_socket.close()
+            self._poll_socket = None
+
+    def _deliver(self, data: bytes, addr: tuple) -> bool:
+        """Hand one datagram to the receiver; True if the receiver answered (sent to the peer)."""
+        self.bytes_in += len(data)
+        if not self._locked:
+            self._peer = addr
+        sent_before = self.packets_out
+        self._receiver(data, addr)
+        return self.packets_out != sent_before
+
+    def _on_datagram(self, data: bytes, addr: tuple) -> None:
+        arrived_s = time.perf_counter()
+        if not self._deliver(data, addr):
+            return
+        policy = self._answer_poll
+        answered_before_s, self._answered_s = self._answered_s, time.perf_counter()
+        if policy is not None and arrived_s - answered_before_s <= policy.peer_gap_s:
+            self._spin(policy)
+
+    def _spin(self, policy: AnswerPoll) -> None:
+        """Poll the socket after an answer (the module docstring's rule); bounded by
+        ``policy.spin_s`` per wait and ``policy.burst_s`` in all."""
+        sock = self._poll_socket
+        if sock is None:
+            return
+        self.spins += 1
+        now = time.perf_counter
+        burst_end_s = self._answered_s + policy.burst_s
+        deadline_s = self._answered_s + policy.spin_s
+        while not self._closing and self._transport is not None:
+            try:
+                data, addr = sock.recvfrom(_MAX_DATAGRAM_BYTES)
+            except BlockingIOError:
+                if now() > deadline_s:
+                    return
+                continue
+            except OSError:
+                return  # the event loop's own read reports it, as without polling
+            arrived_s = now()
+            self.polled += 1
+            if self._deliver(data, addr):
+                answered_before_s, self._answered_s = self._answered_s, now()
+                if arrived_s - answered_before_s > policy.peer_gap_s:
+                    return
+                deadline_s = self._answered_s + policy.spin_s
+            # else not answered (e.g. a heartbeat): keep waiting for the one that is
+            if now() > burst_end_s:
+                return
+
+    @property
+    def answer_poll(self) -> AnswerPoll | None:
+        return self._answer_poll
+
+    @answer_poll.setter
+    def answer_poll(self, policy: AnswerPoll | None) -> None:
+        self._answer_poll = policy
 
     def send(self, data: bytes) -> None:
         if self._closing:
@@ -271,6 +421,7 @@ class _UdpLink(Link):
         if self._transport is not None and self._protocol is not None:
             _shut(self._transport)
             await self._protocol.lost
+        self._release_poll_socket()
 
 
 # --------------------------------------------------------------------- TCP

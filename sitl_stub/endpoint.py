@@ -13,6 +13,11 @@ callback (no task switch, no queue). Tasks: ``heartbeat`` (HEARTBEAT + SYS_STATU
   the receive callback and the new sample leaves at once. The first sample goes out
   on the first peer heartbeat; while no command arrives, the current sample (same
   ``time_boot_ms``) is sent again every :data:`LOCKSTEP_RESEND_S` of wall time.
+
+In lockstep over UDP the stub has nothing to do between its sample and the peer's
+command, so its link busy-polls the socket after every answer
+(:data:`mavio.transport.LOCKSTEP_POLL`: at most 1 ms per wait, the event loop runs at
+least every 5 ms) instead of sleeping in the event loop until the command arrives.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from types import TracebackType
 
 from mavio.codec import MavlinkCodec
 from mavio.signing import SigningGuard
-from mavio.transport import Link, open_link
+from mavio.transport import LOCKSTEP_POLL, Link, open_link
 from mavio.url import LISTEN_SCHEMES, LinkAddress
 from sitl_stub.vehicle import Message, Vehicle
 
@@ -86,6 +91,8 @@ class StubEndpoint:
         """
         codec = MavlinkCodec(vehicle.config.system_id, vehicle.config.component_id, signing=signing)
         link = await open_link(url)
+        if vehicle.config.lockstep and link.datagrams:
+            link.answer_poll = LOCKSTEP_POLL
         endpoint = cls(vehicle, link, codec)
         link.set_receiver(endpoint._on_bytes)
         return endpoint
