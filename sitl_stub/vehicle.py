@@ -249,7 +249,7 @@ class Vehicle:
         self.motor_count = motor_count
         self.command_map = MotorCommandMap.for_frame(scenario.frame)  # ConfigError without mass
         self.plant: RatePlant = plant if plant is not None else make_plant(scenario)
-        self._has_attitude = hasattr(self.plant, "euler_rad")  # the linear model has none
+        self._has_attitude = hasattr(self.plant, "euler_angles")  # the linear model has none
         self.counters = VehicleCounters()
         self.rate_hz = scenario.rate_hz
         self.period_s = scenario.period_s
@@ -435,8 +435,8 @@ class Vehicle:
 
     def sample_messages(self) -> list[Message]:
         """The current sample: ATTITUDE (and HIGHRES_IMU if enabled), stamped with t_k."""
-        p, q, r = self.plant.rates_rad_s.tolist()
-        roll, pitch, yaw = self.plant.euler_rad.tolist() if self._has_attitude else (0.0, 0.0, 0.0)  # type: ignore[attr-defined]
+        p, q, r = self.plant.measured_rates
+        roll, pitch, yaw = self.plant.euler_angles if self._has_attitude else (0.0, 0.0, 0.0)  # type: ignore[attr-defined]
         t_s = self.time_s
         self.counters.samples += 1
         msgs: list[Message] = [mavlink.MAVLink_attitude_message(round(t_s * 1e3), roll, pitch, yaw, p, q, r)]

@@ -29,6 +29,11 @@ class RatePlant(Protocol):
         ...
 
     @property
+    def measured_rates(self) -> tuple[float, ...]:
+        """:attr:`rates_rad_s` as Python floats (rad/s), without building an array."""
+        ...
+
+    @property
     def specific_force_z_m_s2(self) -> float | None:
         """Measured specific force along body z (m/s^2; -T/m in hover), None if not modelled."""
         ...

@@ -33,6 +33,11 @@ class LinearRatePlant:
         return self.x.copy()
 
     @property
+    def measured_rates(self) -> tuple[float, ...]:
+        """:attr:`rates_rad_s` as Python floats (rad/s)."""
+        return tuple(self.x.tolist())
+
+    @property
     def specific_force_z_m_s2(self) -> float | None:
         """Not modelled (no thrust, no accelerometer): None."""
         return None

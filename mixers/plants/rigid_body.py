@@ -43,7 +43,6 @@ floats about 3.5 us.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -52,37 +51,10 @@ from ..actuation import SquaredSpeeds
 from ..geometry import Frame, effectiveness_matrix, hover_speed_squared, thrust_vector
 from ..scenario import Scenario
 
-_Derivative = Callable[..., tuple[float, float, float, float, float, float, float]]
 
-
-def _rigid_body_derivative(inertia: np.ndarray) -> _Derivative:
-    """``f(p, q, r, a, b, c, d, tx, ty, tz) -> (w', q')`` for inertia ``I`` (kg m^2, shape (3, 3)).
-
-    ``w' = I^-1 (tau - w x I w)``, ``q' = 0.5 q (x) [0, w]`` with ``q = a + b i + c j + d k``.
-    """
-    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inertia.tolist()
-    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = np.linalg.inv(inertia).tolist()
-
-    def derivative(p: float, q: float, r: float, a: float, b: float, c: float, d: float,
-                   tx: float, ty: float, tz: float) -> tuple[float, float, float, float, float, float, float]:
-        hx = i00 * p + i01 * q + i02 * r
-        hy = i10 * p + i11 * q + i12 * r
-        hz = i20 * p + i21 * q + i22 * r
-        mx = tx - (q * hz - r * hy)
-        my = ty - (r * hx - p * hz)
-        mz = tz - (p * hy - q * hx)
-        x, y, z = 0.5 * p, 0.5 * q, 0.5 * r
-        return (
-            j00 * mx + j01 * my + j02 * mz,
-            j10 * mx + j11 * my + j12 * mz,
-            j20 * mx + j21 * my + j22 * mz,
-            -b * x - c * y - d * z,
-            a * x + c * z - d * y,
-            a * y - b * z + d * x,
-            a * z + b * y - c * x,
-        )
-
-    return derivative
+def _inertia_coefficients(inertia: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``I`` and ``I^-1`` (inertia in kg m^2, shape (3, 3)) as 9 Python floats each, row major."""
+    return tuple(inertia.ravel().tolist()), tuple(np.linalg.inv(inertia).ravel().tolist())
 
 
 def stage_basis(substeps: int, substep_s: float, motor_time_constant_s: float) -> np.ndarray:
@@ -178,21 +150,26 @@ class RigidBodyPlant:
 
         # Rows: thrust (N), roll, pitch, yaw moment (N m), per squared rotor speed.
         self._wrench_matrix = np.vstack([thrust_vector(frame), effectiveness_matrix(frame)])
-        self._derivative = _rigid_body_derivative(self.inertia_kg_m2)
+        self._inertia, self._inverse_inertia = _inertia_coefficients(self.inertia_kg_m2)
+        self._moment_matrix_T = self._wrench_matrix[1:].T
+        self._thrust_row = self._wrench_matrix[0]
+        self._hover_list = self.hover_speed_squared.tolist()
 
         self._stage_basis = stage_basis(self.substeps, self.substep_s, frame.motor_time_constant_s)
         self._decay_per_period = math.exp(-self.control_period_s / frame.motor_time_constant_s)
         self._speed_terms = np.empty((3, self.motor_count))
+        self._bias = tuple(self.gyro_bias_rad_s.tolist())
 
         w0 = np.zeros(3) if initial_rates_rad_s is None else _vector3(initial_rates_rad_s, "initial_rates_rad_s")
         self._w = tuple(w0.tolist())
         self._q = (1.0, 0.0, 0.0, 0.0)
-        self._omega = np.sqrt(self.hover_speed_squared)
-        self._effectiveness = np.ones(self.motor_count)
+        # Python floats, not arrays: the step works on them element by element.
+        self._omega = np.sqrt(self.hover_speed_squared).tolist()
+        self._effectiveness = [1.0] * self.motor_count
         self._rng = np.random.default_rng(seed)
         self._accel_rng = np.random.default_rng([seed, 1])
         self._measured = self._measure()
-        self._specific_force = self._measure_specific_force()
+        self._accel_noise = self._draw_accel_noise()
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> RigidBodyPlant:
@@ -211,12 +188,20 @@ class RigidBodyPlant:
     @property
     def rates_rad_s(self) -> np.ndarray:
         """Measured rates ``w + bias + noise`` (rad/s), shape (3,); one noise sample per step."""
-        return self._measured.copy()
+        return np.array(self._measured)
+
+    @property
+    def measured_rates(self) -> tuple[float, float, float]:
+        """:attr:`rates_rad_s` as three Python floats (rad/s), for callers that need no array."""
+        return self._measured
 
     @property
     def specific_force_z_m_s2(self) -> float:
         """Measured specific force along body z (m/s^2): ``-T / m`` plus noise, one sample per step."""
-        return self._specific_force
+        force = -self.thrust_N / self._mass_kg
+        if self.accel_noise_m_s2 > 0.0:
+            force += self._accel_noise
+        return force
 
     @property
     def tilt_rad(self) -> float:
@@ -237,21 +222,26 @@ class RigidBodyPlant:
     @property
     def euler_rad(self) -> np.ndarray:
         """[roll, pitch, yaw] (rad), ZYX (yaw-pitch-roll) angles of the attitude, shape (3,)."""
+        return np.array(self.euler_angles)
+
+    @property
+    def euler_angles(self) -> tuple[float, float, float]:
+        """:attr:`euler_rad` as three Python floats (rad), for callers that need no array."""
         a, b, c, d = self._q
         roll = math.atan2(2.0 * (a * b + c * d), 1.0 - 2.0 * (b * b + c * c))
         pitch = math.asin(max(-1.0, min(1.0, 2.0 * (a * c - d * b))))
         yaw = math.atan2(2.0 * (a * d + b * c), 1.0 - 2.0 * (c * c + d * d))
-        return np.array([roll, pitch, yaw])
+        return roll, pitch, yaw
 
     @property
     def rotor_speeds_rad_s(self) -> np.ndarray:
         """Rotor speeds omega (rad/s), shape (l,), each in [0, max_rotor_speed_rad_s]."""
-        return self._omega.copy()
+        return np.array(self._omega)
 
     @property
     def thrust_N(self) -> float:
         """Total thrust ``sum(Lambda k_l omega^2)`` (N, upwards) at the current rotor speeds."""
-        return float(self._wrench_matrix[0] @ (self._effectiveness * self._omega**2))
+        return float(self._thrust_row @ (np.array(self._effectiveness) * np.array(self._omega) ** 2))
 
     def rotation_matrix(self) -> np.ndarray:
         """R(q), shape (3, 3): maps body (FRD) vectors to NED."""
@@ -290,67 +280,142 @@ class RigidBodyPlant:
             raise ValueError(
                 f"u and effectiveness: expected shape ({self.motor_count},), found {u.shape} and {lam.shape}"
             )
-        # fmax/fmin (not clip) map NaN to 0: a garbage command stops the rotor.
-        absolute = u if speeds is SquaredSpeeds.ABSOLUTE else self.hover_speed_squared + u
-        cmd_sq = np.fmin(np.fmax(absolute, 0.0), self.max_speed_squared)
-        cmd = np.sqrt(cmd_sq)
-        gap = self._omega - cmd
+        # fmax/fmin semantics, not clip: NaN maps to 0, a garbage command stops the rotor.
+        # Element by element on Python floats: the same IEEE operations as the NumPy ufuncs,
+        # so the same bits, at a fraction of the per-call cost on l-vectors.
+        absolute = u.tolist()
+        if speeds is not SquaredSpeeds.ABSOLUTE:
+            absolute = [trim + value for trim, value in zip(self._hover_list, absolute, strict=True)]
+        lam_values = lam.tolist()
+        max_sq, max_speed, decay = self.max_speed_squared, self._max_speed, self._decay_per_period
+        square_terms, cross_terms, gap_terms, omega = [], [], [], []
+        sqrt = math.sqrt
+        # Conditional expressions, not min/max: a builtin call costs more than the comparison.
+        for wanted_sq, speed, weight in zip(absolute, self._omega, lam_values, strict=True):
+            cmd_sq = (wanted_sq if wanted_sq < max_sq else max_sq) if wanted_sq > 0.0 else 0.0
+            cmd = sqrt(cmd_sq)
+            gap = speed - cmd
+            square_terms.append(cmd_sq * weight)  # not cmd**2: steady state reproduces the command exactly
+            cross_terms.append(cmd * gap * 2.0 * weight)
+            gap_terms.append(gap * gap * weight)
+            # Clamp only the rounding of a convex combination of two speeds in [0, omega_max].
+            new_speed = cmd + gap * decay
+            omega.append((new_speed if new_speed < max_speed else max_speed) if new_speed > 0.0 else 0.0)
         terms = self._speed_terms
-        terms[0] = cmd_sq  # not cmd**2: steady state reproduces the command exactly
-        np.multiply(cmd, gap, out=terms[1])
-        terms[1] *= 2.0
-        np.multiply(gap, gap, out=terms[2])
-        terms *= lam
+        terms[0] = square_terms
+        terms[1] = cross_terms
+        terms[2] = gap_terms
         # Stage moments (N m), shape (2 substeps + 1, 3): boundary, middle, boundary, ...
-        self._integrate((self._stage_basis @ (terms @ self._wrench_matrix[1:].T)).tolist())
-        # Clamp only the rounding of a convex combination; np.minimum/maximum skip np.clip's overhead.
-        self._omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
-        self._effectiveness = lam.copy()
+        self._integrate((self._stage_basis @ (terms @ self._moment_matrix_T)).tolist())
+        self._omega = omega
+        self._effectiveness = lam_values
         self._measured = self._measure()
-        self._specific_force = self._measure_specific_force()
+        self._accel_noise = self._draw_accel_noise()
 
     def _integrate(self, moments: list[list[float]]) -> None:
         """RK4 over ``(w, q)``; ``moments`` (N m) alternates substep boundaries and middles.
 
-        Locals: ``p, q, r`` are the body rates, ``a, b, c, d`` the quaternion.
+        Each stage evaluates ``w' = I^-1 (tau - w x I w)`` and ``q' = 0.5 q (x) [0, w]``
+        (``q = a + b i + c j + d k``), written out in place: a function call per stage costs
+        as much as the arithmetic. Locals: ``p, q, r`` are the body rates, ``a, b, c, d`` the
+        quaternion, ``P .. D`` a stage's state, ``p1 .. d4`` the stage derivatives.
         """
-        f = self._derivative
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = self._inertia
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._inverse_inertia
         h = self.substep_s
         half, sixth = 0.5 * h, h / 6.0
         p, q, r = self._w
         a, b, c, d = self._q
         for k in range(self.substeps):
-            (sx, sy, sz), (mx, my, mz), (ex, ey, ez) = moments[2 * k: 2 * k + 3]
-            k1 = f(p, q, r, a, b, c, d, sx, sy, sz)
-            k2 = f(p + half * k1[0], q + half * k1[1], r + half * k1[2],
-                   a + half * k1[3], b + half * k1[4], c + half * k1[5], d + half * k1[6], mx, my, mz)
-            k3 = f(p + half * k2[0], q + half * k2[1], r + half * k2[2],
-                   a + half * k2[3], b + half * k2[4], c + half * k2[5], d + half * k2[6], mx, my, mz)
-            k4 = f(p + h * k3[0], q + h * k3[1], r + h * k3[2],
-                   a + h * k3[3], b + h * k3[4], c + h * k3[5], d + h * k3[6], ex, ey, ez)
-            p += sixth * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-            q += sixth * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-            r += sixth * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-            a += sixth * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
-            b += sixth * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4])
-            c += sixth * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5])
-            d += sixth * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6])
+            (sx, sy, sz), (mx_, my_, mz_), (ex, ey, ez) = moments[2 * k: 2 * k + 3]
+            hx = i00 * p + i01 * q + i02 * r
+            hy = i10 * p + i11 * q + i12 * r
+            hz = i20 * p + i21 * q + i22 * r
+            mx = sx - (q * hz - r * hy)
+            my = sy - (r * hx - p * hz)
+            mz = sz - (p * hy - q * hx)
+            x, y, z = 0.5 * p, 0.5 * q, 0.5 * r
+            p1 = j00 * mx + j01 * my + j02 * mz
+            q1 = j10 * mx + j11 * my + j12 * mz
+            r1 = j20 * mx + j21 * my + j22 * mz
+            a1 = -b * x - c * y - d * z
+            b1 = a * x + c * z - d * y
+            c1 = a * y - b * z + d * x
+            d1 = a * z + b * y - c * x
+            P, Q, R, A, B, C, D = (p + half * p1, q + half * q1, r + half * r1,
+                                   a + half * a1, b + half * b1, c + half * c1, d + half * d1)
+            hx = i00 * P + i01 * Q + i02 * R
+            hy = i10 * P + i11 * Q + i12 * R
+            hz = i20 * P + i21 * Q + i22 * R
+            mx = mx_ - (Q * hz - R * hy)
+            my = my_ - (R * hx - P * hz)
+            mz = mz_ - (P * hy - Q * hx)
+            x, y, z = 0.5 * P, 0.5 * Q, 0.5 * R
+            p2 = j00 * mx + j01 * my + j02 * mz
+            q2 = j10 * mx + j11 * my + j12 * mz
+            r2 = j20 * mx + j21 * my + j22 * mz
+            a2 = -B * x - C * y - D * z
+            b2 = A * x + C * z - D * y
+            c2 = A * y - B * z + D * x
+            d2 = A * z + B * y - C * x
+            P, Q, R, A, B, C, D = (p + half * p2, q + half * q2, r + half * r2,
+                                   a + half * a2, b + half * b2, c + half * c2, d + half * d2)
+            hx = i00 * P + i01 * Q + i02 * R
+            hy = i10 * P + i11 * Q + i12 * R
+            hz = i20 * P + i21 * Q + i22 * R
+            mx = mx_ - (Q * hz - R * hy)
+            my = my_ - (R * hx - P * hz)
+            mz = mz_ - (P * hy - Q * hx)
+            x, y, z = 0.5 * P, 0.5 * Q, 0.5 * R
+            p3 = j00 * mx + j01 * my + j02 * mz
+            q3 = j10 * mx + j11 * my + j12 * mz
+            r3 = j20 * mx + j21 * my + j22 * mz
+            a3 = -B * x - C * y - D * z
+            b3 = A * x + C * z - D * y
+            c3 = A * y - B * z + D * x
+            d3 = A * z + B * y - C * x
+            P, Q, R, A, B, C, D = (p + h * p3, q + h * q3, r + h * r3,
+                                   a + h * a3, b + h * b3, c + h * c3, d + h * d3)
+            hx = i00 * P + i01 * Q + i02 * R
+            hy = i10 * P + i11 * Q + i12 * R
+            hz = i20 * P + i21 * Q + i22 * R
+            mx = ex - (Q * hz - R * hy)
+            my = ey - (R * hx - P * hz)
+            mz = ez - (P * hy - Q * hx)
+            x, y, z = 0.5 * P, 0.5 * Q, 0.5 * R
+            p4 = j00 * mx + j01 * my + j02 * mz
+            q4 = j10 * mx + j11 * my + j12 * mz
+            r4 = j20 * mx + j21 * my + j22 * mz
+            a4 = -B * x - C * y - D * z
+            b4 = A * x + C * z - D * y
+            c4 = A * y - B * z + D * x
+            d4 = A * z + B * y - C * x
+            p += sixth * (p1 + 2.0 * (p2 + p3) + p4)
+            q += sixth * (q1 + 2.0 * (q2 + q3) + q4)
+            r += sixth * (r1 + 2.0 * (r2 + r3) + r4)
+            a += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            b += sixth * (b1 + 2.0 * (b2 + b3) + b4)
+            c += sixth * (c1 + 2.0 * (c2 + c3) + c4)
+            d += sixth * (d1 + 2.0 * (d2 + d3) + d4)
             norm = 1.0 / math.sqrt(a * a + b * b + c * c + d * d)
             a, b, c, d = a * norm, b * norm, c * norm, d * norm
         self._w = (p, q, r)
         self._q = (a, b, c, d)
 
-    def _measure_specific_force(self) -> float:
-        force = -self.thrust_N / self._mass_kg
+    def _draw_accel_noise(self) -> float:
+        """This step's accelerometer noise on ``f_z`` (m/s^2); drawn every step, read or not."""
         if self.accel_noise_m_s2 > 0.0:
-            force += self.accel_noise_m_s2 * float(self._accel_rng.standard_normal())
-        return force
+            return self.accel_noise_m_s2 * float(self._accel_rng.standard_normal())
+        return 0.0
 
-    def _measure(self) -> np.ndarray:
-        measured = np.array(self._w) + self.gyro_bias_rad_s
+    def _measure(self) -> tuple[float, float, float]:
+        (p, q, r), (bp, bq, br) = self._w, self._bias
+        p, q, r = p + bp, q + bq, r + br
         if self.gyro_noise_rad_s > 0.0:
-            measured += self.gyro_noise_rad_s * self._rng.standard_normal(3)
-        return measured
+            sigma = self.gyro_noise_rad_s
+            np_, nq, nr = self._rng.standard_normal(3).tolist()
+            p, q, r = p + sigma * np_, q + sigma * nq, r + sigma * nr
+        return p, q, r
 
 
 def _vector3(value: ArrayLike, name: str) -> np.ndarray:
