@@ -24,13 +24,16 @@ loop costs a process wake-up per step, which is most of a lockstep step. So a UD
 may busy-poll its socket (non-blocking ``recvfrom`` in a loop) after its receiver
 answered a datagram, by the rule of its :class:`AnswerPoll` (:attr:`Link.answer_poll`):
 
-* an *answer* is any ``send`` that reached the peer from inside ``on_bytes``;
-* after an answer the link spins only when the datagram just answered arrived at most
-  ``peer_gap_s`` after the previous answer left (the peer answers us at once: a
-  lockstep peer). The default :data:`ADAPTIVE_POLL` has ``peer_gap_s`` = 250 us: a
-  real-time stream at up to 1 kHz arrives a period after the previous sample, about
-  ``1 ms - latency`` after our answer, and is never polled, so its CPU use does not
-  change; ``peer_gap_s = inf`` (:data:`LOCKSTEP_POLL`) spins after every answer;
+* an *answer* is any ``send`` that reached the peer from inside ``on_bytes``; an
+  answered datagram is *quick* if it arrived at most ``peer_gap_s`` after our previous
+  answer left (the peer answered us at once, as a lockstep peer does);
+* the link spins after an answer once ``quick_answers`` answered datagrams in a row were
+  quick. The default :data:`ADAPTIVE_POLL` has ``peer_gap_s`` = 250 us and
+  ``quick_answers`` = 2: a real-time stream at up to 1 kHz arrives a period after the
+  previous sample, about ``1 ms - latency`` after our answer, so it is not polled and its
+  CPU use does not change (one sample bunched after a late one is not enough either);
+  :data:`LOCKSTEP_POLL` (``peer_gap_s = inf``, ``quick_answers`` = 1) spins after every
+  answer;
 * one spin waits at most ``spin_s`` for the next datagram, then the event loop waits as
   before. A datagram found by polling is handled exactly as one the loop delivers (same
   receiver, same counters, same order: one thread reads one socket); if it is answered
@@ -79,6 +82,13 @@ _MAX_DATAGRAM_BYTES = 65535
 Receiver = Callable[[bytes, object], None]
 
 
+def _no_yield() -> None:
+    """Where the OS has no ``sched_yield`` (Windows, macOS) a spin simply keeps the core."""
+
+
+_sched_yield: Callable[[], None] = getattr(os, "sched_yield", _no_yield)
+
+
 @dataclass(frozen=True, slots=True)
 class AnswerPoll:
     """When a UDP link busy-polls its socket after answering (see "Answer polling" above).
@@ -86,8 +96,10 @@ class AnswerPoll:
     Attributes
     ----------
     peer_gap_s : float
-        Spin only after answering a datagram that arrived at most this long (s) after our
-        previous answer; ``math.inf``: after every answer.
+        An answered datagram is quick if it arrived at most this long (s) after our previous
+        answer; ``math.inf``: every one is.
+    quick_answers : int
+        Quick answered datagrams in a row before the link spins (at least 1).
     spin_s : float
         Longest one spin waits for the next datagram (s).
     burst_s : float
@@ -95,10 +107,13 @@ class AnswerPoll:
     """
 
     peer_gap_s: float
+    quick_answers: int
     spin_s: float
     burst_s: float
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.quick_answers, int) and self.quick_answers >= 1):
+            raise LinkConfigError(f"answer poll quick_answers: expected an integer >= 1, found {self.quick_answers!r}")
         for name in ("peer_gap_s", "spin_s", "burst_s"):
             value = getattr(self, name)
             if not value >= 0.0:  # NaN fails too
@@ -109,9 +124,9 @@ class AnswerPoll:
 
 
 #: Default of UDP links: poll only a peer that answers within 250 us (never a <= 1 kHz stream).
-ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, spin_s=250e-6, burst_s=5e-3)
+ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, quick_answers=2, spin_s=250e-6, burst_s=5e-3)
 #: For a side that has nothing to do until the peer answers (the lockstep stub): spin after every answer.
-LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, spin_s=1e-3, burst_s=5e-3)
+LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, quick_answers=1, spin_s=1e-3, burst_s=5e-3)
 
 
 def _discard(data: bytes, source: object) -> None:
@@ -301,6 +316,7 @@ class _UdpLink(Link):
         # A duplicate of the transport's socket, read only while the loop is inside our callback.
         self._poll_socket: socket.socket | None = None
         self._answered_s = -math.inf
+        self._quick_in_a_row = 0
         self.spins = 0
         self.polled = 0
 
@@ -321,6 +337,7 @@ class _UdpLink(Link):
         # The loop made the socket non-blocking; the duplicate shares that file status.
         fd = self._transport.get_extra_info("socket").fileno()
         self._poll_socket = socket.socket(fileno=os.dup(fd))
+        self._poll_socket.setblocking(False)
 
     def _release_poll_socket(self) -> None:
         if self._poll_socket is not None:
@@ -338,18 +355,23 @@ class _UdpLink(Link):
 
     def _on_datagram(self, data: bytes, addr: tuple) -> None:
         arrived_s = time.perf_counter()
-        if not self._deliver(data, addr):
-            return
-        policy = self._answer_poll
-        answered_before_s, self._answered_s = self._answered_s, time.perf_counter()
-        if policy is not None and arrived_s - answered_before_s <= policy.peer_gap_s:
-            self._spin(policy)
+        if self._deliver(data, addr) and self._count_answer(arrived_s):
+            self._spin()
 
-    def _spin(self, policy: AnswerPoll) -> None:
-        """Poll the socket after an answer (the module docstring's rule); bounded by
-        ``policy.spin_s`` per wait and ``policy.burst_s`` in all."""
-        sock = self._poll_socket
-        if sock is None:
+    def _count_answer(self, arrived_s: float) -> bool:
+        """Note an answer to a datagram that arrived at ``arrived_s``; True if the rule says spin."""
+        answered_before_s, self._answered_s = self._answered_s, time.perf_counter()
+        policy = self._answer_poll
+        if policy is None:
+            return False
+        self._quick_in_a_row = self._quick_in_a_row + 1 if arrived_s - answered_before_s <= policy.peer_gap_s else 0
+        return self._quick_in_a_row >= policy.quick_answers
+
+    def _spin(self) -> None:
+        """Poll the socket after an answer (the module docstring's rule); bounded by the
+        policy's ``spin_s`` per wait and ``burst_s`` in all."""
+        sock, policy = self._poll_socket, self._answer_poll
+        if sock is None or policy is None:
             return
         self.spins += 1
         now = time.perf_counter
@@ -361,14 +383,15 @@ class _UdpLink(Link):
             except BlockingIOError:
                 if now() > deadline_s:
                     return
+                # Give the core to the peer if it waits for one: on a busy machine it may share ours.
+                _sched_yield()
                 continue
             except OSError:
                 return  # the event loop's own read reports it, as without polling
             arrived_s = now()
             self.polled += 1
             if self._deliver(data, addr):
-                answered_before_s, self._answered_s = self._answered_s, now()
-                if arrived_s - answered_before_s > policy.peer_gap_s:
+                if not self._count_answer(arrived_s):
                     return
                 deadline_s = self._answered_s + policy.spin_s
             # else not answered (e.g. a heartbeat): keep waiting for the one that is
@@ -422,6 +445,7 @@ class _UdpLink(Link):
             _shut(self._transport)
             await self._protocol.lost
         self._release_poll_socket()
+        _log.info("%s: %d answer polls, %d datagrams received by polling", self.address, self.spins, self.polled)
 
 
 # --------------------------------------------------------------------- TCP
