@@ -16,7 +16,7 @@ from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavio.codec import MavlinkCodec
-from mavio.transport import Link, open_link
+from mavio.transport import ADAPTIVE_POLL, LOCKSTEP_POLL, Link, open_link
 from mixers.actuation import MotorCommandMap
 from mixers.design import plant_matrices
 from mixers.geometry import effectiveness_matrix
@@ -305,6 +305,10 @@ def test_lockstep_duration_counts_simulated_seconds() -> None:
                 client.actuator([0.5] * 6)
             await asyncio.wait_for(task, REPLY_TIMEOUT_S)
             assert vehicle.time_s == 0.5
+            # Lockstep over UDP: the stub polls its socket after every sample it sends (the first
+            # one and the answers to the five commands), bounded by LOCKSTEP_POLL's 1 ms.
+            assert endpoint.link.answer_poll is LOCKSTEP_POLL
+            assert endpoint.link.spins == 6  # type: ignore[attr-defined]
         await client.link.close()
 
     run(scenario_run())
@@ -337,6 +341,7 @@ def test_real_time_fallback_engages_and_hands_back() -> None:
             assert (await client.statustext("offboard")).startswith("offboard: actuator commands resumed")
             assert vehicle.mode == "offboard" and vehicle.counters.fallback_engagements == 1
             assert endpoint.overruns <= 5
+            assert endpoint.link.answer_poll is ADAPTIVE_POLL  # real time: the links' default rule
 
     run(scenario_run())
 
