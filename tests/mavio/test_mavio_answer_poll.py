@@ -180,7 +180,7 @@ def test_a_1_khz_stream_is_not_polled(runner) -> None:
     # A spin needs two samples in a row that arrive within 250 us of our answer, which a steady
     # stream gives only right after the receiver itself stalled for two periods (a loaded machine);
     # an always-polling link would spin STREAM_SAMPLES times.
-    assert link.spins < STREAM_SAMPLES // 50  # type: ignore[attr-defined]
+    assert link.spins < STREAM_SAMPLES // 50
 
 
 @pytest.mark.timeout(30)
