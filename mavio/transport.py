@@ -34,11 +34,17 @@ answered a datagram, by the rule of its :class:`AnswerPoll` (:attr:`Link.answer_
   CPU use does not change (one sample bunched after a late one is not enough either);
   :data:`LOCKSTEP_POLL` (``peer_gap_s = inf``, ``quick_answers`` = 1) spins after every
   answer;
-* one spin waits at most ``spin_s`` for the next datagram, then the event loop waits as
-  before. A datagram found by polling is handled exactly as one the loop delivers (same
+* one spin waits at most ``spin_s`` (250 us adaptive, 1 ms lockstep) for the next
+  datagram, then the event loop waits as before; between reads it yields the core
+  (``sched_yield``), because on a busy machine the peer may be waiting for this very core.
+  A datagram found by polling is handled exactly as one the loop delivers (same
   receiver, same counters, same order: one thread reads one socket); if it is answered
-  and itself passes the rule, the spin starts again, for at most ``burst_s`` in a row
-  before the event loop runs again (timers, signals, other sockets);
+  and itself passes the rule, the spin starts again, for at most ``burst_s`` (5 ms) in a
+  row before the event loop runs again (timers, signals, other sockets);
+* arrival is timed when the receiver gets the datagram, so samples that queued up while
+  the receiver itself stalled look quick: a steady stream then costs at most one
+  ``spin_s`` per stall of two periods or more (measured at 1 kHz on a loaded machine:
+  7 spins in 4200 samples);
 * polling stops at once when the link is closing or its transport is lost, so
   ``close`` and the companion's reconnect handling see the link as before.
 """
