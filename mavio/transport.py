@@ -19,10 +19,15 @@ Parsing and encoding live in :mod:`mavio.codec`.
 Answer polling (UDP links)
 --------------------------
 A lockstep peer (``sitl-stub --lockstep``) sends its next datagram only after it
-received our answer, a few tens of microseconds later; waiting for it in the event
-loop costs a process wake-up per step, which is most of a lockstep step. So a UDP link
-may busy-poll its socket (non-blocking ``recvfrom`` in a loop) after its receiver
-answered a datagram, by the rule of its :class:`AnswerPoll` (:attr:`Link.answer_poll`):
+received our answer, a few tens of microseconds later; sleeping in the event loop until
+it comes costs a process wake-up per step, which is most of a lockstep step. So after
+its receiver answered a datagram, a UDP link may spin until the next datagram is waiting
+in its socket (a non-blocking ``recv`` with ``MSG_PEEK`` in a loop, which leaves the
+datagram where it is) and then return: the event loop finds the socket readable at once,
+without sleeping, runs what became ready (tasks, timers, signals) and delivers the
+datagram as always. Nothing is read outside the event loop, so order, counters, ``close``
+and the companion's reconnect handling are those of a link that does not poll. The rule
+(:class:`AnswerPoll`, :attr:`Link.answer_poll`):
 
 * an *answer* is any ``send`` that reached the peer from inside ``on_bytes``; an
   answered datagram is *quick* if it arrived at most ``peer_gap_s`` after our previous
@@ -34,19 +39,17 @@ answered a datagram, by the rule of its :class:`AnswerPoll` (:attr:`Link.answer_
   CPU use does not change (one sample bunched after a late one is not enough either);
   :data:`LOCKSTEP_POLL` (``peer_gap_s = inf``, ``quick_answers`` = 1) spins after every
   answer;
-* one spin waits at most ``spin_s`` (250 us adaptive, 1 ms lockstep) for the next
-  datagram, then the event loop waits as before; between reads it yields the core
-  (``sched_yield``), because on a busy machine the peer may be waiting for this very core.
-  A datagram found by polling is handled exactly as one the loop delivers (same
-  receiver, same counters, same order: one thread reads one socket); if it is answered
-  and itself passes the rule, the spin starts again, for at most ``burst_s`` (5 ms) in a
-  row before the event loop runs again (timers, signals, other sockets);
+* a datagram that is not answered (a status message the peer sends along) but arrives
+  inside such an exchange, within ``peer_gap_s`` of our answer, is followed by a spin too:
+  the datagram to answer is still to come;
+* the spins after one answer last at most ``spin_s`` (250 us adaptive, 1 ms lockstep) in
+  all, then the event loop waits as before; between checks it yields the core (``sched_yield``), because on a busy
+  machine the peer may be waiting for this very core. It ends at once when the link is
+  closing or its transport is lost;
 * arrival is timed when the receiver gets the datagram, so samples that queued up while
   the receiver itself stalled look quick: a steady stream then costs at most one
   ``spin_s`` per stall of two periods or more (measured at 1 kHz on a loaded machine:
-  7 spins in 4200 samples);
-* polling stops at once when the link is closing or its transport is lost, so
-  ``close`` and the companion's reconnect handling see the link as before.
+  7 spins in 4200 samples).
 """
 
 from __future__ import annotations
@@ -97,7 +100,7 @@ _sched_yield: Callable[[], None] = getattr(os, "sched_yield", _no_yield)
 
 @dataclass(frozen=True, slots=True)
 class AnswerPoll:
-    """When a UDP link busy-polls its socket after answering (see "Answer polling" above).
+    """When a UDP link spins for the next datagram after answering (see "Answer polling" above).
 
     Attributes
     ----------
@@ -108,31 +111,27 @@ class AnswerPoll:
         Quick answered datagrams in a row before the link spins (at least 1).
     spin_s : float
         Longest one spin waits for the next datagram (s).
-    burst_s : float
-        Longest run of polled datagrams (s) before the event loop runs again.
     """
 
     peer_gap_s: float
     quick_answers: int
     spin_s: float
-    burst_s: float
 
     def __post_init__(self) -> None:
         if not (isinstance(self.quick_answers, int) and self.quick_answers >= 1):
             raise LinkConfigError(f"answer poll quick_answers: expected an integer >= 1, found {self.quick_answers!r}")
-        for name in ("peer_gap_s", "spin_s", "burst_s"):
+        for name in ("peer_gap_s", "spin_s"):
             value = getattr(self, name)
             if not value >= 0.0:  # NaN fails too
                 raise LinkConfigError(f"answer poll {name}: expected a number >= 0, found {value!r}")
-        for name in ("spin_s", "burst_s"):
-            if not math.isfinite(getattr(self, name)):
-                raise LinkConfigError(f"answer poll {name}: a spin must be bounded, found {getattr(self, name)!r}")
+        if not math.isfinite(self.spin_s):
+            raise LinkConfigError(f"answer poll spin_s: a spin must be bounded, found {self.spin_s!r}")
 
 
 #: Default of UDP links: poll only a peer that answers within 250 us (never a <= 1 kHz stream).
-ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, quick_answers=2, spin_s=250e-6, burst_s=5e-3)
+ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, quick_answers=2, spin_s=250e-6)
 #: For a side that has nothing to do until the peer answers (the lockstep stub): spin after every answer.
-LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, quick_answers=1, spin_s=1e-3, burst_s=5e-3)
+LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, quick_answers=1, spin_s=1e-3)
 
 
 def _discard(data: bytes, source: object) -> None:
@@ -306,8 +305,8 @@ class _UdpLink(Link):
     ------------------------------------
     spins : int
         Answer polls started (see the module docstring).
-    polled : int
-        Datagrams received by polling rather than from the event loop.
+    spin_hits : int
+        Spins that saw the next datagram arrive (the rest waited ``spin_s`` in vain).
     """
 
     def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
@@ -319,12 +318,12 @@ class _UdpLink(Link):
         self._locked = address.scheme == "udpout"
         self._local: tuple[str, int] | None = None
         self._answer_poll: AnswerPoll | None = ADAPTIVE_POLL
-        # A duplicate of the transport's socket, read only while the loop is inside our callback.
+        # A duplicate of the transport's socket, only ever peeked at (the event loop reads).
         self._poll_socket: socket.socket | None = None
         self._answered_s = -math.inf
         self._quick_in_a_row = 0
         self.spins = 0
-        self.polled = 0
+        self.spin_hits = 0
 
     async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
         host, port = self.address.host, self.address.port
@@ -350,19 +349,24 @@ class _UdpLink(Link):
             self._poll_socket.close()
             self._poll_socket = None
 
-    def _deliver(self, data: bytes, addr: tuple) -> bool:
-        """Hand one datagram to the receiver; True if the receiver answered (sent to the peer)."""
+    def _on_datagram(self, data: bytes, addr: tuple) -> None:
+        arrived_s = time.perf_counter()
         self.bytes_in += len(data)
         if not self._locked:
             self._peer = addr
         sent_before = self.packets_out
         self._receiver(data, addr)
-        return self.packets_out != sent_before
+        if self.packets_out != sent_before:
+            if self._count_answer(arrived_s):
+                self._spin()
+        elif self._between_quick_answers(arrived_s):
+            self._spin()  # a by-product of the exchange (a status message): the answered one is still to come
 
-    def _on_datagram(self, data: bytes, addr: tuple) -> None:
-        arrived_s = time.perf_counter()
-        if self._deliver(data, addr) and self._count_answer(arrived_s):
-            self._spin()
+    def _between_quick_answers(self, arrived_s: float) -> bool:
+        """Whether an unanswered datagram came inside a polled exchange, within ``peer_gap_s`` of our answer."""
+        policy = self._answer_poll
+        return (policy is not None and self._quick_in_a_row >= policy.quick_answers
+                and arrived_s - self._answered_s <= policy.peer_gap_s)
 
     def _count_answer(self, arrived_s: float) -> bool:
         """Note an answer to a datagram that arrived at ``arrived_s``; True if the rule says spin."""
@@ -374,18 +378,16 @@ class _UdpLink(Link):
         return self._quick_in_a_row >= policy.quick_answers
 
     def _spin(self) -> None:
-        """Poll the socket after an answer (the module docstring's rule); bounded by the
-        policy's ``spin_s`` per wait and ``burst_s`` in all."""
+        """Wait, bounded by the policy's ``spin_s``, until a datagram is waiting in the socket."""
         sock, policy = self._poll_socket, self._answer_poll
         if sock is None or policy is None:
             return
         self.spins += 1
         now = time.perf_counter
-        burst_end_s = self._answered_s + policy.burst_s
         deadline_s = self._answered_s + policy.spin_s
         while not self._closing and self._transport is not None:
             try:
-                data, addr = sock.recvfrom(_MAX_DATAGRAM_BYTES)
+                sock.recv(1, socket.MSG_PEEK)
             except BlockingIOError:
                 if now() > deadline_s:
                     return
@@ -393,16 +395,9 @@ class _UdpLink(Link):
                 _sched_yield()
                 continue
             except OSError:
-                return  # the event loop's own read reports it, as without polling
-            arrived_s = now()
-            self.polled += 1
-            if self._deliver(data, addr):
-                if not self._count_answer(arrived_s):
-                    return
-                deadline_s = self._answered_s + policy.spin_s
-            # else not answered (e.g. a heartbeat): keep waiting for the one that is
-            if now() > burst_end_s:
-                return
+                return  # e.g. an ICMP error: the event loop's own read reports it, as without polling
+            self.spin_hits += 1
+            return
 
     @property
     def answer_poll(self) -> AnswerPoll | None:
@@ -451,7 +446,7 @@ class _UdpLink(Link):
             _shut(self._transport)
             await self._protocol.lost
         self._release_poll_socket()
-        _log.info("%s: %d answer polls, %d datagrams received by polling", self.address, self.spins, self.polled)
+        _log.info("%s: %d answer polls, %d saw the next datagram arrive", self.address, self.spins, self.spin_hits)
 
 
 # --------------------------------------------------------------------- TCP

@@ -15,9 +15,9 @@ callback (no task switch, no queue). Tasks: ``heartbeat`` (HEARTBEAT + SYS_STATU
   ``time_boot_ms``) is sent again every :data:`LOCKSTEP_RESEND_S` of wall time.
 
 In lockstep over UDP the stub has nothing to do between its sample and the peer's
-command, so its link busy-polls the socket after every answer
-(:data:`mavio.transport.LOCKSTEP_POLL`: at most 1 ms per wait, the event loop runs at
-least every 5 ms) instead of sleeping in the event loop until the command arrives.
+command, so after every sample its link spins until the command is waiting in the socket
+(:data:`mavio.transport.LOCKSTEP_POLL`, at most 1 ms) instead of sleeping in the event
+loop until it arrives.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """Answer polling of UDP links (mavio.transport, "Answer polling"): a lockstep peer in another
-process is polled, a 1 kHz stream is not, nothing is lost or reordered, close is unchanged."""
+process is polled, a 1 kHz stream is not, nothing is lost or reordered, the event loop runs
+between datagrams (a task woken by the receiver runs before the next one), close is unchanged."""
 
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ STREAM_SAMPLES = 2000
 #: A datagram the peer sends unasked before every 10th answer; the link does not answer it.
 UNANSWERED = b"H"
 END = b"E"
+#: libuv reads up to 32 datagrams in a row per readiness event (uv__udp_recvmsg) before its loop runs.
+UVLOOP_READ_BATCH = 32
 
 # Answers each 8-byte counter x with x + 1 at once (blocking socket, its own process); before
 # every 10th answer it also sends UNANSWERED. Stops after N answers or 10 s of silence.
@@ -83,22 +86,28 @@ def stop_peer(peer: subprocess.Popen[str]) -> None:
 
 
 class Recorder:
-    """Receiver that keeps every datagram in arrival order and answers through ``answer``."""
+    """Receiver that keeps every datagram in arrival order and answers through ``answer``;
+    sets ``midway`` when the ``MIDWAY``-th datagram arrives."""
+
+    MIDWAY = 1000
 
     def __init__(self, answer: Callable[[bytes], bytes | None]) -> None:
         self.link: Link | None = None
         self.received: list[bytes] = []
         self.done = asyncio.Event()
+        self.midway = asyncio.Event()
         self._answer = answer
 
     def __call__(self, data: bytes, source: object) -> None:
         self.received.append(data)
+        if len(self.received) == self.MIDWAY:
+            self.midway.set()
         reply = self._answer(data)
         if reply is not None and self.link is not None:
             self.link.send(reply)
 
 
-def lockstep_exchange(runner: Callable[[Coroutine[Any, Any, None]], None]) -> tuple[list[bytes], Link]:
+def lockstep_exchange(runner: Callable[[Coroutine[Any, Any, None]], None]) -> dict[str, Any]:
     peer = start_peer(LOCKSTEP_PEER, EXCHANGES)
     result: dict[str, Any] = {}
     try:
@@ -115,12 +124,18 @@ def lockstep_exchange(runner: Callable[[Coroutine[Any, Any, None]], None]) -> tu
                     return None
                 return (value + 1).to_bytes(8, "little")
 
+            async def watch() -> None:
+                await recorder.midway.wait()
+                result["received_at_wake"] = len(recorder.received)
+
             recorder = Recorder(answer)
             async with await open_link(f"udpout://127.0.0.1:{port}", on_bytes=recorder) as link:
                 recorder.link = link
                 assert link.answer_poll == ADAPTIVE_POLL
+                watcher = asyncio.create_task(watch())
                 link.send((0).to_bytes(8, "little"))
                 await recorder.done.wait()
+                await watcher
                 result["link"] = link
             result["received"] = recorder.received
 
@@ -128,13 +143,19 @@ def lockstep_exchange(runner: Callable[[Coroutine[Any, Any, None]], None]) -> tu
         peer.wait(timeout=10)
     finally:
         stop_peer(peer)
-    return result["received"], result["link"]
+    return result
 
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("runner", LOOPS, ids=["asyncio", "eventloop"])
 def test_lockstep_peer_is_polled_and_nothing_is_lost_or_reordered(runner) -> None:
-    received, link = lockstep_exchange(runner)
+    result = lockstep_exchange(runner)
+    received, link = result["received"], result["link"]
+    # The event loop runs between datagrams as without polling: a task the receiver woke runs
+    # before the next datagram is handed over (asyncio), or within libuv's batch of at most 32
+    # datagrams read per readiness event, as for datagrams that queued up without polling (uvloop).
+    batch = 1 if runner is _asyncio_run else UVLOOP_READ_BATCH
+    assert Recorder.MIDWAY <= result["received_at_wake"] <= Recorder.MIDWAY + batch - 1
     expected: list[bytes] = []
     for value in range(0, 2 * EXCHANGES, 2):  # what the link sent; the peer answers value + 1
         if value % 20 == 0:
@@ -142,11 +163,14 @@ def test_lockstep_peer_is_polled_and_nothing_is_lost_or_reordered(runner) -> Non
         expected.append((value + 1).to_bytes(8, "little"))
     assert received == expected
     assert link.bytes_in == sum(map(len, expected))
-    # Without polling every datagram comes from the event loop (polled == 0). A peer process that
-    # answers within 250 us is polled from its third answer on; on a loaded machine a spin that
-    # misses falls back to the loop, so ask for half, not all.
-    assert link.polled > len(expected) // 2  # type: ignore[attr-defined]
-    assert 1 <= link.spins < EXCHANGES  # type: ignore[attr-defined]
+    # A peer process that answers within 250 us is polled from the link's second quick answer on:
+    # a spin after every answer after that, and the peer's next datagram arrives during it. On a
+    # loaded machine a spin may wait in vain (the peer was not scheduled in time), so ask for
+    # half the exchanges, not all; without polling both counters stay 0.
+    # At most one spin per answer from the third on, and one after each unasked datagram that
+    # comes inside the exchange (the answered one is still to come).
+    assert EXCHANGES // 2 < link.spins <= EXCHANGES - 3 + EXCHANGES // 10
+    assert link.spin_hits > EXCHANGES // 2
 
 
 @pytest.mark.timeout(60)
@@ -212,9 +236,9 @@ def test_answer_poll_needs_a_udp_link_and_bounded_spins() -> None:
 
     run_bounded(_asyncio_run, main())
     for bad, match in (({"spin_s": math.inf}, "spin_s: a spin must be bounded"),
-                       ({"burst_s": math.nan}, "burst_s: expected a number >= 0, found nan"),
+                       ({"spin_s": math.nan}, "spin_s: expected a number >= 0, found nan"),
                        ({"peer_gap_s": -1e-6}, "peer_gap_s: expected a number >= 0"),
                        ({"quick_answers": 0}, "quick_answers: expected an integer >= 1, found 0")):
-        fields = {"peer_gap_s": 250e-6, "quick_answers": 2, "spin_s": 250e-6, "burst_s": 5e-3, **bad}
+        fields = {"peer_gap_s": 250e-6, "quick_answers": 2, "spin_s": 250e-6, **bad}
         with pytest.raises(LinkConfigError, match=match):
             AnswerPoll(**fields)  # type: ignore[arg-type]
