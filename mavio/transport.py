@@ -49,7 +49,7 @@ and the companion's reconnect handling are those of a link that does not poll. T
 * arrival is timed when the receiver gets the datagram, so samples that queued up while
   the receiver itself stalled look quick: a steady stream then costs at most one
   ``spin_s`` per stall of two periods or more (measured at 1 kHz on a loaded machine:
-  7 spins in 4200 samples).
+  7 to 15 spins in 4200 samples, under 0.1 % of a core).
 """
 
 from __future__ import annotations
