@@ -9,7 +9,10 @@ body, a square-wave command on degraded motors, adaptive allocation at ``eta0: m
   is the span between the first and the last command in the companion's ``.tlog``, so
   process start-up and shutdown stay out of the figure;
 - the same lockstep run answered by the bare echo instead of the companion
-  (``rigid_body_lockstep_echo_x_realtime``): the stub's own share.
+  (``rigid_body_lockstep_echo_x_realtime``): the stub against a peer that does no control
+  work but sleeps in its event loop between datagrams. The stub and the companion both spin
+  for the next datagram in lockstep (:mod:`mavio.transport`, "Answer polling"); the echo
+  does not, so its pair keeps one wake-up per step and is no floor for the companion's pair.
 """
 
 from __future__ import annotations
@@ -84,7 +87,7 @@ def lockstep_x_realtime(scenario_path: Path, tlog: Path) -> float:
 
 
 def lockstep_echo_x_realtime(scenario_path: Path) -> float:
-    """The stub alone: the same lockstep run answered by the bare echo (no control work)."""
+    """The same lockstep run answered by the bare echo (no control work, no answer polling)."""
     scenario = load_scenario(scenario_path)
     steps = scenario.step_count
     echo_cmd = python_module("companion.bench.peers", "echo", "--report-after", str(steps),
