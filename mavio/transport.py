@@ -339,10 +339,12 @@ class _UdpLink(Link):
             lambda: _UdpProtocol(self), **kwargs
         )
         self._local = self._transport.get_extra_info("sockname")[:2]
-        # The loop made the socket non-blocking; the duplicate shares that file status.
-        fd = self._transport.get_extra_info("socket").fileno()
-        self._poll_socket = socket.socket(fileno=os.dup(fd))
-        self._poll_socket.setblocking(False)
+        try:
+            # The loop made the socket non-blocking; the duplicate shares that file status.
+            self._poll_socket = socket.socket(fileno=os.dup(self._transport.get_extra_info("socket").fileno()))
+            self._poll_socket.setblocking(False)
+        except OSError as exc:  # e.g. Windows, where a socket is no file descriptor
+            _log.info("%s: no answer polling (%s)", self.address, exc)
 
     def _release_poll_socket(self) -> None:
         if self._poll_socket is not None:
