@@ -206,3 +206,24 @@ def test_bad_inputs_are_rejected(hex_x):
     plant = RigidBodyPlant(hex_x, control_period_s=0.01)
     with pytest.raises(ValueError, match=r"expected shape \(6,\)"):
         plant.step(np.zeros(4), np.ones(6))
+
+
+def test_float_motor_path_equals_the_ufunc_formulation_bit_for_bit(hex_x):
+    """The per-motor clamp and the closed-form rotor lag run on Python floats (for speed); they
+    must give the bits of the NumPy ufunc formulation of the module docstring (fmax/fmin: NaN
+    -> 0, +Inf -> omega_max^2), rotor by rotor, for every kind of command."""
+    plant = RigidBodyPlant(hex_x, control_period_s=0.004)
+    max_sq = plant.max_speed_squared
+    decay = math.exp(-0.004 / hex_x.motor_time_constant_s)
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        u = rng.normal(0.0, 0.3 * max_sq, hex_x.motor_count)
+        u[k % hex_x.motor_count] = [np.nan, np.inf, -np.inf, 2.0 * max_sq, -2.0 * max_sq, 0.0][k % 6]
+        lam = rng.uniform(0.0, 1.0, hex_x.motor_count)
+        omega0 = plant.rotor_speeds_rad_s
+        cmd = np.sqrt(np.fmin(np.fmax(plant.hover_speed_squared + u, 0.0), max_sq))
+        expected = np.minimum(np.maximum(cmd + (omega0 - cmd) * decay, 0.0), hex_x.max_rotor_speed_rad_s)
+        plant.step(u, lam)
+        assert plant.rotor_speeds_rad_s.tobytes() == expected.tobytes()
+        # A BLAS dot product, whose summation order may depend on the operands' alignment: 1e-14.
+        assert plant.thrust_N == pytest.approx(float(thrust_vector(hex_x) @ (lam * expected**2)), rel=1e-14)
