@@ -43,9 +43,9 @@ and the companion's reconnect handling are those of a link that does not poll. T
   inside such an exchange, within ``peer_gap_s`` of our answer, is followed by a spin too:
   the datagram to answer is still to come;
 * the spins after one answer last at most ``spin_s`` (250 us adaptive, 1 ms lockstep) in
-  all, then the event loop waits as before; between checks it yields the core (``sched_yield``), because on a busy
-  machine the peer may be waiting for this very core. It ends at once when the link is
-  closing or its transport is lost;
+  all, then the event loop waits as before; between checks a spin yields the core
+  (``sched_yield``), because on a busy machine the peer may be waiting for this very core.
+  A spin ends at once when the link is closing or its transport is lost;
 * arrival is timed when the receiver gets the datagram, so samples that queued up while
   the receiver itself stalled look quick: a steady stream then costs at most one
   ``spin_s`` per stall of two periods or more (measured at 1 kHz on a loaded machine:
@@ -86,7 +86,6 @@ _log = logging.getLogger(__name__)
 #: Per-destination bytes a socket transport may buffer before packets are dropped.
 WRITE_BUFFER_LIMIT_BYTES = 256 * 1024
 _SERIAL_READ_CHUNK_BYTES = 4096
-_MAX_DATAGRAM_BYTES = 65535
 
 Receiver = Callable[[bytes, object], None]
 
@@ -128,7 +127,7 @@ class AnswerPoll:
             raise LinkConfigError(f"answer poll spin_s: a spin must be bounded, found {self.spin_s!r}")
 
 
-#: Default of UDP links: poll only a peer that answers within 250 us (never a <= 1 kHz stream).
+#: Default of UDP links: poll only a peer that answers within 250 us (not a steady stream at <= 1 kHz).
 ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, quick_answers=2, spin_s=250e-6)
 #: For a side that has nothing to do until the peer answers (the lockstep stub): spin after every answer.
 LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, quick_answers=1, spin_s=1e-3)
@@ -397,7 +396,7 @@ class _UdpLink(Link):
                 _sched_yield()
                 continue
             except OSError:
-                return  # e.g. an ICMP error: the event loop's own read reports it, as without polling
+                return  # e.g. a pending ICMP error, which UDP links ignore anyway (error_received)
             self.spin_hits += 1
             return
 
