@@ -15,6 +15,41 @@ bound: packets that cannot be sent are dropped and counted.
 * serial: the device path.
 
 Parsing and encoding live in :mod:`mavio.codec`.
+
+Answer polling (UDP links)
+--------------------------
+A lockstep peer (``sitl-stub --lockstep``) sends its next datagram only after it
+received our answer, a few tens of microseconds later; sleeping in the event loop until
+it comes costs a process wake-up per step, which is most of a lockstep step. So after
+its receiver answered a datagram, a UDP link may spin until the next datagram is waiting
+in its socket (a non-blocking ``recv`` with ``MSG_PEEK`` in a loop, which leaves the
+datagram where it is) and then return: the event loop finds the socket readable at once,
+without sleeping, runs what became ready (tasks, timers, signals) and delivers the
+datagram as always. Nothing is read outside the event loop, so order, counters, ``close``
+and the companion's reconnect handling are those of a link that does not poll. The rule
+(:class:`AnswerPoll`, :attr:`Link.answer_poll`):
+
+* an *answer* is any ``send`` that reached the peer from inside ``on_bytes``; an
+  answered datagram is *quick* if it arrived at most ``peer_gap_s`` after our previous
+  answer left (the peer answered us at once, as a lockstep peer does);
+* the link spins after an answer once ``quick_answers`` answered datagrams in a row were
+  quick. The default :data:`ADAPTIVE_POLL` has ``peer_gap_s`` = 250 us and
+  ``quick_answers`` = 2: a real-time stream at up to 1 kHz arrives a period after the
+  previous sample, about ``1 ms - latency`` after our answer, so it is not polled and its
+  CPU use does not change (one sample bunched after a late one is not enough either);
+  :data:`LOCKSTEP_POLL` (``peer_gap_s = inf``, ``quick_answers`` = 1) spins after every
+  answer;
+* a datagram that is not answered (a status message the peer sends along) but arrives
+  inside such an exchange, within ``peer_gap_s`` of our answer, is followed by a spin too:
+  the datagram to answer is still to come;
+* the spins after one answer last at most ``spin_s`` (250 us adaptive, 1 ms lockstep) in
+  all, then the event loop waits as before; between checks a spin yields the core
+  (``sched_yield``), because on a busy machine the peer may be waiting for this very core.
+  A spin ends at once when the link is closing or its transport is lost;
+* arrival is timed when the receiver gets the datagram, so samples that queued up while
+  the receiver itself stalled look quick: a steady stream then costs at most one
+  ``spin_s`` per stall of two periods or more (measured at 1 kHz on a loaded machine:
+  7 to 15 spins in 4200 samples, under 0.1 % of a core).
 """
 
 from __future__ import annotations
@@ -22,9 +57,12 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import math
 import os
 import socket
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, cast
 
@@ -34,7 +72,10 @@ from mavio.errors import LinkClosedError, LinkConfigError
 from mavio.url import LinkAddress, parse_url
 
 __all__ = [
+    "ADAPTIVE_POLL",
+    "LOCKSTEP_POLL",
     "WRITE_BUFFER_LIMIT_BYTES",
+    "AnswerPoll",
     "Link",
     "Receiver",
     "open_link",
@@ -47,6 +88,49 @@ WRITE_BUFFER_LIMIT_BYTES = 256 * 1024
 _SERIAL_READ_CHUNK_BYTES = 4096
 
 Receiver = Callable[[bytes, object], None]
+
+
+def _no_yield() -> None:
+    """Where the OS has no ``sched_yield`` (Windows, macOS) a spin simply keeps the core."""
+
+
+_sched_yield: Callable[[], None] = getattr(os, "sched_yield", _no_yield)
+
+
+@dataclass(frozen=True, slots=True)
+class AnswerPoll:
+    """When a UDP link spins for the next datagram after answering (see "Answer polling" above).
+
+    Attributes
+    ----------
+    peer_gap_s : float
+        An answered datagram is quick if it arrived at most this long (s) after our previous
+        answer; ``math.inf``: every one is.
+    quick_answers : int
+        Quick answered datagrams in a row before the link spins (at least 1).
+    spin_s : float
+        Longest one spin waits for the next datagram (s).
+    """
+
+    peer_gap_s: float
+    quick_answers: int
+    spin_s: float
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.quick_answers, int) and self.quick_answers >= 1):
+            raise LinkConfigError(f"answer poll quick_answers: expected an integer >= 1, found {self.quick_answers!r}")
+        for name in ("peer_gap_s", "spin_s"):
+            value = getattr(self, name)
+            if not value >= 0.0:  # NaN fails too
+                raise LinkConfigError(f"answer poll {name}: expected a number >= 0, found {value!r}")
+        if not math.isfinite(self.spin_s):
+            raise LinkConfigError(f"answer poll spin_s: a spin must be bounded, found {self.spin_s!r}")
+
+
+#: Default of UDP links: poll only a peer that answers within 250 us (not a steady stream at <= 1 kHz).
+ADAPTIVE_POLL = AnswerPoll(peer_gap_s=250e-6, quick_answers=2, spin_s=250e-6)
+#: For a side that has nothing to do until the peer answers (the lockstep stub): spin after every answer.
+LOCKSTEP_POLL = AnswerPoll(peer_gap_s=math.inf, quick_answers=1, spin_s=1e-3)
 
 
 def _discard(data: bytes, source: object) -> None:
@@ -131,6 +215,16 @@ class Link:
         return None
 
     @property
+    def answer_poll(self) -> AnswerPoll | None:
+        """When the link busy-polls after answering (UDP links; ``None``: never, see the module docstring)."""
+        return None
+
+    @answer_poll.setter
+    def answer_poll(self, policy: AnswerPoll | None) -> None:
+        if policy is not None:
+            raise LinkConfigError(f"answer polling needs a UDP link, not {self.address.scheme!r} ({self.address})")
+
+    @property
     def closed(self) -> bool:
         """True once the link was closed or its connection/device was lost."""
         return self._closed_event.is_set()
@@ -189,11 +283,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.lost: asyncio.Future[None] = asyncio.get_running_loop().create_future()
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
-        link = self.link
-        link.bytes_in += len(data)
-        if not link._locked:
-            link._peer = addr
-        link._receiver(data, addr)
+        self.link._on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP errors (e.g. peer not listening yet) are normal on UDP; the next
@@ -202,12 +292,21 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.link._transport = None
+        self.link._release_poll_socket()
         self.link._closed_event.set()
         self.lost.set_result(None)
 
 
 class _UdpLink(Link):
-    """udpin (learn/lock the peer) or udpout (fixed peer) endpoint."""
+    """udpin (learn/lock the peer) or udpout (fixed peer) endpoint.
+
+    Attributes (besides :class:`Link`'s)
+    ------------------------------------
+    spins : int
+        Answer polls started (see the module docstring).
+    spin_hits : int
+        Spins that saw the next datagram arrive (the rest waited ``spin_s`` in vain).
+    """
 
     def __init__(self, address: LinkAddress, on_bytes: Receiver | None) -> None:
         super().__init__(address, on_bytes)
@@ -217,6 +316,13 @@ class _UdpLink(Link):
         # udpout never learns its destination from received datagrams.
         self._locked = address.scheme == "udpout"
         self._local: tuple[str, int] | None = None
+        self._answer_poll: AnswerPoll | None = ADAPTIVE_POLL
+        # A duplicate of the transport's socket, only ever peeked at (the event loop reads).
+        self._poll_socket: socket.socket | None = None
+        self._answered_s = -math.inf
+        self._quick_in_a_row = 0
+        self.spins = 0
+        self.spin_hits = 0
 
     async def _open(self, loop: asyncio.AbstractEventLoop) -> None:
         host, port = self.address.host, self.address.port
@@ -232,6 +338,75 @@ class _UdpLink(Link):
             lambda: _UdpProtocol(self), **kwargs
         )
         self._local = self._transport.get_extra_info("sockname")[:2]
+        try:
+            # The loop made the socket non-blocking; the duplicate shares that file status.
+            self._poll_socket = socket.socket(fileno=os.dup(self._transport.get_extra_info("socket").fileno()))
+            self._poll_socket.setblocking(False)
+        except OSError as exc:  # e.g. Windows, where a socket is no file descriptor
+            _log.info("%s: no answer polling (%s)", self.address, exc)
+
+    def _release_poll_socket(self) -> None:
+        if self._poll_socket is not None:
+            self._poll_socket.close()
+            self._poll_socket = None
+
+    def _on_datagram(self, data: bytes, addr: tuple) -> None:
+        arrived_s = time.perf_counter()
+        self.bytes_in += len(data)
+        if not self._locked:
+            self._peer = addr
+        sent_before = self.packets_out
+        self._receiver(data, addr)
+        if self.packets_out != sent_before:
+            if self._count_answer(arrived_s):
+                self._spin()
+        elif self._between_quick_answers(arrived_s):
+            self._spin()  # a by-product of the exchange (a status message): the answered one is still to come
+
+    def _between_quick_answers(self, arrived_s: float) -> bool:
+        """Whether an unanswered datagram came inside a polled exchange, within ``peer_gap_s`` of our answer."""
+        policy = self._answer_poll
+        return (policy is not None and self._quick_in_a_row >= policy.quick_answers
+                and arrived_s - self._answered_s <= policy.peer_gap_s)
+
+    def _count_answer(self, arrived_s: float) -> bool:
+        """Note an answer to a datagram that arrived at ``arrived_s``; True if the rule says spin."""
+        answered_before_s, self._answered_s = self._answered_s, time.perf_counter()
+        policy = self._answer_poll
+        if policy is None:
+            return False
+        self._quick_in_a_row = self._quick_in_a_row + 1 if arrived_s - answered_before_s <= policy.peer_gap_s else 0
+        return self._quick_in_a_row >= policy.quick_answers
+
+    def _spin(self) -> None:
+        """Wait, bounded by the policy's ``spin_s``, until a datagram is waiting in the socket."""
+        sock, policy = self._poll_socket, self._answer_poll
+        if sock is None or policy is None:
+            return
+        self.spins += 1
+        now = time.perf_counter
+        deadline_s = self._answered_s + policy.spin_s
+        while not self._closing and self._transport is not None:
+            try:
+                sock.recv(1, socket.MSG_PEEK)
+            except BlockingIOError:
+                if now() > deadline_s:
+                    return
+                # Give the core to the peer if it waits for one: on a busy machine it may share ours.
+                _sched_yield()
+                continue
+            except OSError:
+                return  # e.g. a pending ICMP error, which UDP links ignore anyway (error_received)
+            self.spin_hits += 1
+            return
+
+    @property
+    def answer_poll(self) -> AnswerPoll | None:
+        return self._answer_poll
+
+    @answer_poll.setter
+    def answer_poll(self, policy: AnswerPoll | None) -> None:
+        self._answer_poll = policy
 
     def send(self, data: bytes) -> None:
         if self._closing:
@@ -271,6 +446,8 @@ class _UdpLink(Link):
         if self._transport is not None and self._protocol is not None:
             _shut(self._transport)
             await self._protocol.lost
+        self._release_poll_socket()
+        _log.info("%s: %d answer polls, %d saw the next datagram arrive", self.address, self.spins, self.spin_hits)
 
 
 # --------------------------------------------------------------------- TCP
