@@ -116,6 +116,7 @@ class Service:
         self._ready_sent = False
         self._reported_state = self.loop.state
         self._stale_timer: asyncio.TimerHandle | None = None
+        self._running_loop: asyncio.AbstractEventLoop | None = None
         self._statustext_window_s = 0.0
         self._statustext_sent = 0
         self._suppressed = 0
@@ -135,6 +136,7 @@ class Service:
         self._stop.set()
 
     async def run(self) -> None:
+        self._running_loop = asyncio.get_running_loop()
         self._load_checkpoint()
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
@@ -233,7 +235,7 @@ class Service:
     # --- receive path: the control step runs here -------------------------------------------
 
     def _on_bytes(self, data: bytes, source: object) -> None:
-        received_ns = time.perf_counter_ns()
+        received_ns = time.perf_counter_ns() if self.latencies_ns is not None else 0
         arrival_s = time.monotonic()
         loop, identity, link = self.loop, self.identity, self.link
         assert link is not None
@@ -345,8 +347,14 @@ class Service:
     def _arm_stale_check(self) -> None:
         deadline = self.loop.stale_deadline_s
         if deadline is not None:
-            self._stale_timer = asyncio.get_running_loop().call_later(
+            self._stale_timer = self._event_loop().call_later(
                 max(deadline - time.monotonic(), SUPERVISE_MIN_SLEEP_S), self._check_stale)
+
+    def _event_loop(self) -> asyncio.AbstractEventLoop:
+        """The running event loop, looked up once (``get_running_loop`` costs a getpid call)."""
+        if self._running_loop is None:
+            self._running_loop = asyncio.get_running_loop()
+        return self._running_loop
 
     def _check_stale(self) -> None:
         self._stale_timer = None

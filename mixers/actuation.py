@@ -44,6 +44,9 @@ class MotorCommandMap:
     def __init__(self, max_rotor_speed_rad_s: float, hover_speed_squared: np.ndarray) -> None:
         self.max_speed_squared = float(max_rotor_speed_rad_s) ** 2
         self.hover_speed_squared = np.asarray(hover_speed_squared, dtype=float).copy()
+        # The divisor as an array: the same IEEE division as by the float, without numpy
+        # converting a Python scalar on every call (0.76 -> 0.3 us per step).
+        self._max_speed_squared_array = np.full_like(self.hover_speed_squared, self.max_speed_squared)
         self.u_min = -self.hover_speed_squared
         self.u_max = self.max_speed_squared - self.hover_speed_squared
 
@@ -70,8 +73,7 @@ class MotorCommandMap:
             np.copyto(out, u)
         else:
             np.add(self.hover_speed_squared, u, out=out)
-        out /= self.max_speed_squared
-        return out
+        return np.divide(out, self._max_speed_squared_array, out=out)
 
     def about_hover(self, u: np.ndarray, speeds: SquaredSpeeds) -> np.ndarray:
         """``u`` as squared speeds about hover trim ((rad/s)^2, shape (l,)), whatever ``speeds``."""
