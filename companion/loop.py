@@ -180,14 +180,14 @@ class ControlLoop:
                 return self._on_sample(msg, sample, arrival_s, autopilot, send)
         return []
 
-    @property
-    def sample_message_id(self) -> int:
-        """The MAVLink message id that carries rate samples (the output's)."""
-        return self._sample_id
+    def is_sample(self, msg: mavlink.MAVLink_message) -> bool:
+        """Whether ``msg`` is a rate-sample message from the locked autopilot (before any check)."""
+        return (msg.get_msgId() == self._sample_id
+                and (msg.get_srcSystem(), msg.get_srcComponent()) == self.identity.autopilot)
 
     def sample_time_s(self, msg: mavlink.MAVLink_message) -> float | None:
         """Timestamp (s, autopilot clock) of a rate sample from the locked autopilot, else None."""
-        if msg.get_msgId() != self._sample_id or (msg.get_srcSystem(), msg.get_srcComponent()) != self.autopilot:
+        if not self.is_sample(msg):
             return None
         sample = self.output.read_sample(msg)
         return None if sample is None else sample[0]

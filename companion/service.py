@@ -116,7 +116,6 @@ class Service:
         self._ready_sent = False
         self._reported_state = self.loop.state
         self._stale_timer: asyncio.TimerHandle | None = None
-        self._running_loop: asyncio.AbstractEventLoop | None = None
         self._statustext_window_s = 0.0
         self._statustext_sent = 0
         self._suppressed = 0
@@ -136,7 +135,6 @@ class Service:
         self._stop.set()
 
     async def run(self) -> None:
-        self._running_loop = asyncio.get_running_loop()
         self._load_checkpoint()
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
@@ -239,7 +237,6 @@ class Service:
         arrival_s = time.monotonic()
         loop, identity, link = self.loop, self.identity, self.link
         assert link is not None
-        sample_id = loop.sample_message_id
         from_stranger = not identity.from_autopilot_address(source, arrival_s)
         for msg in self.codec.parse(data, source, datagram=link.datagrams):
             if from_stranger:
@@ -257,10 +254,8 @@ class Service:
                 self.tlog.write(msg.get_msgbuf())
             if not self._answering:
                 continue
-            autopilot = loop.autopilot
-            locked_before = autopilot is not None
-            if (locked_before and msg.get_msgId() == sample_id
-                    and (msg.get_srcSystem(), msg.get_srcComponent()) == autopilot):
+            locked_before = loop.autopilot is not None
+            if locked_before and loop.is_sample(msg):
                 self.samples_arrived += 1
             commands = loop.handle(msg, arrival_s, source, send=self._send)  # sends as soon as ready
             if not locked_before and loop.autopilot is not None:
@@ -347,14 +342,8 @@ class Service:
     def _arm_stale_check(self) -> None:
         deadline = self.loop.stale_deadline_s
         if deadline is not None:
-            self._stale_timer = self._event_loop().call_later(
+            self._stale_timer = asyncio.get_running_loop().call_later(
                 max(deadline - time.monotonic(), SUPERVISE_MIN_SLEEP_S), self._check_stale)
-
-    def _event_loop(self) -> asyncio.AbstractEventLoop:
-        """The running event loop, looked up once (``get_running_loop`` costs a getpid call)."""
-        if self._running_loop is None:
-            self._running_loop = asyncio.get_running_loop()
-        return self._running_loop
 
     def _check_stale(self) -> None:
         self._stale_timer = None

@@ -182,7 +182,6 @@ class AdaptationMonitor:
         self.trips = 0
         self.reason = ""
         self._recent: deque[bool] = deque(maxlen=TRIP_WINDOW)  # True: implausible
-        self._implausible_in_window = 0  # sum(self._recent), kept as samples come and go
         self._clean = 0
         self.safe_theta_hat: np.ndarray | None = None  # the last estimate seen inside S
 
@@ -201,11 +200,7 @@ class AdaptationMonitor:
         """Feed one sample's outcome and the estimate after it; returns True when falling back
         now, False when resuming now, None otherwise. During a fall-back pass the held
         estimate (:meth:`restart_point`)."""
-        recent = self._recent
-        if len(recent) == TRIP_WINDOW:
-            self._implausible_in_window -= recent[0]  # about to leave the window
-        recent.append(implausible)
-        self._implausible_in_window += implausible
+        self._recent.append(implausible)
         safe = self.in_safe_set(theta_hat)
         if not self.fallback:
             if safe:
@@ -215,8 +210,8 @@ class AdaptationMonitor:
                     np.copyto(self.safe_theta_hat, theta_hat)
             if not safe:
                 self.reason = "theta_hat left its safe set"
-            elif self._implausible_in_window >= TRIP_REJECTIONS:
-                self.reason = f"{self._implausible_in_window} of the last {len(recent)} samples implausible"
+            elif (implausible_count := sum(self._recent)) >= TRIP_REJECTIONS:
+                self.reason = f"{implausible_count} of the last {len(self._recent)} samples implausible"
             else:
                 return None
             self.fallback = True
@@ -227,6 +222,5 @@ class AdaptationMonitor:
         if self._clean >= self.resume_samples:
             self.fallback = False
             self._recent.clear()
-            self._implausible_in_window = 0
             return False
         return None

@@ -62,6 +62,12 @@ def offline_x_realtime(scenario_path: Path) -> float:
     return scenario.duration_s / (time.perf_counter() - start)
 
 
+def _lockstep_stub(scenario_path: Path, port: int, duration_s: float) -> list[str]:
+    """``sitl-stub --lockstep`` sending to the answering process on ``port``."""
+    return python_module("sitl_stub", "--scenario", str(scenario_path), "--connect", f"udpout://127.0.0.1:{port}",
+                         "--lockstep", "--duration", str(duration_s + 1))
+
+
 def lockstep_x_realtime(scenario_path: Path, tlog: Path) -> float:
     scenario = load_scenario(scenario_path)
     steps = scenario.step_count
@@ -70,9 +76,7 @@ def lockstep_x_realtime(scenario_path: Path, tlog: Path) -> float:
                                   "--duration", str(120.0 + scenario.duration_s))
     with started(companion_cmd) as (companion, stderr):
         port = listening_port(companion, "companion run", stderr)
-        stub_cmd = python_module("sitl_stub", "--scenario", str(scenario_path), "--connect",
-                                 f"udpout://127.0.0.1:{port}", "--lockstep", "--duration", str(scenario.duration_s + 1))
-        with started(stub_cmd):
+        with started(_lockstep_stub(scenario_path, port, scenario.duration_s)):
             try:
                 code = companion.wait(timeout=120.0 + scenario.duration_s)
             except subprocess.TimeoutExpired as exc:
@@ -94,9 +98,7 @@ def lockstep_echo_x_realtime(scenario_path: Path) -> float:
                              "--duration", str(120.0 + scenario.duration_s))
     with started(echo_cmd) as (echo, stderr):
         port = listening_port(echo, "bare echo", stderr)
-        stub_cmd = python_module("sitl_stub", "--scenario", str(scenario_path), "--connect",
-                                 f"udpout://127.0.0.1:{port}", "--lockstep", "--duration", str(scenario.duration_s + 1))
-        with started(stub_cmd):
+        with started(_lockstep_stub(scenario_path, port, scenario.duration_s)):
             report = json.loads(wait_for_line(echo, '"wall_s"', "bare echo (lockstep)", stderr))
     return (steps - 1) * scenario.period_s / report["wall_s"]
 
