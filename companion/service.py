@@ -116,6 +116,9 @@ class Service:
         self._ready_sent = False
         self._reported_state = self.loop.state
         self._stale_timer: asyncio.TimerHandle | None = None
+        # Set while run() serves: the stale timer needs it, and a receive path fed directly
+        # (tests, tools) without a running loop arms none.
+        self._event_loop: asyncio.AbstractEventLoop | None = None
         self._statustext_window_s = 0.0
         self._statustext_sent = 0
         self._suppressed = 0
@@ -135,6 +138,7 @@ class Service:
         self._stop.set()
 
     async def run(self) -> None:
+        self._event_loop = asyncio.get_running_loop()
         self._load_checkpoint()
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
@@ -219,6 +223,8 @@ class Service:
     async def _shutdown(self) -> None:
         if self._stale_timer is not None:
             self._stale_timer.cancel()
+            self._stale_timer = None
+        self._event_loop = None
         self._end_actuator_stream()
         self.notifier.stopping()
         self.notifier.close()
@@ -341,8 +347,8 @@ class Service:
 
     def _arm_stale_check(self) -> None:
         deadline = self.loop.stale_deadline_s
-        if deadline is not None:
-            self._stale_timer = asyncio.get_running_loop().call_later(
+        if deadline is not None and self._event_loop is not None:
+            self._stale_timer = self._event_loop.call_later(
                 max(deadline - time.monotonic(), SUPERVISE_MIN_SLEEP_S), self._check_stale)
 
     def _check_stale(self) -> None:

@@ -109,3 +109,23 @@ def test_heartbeat_status_follows_a_state_change_in_the_same_supervision_pass(tm
     service.tlog.close()
     # The moment the loop is STALE, its HEARTBEAT already says so (not at the next 1 Hz beat).
     assert states[-1] == mavlink.MAV_STATE_CRITICAL
+
+
+def test_the_receive_path_fed_without_a_running_event_loop_reports_events() -> None:
+    """Tools and tests feed ``Service._on_bytes`` directly, with no event loop: an event after
+    valid samples (here the fall-back on implausible telemetry) is reported and no stale timer
+    is armed (test_fuzz_receive found it with this traffic: it raised "no running event loop")."""
+    scenario = load_scenario("paper")
+    service = Service(ServiceConfig(scenario="paper", connect="udpin://127.0.0.1:0"), scenario)
+    link = FakeLink()
+    service.link = link  # type: ignore[assignment]
+    autopilot = MavlinkCodec(1, 1, dialect="ardupilotmega")
+    service._on_bytes(autopilot.encode(autopilot.mav.heartbeat_encode(
+        mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4)), AUTOPILOT)
+    period_ms = round(1000 * scenario.period_s)
+    for k in range(1, 9):  # yaw rate 0, 0.5, 0, 0.5 rad/s: every other sample beyond one period's physics
+        service._on_bytes(autopilot.encode(autopilot.mav.attitude_encode(
+            k * period_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5 * (1 - k % 2))), AUTOPILOT)
+    assert service.loop.counters.skipped_unpredicted == 4
+    assert service._stale_timer is None
+    assert any("samples implausible" in t for t in statustexts(link))
