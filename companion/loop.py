@@ -275,6 +275,7 @@ class ControlLoop:
         if send is not None:
             for message in messages:
                 send(message)
+        self.output.settle()
         self._watch_adaptation(implausible=False)
         self.gate.commit(t_s, (p, q, r), self.output.applied_u)
         if self.output.saturated:

@@ -116,6 +116,7 @@ class Service:
         self._ready_sent = False
         self._reported_state = self.loop.state
         self._stale_timer: asyncio.TimerHandle | None = None
+        self._unrecorded: tuple[bytes, int] | None = None  # received, for the tlog (see _on_bytes)
         # Set while run() serves: the stale timer needs it, and a receive path fed directly
         # (tests, tools) without a running loop arms none.
         self._event_loop: asyncio.AbstractEventLoop | None = None
@@ -257,13 +258,17 @@ class Service:
                     continue
                 # else: an operator's rate command (reference_source: mavlink); the loop checks it
             if self.tlog is not None:
-                self.tlog.write(msg.get_msgbuf())
+                # Recorded after the answer left (by _send, in order) or below: the file write is
+                # no part of the answer time. Stamped now, when it arrived.
+                self._unrecorded = (msg.get_msgbuf(), time.time_ns() // 1000)
             if not self._answering:
+                self._record_received()
                 continue
             locked_before = loop.autopilot is not None
             if locked_before and loop.is_sample(msg):
                 self.samples_arrived += 1
             commands = loop.handle(msg, arrival_s, source, send=self._send)  # sends as soon as ready
+            self._record_received()
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
             if commands:
@@ -289,7 +294,15 @@ class Service:
         packet = self.codec.encode(msg)
         self.link.send(packet)
         if self.tlog is not None:
+            self._record_received()
             self.tlog.write(packet)
+
+    def _record_received(self) -> None:
+        """Write the message being handled to the tlog, if not done yet (see _on_bytes)."""
+        if self._unrecorded is not None and self.tlog is not None:
+            packet, time_us = self._unrecorded
+            self._unrecorded = None
+            self.tlog.write(packet, time_us)
 
     def _send_statustext(self, severity: int, text: str) -> None:
         for msg in self._statustext.messages(severity, text):

@@ -70,7 +70,7 @@ class MotorCommandMap:
         """Commands ``c = (w_h^2 + u) / w_max^2`` (about hover) or ``c = u / w_max^2``
         (absolute), shape (l,); callers clip u first."""
         if speeds is SquaredSpeeds.ABSOLUTE:
-            np.copyto(out, u)
+            out[...] = u
         else:
             np.add(self.hover_speed_squared, u, out=out)
         return np.divide(out, self._max_speed_squared_array, out=out)

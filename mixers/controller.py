@@ -11,7 +11,11 @@ x(k) and the command r(k):
 4. ``u(k) = (M_v^+ + theta_hat(k)) v(k)`` (4), clipped to the motor limits;
 5. ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8).
 
-It knows nothing of clocks or sockets: time enters only through k.
+It knows nothing of clocks or sockets: time enters only through k. Steps 1-4 give ``u(k)``;
+what only step k+1 needs (step 5 and keeping ``e(k)``, ``v_d(k)``) is
+:meth:`RateController.settle`, which a live loop calls once its command has left and which
+the next step (or anything that reads or resets the state) does first otherwise: the same
+numbers either way, one fifth of a step off a loop's answer time.
 
 Building one
 ------------
@@ -112,6 +116,8 @@ class RateController:
         self._have_prev = False
         self._prev_saturated = False
         self._work_n = np.empty(n)
+        self._r = np.zeros(n)  # r(k), kept for settle()
+        self._settled = True
         self.output = ControlOutput(u=np.zeros(l), v_d=np.zeros(n_v), e=np.zeros(n), x_r=np.zeros(n),
                                     speeds=inputs.speeds)
         # The moment part of v is a view: with n_v = n it is v itself (the paper's arithmetic, unchanged).
@@ -123,6 +129,7 @@ class RateController:
     @property
     def x_r(self) -> np.ndarray:
         """Reference-model state for the *next* step, x_r(k+1); a copy."""
+        self.settle()
         return self._x_r.copy()
 
     @property
@@ -131,8 +138,10 @@ class RateController:
 
     def step(self, x: np.ndarray, r: np.ndarray, *, adapt: bool = True) -> ControlOutput:
         """Advance one control period. ``x`` and ``r`` have shape (n,), rad/s."""
+        if not self._settled:
+            self.settle()
         out = self.output
-        np.copyto(out.x_r, self._x_r)
+        out.x_r[...] = self._x_r  # slice assignment: np.copyto without its dispatch (0.08 vs 0.29 us)
         np.subtract(x, self._x_r, out=out.e)
         out.adapted = adapt and self._have_prev and not self._prev_saturated
         if out.adapted:
@@ -151,23 +160,35 @@ class RateController:
             out.saturated = any(map(operator.lt, u, self._u_min_list)) or any(map(operator.gt, u, self._u_max_list))
             if out.saturated:
                 np.minimum(np.maximum(out.u, self._u_min, out=out.u), self._u_max, out=out.u)
-        np.copyto(self._e_prev, out.e)
-        np.copyto(self._v_d_prev, out.v_d)
+        self._r[...] = r
+        self._settled = False
+        return out
+
+    def settle(self) -> None:
+        """What step k leaves for step k+1: keep ``e(k)``, ``v_d(k)`` and whether ``u(k)`` was
+        clipped, and advance the reference model (8). Idempotent; see the module docstring."""
+        if self._settled:
+            return
+        out = self.output
+        self._e_prev[...] = out.e
+        self._v_d_prev[...] = out.v_d
         self._have_prev = True
         self._prev_saturated = out.saturated
         self._A_r.dot(self._x_r, self._x_r_next)
-        self._x_r_next += self._B_r.dot(r, self._work_n)
+        self._x_r_next += self._B_r.dot(self._r, self._work_n)
         self._x_r, self._x_r_next = self._x_r_next, self._x_r
-        return out
+        self._settled = True
 
     def resync(self, x: np.ndarray) -> None:
         """Restart tracking from the measured state after a gap (x_r = x, no adaptation
         across the gap); ``theta_hat`` is kept, so a resume causes no jump in it."""
+        self.settle()
         self._x_r[...] = x
         self._have_prev = False
 
     def reset(self) -> None:
         """Back to k = 0: x_r = 0 and theta_hat = 0."""
+        self._settled = True  # nothing of the last step is kept
         self._x_r[...] = 0.0
         self._have_prev = False
         self._prev_saturated = False

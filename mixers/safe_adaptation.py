@@ -118,9 +118,9 @@ class SampleGate:
         self.period_s = float(period_s)
         bound = margin * self.period_s * np.asarray(alpha_max_rad_s2, dtype=float) + floor_rad_s
         self.step_bound_rad_s = tuple(bound.tolist())
-        self._x = (0.0, 0.0, 0.0)
         self._BMu_array = np.zeros(3)
         self._BMu = (0.0, 0.0, 0.0)  # B M u of the last command
+        self._predicted = (0.0, 0.0, 0.0)  # the next sample one period after the last accepted one
         self._t_s: float | None = None
         self._in_a_row = 0
 
@@ -137,12 +137,9 @@ class SampleGate:
         if periods < MIN_INTERVAL_PERIODS:
             return GateVerdict.EARLY
         steps = max(1, round(periods))
-        a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._A
-        b0, b1, b2 = self._BMu
-        p0, p1, p2 = self._x
-        for _ in range(steps):
-            p0, p1, p2 = (a00 * p0 + a01 * p1 + a02 * p2 + b0, a10 * p0 + a11 * p1 + a12 * p2 + b1,
-                          a20 * p0 + a21 * p1 + a22 * p2 + b2)
+        p0, p1, p2 = self._predicted
+        for _ in range(steps - 1):
+            p0, p1, p2 = self._predict(p0, p1, p2)
         x0, x1, x2 = x
         d0, d1, d2 = self.step_bound_rad_s
         if abs(x0 - p0) <= steps * d0 and abs(x1 - p1) <= steps * d1 and abs(x2 - p2) <= steps * d2:
@@ -157,10 +154,18 @@ class SampleGate:
     def commit(self, t_s: float, x: Sequence[float], u: np.ndarray) -> None:
         """Record an accepted sample x (3,) and the command u (l,) answered to it, (rad/s)^2."""
         self._t_s = t_s
-        x0, x1, x2 = x
-        self._x = (float(x0), float(x1), float(x2))
         b0, b1, b2 = self._BM.dot(u, self._BMu_array).tolist()
         self._BMu = (b0, b1, b2)
+        # The next sample's prediction, made now: after the command left, not when the sample is in.
+        x0, x1, x2 = x
+        self._predicted = self._predict(float(x0), float(x1), float(x2))
+
+    def _predict(self, p0: float, p1: float, p2: float) -> tuple[float, float, float]:
+        """One period of (7) from rates p (rad/s) under the last command: ``A p + B M u``."""
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._A
+        b0, b1, b2 = self._BMu
+        return (a00 * p0 + a01 * p1 + a02 * p2 + b0, a10 * p0 + a11 * p1 + a12 * p2 + b1,
+                a20 * p0 + a21 * p1 + a22 * p2 + b2)
 
 
 class AdaptationMonitor:
@@ -207,7 +212,7 @@ class AdaptationMonitor:
                 if self.safe_theta_hat is None or self.safe_theta_hat.shape != theta_hat.shape:
                     self.safe_theta_hat = np.array(theta_hat, dtype=float)
                 else:
-                    np.copyto(self.safe_theta_hat, theta_hat)
+                    self.safe_theta_hat[...] = theta_hat
             if not safe:
                 self.reason = "theta_hat left its safe set"
             elif (implausible_count := sum(self._recent)) >= TRIP_REJECTIONS:

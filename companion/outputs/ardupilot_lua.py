@@ -227,6 +227,10 @@ class ArdupilotLua:
         self.tables_sent += 1
         return mavlink.MAVLink_debug_float_array_message(time_usec, TABLE_NAME.encode(), self._sequence, data)
 
+    def settle(self) -> None:
+        """Nothing to defer: the script learns in respond() and a table answers only every
+        TABLE_EVERY_SAMPLES-th sample."""
+
     def resync(self, x: np.ndarray) -> None:
         self._prev = None
 

@@ -98,6 +98,11 @@ class AutopilotOutput(Protocol):
         the step that led to it only if ``adapt`` (the sample gate's verdict)."""
         ...
 
+    def settle(self) -> None:
+        """After the response left: the bookkeeping only the next sample needs (the numbers are
+        the same if it is skipped, it then runs when the next sample comes)."""
+        ...
+
     def fall_back(self, theta_hold: np.ndarray) -> None:
         """Fixed allocation from the next response on, the estimate held at ``theta_hold``."""
         ...

@@ -128,7 +128,7 @@ class Px4ActuatorControl:
         if output.speeds is SquaredSpeeds.ABSOLUTE:
             np.subtract(output.u, self.command_map.hover_speed_squared, out=self.applied_u)
         else:
-            np.copyto(self.applied_u, output.u)
+            self.applied_u[...] = output.u
         self.saturated = output.saturated
         commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
         if self._highres:  # the thrust they produce is known only from HIGHRES_IMU's zacc
@@ -145,6 +145,9 @@ class Px4ActuatorControl:
             messages.append(mavlink.MAVLink_set_actuator_control_target_message(
                 time_usec, group, target[0], target[1], controls))
         return messages
+
+    def settle(self) -> None:
+        self.controller.settle()
 
     def resync(self, x: np.ndarray) -> None:
         self.controller.resync(x)

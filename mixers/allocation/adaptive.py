@@ -90,6 +90,10 @@ class AdaptiveAllocator:
         self._work_n = np.empty(n)
         self._work_l = np.empty(l)
         self._rank1 = np.empty((l, n_v))
+        # The update's outer product as a (l, 1) x (1, n_v) BLAS product into _rank1: each entry is
+        # the one product d_i v_j (np.multiply.outer's numbers, an exact zero always +0.0), in half
+        # of np.multiply.outer's time. A view of _work_l, where the update direction is computed.
+        self._direction_column = self._work_l.reshape(-1, 1)
         self._effective = np.empty((l, n_v))
 
     @property
@@ -121,7 +125,7 @@ class AdaptiveAllocator:
         normaliser = 1.0 + float(e_prev.dot(self._P).dot(e_prev))
         direction = self._gain.dot(prediction_error, self._work_l)
         direction /= normaliser
-        np.multiply.outer(direction, v_d_prev, out=self._rank1)
+        self._direction_column.dot(v_d_prev.reshape(1, -1), self._rank1)  # the outer product: see _direction_column
         self._theta -= self._rank1
         self._project()
 

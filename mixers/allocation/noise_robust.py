@@ -198,7 +198,7 @@ class NoiseRobustAdaptiveAllocator(AdaptiveAllocator):
             return
         direction = self._window_gain.dot(self._sum_error, self._work_l)
         direction /= self._normaliser
-        np.multiply.outer(direction, self._sum_v, out=self._rank1)
+        self._direction_column.dot(self._sum_v.reshape(1, -1), self._rank1)  # the outer product: see _direction_column
         self._theta -= self._rank1
         if self._keep != 1.0:
             self._theta[:, : self._A_r.shape[0]] *= self._keep

@@ -37,7 +37,8 @@ exact, where point samples would bias it by up to h/6.
 Translational motion is not simulated; the total thrust is reported for
 telemetry. The substep loop works on Python floats, not NumPy: for 3- and
 4-vectors each NumPy call costs about a microsecond, a whole RK4 substep in
-floats about 3.5 us.
+floats about 3.5 us (2.5 us for a diagonal inertia tensor, every shipped frame,
+whose integrator leaves out the products by its zero entries).
 """
 
 from __future__ import annotations
@@ -151,6 +152,8 @@ class RigidBodyPlant:
         # Rows: thrust (N), roll, pitch, yaw moment (N m), per squared rotor speed.
         self._wrench_matrix = np.vstack([thrust_vector(frame), effectiveness_matrix(frame)])
         self._inertia, self._inverse_inertia = _inertia_coefficients(self.inertia_kg_m2)
+        self._diagonal_inertia = all(
+            values[i] == 0.0 for values in (self._inertia, self._inverse_inertia) for i in (1, 2, 3, 5, 6, 7))
         self._moment_matrix_T = self._wrench_matrix[1:].T
         self._thrust_row = self._wrench_matrix[0]
         self._hover_list = self.hover_speed_squared.tolist()
@@ -306,7 +309,12 @@ class RigidBodyPlant:
         terms[1] = cross_terms
         terms[2] = gap_terms
         # Stage moments (N m), shape (2 substeps + 1, 3): boundary, middle, boundary, ...
-        self._integrate((self._stage_basis @ (terms @ self._moment_matrix_T)).tolist())
+        # ndarray.dot: np.matmul's BLAS call (the same bits) without the ufunc overhead.
+        moments = self._stage_basis.dot(terms.dot(self._moment_matrix_T)).tolist()
+        if self._diagonal_inertia:
+            self._integrate_diagonal(moments)
+        else:
+            self._integrate(moments)
         self._omega = omega
         self._effectiveness = lam_values
         self._measured = self._measure()
@@ -342,8 +350,13 @@ class RigidBodyPlant:
             b1 = a * x + c * z - d * y
             c1 = a * y - b * z + d * x
             d1 = a * z + b * y - c * x
-            P, Q, R, A, B, C, D = (p + half * p1, q + half * q1, r + half * r1,
-                                   a + half * a1, b + half * b1, c + half * c1, d + half * d1)
+            P = p + half * p1
+            Q = q + half * q1
+            R = r + half * r1
+            A = a + half * a1
+            B = b + half * b1
+            C = c + half * c1
+            D = d + half * d1
             hx = i00 * P + i01 * Q + i02 * R
             hy = i10 * P + i11 * Q + i12 * R
             hz = i20 * P + i21 * Q + i22 * R
@@ -358,8 +371,13 @@ class RigidBodyPlant:
             b2 = A * x + C * z - D * y
             c2 = A * y - B * z + D * x
             d2 = A * z + B * y - C * x
-            P, Q, R, A, B, C, D = (p + half * p2, q + half * q2, r + half * r2,
-                                   a + half * a2, b + half * b2, c + half * c2, d + half * d2)
+            P = p + half * p2
+            Q = q + half * q2
+            R = r + half * r2
+            A = a + half * a2
+            B = b + half * b2
+            C = c + half * c2
+            D = d + half * d2
             hx = i00 * P + i01 * Q + i02 * R
             hy = i10 * P + i11 * Q + i12 * R
             hz = i20 * P + i21 * Q + i22 * R
@@ -374,8 +392,13 @@ class RigidBodyPlant:
             b3 = A * x + C * z - D * y
             c3 = A * y - B * z + D * x
             d3 = A * z + B * y - C * x
-            P, Q, R, A, B, C, D = (p + h * p3, q + h * q3, r + h * r3,
-                                   a + h * a3, b + h * b3, c + h * c3, d + h * d3)
+            P = p + h * p3
+            Q = q + h * q3
+            R = r + h * r3
+            A = a + h * a3
+            B = b + h * b3
+            C = c + h * c3
+            D = d + h * d3
             hx = i00 * P + i01 * Q + i02 * R
             hy = i10 * P + i11 * Q + i12 * R
             hz = i20 * P + i21 * Q + i22 * R
@@ -398,7 +421,95 @@ class RigidBodyPlant:
             c += sixth * (c1 + 2.0 * (c2 + c3) + c4)
             d += sixth * (d1 + 2.0 * (d2 + d3) + d4)
             norm = 1.0 / math.sqrt(a * a + b * b + c * c + d * d)
-            a, b, c, d = a * norm, b * norm, c * norm, d * norm
+            a *= norm
+            b *= norm
+            c *= norm
+            d *= norm
+        self._w = (p, q, r)
+        self._q = (a, b, c, d)
+
+    def _integrate_diagonal(self, moments: list[list[float]]) -> None:
+        """:meth:`_integrate` for a diagonal inertia (every shipped frame), without the products
+        by its zero entries: the same operations on the non-zero terms, so the same numbers
+        (an exact zero may differ in sign only, which no later sum, product or comparison sees).
+        A fifth of a rigid-body step fewer."""
+        i0, i1, i2 = self._inertia[0], self._inertia[4], self._inertia[8]
+        j0, j1, j2 = self._inverse_inertia[0], self._inverse_inertia[4], self._inverse_inertia[8]
+        h = self.substep_s
+        half, sixth = 0.5 * h, h / 6.0
+        p, q, r = self._w
+        a, b, c, d = self._q
+        for k in range(self.substeps):
+            (sx, sy, sz), (mx_, my_, mz_), (ex, ey, ez) = moments[2 * k: 2 * k + 3]
+            hx, hy, hz = i0 * p, i1 * q, i2 * r
+            x, y, z = 0.5 * p, 0.5 * q, 0.5 * r
+            p1 = j0 * (sx - (q * hz - r * hy))
+            q1 = j1 * (sy - (r * hx - p * hz))
+            r1 = j2 * (sz - (p * hy - q * hx))
+            a1 = -b * x - c * y - d * z
+            b1 = a * x + c * z - d * y
+            c1 = a * y - b * z + d * x
+            d1 = a * z + b * y - c * x
+            P = p + half * p1
+            Q = q + half * q1
+            R = r + half * r1
+            A = a + half * a1
+            B = b + half * b1
+            C = c + half * c1
+            D = d + half * d1
+            hx, hy, hz = i0 * P, i1 * Q, i2 * R
+            x, y, z = 0.5 * P, 0.5 * Q, 0.5 * R
+            p2 = j0 * (mx_ - (Q * hz - R * hy))
+            q2 = j1 * (my_ - (R * hx - P * hz))
+            r2 = j2 * (mz_ - (P * hy - Q * hx))
+            a2 = -B * x - C * y - D * z
+            b2 = A * x + C * z - D * y
+            c2 = A * y - B * z + D * x
+            d2 = A * z + B * y - C * x
+            P = p + half * p2
+            Q = q + half * q2
+            R = r + half * r2
+            A = a + half * a2
+            B = b + half * b2
+            C = c + half * c2
+            D = d + half * d2
+            hx, hy, hz = i0 * P, i1 * Q, i2 * R
+            x, y, z = 0.5 * P, 0.5 * Q, 0.5 * R
+            p3 = j0 * (mx_ - (Q * hz - R * hy))
+            q3 = j1 * (my_ - (R * hx - P * hz))
+            r3 = j2 * (mz_ - (P * hy - Q * hx))
+            a3 = -B * x - C * y - D * z
+            b3 = A * x + C * z - D * y
+            c3 = A * y - B * z + D * x
+            d3 = A * z + B * y - C * x
+            P = p + h * p3
+            Q = q + h * q3
+            R = r + h * r3
+            A = a + h * a3
+            B = b + h * b3
+            C = c + h * c3
+            D = d + h * d3
+            hx, hy, hz = i0 * P, i1 * Q, i2 * R
+            x, y, z = 0.5 * P, 0.5 * Q, 0.5 * R
+            p4 = j0 * (ex - (Q * hz - R * hy))
+            q4 = j1 * (ey - (R * hx - P * hz))
+            r4 = j2 * (ez - (P * hy - Q * hx))
+            a4 = -B * x - C * y - D * z
+            b4 = A * x + C * z - D * y
+            c4 = A * y - B * z + D * x
+            d4 = A * z + B * y - C * x
+            p += sixth * (p1 + 2.0 * (p2 + p3) + p4)
+            q += sixth * (q1 + 2.0 * (q2 + q3) + q4)
+            r += sixth * (r1 + 2.0 * (r2 + r3) + r4)
+            a += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            b += sixth * (b1 + 2.0 * (b2 + b3) + b4)
+            c += sixth * (c1 + 2.0 * (c2 + c3) + c4)
+            d += sixth * (d1 + 2.0 * (d2 + d3) + d4)
+            norm = 1.0 / math.sqrt(a * a + b * b + c * c + d * d)
+            a *= norm
+            b *= norm
+            c *= norm
+            d *= norm
         self._w = (p, q, r)
         self._q = (a, b, c, d)
 

@@ -12,7 +12,7 @@ from companion import service as service_module
 from companion.config import CheckpointConfig, ServiceConfig
 from companion.service import STATUSTEXT_PER_S, Service
 from mavio.codec import MavlinkCodec
-from mavio.tlog import TlogWriter
+from mavio.tlog import TlogWriter, read_tlog
 from mavio.url import parse_url
 from mixers.scenario import load_scenario
 
@@ -129,3 +129,23 @@ def test_the_receive_path_fed_without_a_running_event_loop_reports_events() -> N
     assert service.loop.counters.skipped_unpredicted == 4
     assert service._stale_timer is None
     assert any("samples implausible" in t for t in statustexts(link))
+
+
+def test_the_tlog_records_each_sample_before_its_answer_stamped_on_arrival(tmp_path: Path) -> None:
+    """The received sample is written to the tlog after the answer left (off the answer time),
+    but still before the answer, stamped when it arrived; unanswered messages are recorded too."""
+    service, _ = locked_service(tmp_path)
+    autopilot = MavlinkCodec(1, 1, dialect="ardupilotmega")
+    period_ms = round(1000 * load_scenario("sine").period_s)
+    for k in range(1, 6):
+        service._on_bytes(autopilot.encode(autopilot.mav.attitude_encode(
+            k * period_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), AUTOPILOT)
+        service._on_bytes(autopilot.encode(autopilot.mav.sys_status_encode(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)),
+                          AUTOPILOT)
+    service.tlog.close()
+    records = list(read_tlog(tmp_path / "run.tlog"))
+    kinds = [m.get_type() for _, m in records if m.get_type() != "STATUSTEXT"]
+    assert kinds[:2] == ["HEARTBEAT", "HEARTBEAT"]  # the autopilot's, then ours on locking on
+    assert kinds[2:] == ["ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET", "SYS_STATUS"] * 5
+    stamps = [t for t, _ in records]
+    assert stamps == sorted(stamps)

@@ -132,6 +132,41 @@ def test_controller_resync_keeps_theta_and_skips_the_gap():
     assert_allclose(out.e, 0.0, atol=0)
 
 
+@pytest.mark.parametrize("allocator", ["adaptive", "pseudo_inverse"])
+def test_settling_after_each_step_changes_no_number(allocator):
+    """RateController.settle() (what a live loop calls once its command left) only moves work:
+    a controller that settles after every step and one that never does (each step settles the
+    previous one) give the same bits, through saturation, a resync, a reset and reads of x_r;
+    settle() twice is settle() once."""
+    frame, design = design_for("hex_x", rate_hz=100.0)
+    command_map = MotorCommandMap.for_frame(frame)
+    kwargs = {"u_min": command_map.u_min, "u_max": command_map.u_max}
+    if allocator == "adaptive":
+        kwargs["eta0"] = 0.5 * design.eta0_max
+    settling, lazy = (make_controller(design, allocator=allocator, **kwargs) for _ in range(2))
+    rng = np.random.default_rng(5)
+    for k in range(400):
+        x = rng.normal(0.0, 0.3, 3)
+        r = rng.normal(0.0, 20.0 if k % 50 == 7 else 0.3, 3)  # now and then far beyond the motors
+        a, b = settling.step(x, r), lazy.step(x, r)
+        assert a.u.tobytes() == b.u.tobytes() and a.saturated == b.saturated and a.adapted == b.adapted, k
+        r[...] = np.nan  # the caller's array may change after the step: settle() uses its own copy
+        settling.settle()
+        settling.settle()
+        if k % 97 == 40:
+            assert settling.x_r.tobytes() == lazy.x_r.tobytes()
+        if k % 131 == 60:
+            settling.resync(x)
+            lazy.resync(x)
+        if k == 300:
+            settling.reset()
+            lazy.reset()
+    assert settling.theta_hat.tobytes() == lazy.theta_hat.tobytes()
+    assert settling.x_r.tobytes() == lazy.x_r.tobytes()
+    if allocator == "adaptive":
+        assert np.abs(settling.theta_hat).max() > 0.0
+
+
 def test_controller_rejects_mismatched_allocator():
     _, hex_design = design_for("hex_x")
     _, quad_design = design_for("quad_x")

@@ -135,25 +135,38 @@ def reference_derivative(frame, cmd: np.ndarray, lam: np.ndarray):
     return f
 
 
-def test_matches_a_tight_tolerance_integration_of_the_full_model(hex_x):
+def with_products_of_inertia(frame):
+    """``frame`` with its inertia tensor turned 0.3 rad about (1, 2, 3): no zero entry left."""
+    axis = np.array([1.0, 2.0, 3.0]) / math.sqrt(14.0)
+    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    turn = np.eye(3) + math.sin(0.3) * cross + (1.0 - math.cos(0.3)) * cross @ cross  # Rodrigues
+    inertia = turn @ frame.inertia_kg_m2 @ turn.T
+    return dataclasses.replace(frame, inertia_kg_m2=0.5 * (inertia + inertia.T))
+
+
+@pytest.mark.parametrize("products_of_inertia", [False, True], ids=["diagonal", "full-tensor"])
+def test_matches_a_tight_tolerance_integration_of_the_full_model(hex_x, products_of_inertia):
+    frame = with_products_of_inertia(hex_x) if products_of_inertia else hex_x
     period = 0.02
-    plant = RigidBodyPlant(hex_x, control_period_s=period, initial_rates_rad_s=[0.5, -0.3, 0.8])
+    plant = RigidBodyPlant(frame, control_period_s=period, initial_rates_rad_s=[0.5, -0.3, 0.8])
+    # Each tensor takes its own integrator (see RigidBodyPlant._integrate_diagonal).
+    assert plant._diagonal_inertia is not products_of_inertia
     y = np.concatenate([plant.true_rates_rad_s, plant.attitude_quaternion, plant.rotor_speeds_rad_s])
     rng = np.random.default_rng(2)
-    hover = hover_speed_squared(hex_x)
+    hover = hover_speed_squared(frame)
     for _ in range(50):  # 1 s of random commands, with faults, through the motor lag
-        u = rng.uniform(-0.5, 0.5, hex_x.motor_count) * hover
-        lam = rng.choice([0.0, 0.5, 1.0], hex_x.motor_count)
+        u = rng.uniform(-0.5, 0.5, frame.motor_count) * hover
+        lam = rng.choice([0.0, 0.5, 1.0], frame.motor_count)
         plant.step(u, lam)
         cmd = np.sqrt(hover + u)
-        y = solve_ivp(reference_derivative(hex_x, cmd, lam), (0.0, period), y,
+        y = solve_ivp(reference_derivative(frame, cmd, lam), (0.0, period), y,
                       method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
     # Fourth order at 1 kHz against a 1e-12 reference: measured ~7e-12 (rad/s) and ~3e-12 over 1 s
     # of rates near 1 rad/s (halving h divides it by ~15); 1e-9 leaves margin for other platforms.
     assert_allclose(plant.true_rates_rad_s, y[:3], rtol=0.0, atol=1e-9)
     assert_allclose(plant.attitude_quaternion, y[3:7] / np.linalg.norm(y[3:7]), rtol=0.0, atol=1e-9)
     assert_allclose(plant.rotor_speeds_rad_s, y[7:], rtol=1e-10, atol=0.0)  # closed-form lag: exact
-    assert_allclose(plant.thrust_N, np.sum(lam * thrust_vector(hex_x) * y[7:] ** 2), rtol=1e-10, atol=0.0)
+    assert_allclose(plant.thrust_N, np.sum(lam * thrust_vector(frame) * y[7:] ** 2), rtol=1e-10, atol=0.0)
 
 
 def test_gyro_noise_and_bias_have_the_configured_statistics(hex_x):
@@ -227,3 +240,23 @@ def test_float_motor_path_equals_the_ufunc_formulation_bit_for_bit(hex_x):
         assert plant.rotor_speeds_rad_s.tobytes() == expected.tobytes()
         # A BLAS dot product, whose summation order may depend on the operands' alignment: 1e-14.
         assert plant.thrust_N == pytest.approx(float(thrust_vector(hex_x) @ (lam * expected**2)), rel=1e-14)
+
+
+def test_diagonal_inertia_integrator_gives_the_numbers_of_the_general_one(hex_x):
+    """The integrator without the zero products of a diagonal tensor must give the general
+    integrator's numbers (== on every state entry, which takes -0.0 for 0.0), step after step,
+    through saturation, faults, lost rotors and a start from rest."""
+    fast = RigidBodyPlant(hex_x, control_period_s=0.004, gyro_noise_rad_s=0.01, seed=4)
+    general = RigidBodyPlant(hex_x, control_period_s=0.004, gyro_noise_rad_s=0.01, seed=4)
+    general._diagonal_inertia = False
+    assert fast._diagonal_inertia
+    rng = np.random.default_rng(12)
+    hover = hover_speed_squared(hex_x)
+    for k in range(2000):
+        u = np.zeros(hex_x.motor_count) if k < 20 else rng.uniform(-1.5, 1.5, hex_x.motor_count) * hover
+        lam = np.ones(hex_x.motor_count) if k < 500 else rng.choice([0.0, 0.3, 1.0], hex_x.motor_count)
+        fast.step(u, lam)
+        general.step(u, lam)
+        assert fast._w == general._w and fast._q == general._q, k
+        assert fast.measured_rates == general.measured_rates and fast.euler_angles == general.euler_angles, k
+    assert np.abs(fast.true_rates_rad_s).max() > 1.0  # the run left the linear range
