@@ -52,7 +52,9 @@ class SquareReference:
     frequency_hz: np.ndarray
 
     def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
-        for i, (amplitude, frequency) in enumerate(zip(self.amplitude_rad_s, self.frequency_hz, strict=True)):
+        # On Python floats (the same double arithmetic): numpy scalars cost twice as much here.
+        amplitudes, frequencies = self.amplitude_rad_s.tolist(), self.frequency_hz.tolist()
+        for i, (amplitude, frequency) in enumerate(zip(amplitudes, frequencies, strict=True)):
             out[i] = amplitude if math.floor(2.0 * frequency * t_s) % 2 == 0 else -amplitude
         return out
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import logging
 import signal
 import sys
@@ -131,6 +132,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except LinkConfigError as exc:
         print(f"sitl-stub: {exc}", file=sys.stderr)
         return 2
+    gc.freeze()  # as companion run: what was built lives as long as the process; no collector passes over it
     try:
         eventloop.run(_serve(vehicle, args.connect, args.duration, signing))
     except LinkConfigError as exc:

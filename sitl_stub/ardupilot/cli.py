@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import signal
 import sys
@@ -103,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, DesignError, ValueError, OSError) as exc:
         print(f"sitl-stub: configuration error: {exc}", file=sys.stderr)
         return 2
+    gc.freeze()  # as companion run: what was built lives as long as the process; no collector passes over it
     try:
         eventloop.run(_serve(vehicle, args.connect, args.duration, args.speedup))
     except LinkConfigError as exc:
