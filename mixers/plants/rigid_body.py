@@ -430,9 +430,9 @@ class RigidBodyPlant:
 
     def _integrate_diagonal(self, moments: list[list[float]]) -> None:
         """:meth:`_integrate` for a diagonal inertia (every shipped frame), without the products
-        by its zero entries: the same operations on the non-zero terms, so the same numbers
-        (an exact zero may differ in sign only, which no later sum, product or comparison sees).
-        A fifth of a rigid-body step fewer."""
+        by its zero entries: the same operations on the non-zero terms, so the same numbers.
+        Only the sign of an exact zero can differ (``x + 0.0`` is ``+0.0`` for ``x = -0.0``),
+        which compares equal and changes no non-zero result. About a fifth of a step's time."""
         i0, i1, i2 = self._inertia[0], self._inertia[4], self._inertia[8]
         j0, j1, j2 = self._inverse_inertia[0], self._inverse_inertia[4], self._inverse_inertia[8]
         h = self.substep_s
