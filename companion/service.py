@@ -267,8 +267,10 @@ class Service:
             locked_before = loop.autopilot is not None
             if locked_before and loop.is_sample(msg):
                 self.samples_arrived += 1
-            commands = loop.handle(msg, arrival_s, source, send=self._send)  # sends as soon as ready
-            self._record_received()
+            try:
+                commands = loop.handle(msg, arrival_s, source, send=self._send)  # sends as soon as ready
+            finally:
+                self._record_received()  # also if handling raised: the tlog keeps what came in
             if not locked_before and loop.autopilot is not None:
                 self._on_locked(source)
             if commands:

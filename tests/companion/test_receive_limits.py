@@ -149,3 +149,18 @@ def test_the_tlog_records_each_sample_before_its_answer_stamped_on_arrival(tmp_p
     assert kinds[2:] == ["ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET", "SYS_STATUS"] * 5
     stamps = [t for t, _ in records]
     assert stamps == sorted(stamps)
+
+
+def test_a_message_whose_handling_raised_is_still_in_the_tlog(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    service, _ = locked_service(tmp_path)
+    autopilot = MavlinkCodec(1, 1, dialect="ardupilotmega")
+
+    def broken_handle(*args: object, **kwargs: object) -> list:
+        raise RuntimeError("handler bug")
+
+    monkeypatch.setattr(service.loop, "handle", broken_handle)
+    with pytest.raises(RuntimeError, match="handler bug"):
+        service._on_bytes(autopilot.encode(autopilot.mav.attitude_encode(100, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+                          AUTOPILOT)
+    service.tlog.close()
+    assert [m.get_type() for _, m in read_tlog(tmp_path / "run.tlog")][-1] == "ATTITUDE"
