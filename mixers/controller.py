@@ -15,7 +15,7 @@ It knows nothing of clocks or sockets: time enters only through k. Steps 1-4 giv
 what only step k+1 needs (step 5 and keeping ``e(k)``, ``v_d(k)``) is
 :meth:`RateController.settle`, which a live loop calls once its command has left and which
 the next step (or anything that reads or resets the state) does first otherwise: the same
-numbers either way, one fifth of a step off a loop's answer time.
+numbers either way, about 1 us of the 7 us paper step off a loop's answer time.
 
 Building one
 ------------
@@ -138,8 +138,7 @@ class RateController:
 
     def step(self, x: np.ndarray, r: np.ndarray, *, adapt: bool = True) -> ControlOutput:
         """Advance one control period. ``x`` and ``r`` have shape (n,), rad/s."""
-        if not self._settled:
-            self.settle()
+        self.settle()
         out = self.output
         out.x_r[...] = self._x_r  # slice assignment: np.copyto without its dispatch (0.08 vs 0.29 us)
         np.subtract(x, self._x_r, out=out.e)

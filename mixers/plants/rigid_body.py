@@ -152,6 +152,7 @@ class RigidBodyPlant:
         # Rows: thrust (N), roll, pitch, yaw moment (N m), per squared rotor speed.
         self._wrench_matrix = np.vstack([thrust_vector(frame), effectiveness_matrix(frame)])
         self._inertia, self._inverse_inertia = _inertia_coefficients(self.inertia_kg_m2)
+        # Entries 1, 2, 3, 5, 6, 7 of the row-major 3 x 3: the off-diagonal ones, of I and of I^-1.
         self._diagonal_inertia = all(
             values[i] == 0.0 for values in (self._inertia, self._inverse_inertia) for i in (1, 2, 3, 5, 6, 7))
         self._moment_matrix_T = self._wrench_matrix[1:].T
