@@ -1,7 +1,8 @@
 """Loop latency over loopback UDP, seen from a separate process playing the autopilot.
 
 For each rate the fake autopilot (:mod:`.peers` ``autopilot``) streams ATTITUDE and times
-the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against, one after the other:
+the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against, one after the other (the
+first, the echo and MAVSDK's callback thread back to back, since the targets compare them):
 
 - ``companion run`` as it ships (udpin, the paper's hexacopter scenario at that rate,
   ``eta0: max``): the keys ``p50_us``, ``p99_us``, ``max_us``, ``missed``, ``cpu_percent``;
@@ -127,17 +128,18 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
     samples = round(seconds * rate_hz)
     duration_s = str(120.0 + 3.0 * seconds)  # every peer stops by itself, even if never told to
     scenario = bench_scenario(folder, rate_hz)
+    # The three runs the targets compare come back to back: the machine drifts over minutes.
     ours = measure_listening(
         python_module("companion", "run", "--scenario", str(scenario),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
         "companion run", rate_hz, samples)
+    echo = measure_listening(python_module(_PEERS, "echo", "--duration", duration_s), "bare echo", rate_hz, samples)
+    callback = measure_mavsdk("mavsdk-callback", rate_hz, samples, float(duration_s))
     thrust = measure_listening(
         python_module("companion", "run", "--scenario", str(thrust_scenario(folder, rate_hz)),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
         "companion run, thrust axis", rate_hz, samples)
     lua = measure_ardupilot_lua(rate_hz, samples, folder, duration_s)
-    echo = measure_listening(python_module(_PEERS, "echo", "--duration", duration_s), "bare echo", rate_hz, samples)
-    callback = measure_mavsdk("mavsdk-callback", rate_hz, samples, float(duration_s))
     asyncio_api = measure_mavsdk("mavsdk-asyncio", rate_hz, samples, float(duration_s))
     offboard = measure_mavsdk("mavsdk-offboard", rate_hz, samples, float(duration_s))
     return {
