@@ -185,3 +185,27 @@ def test_command_map_round_trip():
     # c = 0 stops a rotor, c = 1 is full speed, NaN is treated as off.
     u = command_map.from_normalised(np.array([0.0, 1.0, np.nan, 2.0, -1.0, 0.5]))
     assert_allclose(u + command_map.hover_speed_squared, np.array([0, 1, 0, 1, 0, 0.5]) * 838.0**2, rtol=1e-15)
+
+
+def test_command_map_from_normalised_is_nan_to_num_and_clip_bit_for_bit():
+    """The fmax/minimum form gives the bits of the reference u = clip(nan_to_num(c), 0, 1) w_max^2 - w_h^2,
+    NaN, infinities, signed zeros, subnormals and out-of-range commands included; lists and float32 in."""
+    command_map = MotorCommandMap.for_frame(load_frame("hex_x"))
+
+    def reference(c):
+        c = np.nan_to_num(np.asarray(c, dtype=float), nan=0.0)
+        return np.clip(c, 0.0, 1.0) * command_map.max_speed_squared - command_map.hover_speed_squared
+
+    specials = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -0.0, 1.0 + 2.0**-52, 1.0 - 2.0**-53,
+                         5e-324, -5e-324, 1e308, -1e308])
+    rng = np.random.default_rng(7)
+    for k in range(5000):
+        c = rng.normal(0.5, 0.7, 6)
+        if k % 2:
+            c[rng.integers(0, 6, 3)] = rng.choice(specials, 3)
+        assert command_map.from_normalised(c).tobytes() == reference(c).tobytes(), c
+    for c in (specials[:6].tolist(), np.array([0.25, 1.5, -0.5, np.nan, np.inf, 1e-45], dtype=np.float32)):
+        assert command_map.from_normalised(c).tobytes() == reference(c).tobytes(), c
+    c = np.array([0.3, 0.6, 0.9, 1.0, 0.0, 0.5])
+    command_map.from_normalised(c)
+    assert c.tolist() == [0.3, 0.6, 0.9, 1.0, 0.0, 0.5]  # the caller's array is not written to
