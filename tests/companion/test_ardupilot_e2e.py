@@ -176,8 +176,11 @@ def test_companion_killed_mid_flight_script_returns_to_nominal_and_vehicle_flies
     nominal_from = min(t for t, _, seq, state in samples if t > last_table_s and state == 0 and seq == 0)
     # The script's stated times: no valid table for 1 s, then a 1 s ramp (plus the freshness of the
     # last table and one tick of slack each).
-    assert nominal_from - last_table_s <= SCRIPT_TIMEOUT_S + SCRIPT_RAMP_S + 3 * SCRIPT_TICK_S
-    assert nominal_from - last_table_s >= SCRIPT_TIMEOUT_S + SCRIPT_RAMP_S - 3 * SCRIPT_TICK_S
+    # In whole microseconds, as the messages carry them: a gap of exactly three ticks' slack is
+    # 2.0300000000000011 s as a float difference, over 1.0 + 1.0 + 0.03.
+    gap_us = round((nominal_from - last_table_s) * 1e6)
+    assert gap_us <= round((SCRIPT_TIMEOUT_S + SCRIPT_RAMP_S + 3 * SCRIPT_TICK_S) * 1e6)
+    assert gap_us >= round((SCRIPT_TIMEOUT_S + SCRIPT_RAMP_S - 3 * SCRIPT_TICK_S) * 1e6)
     assert adapted_until == pytest.approx(last_table_s + SCRIPT_TIMEOUT_S, abs=3 * SCRIPT_TICK_S)
     assert any(text.startswith("AAC: no table") and "to nominal in" in text for _, text in texts)  # the script says so
     assert any("nominal factors restored" in text for _, text in texts)
