@@ -50,7 +50,8 @@ class _MessageLayout:
     ``fields`` gives, in declaration (constructor) order, each field's index in the
     unpacked wire tuple and its element count (1: a scalar or a string). ``wire_values``
     reads a message's fields in wire order (a char field as the raw bytes pymavlink packs);
-    ``arrays`` gives the position and element count of each numeric array among them.
+    ``arrays`` gives the position and element count of each numeric array among them;
+    ``plain``: the unpacked wire tuple is the constructor's argument list as it is.
     """
 
     cls: type
@@ -61,11 +62,19 @@ class _MessageLayout:
     wire_values: Callable[[Any], tuple[Any, ...]]
     arrays: tuple[tuple[int, int], ...]
     msg_id_bytes: bytes
+    plain: bool
 
 
 def _as_tuple(getter: Callable[[Any], Any]) -> Callable[[Any], tuple[Any, ...]]:
     """attrgetter of one name returns the value itself; the encoder wants a tuple."""
     return lambda msg: (getter(msg),)
+
+
+def _is_plain(cls: Any) -> bool:
+    """Whether the unpacked wire tuple already is the constructor's argument list: fields in
+    declaration order on the wire, no arrays, no strings (ATTITUDE, HIGHRES_IMU, ...)."""
+    return (list(cls.orders) == list(range(len(cls.orders))) and not any(cls.array_lengths)
+            and "char" not in cls.fieldtypes)
 
 
 def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
@@ -88,7 +97,8 @@ def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
             wire_values=getter if len(names) > 1 else _as_tuple(getter),
             arrays=tuple((wire, cls.array_lengths[wire]) for wire, kind in enumerate(wire_kinds)
                          if cls.array_lengths[wire] and kind != "char"),
-            msg_id_bytes=msg_id.to_bytes(3, "little"))
+            msg_id_bytes=msg_id.to_bytes(3, "little"),
+            plain=_is_plain(cls))
     return layouts
 
 
@@ -269,7 +279,7 @@ class MavlinkCodec:
                 if crc != data[end - 2] | data[end - 1] << 8:
                     self.bad_packets += 1
                 else:
-                    msg = self._decode(layout, bytearray(data[start:end]), crc)
+                    msg = self._decode(layout, data, start, end, msg_id, crc)
                     if msg is None:
                         self.bad_packets += 1
                     else:
@@ -277,26 +287,31 @@ class MavlinkCodec:
             start = end
         return msgs
 
-    def _decode(self, layout: _MessageLayout, packet: bytearray, crc: int) -> MAVLink_message | None:
-        """pymavlink's ``MAVLink.decode`` for one framed, CRC-checked, unsigned MAVLink 2 packet."""
+    def _decode(self, layout: _MessageLayout, data: bytes, start: int, end: int, msg_id: int,
+                crc: int) -> MAVLink_message | None:
+        """pymavlink's ``MAVLink.decode`` for the framed, CRC-checked, unsigned MAVLink 2 packet
+        ``data[start:end]`` with id ``msg_id``."""
         unpacker = layout.unpacker
-        payload = bytes(packet[_HEADER_LEN_V2:-_CRC_LEN])
-        missing = unpacker.size - len(payload)
-        # MAVLink 2 trims trailing zero bytes; a newer sender may add extension fields.
-        payload = payload + bytes(missing) if missing > 0 else payload[:unpacker.size]
-        wire = unpacker.unpack(payload)
-        fields: list[Any] = [wire[start] if count == 1 else list(wire[start:start + count])
-                             for start, count in layout.fields]
-        for i in layout.string_fields:
-            fields[i] = fields[i].rstrip(b"\x00")
+        payload_start = start + _HEADER_LEN_V2
+        missing = unpacker.size - (end - _CRC_LEN - payload_start)
+        if missing > 0:  # MAVLink 2 trims trailing zero bytes
+            wire = unpacker.unpack(data[payload_start:end - _CRC_LEN] + bytes(missing))
+        else:  # a newer sender may add extension fields, which are ignored
+            wire = unpacker.unpack_from(data, payload_start)
+        if layout.plain:
+            fields: Any = wire
+        else:
+            fields = [wire[first] if count == 1 else list(wire[first:first + count]) for first, count in layout.fields]
+            for i in layout.string_fields:
+                fields[i] = fields[i].rstrip(b"\x00")
         try:
             msg = layout.cls(*fields)
         except Exception:  # as pymavlink's decode: a constructor that refuses the values
             return None
+        packet = bytearray(data[start:end]) if start or end != len(data) else bytearray(data)
         msg._signed = False
         msg._msgbuf = packet
         msg._payload = packet[6:-_CRC_LEN]  # pymavlink's own slice, kept for equal objects
         msg._crc = crc
-        msg._header = self._header_type(packet[7] | packet[8] << 8 | packet[9] << 16, 0, packet[3], packet[1],
-                                        packet[4], packet[5], packet[6])
+        msg._header = self._header_type(msg_id, 0, packet[3], packet[1], packet[4], packet[5], packet[6])
         return msg

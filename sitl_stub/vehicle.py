@@ -248,6 +248,7 @@ class Vehicle:
         self.config = config
         self.motor_count = motor_count
         self.command_map = MotorCommandMap.for_frame(scenario.frame)  # ConfigError without mass
+        self._hover_list = self.command_map.hover_speed_squared.tolist()
         self.plant: RatePlant = plant if plant is not None else make_plant(scenario)
         self._has_attitude = hasattr(self.plant, "euler_angles")  # the linear model has none
         self.counters = VehicleCounters()
@@ -491,18 +492,19 @@ class Vehicle:
 
     def _set_command(self, controls: list[float]) -> None:
         values = controls[: self.motor_count]
-        rejected = sum(1 for c in values if not 0.0 <= c <= 1.0)  # NaN fails both comparisons
-        if rejected:
-            self.counters.rejected_values += rejected
-            values = np.nan_to_num(np.asarray(values, dtype=float), nan=0.0, posinf=1.0, neginf=0.0)
-            self._commanded_u = self.command_map.from_normalised(values)
+        for c in values:
+            if not 0.0 <= c <= 1.0:  # NaN fails both comparisons
+                break
+        else:
+            # Valid commands: from_normalised's u = c w_max^2 - w_h^2 without its clipping (a
+            # no-op here), on Python floats: the same two IEEE operations per motor as the
+            # ufuncs, at a third of their cost on l-vectors.
+            max_sq = self.command_map.max_speed_squared
+            self._commanded_u = np.array([c * max_sq - trim for c, trim in zip(values, self._hover_list, strict=True)])
             return
-        # Valid commands: from_normalised's u = c w_max^2 - w_h^2 without its clipping (a no-op
-        # here), which costs a fifth of a rigid-body step.
-        u = np.array(values)
-        u *= self.command_map.max_speed_squared
-        u -= self.command_map.hover_speed_squared
-        self._commanded_u = u
+        self.counters.rejected_values += sum(1 for c in values if not 0.0 <= c <= 1.0)
+        values = np.nan_to_num(np.asarray(values, dtype=float), nan=0.0, posinf=1.0, neginf=0.0)
+        self._commanded_u = self.command_map.from_normalised(values)
 
     # --------------------------------------------------------------- commands
 

@@ -12,6 +12,7 @@ import random
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.generator.mavcrc import x25crc
 
 from mavio.codec import MavlinkCodec
 
@@ -115,6 +116,16 @@ def unknown_id_packet() -> bytes:
     return bytes(data)
 
 
+def extended_packet(msg: mavlink.MAVLink_message, extra: bytes) -> bytes:
+    """``msg`` as a newer sender packs it: ``extra`` payload bytes (fields this dialect lacks) appended."""
+    data = packet(msg)
+    payload = data[10:-2] + extra
+    header = bytes([data[0], len(payload)]) + data[2:10]
+    crc = x25crc(header[1:] + payload)
+    crc.accumulate(bytes([type(msg).crc_extra]))
+    return header + payload + crc.crc.to_bytes(2, "little")
+
+
 def mavlink1_packet() -> bytes:
     sender = mavlink.MAVLink(None, 1, 1)
     return ATTITUDE.pack(sender, force_mavlink1=True)
@@ -129,6 +140,9 @@ def signed_packet() -> bytes:
 
 @pytest.mark.parametrize("data", [
     packet(ATTITUDE) + packet(COMMAND) + packet(ATTITUDE, system=7),   # several packets
+    packet(mavlink.MAVLink_attitude_message(5, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0)),  # trailing zeros trimmed
+    extended_packet(ATTITUDE, b"\x01\x02\x03\x04") + packet(COMMAND),        # longer than this dialect's
+    extended_packet(COMMAND, b"\x05") + packet(ATTITUDE),
     corrupted(packet(ATTITUDE), 12),                                    # bad CRC (payload byte)
     corrupted(packet(ATTITUDE), len(packet(ATTITUDE)) - 1) + packet(COMMAND),  # bad CRC, then good
     packet(ATTITUDE)[:-3],                                              # truncated
@@ -139,7 +153,8 @@ def signed_packet() -> bytes:
     mavlink1_packet() + packet(ATTITUDE),                               # MAVLink 1
     signed_packet(),                                                    # signed (no key here)
     b"",
-], ids=["three", "bad-crc", "bad-crc-then-good", "truncated", "good-then-truncated", "junk-first",
+], ids=["three", "trimmed", "extended-plain", "extended",
+        "bad-crc", "bad-crc-then-good", "truncated", "good-then-truncated", "junk-first",
         "junk-after", "unknown-id", "mavlink1", "signed", "empty"])
 def test_awkward_datagrams_give_the_same_messages_and_counts(data: bytes) -> None:
     assert_parses_alike(data)

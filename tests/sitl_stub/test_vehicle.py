@@ -152,6 +152,21 @@ def test_actuator_commands_map_through_motor_command_map_and_bad_values_are_clip
     assert of_type(out, "ATTITUDE")
 
 
+def test_valid_commands_map_bit_for_bit_as_the_ufunc_formula() -> None:
+    """The float path of valid commands gives u = c w_max^2 - w_h^2 exactly as the NumPy ufuncs
+    (the same two IEEE operations per motor), including the bounds 0 and 1 and subnormals."""
+    vehicle = make_vehicle()
+    command_map = vehicle.command_map
+    rng = np.random.default_rng(7)
+    cases = [rng.uniform(0.0, 1.0, 6) for _ in range(500)]
+    cases += [np.array([0.0, 1.0, 5e-324, 1.0 - 2**-53, 0.5, 0.0]), np.zeros(6), np.ones(6)]
+    for c in cases:
+        controls = np.float32(c).astype(float).tolist()  # what #139 carries
+        vehicle.receive(actuator(controls))
+        expected = np.array(controls) * command_map.max_speed_squared - command_map.hover_speed_squared
+        assert vehicle._commanded_u.tobytes() == expected.tobytes()
+    assert vehicle.counters.rejected_values == 0
+
 def test_actuator_output_status_reports_applied_commands_at_most_50_hz() -> None:
     vehicle = make_vehicle(rate_hz=200)
     assert vehicle.actuator_status_decimation == 4
