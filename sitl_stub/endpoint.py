@@ -10,7 +10,8 @@ callback (no task switch, no queue). Tasks: ``heartbeat`` (HEARTBEAT + SYS_STATU
   missed periods are not simulated, so simulated time falls behind wall time by
   that much instead of bursting to catch up; or
 - ``lockstep-resend`` (lockstep): the vehicle steps once per actuator command inside
-  the receive callback and the new sample leaves at once. The first sample goes out
+  the receive callback and the new sample leaves at once (the step's ACTUATOR_OUTPUT_STATUS,
+  when due, right after it). The first sample goes out
   on the first peer heartbeat; while no command arrives, the current sample (same
   ``time_boot_ms``) is sent again every :data:`LOCKSTEP_RESEND_S` of wall time.
 
@@ -193,6 +194,7 @@ class StubEndpoint:
                 continue
             if replies:
                 self._send(replies)
+                self._send(vehicle.deferred_messages())  # after the sample the peer waits for
             if vehicle.counters.samples != samples:
                 self._last_sample_wall_s = time.monotonic()
         if self._lockstep and self._duration_s is not None and vehicle.time_s >= self._duration_s:
@@ -225,6 +227,7 @@ class StubEndpoint:
                 _log.debug("overrun: step %.1f ms late", (now - deadline) * 1e3)
                 deadline = now
             self._send(self.vehicle.step())
+            self._send(self.vehicle.deferred_messages())
 
     async def _lockstep_resend(self) -> None:
         vehicle = self.vehicle

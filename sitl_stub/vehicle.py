@@ -272,7 +272,8 @@ class Vehicle:
         self._last_command_s = 0.0
         self._commanded_u = np.zeros(motor_count)  # hover trim until the first command
         self._hover_u = np.zeros(motor_count)
-        self._applied_u = np.zeros(motor_count)
+        self._applied_u = np.zeros(motor_count)  # replaced each step, never changed in place
+        self._deferred_status: tuple[float, np.ndarray] | None = None  # (t_k, u applied from t_k)
         self._fallback_active = False
         # Built up front so that a design problem fails at start, not mid-flight; lockstep
         # never falls back.
@@ -323,7 +324,10 @@ class Vehicle:
     @property
     def applied_commands_norm(self) -> np.ndarray:
         """Normalised commands applied over the last step (hover trim before the first), shape (l,)."""
-        return self.command_map.to_normalised(self._applied_u, np.empty(self.motor_count), SquaredSpeeds.ABOUT_HOVER)
+        return self._normalised(self._applied_u)
+
+    def _normalised(self, u: np.ndarray) -> np.ndarray:
+        return self.command_map.to_normalised(u, np.empty(self.motor_count), SquaredSpeeds.ABOUT_HOVER)
 
     @property
     def rates_rad_s(self) -> np.ndarray:
@@ -333,10 +337,13 @@ class Vehicle:
     # --------------------------------------------------------------- stepping
 
     def step(self) -> list[Message]:
-        """Advance one control period from t_k to t_{k+1}; return the messages due.
+        """Advance one control period from t_k to t_{k+1}; return the messages due at once
+        (schedule announcements, then the sample).
 
         Lambda(t_k) (schedule and overrides) and the command in force (companion,
         fallback controller, or hover trim while disarmed) act over the whole period.
+        The step's ACTUATOR_OUTPUT_STATUS, when due, comes from :meth:`deferred_messages`,
+        to be sent after the sample: in lockstep the peer's answer waits for the sample alone.
         """
         t_s = self.time_s
         out: list[Message] = []
@@ -351,8 +358,18 @@ class Vehicle:
         if self.telemetry_enabled and k % self.telemetry_decimation == 0:
             out.extend(self.sample_messages())
         if k % self.actuator_status_decimation == 0:
-            out.append(self._actuator_output_status(t_s))
+            self._deferred_status = (t_s, self._applied_u)
         return out
+
+    def deferred_messages(self) -> list[Message]:
+        """What the last step reports after its sample: ACTUATOR_OUTPUT_STATUS (at most
+        50 Hz), built now from what that step applied; empty when none is due or once taken.
+        Only the last step's is kept: a caller that steps on without taking it loses it."""
+        due = self._deferred_status
+        if due is None:
+            return []
+        self._deferred_status = None
+        return [self._actuator_output_status(*due)]
 
     def _command_in_force(self) -> np.ndarray:
         if not self.armed:
@@ -455,8 +472,8 @@ class Vehicle:
         _log.info("statustext: %s", text)
         return self._statustext.messages(severity, text)
 
-    def _actuator_output_status(self, t_s: float) -> Message:
-        actuator = self.applied_commands_norm.tolist() + [0.0] * (32 - self.motor_count)
+    def _actuator_output_status(self, t_s: float, applied_u: np.ndarray) -> Message:
+        actuator = self._normalised(applied_u).tolist() + [0.0] * (32 - self.motor_count)
         return mavlink.MAVLink_actuator_output_status_message(round(t_s * 1e6), (1 << self.motor_count) - 1, actuator)
 
     def _on_heartbeat(self, msg: Message) -> list[Message]:
@@ -601,7 +618,8 @@ class Vehicle:
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda: self.heartbeat_messages()[:1],
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: lambda: self.heartbeat_messages()[1:],
             mavlink.MAVLINK_MSG_ID_ATTITUDE: lambda: self.sample_messages()[:1],
-            mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: lambda: [self._actuator_output_status(self.time_s)],
+            mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+                lambda: [self._actuator_output_status(self.time_s, self._applied_u)],
         }
         producer = producers.get(message_id)
         if producer is None:

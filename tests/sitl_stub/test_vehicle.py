@@ -173,13 +173,27 @@ def test_actuator_output_status_reports_applied_commands_at_most_50_hz() -> None
     statuses = []
     for k in range(8):
         c = [0.1 * (k % 5)] * 6
-        statuses += [(k, m) for m in of_type(vehicle.receive(actuator(c)), "ACTUATOR_OUTPUT_STATUS")]
+        replies = vehicle.receive(actuator(c))
+        assert of_type(replies, "ATTITUDE") and not of_type(replies, "ACTUATOR_OUTPUT_STATUS")  # the sample alone
+        statuses += [(k, m) for m in of_type(vehicle.deferred_messages(), "ACTUATOR_OUTPUT_STATUS")]
+        assert vehicle.deferred_messages() == []  # taken once
     assert [k for k, _ in statuses] == [3, 7]
     k, status = statuses[-1]
     assert status.active == 0b111111
     assert status.time_usec == k * 5000  # start of the step the command acted over
     assert_allclose(status.actuator[:6], [0.1 * (k % 5)] * 6, rtol=1e-7, atol=0)  # float32 controls
     assert status.actuator[6:] == [0.0] * 26
+
+
+def test_a_deferred_status_reports_the_step_it_belongs_to_when_taken_late() -> None:
+    """Built when taken, from what its own step applied, not from later commands."""
+    vehicle = make_vehicle(rate_hz=200)
+    for _ in range(4):
+        vehicle.receive(actuator([0.25] * 6))
+    vehicle.receive(actuator([0.75] * 6))  # step 4: no status due, the one of step 3 still waits
+    (status,) = vehicle.deferred_messages()
+    assert status.time_usec == 3 * 5000
+    assert_allclose(status.actuator[:6], [0.25] * 6, rtol=1e-7, atol=0)
 
 
 def test_messages_for_other_systems_and_unknown_messages_are_ignored() -> None:
