@@ -21,7 +21,7 @@ from companion.config import ServiceConfig
 from companion.notify import SystemdNotifier
 from companion.service import RunLimits, Service
 from mavio.codec import MavlinkCodec
-from mixers.scenario import load_scenario
+from mixers.scenario import load_scenario, resolve_scenario_path
 
 PYTHON = sys.executable
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -178,8 +178,15 @@ def test_watchdog_is_fed_by_answered_samples_not_by_a_timer(tmp_path: Path) -> N
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(notify_path))
     notify.setblocking(False)
-    scenario = load_scenario("sine")
-    service = Service(ServiceConfig(scenario="sine", connect="udpin://127.0.0.1:0"), scenario,
+    # Telemetry at 100 Hz, ten samples per 0.1 s feed check: at the sine scenario's own 10 Hz a
+    # check now and then saw no new sample and rightly fed the dog ("nothing to answer"), which
+    # made the stuck-handler count 1 in a loaded CI run.
+    sine_100_hz = tmp_path / "sine_100_hz.yaml"
+    sine_text = resolve_scenario_path("sine").read_text(encoding="utf-8")
+    sine_100_hz.write_text(sine_text.replace("rate_hz: 10\n", "rate_hz: 100\n"), encoding="utf-8")
+    scenario = load_scenario(sine_100_hz)
+    assert scenario.rate_hz == 100
+    service = Service(ServiceConfig(scenario=str(sine_100_hz), connect="udpin://127.0.0.1:0"), scenario,
                       limits=RunLimits(duration_s=60.0))
     service.notifier = SystemdNotifier({"NOTIFY_SOCKET": str(notify_path), "WATCHDOG_USEC": "200000"})
 
@@ -209,7 +216,7 @@ def test_watchdog_is_fed_by_answered_samples_not_by_a_timer(tmp_path: Path) -> N
         while service.link is None or service.link.local_address is None:
             await asyncio.sleep(0.01)
         stub = await asyncio.create_subprocess_exec(
-            PYTHON, "-m", "sitl_stub", "--scenario", "sine", "--connect",
+            PYTHON, "-m", "sitl_stub", "--scenario", str(sine_100_hz), "--connect",
             f"udpout://127.0.0.1:{service.link.local_address[1]}", stdout=asyncio.subprocess.DEVNULL, env=ENV)
         try:
             await wait_for_commands(service, 20, 20.0)
