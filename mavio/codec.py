@@ -308,7 +308,7 @@ class MavlinkCodec:
             msg = layout.cls(*fields)
         except Exception:  # as pymavlink's decode: a constructor that refuses the values
             return None
-        packet = bytearray(data[start:end]) if start or end != len(data) else bytearray(data)
+        packet = bytearray(data[start:end])
         msg._signed = False
         msg._msgbuf = packet
         msg._payload = packet[6:-_CRC_LEN]  # pymavlink's own slice, kept for equal objects

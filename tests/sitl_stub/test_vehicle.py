@@ -167,6 +167,7 @@ def test_valid_commands_map_bit_for_bit_as_the_ufunc_formula() -> None:
         assert vehicle._commanded_u.tobytes() == expected.tobytes()
     assert vehicle.counters.rejected_values == 0
 
+
 def test_actuator_output_status_reports_applied_commands_at_most_50_hz() -> None:
     vehicle = make_vehicle(rate_hz=200)
     assert vehicle.actuator_status_decimation == 4
