@@ -1,8 +1,11 @@
 """Loop latency over loopback UDP, seen from a separate process playing the autopilot.
 
 For each rate the fake autopilot (:mod:`.peers` ``autopilot``) streams ATTITUDE and times
-the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against, one after the other (the
-first, the echo and MAVSDK's callback thread back to back, since the targets compare them):
+the SET_ACTUATOR_CONTROL_TARGET that answers each sample, against the peers below. The
+three the targets compare (the first, the echo and MAVSDK's callback thread) run at once
+and take turns: in each of :data:`ROUNDS` rounds every one gets a warm-up and its share of
+the samples, so that the machine's drift over seconds and minutes (it changes the echo's
+p50 by 2x on these hosts) falls on all three alike. The other rows come one after the other.
 
 - ``companion run`` as it ships (udpin, the paper's hexacopter scenario at that rate,
   ``eta0: max``): the keys ``p50_us``, ``p99_us``, ``max_us``, ``missed``, ``cpu_percent``;
@@ -26,6 +29,7 @@ CPU is that of the answering process only, over the measured window.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +46,8 @@ _PEERS = "companion.bench.peers"
 _QUICK_SECONDS = 1.5
 _FULL_SECONDS = 60.0
 _WARMUP_S = 0.5
+#: Turns of the compared peers in a full run: 12 windows of 5 s each (one in --quick).
+ROUNDS = 12
 
 
 #: The ArduPilot run's vehicle: motor 3 of hex_x at 60 % from the start (the fault of
@@ -80,24 +86,38 @@ def _written(folder: Path, name: str, rate_hz: float, mapping: dict[str, Any]) -
     return path
 
 
-def _autopilot(port: int, pid: int, rate_hz: float, samples: int, what: str,
-               role: str = "autopilot", extra: Sequence[str] = ()) -> dict[str, Any]:
-    command = python_module(_PEERS, role, "--target", f"127.0.0.1:{port}", "--rate-hz", str(rate_hz),
-                            "--samples", str(samples), "--warmup", str(max(50, round(_WARMUP_S * rate_hz))),
-                            "--watch-pid", str(pid), *extra)
-    result = run_json(command, f"autopilot against {what}", timeout_s=60.0 + 3.0 * samples / rate_hz)
-    if result["answered"] + result["missed"] != result["due"]:
-        raise BenchError(f"{what}: {result['answered']} answered + {result['missed']} missed "
-                         f"!= {result['due']} samples due an answer")
-    return result
+def _autopilot(peers: Sequence[tuple[str, int, int]], rate_hz: float, samples: int, rounds: int = 1,
+               role: str = "autopilot", extra: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """One fake autopilot against ``peers`` (what, port, pid), taking turns for ``rounds``."""
+    targets = [argument for _, port, pid in peers for argument in ("--target", f"127.0.0.1:{port}",
+                                                                 "--watch-pid", str(pid))]
+    warmup = max(50, round(_WARMUP_S * rate_hz))
+    command = python_module(_PEERS, role, *targets, "--rate-hz", str(rate_hz), "--samples", str(samples),
+                            "--warmup", str(warmup), "--rounds", str(rounds), *extra)
+    names = " and ".join(what for what, _, _ in peers)
+    wall_s = len(peers) * (samples + rounds * warmup) / rate_hz
+    results: list[dict[str, Any]] = run_json(command, f"autopilot against {names}",
+                                             timeout_s=60.0 + 3.0 * wall_s)["peers"]
+    for (what, _, _), result in zip(peers, results, strict=True):
+        if result["answered"] + result["missed"] != result["due"]:
+            raise BenchError(f"{what}: {result['answered']} answered + {result['missed']} missed "
+                             f"!= {result['due']} samples due an answer")
+    return results
+
+
+def _start_peer(stack: contextlib.ExitStack, command: Sequence[str], what: str,
+                port: int | None = None) -> tuple[str, int, int]:
+    """Start a peer; (what, port, pid). ``port``: it listens there, else it prints
+    ``listening on udpin://HOST:PORT``."""
+    process, stderr = stack.enter_context(started(command))
+    return what, listening_port(process, what, stderr) if port is None else port, process.pid
 
 
 def measure_listening(command: Sequence[str], what: str, rate_hz: float, samples: int,
                       role: str = "autopilot", extra: Sequence[str] = ()) -> dict[str, Any]:
     """Round trips against a peer that prints ``listening on udpin://HOST:PORT``."""
-    with started(command) as (process, stderr):
-        port = listening_port(process, what, stderr)
-        return _autopilot(port, process.pid, rate_hz, samples, what, role, extra)
+    with contextlib.ExitStack() as stack:
+        return _autopilot([_start_peer(stack, command, what)], rate_hz, samples, 1, role, extra)[0]
 
 
 def measure_ardupilot_lua(rate_hz: float, samples: int, folder: Path, duration_s: str) -> dict[str, Any]:
@@ -117,24 +137,39 @@ def measure_ardupilot_lua(rate_hz: float, samples: int, folder: Path, duration_s
     return result
 
 
-def measure_mavsdk(role: str, rate_hz: float, samples: int, duration_s: float) -> dict[str, Any]:
-    """Round trips against a MAVSDK peer listening on a port chosen here."""
+def _start_mavsdk(stack: contextlib.ExitStack, role: str, duration_s: float) -> tuple[str, int, int]:
+    """A MAVSDK peer listening on a port chosen here."""
     port = free_udp_port()
-    with started(python_module(_PEERS, role, "--port", str(port), "--duration", str(duration_s))) as (process, _):
-        return _autopilot(port, process.pid, rate_hz, samples, f"MAVSDK {role}")
+    return _start_peer(stack, python_module(_PEERS, role, "--port", str(port), "--duration", str(duration_s)),
+                       f"MAVSDK {role}", port)
 
 
-def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
+def measure_mavsdk(role: str, rate_hz: float, samples: int, duration_s: float) -> dict[str, Any]:
+    """Round trips against a MAVSDK peer."""
+    with contextlib.ExitStack() as stack:
+        return _autopilot([_start_mavsdk(stack, role, duration_s)], rate_hz, samples)[0]
+
+
+def measure_compared(scenario: Path, rate_hz: float, samples: int, rounds: int,
+                     duration_s: float) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """``companion run``, the bare echo and MAVSDK's callback thread, taking turns (module docstring)."""
+    with contextlib.ExitStack() as stack:
+        peers = [
+            _start_peer(stack, python_module("companion", "run", "--scenario", str(scenario), "--connect",
+                                             "udpin://127.0.0.1:0", "--duration", str(duration_s)), "companion run"),
+            _start_peer(stack, python_module(_PEERS, "echo", "--duration", str(duration_s)), "bare echo"),
+            _start_mavsdk(stack, "mavsdk-callback", duration_s),
+        ]
+        ours, echo, callback = _autopilot(peers, rate_hz, samples, rounds)
+    return ours, echo, callback
+
+
+def bench_rate(rate_hz: float, seconds: float, folder: Path, rounds: int) -> dict[str, Any]:
     samples = round(seconds * rate_hz)
-    duration_s = str(120.0 + 3.0 * seconds)  # every peer stops by itself, even if never told to
+    # Every peer stops by itself, even if never told to (the compared three wait for their turns).
+    duration_s = str(120.0 + 9.0 * seconds)
     scenario = bench_scenario(folder, rate_hz)
-    # The three runs the targets compare come back to back: the machine drifts over minutes.
-    ours = measure_listening(
-        python_module("companion", "run", "--scenario", str(scenario),
-                      "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
-        "companion run", rate_hz, samples)
-    echo = measure_listening(python_module(_PEERS, "echo", "--duration", duration_s), "bare echo", rate_hz, samples)
-    callback = measure_mavsdk("mavsdk-callback", rate_hz, samples, float(duration_s))
+    ours, echo, callback = measure_compared(scenario, rate_hz, samples, rounds, float(duration_s))
     thrust = measure_listening(
         python_module("companion", "run", "--scenario", str(thrust_scenario(folder, rate_hz)),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
@@ -146,6 +181,7 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
         "samples": samples,
         "p50_us": ours["p50_us"], "p99_us": ours["p99_us"], "max_us": ours["max_us"],
         "answered": ours["answered"], "missed": ours["missed"], "cpu_percent": ours["cpu_percent"],
+        "compared_windows": ours["windows"],
         "echo_p50_us": echo["p50_us"], "echo_p99_us": echo["p99_us"], "echo_max_us": echo["max_us"],
         "echo_missed": echo["missed"], "echo_cpu_percent": echo["cpu_percent"],
         "mavsdk_p50_us": callback["p50_us"], "mavsdk_p99_us": callback["p99_us"],
@@ -169,6 +205,6 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
 
 
 def run(quick: bool) -> dict[str, dict[str, Any]]:
-    seconds = _QUICK_SECONDS if quick else _FULL_SECONDS
+    seconds, rounds = (_QUICK_SECONDS, 1) if quick else (_FULL_SECONDS, ROUNDS)
     with tempfile.TemporaryDirectory(prefix="companion-bench-") as folder:
-        return {str(rate): bench_rate(rate, seconds, Path(folder)) for rate in RATES_HZ}
+        return {str(rate): bench_rate(rate, seconds, Path(folder), rounds) for rate in RATES_HZ}

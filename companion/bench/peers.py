@@ -5,9 +5,15 @@ Roles:
 - ``autopilot``: plays the autopilot. Sends HEARTBEAT (1 Hz) and ATTITUDE at ``--rate-hz``
   to ``--target``, times every SET_ACTUATOR_CONTROL_TARGET (#139) that answers a sample
   (matched by ``time_usec = time_boot_ms * 1000``, the sample's own time) and prints one
-  JSON object: round trips in microseconds, samples, due (samples due an answer),
-  answered, missed, #139 received, and the CPU use of ``--watch-pid`` over the measured
-  window (``/proc/PID/stat`` utime + stime, all threads).
+  JSON object, ``{"peers": [...]}``, one entry per target: round trips in microseconds,
+  samples, due (samples due an answer), answered, missed, #139 received, and the CPU use
+  of its ``--watch-pid`` over its measured windows (``/proc/PID/stat`` utime + stime, all
+  threads). With several ``--target`` (each with its ``--watch-pid``), the targets take
+  turns: ``--rounds`` rounds, in each a warm-up and ``samples / rounds`` measured samples
+  to every target in order, so that a drift of the machine over seconds or minutes falls
+  on all of them alike. A target waiting for its turn gets heartbeats but no telemetry,
+  and its autopilot clock jumps by the wall time it waited (a telemetry gap, as a real
+  autopilot's would).
 - ``autopilot-ardupilot``: the same, playing ArduPilot with the shipped Lua bridge
   (:mod:`.ardupilot_side`): AAC_SAMP out, AAC_MIX tables back (``--scenario``: the
   companion's, for the frame, rate and reference).
@@ -29,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import math
 import os
@@ -112,6 +119,7 @@ class FakeAutopilot:
         self.answered_times: set[int] = set()  # time keys the peer answered
         self.sent_ns: dict[int, int] = {}  # time key -> send time, for the measured samples
         self.round_trips_ns: list[int] = []
+        self.last_sample_s: float | None = None  # perf_counter time the last sample was sent
 
     def close(self) -> None:
         self.sock.close()
@@ -146,8 +154,8 @@ class FakeAutopilot:
         return bool(self.sent_ns)
 
     def report(self) -> dict[str, object]:
-        """What this autopilot saw beside the round trips (for the JSON line)."""
-        return {"replies_139": self.replies_139}
+        """What this autopilot saw beside the round trips and the #139 count (for the JSON line)."""
+        return {}
 
     def _heartbeat_if_due(self, now_s: float) -> None:
         if now_s >= self.next_heartbeat_s:
@@ -160,9 +168,22 @@ class FakeAutopilot:
         self.mav.seq = (self.mav.seq + 1) % 256
         sent_ns = time.perf_counter_ns()
         self.sock.sendto(packet, self.target)
+        self.last_sample_s = sent_ns * 1e-9
         self.sample_times.append(key)
         if measured:
             self.sent_ns[key] = sent_ns
+
+    def catch_up_clock(self) -> None:
+        """After a wait longer than a period without sending a sample (a handshake retry, a turn
+        of another target): the clock of the next sample moves on by the wall time waited."""
+        if self.last_sample_s is not None:
+            waited_s = time.perf_counter() - self.last_sample_s - self.period_s
+            self.sample_ms += max(0.0, waited_s) * 1000.0
+
+    def give_up_waiting(self) -> None:
+        """The measured samples still unanswered stay missed: an answer that comes later is
+        not a round trip of this window."""
+        self.sent_ns.clear()
 
     def receive_until(self, deadline_s: float) -> bool:
         """Read answers until ``deadline_s`` (perf_counter seconds); True if any answer came."""
@@ -195,19 +216,22 @@ class FakeAutopilot:
         while time.perf_counter() < deadline:
             self._heartbeat_if_due(time.perf_counter())
             self.next_heartbeat_s = min(self.next_heartbeat_s, time.perf_counter() + _HANDSHAKE_PERIOD_S)
+            self.catch_up_clock()
             self._send_sample(measured=False)
-            self.sample_ms += _HANDSHAKE_PERIOD_S * 1000.0
             if self.receive_until(time.perf_counter() + _HANDSHAKE_PERIOD_S):
                 return
         raise TimeoutError(f"no answer from {self.target} within {_HANDSHAKE_TIMEOUT_S:g} s")
 
-    def stream(self, samples: int, *, measured: bool) -> None:
-        """``samples`` samples at the rate; answers read in between. A send that falls
-        more than a period behind restarts the schedule rather than bursting."""
+    def stream(self, samples: int, *, measured: bool, waiting: Sequence[FakeAutopilot] = ()) -> None:
+        """``samples`` samples at the rate; answers read in between; the autopilots ``waiting``
+        for their turn get their heartbeats. A send that falls more than a period behind
+        restarts the schedule rather than bursting."""
         next_s = time.perf_counter()
         for _ in range(samples):
             now = time.perf_counter()
             self._heartbeat_if_due(now)
+            for other in waiting:
+                other._heartbeat_if_due(now)
             if now - next_s > self.period_s:
                 next_s = now
             self.receive_until(next_s)
@@ -217,8 +241,9 @@ class FakeAutopilot:
 
 
 def due_and_missed(sample_times: Sequence[int], answered: set[int] | frozenset[int], first: int,
-                   every: int) -> tuple[int, int]:
-    """Samples from index ``first`` on that were due an answer, and how many of those got none.
+                   every: int, end: int | None = None) -> tuple[int, int]:
+    """Samples from index ``first`` to ``end`` (default: the last) that were due an answer, and
+    how many of those got none.
 
     A peer that answers every ``every``-th sample it counts is due on the sample ``every``
     after the last one it answered (before ``first`` too). An answer off that grid means the
@@ -227,7 +252,7 @@ def due_and_missed(sample_times: Sequence[int], answered: set[int] | frozenset[i
     """
     anchor = next((i for i in range(first - 1, -1, -1) if sample_times[i] in answered), None)
     due = missed = 0
-    for i in range(first, len(sample_times)):
+    for i in range(first, len(sample_times) if end is None else end):
         hit = sample_times[i] in answered
         if hit and (anchor is None or (i - anchor) % every):
             anchor = i
@@ -237,44 +262,82 @@ def due_and_missed(sample_times: Sequence[int], answered: set[int] | frozenset[i
     return due, missed
 
 
-def run_autopilot(args: argparse.Namespace) -> int:
-    host, port = args.target.rsplit(":", 1)
-    target = (host, int(port))
-    if args.role == "autopilot-ardupilot":
-        from .ardupilot_side import FakeArdupilot
+@dataclasses.dataclass
+class _Windows:
+    """What one target's measured windows add up to."""
 
-        autopilot: FakeAutopilot = FakeArdupilot(target, args.rate_hz, args.scenario)
-    else:
-        autopilot = FakeAutopilot(target, args.rate_hz)
-    try:
-        autopilot.handshake()
-        autopilot.stream(args.warmup, measured=False)
-        autopilot.replies_139 = 0
-        first_measured = len(autopilot.sample_times)
-        cpu_start_s, wall_start_s = process_cpu_s(args.watch_pid), time.perf_counter()
-        autopilot.stream(args.samples, measured=True)
-        drain_deadline = time.perf_counter() + _DRAIN_S
-        while autopilot.awaiting_answers() and time.perf_counter() < drain_deadline:
-            autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
-        cpu_end_s, wall_end_s = process_cpu_s(args.watch_pid), time.perf_counter()
-    finally:
-        autopilot.close()
+    bounds: list[tuple[int, int]] = dataclasses.field(default_factory=list)  # [first, end) into sample_times
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    replies_139: int = 0
+
+
+def _measure_window(autopilot: FakeAutopilot, pid: int, samples: int, warmup: int,
+                    waiting: Sequence[FakeAutopilot], windows: _Windows) -> None:
+    autopilot.catch_up_clock()
+    autopilot.stream(warmup, measured=False, waiting=waiting)
+    first, replies_before = len(autopilot.sample_times), autopilot.replies_139
+    cpu_start_s, wall_start_s = process_cpu_s(pid), time.perf_counter()
+    autopilot.stream(samples, measured=True, waiting=waiting)
+    drain_deadline = time.perf_counter() + _DRAIN_S
+    while autopilot.awaiting_answers() and time.perf_counter() < drain_deadline:
+        autopilot.receive_until(min(drain_deadline, time.perf_counter() + 0.01))
+    cpu_end_s, wall_end_s = process_cpu_s(pid), time.perf_counter()
+    autopilot.give_up_waiting()
+    windows.bounds.append((first, len(autopilot.sample_times)))
+    windows.cpu_s += cpu_end_s - cpu_start_s
+    windows.wall_s += wall_end_s - wall_start_s
+    windows.replies_139 += autopilot.replies_139 - replies_before
+
+
+def _result(autopilot: FakeAutopilot, samples: int, windows: _Windows) -> dict[str, object]:
     trips = sorted(autopilot.round_trips_ns)
-    due, missed = due_and_missed(autopilot.sample_times, autopilot.answered_times, first_measured,
-                                 autopilot.answer_every)
-    result = {
-        "samples": args.samples,
+    due = missed = 0
+    for first, end in windows.bounds:
+        window_due, window_missed = due_and_missed(autopilot.sample_times, autopilot.answered_times, first,
+                                                   autopilot.answer_every, end)
+        due, missed = due + window_due, missed + window_missed
+    return {
+        "samples": samples,
         "due": due,
         "answered": len(trips),
         "missed": missed,
         "p50_us": percentile_us(trips, 0.50),
         "p99_us": percentile_us(trips, 0.99),
         "max_us": trips[-1] / 1000.0 if trips else math.nan,
-        "cpu_percent": 100.0 * (cpu_end_s - cpu_start_s) / (wall_end_s - wall_start_s),
-        "wall_s": wall_end_s - wall_start_s,
+        "cpu_percent": 100.0 * windows.cpu_s / windows.wall_s,
+        "wall_s": windows.wall_s,
+        "windows": len(windows.bounds),
+        "replies_139": windows.replies_139,
         **autopilot.report(),
     }
-    print(json.dumps(result), flush=True)
+
+
+def run_autopilot(args: argparse.Namespace) -> int:
+    autopilots: list[FakeAutopilot] = []
+    try:
+        for target in args.target:
+            host, port = target.rsplit(":", 1)
+            if args.role == "autopilot-ardupilot":
+                from .ardupilot_side import FakeArdupilot
+
+                autopilots.append(FakeArdupilot((host, int(port)), args.rate_hz, args.scenario))
+            else:
+                autopilots.append(FakeAutopilot((host, int(port)), args.rate_hz))
+        for autopilot in autopilots:
+            autopilot.handshake()
+        windows = [_Windows() for _ in autopilots]
+        for turn in range(args.rounds):
+            # An even share of the samples per round; the remainder goes to the first rounds.
+            samples = args.samples // args.rounds + (turn < args.samples % args.rounds)
+            for index, (autopilot, pid) in enumerate(zip(autopilots, args.watch_pid, strict=True)):
+                waiting = autopilots[:index] + autopilots[index + 1:]
+                _measure_window(autopilot, pid, samples, args.warmup, waiting, windows[index])
+    finally:
+        for autopilot in autopilots:
+            autopilot.close()
+    peers = [_result(autopilot, args.samples, window) for autopilot, window in zip(autopilots, windows, strict=True)]
+    print(json.dumps({"peers": peers}), flush=True)
     return 0
 
 
@@ -437,11 +500,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--report-after", type=int, default=0, metavar="N",
                         help="echo: print the wall time from the 1st to the Nth answer (JSON)")
     parser.add_argument("--port", type=int, default=0, help="MAVSDK roles: UDP port to listen on")
-    parser.add_argument("--target", metavar="HOST:PORT", help="autopilot: where the peer listens")
+    parser.add_argument("--target", metavar="HOST:PORT", action="append", default=[],
+                        help="autopilot: where a peer listens (repeat for peers that take turns)")
     parser.add_argument("--rate-hz", type=float, default=1000.0, help="autopilot: ATTITUDE rate")
-    parser.add_argument("--samples", type=int, default=1000, help="autopilot: measured samples")
-    parser.add_argument("--warmup", type=int, default=200, help="autopilot: samples sent before measuring")
-    parser.add_argument("--watch-pid", type=int, help="autopilot: the answering process, for its CPU use")
+    parser.add_argument("--samples", type=int, default=1000, help="autopilot: measured samples per target")
+    parser.add_argument("--warmup", type=int, default=200, help="autopilot: samples sent before each measured window")
+    parser.add_argument("--watch-pid", type=int, action="append", default=[],
+                        help="autopilot: the answering process of each --target, in order, for its CPU use")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="autopilot: measured windows per target, the targets taking turns")
     parser.add_argument("--scenario", metavar="SCENARIO",
                         help="autopilot-ardupilot: the companion's scenario (frame, rate, reference)")
     return parser
@@ -449,9 +516,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.role.startswith("autopilot") and (args.target is None or args.watch_pid is None):
-        print(f"companion.bench.peers: {args.role} needs --target and --watch-pid", file=sys.stderr)
-        return 2
+    if args.role.startswith("autopilot"):
+        if not args.target or len(args.watch_pid) != len(args.target):
+            print(f"companion.bench.peers: {args.role} needs a --watch-pid for each --target, at least one; "
+                  f"found {len(args.target)} --target and {len(args.watch_pid)} --watch-pid", file=sys.stderr)
+            return 2
+        if not 1 <= args.rounds <= args.samples:
+            print(f"companion.bench.peers: --rounds: expected 1 to --samples ({args.samples}), found {args.rounds}",
+                  file=sys.stderr)
+            return 2
     if args.role == "autopilot-ardupilot" and args.scenario is None:
         print("companion.bench.peers: autopilot-ardupilot needs --scenario", file=sys.stderr)
         return 2

@@ -12,7 +12,7 @@ import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from typing import IO
+from typing import IO, Any
 
 START_TIMEOUT_S = 30.0
 _ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -83,7 +83,7 @@ def listening_port(process: subprocess.Popen, what: str, stderr: IO[str]) -> int
     return int(line.rsplit(":", 1)[1])
 
 
-def run_json(command: Sequence[str], what: str, timeout_s: float) -> dict[str, float]:
+def run_json(command: Sequence[str], what: str, timeout_s: float) -> dict[str, Any]:
     """Run a reporting process to its end; its last stdout line is a JSON object."""
     try:
         done = subprocess.run(list(command), check=False, capture_output=True, text=True, env=_ENV, timeout=timeout_s)

@@ -12,7 +12,8 @@ JSON keys (times in microseconds)::
          rigid_body_lockstep_echo_x_realtime}
     machine.{...}  (versions, cores, load average, duration of the run)
 
-``thrust_*``: ``companion run`` with ``allocation: {axes: moments_and_thrust}``;
+``compared_windows``: the turns the first row, the echo and MAVSDK's callback thread took
+(:mod:`.latency`); ``thrust_*``: ``companion run`` with ``allocation: {axes: moments_and_thrust}``;
 ``ardupilot_lua_*``: ``companion run --output ardupilot-lua`` against a fake ArduPilot with
 the Lua bridge, one AAC_MIX per 4 AAC_SAMP (``missed`` of the samples due one).
 
@@ -116,7 +117,8 @@ def format_table(results: dict[str, Any]) -> str:
     lines.append("")
     lines.append("loop round trip (us), CPU (%)       p50      p99      max  missed   CPU")
     for rate, row in results["loop"].items():
-        lines.append(f"  {rate} Hz, {row['samples']} samples")
+        lines.append(f"  {rate} Hz, {row['samples']} samples (the first row, the echo and MAVSDK's callback thread "
+                     f"in {row['compared_windows']} turns)")
         for label, prefix in _LOOP_ROWS:
             lines.append(f"    {label:<28s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
                          f"{row[f'{prefix}max_us']:8.0f} {row[f'{prefix}missed']:7d} "

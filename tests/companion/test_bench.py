@@ -5,6 +5,7 @@ No timing asserts: the figures are only checked to exist, be finite and be consi
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -12,6 +13,8 @@ import select
 import socket
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -84,6 +87,103 @@ def test_due_and_missed_without_an_answer_before_the_window_starts_at_the_first_
     times = list(range(10))
     assert due_and_missed(times, {6}, first=0, every=4) == (1, 0)
     assert due_and_missed(times, set(), first=0, every=4) == (0, 0)
+
+
+def test_due_and_missed_counts_only_up_to_the_end_of_a_window() -> None:
+    times = list(range(100, 120))
+    answered = set(times) - {104, 115}
+    assert due_and_missed(times, answered, first=2, every=1, end=10) == (8, 1)  # 104 in, 115 after
+    assert due_and_missed(times, answered, first=10, every=1) == (10, 1)
+    assert due_and_missed(times, {103, 107, 111, 115}, first=4, every=4, end=12) == (2, 0)  # 107, 111
+
+
+class _RecordingEcho:
+    """A peer in this process: answers each ATTITUDE with a #139 carrying its time and records
+    (arrival time, message type, time_boot_ms) of everything that reaches it."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.arrivals: list[tuple[float, str, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        while not self._stop.is_set():
+            if not select.select([self.sock], [], [], 0.05)[0]:
+                continue
+            data, sender = self.sock.recvfrom(2048)
+            now = time.perf_counter()
+            for msg in parser.parse_buffer(data) or []:
+                self.arrivals.append((now, msg.get_type(), getattr(msg, "time_boot_ms", -1)))
+                if msg.get_type() == "ATTITUDE":
+                    self.sock.sendto(encoded_command(msg.time_boot_ms * 1000), sender)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.sock.close()
+
+
+@pytest.mark.parametrize(("arguments", "said"), [
+    (["--target", "127.0.0.1:9"], "needs a --watch-pid for each --target"),
+    (["--target", "127.0.0.1:9", "--watch-pid", "1", "--target", "127.0.0.1:10"], "found 2 --target and 1 --watch-pid"),
+    (["--watch-pid", "1"], "found 0 --target"),
+    (["--target", "127.0.0.1:9", "--watch-pid", "1", "--rounds", "0"],
+     "--rounds: expected 1 to --samples (1000), found 0"),
+    (["--target", "127.0.0.1:9", "--watch-pid", "1", "--samples", "3", "--rounds", "4"], "found 4"),
+])
+def test_autopilot_refuses_targets_without_their_pids_and_impossible_rounds(arguments: list[str], said: str) -> None:
+    done = subprocess.run([sys.executable, "-m", "companion.bench.peers", "autopilot", *arguments],
+                          capture_output=True, text=True, timeout=30, check=False)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.count("\n") == 1 and said in done.stderr, done.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(60)
+def test_autopilot_against_several_peers_gives_them_turns_and_each_its_own_figures() -> None:
+    rate_hz, samples, rounds, warmup = 100.0, 300, 2, 50  # windows of 2 s: 50 warm-up + 150 measured
+    peers = [_RecordingEcho(), _RecordingEcho()]
+    targets = [arg for peer in peers for arg in ("--target", f"127.0.0.1:{peer.port}", "--watch-pid", str(os.getpid()))]
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "companion.bench.peers", "autopilot", *targets,
+             "--rate-hz", str(rate_hz), "--samples", str(samples), "--warmup", str(warmup), "--rounds", str(rounds)],
+            capture_output=True, text=True, timeout=50, check=False)
+    finally:
+        for peer in peers:
+            peer.close()
+    assert done.returncode == 0, done.stderr
+    results = json.loads(done.stdout.splitlines()[-1])["peers"]
+    assert len(results) == 2
+    for result in results:
+        assert (result["samples"], result["due"], result["answered"], result["missed"]) == (samples,) * 3 + (0,)
+        # An answer to the last warm-up sample may come inside the window: one more #139 a window.
+        assert result["windows"] == rounds and samples <= result["replies_139"] <= samples + rounds
+        assert result["wall_s"] == pytest.approx(samples / rate_hz, rel=0.2)
+
+    # Turns: the ATTITUDE streams alternate, handshakes first (A B), then a window each per round.
+    attitudes = sorted((t, index) for index, peer in enumerate(peers)
+                       for t, kind, _ in peer.arrivals if kind == "ATTITUDE")
+    turns = [index for k, (_, index) in enumerate(attitudes) if k == 0 or attitudes[k - 1][1] != index]
+    assert turns == [0, 1] * (rounds + 1)
+    for index, peer in enumerate(peers):
+        stream = [(t, ms) for t, kind, ms in peer.arrivals if kind == "ATTITUDE"]
+        # The clock jumps by the wall time waited for a turn (the other's 2 s window), as a
+        # real autopilot's would across a telemetry gap.
+        jumps = [(t1 - t0, (ms1 - ms0) * 1e-3) for (t0, ms0), (t1, ms1) in itertools.pairwise(stream)
+                 if t1 - t0 > 1.0]
+        assert len(jumps) == rounds - 1 + index  # B also waited for A's first window
+        for wall_s, clock_s in jumps:
+            assert clock_s == pytest.approx(wall_s, abs=0.02)
+        # A peer waiting for its turn still gets its 1 Hz heartbeat.
+        beats = [t for t, kind, _ in peer.arrivals if kind == "HEARTBEAT"]
+        assert max(b - a for a, b in itertools.pairwise(beats)) < 1.3
 
 
 NOMINAL_HEX = nominal_factor_table(load_scenario("ardupilot_hex_fault").frame)
@@ -237,7 +337,8 @@ def run_against_fake_ardupilot(tmp_path: Path, processes, effectiveness: list[fl
     finally:
         processes.stop(companion)
     assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout.splitlines()[-1])
+    (result,) = json.loads(done.stdout.splitlines()[-1])["peers"]
+    return result
 
 
 @pytest.mark.timeout(120)
@@ -297,6 +398,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         samples = row["samples"]
         assert samples == round(1.5 * int(rate))  # --quick: 1.5 s per figure
         assert row["answered"] + row["missed"] == samples
+        assert row["compared_windows"] == 1  # --quick: one turn each
         for prefix in ("echo_", "mavsdk_", "mavsdk_asyncio_"):
             assert 0 <= row[f"{prefix}missed"] <= samples
         for prefix in ("", "echo_", "mavsdk_", "mavsdk_asyncio_"):
