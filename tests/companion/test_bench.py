@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.bench import latency
 from companion.bench.ardupilot_side import FakeArdupilot, table_refusal
-from companion.bench.peers import due_and_missed, percentile_us, reply_time_usec
+from companion.bench.peers import FakeAutopilot, due_and_missed, percentile_us, reply_time_usec
 from companion.bridge.ardupilot.install import install_script
 from companion.outputs.ardupilot_lua import TABLE_EVERY_SAMPLES, table_payload
 from mixers.ardupilot import nominal_factor_table
@@ -97,6 +97,24 @@ def test_due_and_missed_counts_only_up_to_the_end_of_a_window() -> None:
     assert due_and_missed(times, {103, 107, 111, 115}, first=4, every=4, end=12) == (2, 0)  # 107, 111
 
 
+def test_autopilot_clock_catches_up_with_the_wall_time_waited_since_its_last_sample() -> None:
+    autopilot = FakeAutopilot(("127.0.0.1", 9), 100.0)  # the discard port: nothing listens
+    try:
+        autopilot.catch_up_clock()  # nothing sent yet: nothing to catch up
+        assert autopilot.sample_ms == 1000.0
+        autopilot._send_sample(measured=False)
+        assert autopilot.sample_ms == 1010.0
+        autopilot.catch_up_clock()  # on schedule (well within a period): no jump
+        assert 1010.0 <= autopilot.sample_ms < 1010.0 + 5.0
+        autopilot.last_sample_s = time.perf_counter() - 0.5  # half a second without a sample
+        before = autopilot.sample_ms
+        autopilot.catch_up_clock()
+        # The next sample is stamped 0.5 s after the last one: 10 ms of it the period already added.
+        assert 490.0 <= autopilot.sample_ms - before < 490.0 + 50.0
+    finally:
+        autopilot.close()
+
+
 class _RecordingEcho:
     """A peer in this process: answers each ATTITUDE with a #139 carrying its time and records
     (arrival time, message type, time_boot_ms) of everything that reaches it."""
@@ -165,7 +183,8 @@ def test_autopilot_against_several_peers_gives_them_turns_and_each_its_own_figur
         assert (result["samples"], result["due"], result["answered"], result["missed"]) == (samples,) * 3 + (0,)
         # An answer to the last warm-up sample may come inside the window: one more #139 a window.
         assert result["windows"] == rounds and samples <= result["replies_139"] <= samples + rounds
-        assert result["wall_s"] == pytest.approx(samples / rate_hz, rel=0.2)
+        # Its own windows' wall time (3 s of samples), not the run's (the other's windows too: 6 s more).
+        assert result["wall_s"] == pytest.approx(samples / rate_hz, rel=0.5)
 
     # Turns: the ATTITUDE streams alternate, handshakes first (A B), then a window each per round.
     attitudes = sorted((t, index) for index, peer in enumerate(peers)
@@ -180,7 +199,7 @@ def test_autopilot_against_several_peers_gives_them_turns_and_each_its_own_figur
                  if t1 - t0 > 1.0]
         assert len(jumps) == rounds - 1 + index  # B also waited for A's first window
         for wall_s, clock_s in jumps:
-            assert clock_s == pytest.approx(wall_s, abs=0.02)
+            assert clock_s == pytest.approx(wall_s, abs=0.05)  # delivery jitter; without the jump: 2 s off
         # A peer waiting for its turn still gets its 1 Hz heartbeat.
         beats = [t for t, kind, _ in peer.arrivals if kind == "HEARTBEAT"]
         assert max(b - a for a, b in itertools.pairwise(beats)) < 1.3
