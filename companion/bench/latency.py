@@ -24,7 +24,7 @@ p50 by 2x on these hosts) falls on all three alike. The other rows come one afte
   ``mavsdk_set_actuator_control_on_wire_percent``, the share of samples that put a
   #139 on the wire.
 
-CPU is that of the answering process only, over the measured window.
+CPU is that of the answering process only, over its measured windows.
 """
 
 from __future__ import annotations
