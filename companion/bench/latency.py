@@ -117,7 +117,7 @@ def measure_listening(command: Sequence[str], what: str, rate_hz: float, samples
                       role: str = "autopilot", extra: Sequence[str] = ()) -> dict[str, Any]:
     """Round trips against a peer that prints ``listening on udpin://HOST:PORT``."""
     with contextlib.ExitStack() as stack:
-        return _autopilot([_start_peer(stack, command, what)], rate_hz, samples, 1, role, extra)[0]
+        return _autopilot([_start_peer(stack, command, what)], rate_hz, samples, role=role, extra=extra)[0]
 
 
 def measure_ardupilot_lua(rate_hz: float, samples: int, folder: Path, duration_s: str) -> dict[str, Any]:
