@@ -108,6 +108,23 @@ def run_bench(quick: bool) -> dict[str, Any]:
     return results
 
 
+def _ratio(ours: float, theirs: float) -> str:
+    return f"{ours / theirs:.2f}" if theirs > 0.0 else "n/a (MAVSDK added none)"
+
+
+def _added_over_the_echo(row: dict[str, Any]) -> list[str]:
+    """What the companion and MAVSDK's callback thread add to the bare echo, and the ratios the
+    performance targets compare (our added p50 and CPU over MAVSDK's, docs/performance.md)."""
+    added_p50 = row["p50_us"] - row["echo_p50_us"]
+    mavsdk_added_p50 = row["mavsdk_p50_us"] - row["echo_p50_us"]
+    added_cpu = row["cpu_percent"] - row["echo_cpu_percent"]
+    mavsdk_added_cpu = row["mavsdk_cpu_percent"] - row["echo_cpu_percent"]
+    return [f"    added over the echo: p50 {added_p50:.1f} us (MAVSDK {mavsdk_added_p50:.1f} us), "
+            f"p99 {row['p99_us'] - row['echo_p99_us']:.1f} us, CPU {added_cpu:.1f} % (MAVSDK {mavsdk_added_cpu:.1f} %)",
+            f"    ours over MAVSDK's: added p50 {_ratio(added_p50, mavsdk_added_p50)}, "
+            f"added CPU {_ratio(added_cpu, mavsdk_added_cpu)}"]
+
+
 def format_table(results: dict[str, Any]) -> str:
     """The figures as plain-text tables (what ``companion bench`` prints)."""
     lines = ["allocator step (us, median)      adaptive      pinv     floor  adaptive/pinv"]
@@ -123,12 +140,7 @@ def format_table(results: dict[str, Any]) -> str:
             lines.append(f"    {label:<28s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
                          f"{row[f'{prefix}max_us']:8.0f} {row[f'{prefix}missed']:7d} "
                          f"{row[f'{prefix}cpu_percent']:5.1f}")
-        added = row["p50_us"] - row["echo_p50_us"]
-        mavsdk_added = row["mavsdk_p50_us"] - row["echo_p50_us"]
-        lines.append(f"    added over the echo: p50 {added:.0f} us (MAVSDK {mavsdk_added:.0f} us), "
-                     f"p99 {row['p99_us'] - row['echo_p99_us']:.0f} us, "
-                     f"CPU {row['cpu_percent'] - row['echo_cpu_percent']:.1f} % "
-                     f"(MAVSDK {row['mavsdk_cpu_percent'] - row['echo_cpu_percent']:.1f} %)")
+        lines.extend(_added_over_the_echo(row))
         lines.append(f"    MAVSDK set_actuator_control: {row['mavsdk_set_actuator_control_on_wire_percent']:.2f} % "
                      f"of samples reached the wire")
         lines.append(f"    ardupilot-lua: {row['ardupilot_lua_answered']} of {row['ardupilot_lua_due']} tables due "

@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.bench import latency
 from companion.bench.ardupilot_side import FakeArdupilot, table_refusal
 from companion.bench.peers import FakeAutopilot, due_and_missed, percentile_us, reply_time_usec
+from companion.bench.runner import format_table
 from companion.bridge.ardupilot.install import install_script
 from companion.outputs.ardupilot_lua import TABLE_EVERY_SAMPLES, table_payload
 from mixers.ardupilot import nominal_factor_table
@@ -381,6 +382,32 @@ def test_ardupilot_lua_figure_times_tables_the_script_takes_and_that_learn_the_w
     assert weak["flown_change_from_nominal_max"] > 0.1
     intact = run_against_fake_ardupilot(tmp_path, processes, [1.0] * 6)
     assert intact["tables_accepted"] > 0 and intact["flown_change_from_nominal_max"] < 1e-3
+
+
+def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavsdk: tuple[float, float]) -> dict:
+    """A bench result with every key the table prints; (p50 us, CPU %) of the three compared rows."""
+    row: dict = {"samples": 60000, "compared_windows": 12, "mavsdk_set_actuator_control_on_wire_percent": 0.04,
+                 "ardupilot_lua_answered": 15000, "ardupilot_lua_due": 15000, "ardupilot_lua_tables_accepted": 15125,
+                 "ardupilot_lua_tables_refused": 0, "ardupilot_lua_flown_change_from_nominal_max": 0.318}
+    for prefix, (p50_us, cpu_percent) in (("", ours), ("echo_", echo), ("mavsdk_", mavsdk), ("thrust_", ours),
+                                          ("ardupilot_lua_", ours), ("mavsdk_asyncio_", mavsdk)):
+        row.update({f"{prefix}p50_us": p50_us, f"{prefix}p99_us": 2.0 * p50_us, f"{prefix}max_us": 10.0 * p50_us,
+                    f"{prefix}missed": 0, f"{prefix}cpu_percent": cpu_percent})
+    return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}}, "loop": {"1000": row},
+            "sim": dict.fromkeys((*SIM_KEYS, "rigid_body_lockstep_echo_x_realtime"), 50.0),
+            "machine": {"cpu_model": "cpu", "platform": "linux", "cpu_count": 2, "load_average_1min": 0.1,
+                        "python": "3.11.7", "duration_s": 1342.0}}
+
+
+def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> None:
+    table = format_table(results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87)))
+    assert "added over the echo: p50 8.2 us (MAVSDK 72.8 us), p99 16.4 us, CPU 1.7 % (MAVSDK 7.5 %)" in table
+    assert "ours over MAVSDK's: added p50 0.11, added CPU 0.22" in table  # 8.2 / 72.8, 1.67 / 7.47
+    # Ours at the echo's median prints as a small difference, never as "-0".
+    table = format_table(results_with_1khz(ours=(80.6, 6.73), echo=(81.1, 4.67), mavsdk=(161.4, 13.78)))
+    assert "p50 -0.5 us (MAVSDK 80.3 us)" in table and "added p50 -0.01, added CPU 0.23" in table
+    table = format_table(results_with_1khz(ours=(80.0, 6.0), echo=(81.0, 5.0), mavsdk=(79.0, 4.0)))
+    assert "added p50 n/a (MAVSDK added none), added CPU n/a (MAVSDK added none)" in table
 
 
 def test_json_into_a_missing_directory_is_refused_before_running(tmp_path: Path) -> None:
