@@ -2,6 +2,7 @@
 fault on the rigid body, the generalised Lyapunov function, and the paper unchanged."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -103,12 +104,22 @@ def test_generalised_lyapunov_function_never_increases(name, gamma, lyapunov):
 
 
 def test_paper_unchanged_bit_for_bit():
-    """The default allocation (moments, adaptive) is the paper's arithmetic: these are the exact values
-    `companion simulate paper` printed before moments_and_thrust existed."""
+    """The default allocation (moments, adaptive) is the paper's arithmetic: these are the values
+    `companion simulate paper` printed before moments_and_thrust existed, on an Intel Xeon, where
+    they still come out equal in every bit. On another CPU OpenBLAS and numpy's SIMD loops pick other
+    kernels and round differently in the last bits (an AMD EPYC with AVX-512: theta_hat[0][0] 9 ulps
+    off, the rms 2 ulps, the rest equal), so the comparison allows 1e-13 relative: a change of the law
+    (a term, a factor, the order of its updates) moves these by far more over the run; a reordered sum,
+    like the other CPU's kernels, stays within it."""
     scenario = load_scenario("paper")
     assert scenario.allocation.axes == "moments" and scenario.allocator_name == "adaptive"
     _, summary = fly(scenario)
-    assert summary["final_error_rad_s"] == 0.00023569849919988616
-    assert summary["rms_error_rad_s"] == 0.005293104576851862
-    assert summary["theta_hat"][0] == [-41.97025418302832, 158.90120529651315, 29.52131216625128]
+
+    def same(value: float, printed: float) -> bool:
+        return math.isclose(value, printed, rel_tol=1e-13, abs_tol=0.0)
+
+    assert same(summary["final_error_rad_s"], 0.00023569849919988616)
+    assert same(summary["rms_error_rad_s"], 0.005293104576851862)
+    printed_theta_hat = [-41.97025418302832, 158.90120529651315, 29.52131216625128]
+    assert all(map(same, summary["theta_hat"][0], printed_theta_hat)), summary["theta_hat"][0]
     assert summary["eta0"] == 8.3585e5 and summary["eta0_max"] == 834909.1680486522
