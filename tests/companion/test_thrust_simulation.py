@@ -103,14 +103,14 @@ def test_generalised_lyapunov_function_never_increases(name, gamma, lyapunov):
     assert trajectory.error_norm_rad_s[-1] < 1e-3  # measured 3.4e-6 (paper), 4.2e-5 (square_fault)
 
 
-def test_paper_unchanged_bit_for_bit():
+def test_paper_unchanged_from_its_printed_values():
     """The default allocation (moments, adaptive) is the paper's arithmetic: these are the values
-    `companion simulate paper` printed before moments_and_thrust existed, on an Intel Xeon, where
-    they still come out equal in every bit. On another CPU OpenBLAS and numpy's SIMD loops pick other
-    kernels and round differently in the last bits (an AMD EPYC with AVX-512: theta_hat[0][0] 9 ulps
-    off, the rms 2 ulps, the rest equal), so the comparison allows 1e-13 relative: a change of the law
-    (a term, a factor, the order of its updates) moves these by far more over the run; a reordered sum,
-    like the other CPU's kernels, stays within it."""
+    `companion simulate paper` printed before moments_and_thrust existed, on an Intel Xeon, where they
+    came out equal in every bit through the sixth session. On another CPU OpenBLAS and numpy's SIMD
+    loops pick other kernels and round differently in the last bits (an AMD EPYC with AVX-512:
+    theta_hat[0][0] 9 ulps off, the rms 2 ulps, the rest equal), so the comparison allows 1e-13
+    relative: a change of the law (a term, a factor, the order of its updates) moves these by far more
+    over the run; a reordered sum, like the other CPU's kernels, stays within it."""
     scenario = load_scenario("paper")
     assert scenario.allocation.axes == "moments" and scenario.allocator_name == "adaptive"
     _, summary = fly(scenario)
