@@ -15,14 +15,11 @@ import numpy as np
 from mixers.actuation import SquaredSpeeds
 from mixers.controller import RateController
 from mixers.design import Design
-from mixers.estimation import estimate_effectiveness
+from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
 from mixers.scenario import AXES, Scenario
 from mixers.virtual_inputs import VirtualInputs
 
 from .atomic import atomic_writer
-
-#: EFF_i use the commanded squared speeds and the specific force averaged over this last stretch.
-ESTIMATE_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -61,23 +58,22 @@ class Trajectory:
 
     def effectiveness_estimate(self, inputs: VirtualInputs, *, mass_kg: float | None,
                                hover_speed_squared: np.ndarray | None) -> np.ndarray:
-        """``EFF_i`` at the end of the run (:func:`mixers.estimation.estimate_effectiveness`), from the
-        final theta_hat and the means over the last :data:`ESTIMATE_WINDOW_S` of the commanded
-        absolute squared speeds and of the measured thrust ``-m f_z``."""
+        """``EFF_i`` at the end of the run, from the final theta_hat and the last
+        :data:`~mixers.estimation.ESTIMATE_WINDOW_S` of commanded absolute squared speeds and measured
+        thrust ``-m f_z`` (:class:`mixers.estimation.EffectivenessWindow`)."""
         steps = len(self.t_s)
         period_s = float(self.t_s[1] - self.t_s[0]) if steps > 1 else 1.0
-        window = max(1, min(steps, round(ESTIMATE_WINDOW_S / period_s)))
-        u = self.u[-window:]
-        if self.speeds is SquaredSpeeds.ABOUT_HOVER:
-            speed_squared = None if hover_speed_squared is None else (u + hover_speed_squared).mean(axis=0)
-        else:
-            speed_squared = u.mean(axis=0)
-        thrust_N = None
-        if mass_kg is not None and self.specific_force_z_m_s2 is not None:
-            force = self.specific_force_z_m_s2[-window:]
-            if np.all(np.isfinite(force)):
-                thrust_N = -mass_kg * float(force.mean())
-        return estimate_effectiveness(inputs, self.theta_hat[-1], speed_squared=speed_squared, thrust_N=thrust_N)
+        window = EffectivenessWindow()
+        for k in range(steps - EffectivenessWindow.steps(ESTIMATE_WINDOW_S, 1.0 / period_s, steps), steps):
+            if self.speeds is SquaredSpeeds.ABSOLUTE:
+                speed_squared = self.u[k]
+            elif hover_speed_squared is not None:
+                speed_squared = self.u[k] + hover_speed_squared
+            else:
+                continue
+            force = None if self.specific_force_z_m_s2 is None else float(self.specific_force_z_m_s2[k])
+            window.add(speed_squared, force)
+        return window.estimate(inputs, self.theta_hat[-1], mass_kg=mass_kg)
 
     def summary(self, *, eta0: float | None, design: Design, inputs: VirtualInputs | None = None,
                 effectiveness_estimate: np.ndarray | None = None) -> dict[str, object]:

@@ -3,13 +3,17 @@
 One :meth:`RateController.step` per control period k, given the measured rates
 x(k) and the command r(k):
 
-1. ``e(k) = x(k) - x_r(k)`` (11);
-2. adapt ``theta_hat`` with (10) from the previous step's ``e(k-1)``, ``v_d(k-1)``
-   (skipped after a saturated step, after :meth:`resync`, or when ``adapt=False``);
-3. ``tau_d(k) = -K1 x(k) + K2 r(k)`` (9); the virtual input is ``v = tau_d`` (the paper)
-   or ``v = [D tau_d; s T]`` (moments and thrust, :mod:`mixers.virtual_inputs`);
-4. ``u(k) = (M_v^+ + theta_hat(k)) v(k)`` (4), clipped to the motor limits;
-5. ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8).
+1. the feedback law's desired moment ``tau_d(k)`` and tracking error ``e(k)``: for the paper's
+   reference model (:mod:`mixers.feedback.reference_model`) ``e(k) = x(k) - x_r(k)`` (11) and
+   ``tau_d(k) = -K1 x(k) + K2 r(k)`` (9); any law of :data:`mixers.feedback.FEEDBACK_LAWS` otherwise;
+2. adapt ``theta_hat`` with (10) from the one-step prediction error of the previous step,
+   ``eps(k-1) = x(k) - A x(k-1) - B tau_d(k-1)``, and ``v_d(k-1)`` (skipped after a saturated step,
+   after :meth:`resync`, or when ``adapt=False``);
+3. the virtual input is ``v = tau_d`` (the paper) or ``v = [D tau_d; s T]`` (moments and thrust,
+   :mod:`mixers.virtual_inputs`; ``T`` the step's collective thrust command, hover trim by default);
+4. ``u(k) = (M_v^+ + theta_hat(k)) v(k)`` (4), clipped to the motor limits; what the clipping cut,
+   as a moment, goes back to the feedback law (integrator anti-windup);
+5. the feedback law settles (the reference model: ``x_r(k+1) = A_r x_r(k) + B_r r(k)`` (8)).
 
 It knows nothing of clocks or sockets: time enters only through k. Steps 1-4 give ``u(k)``;
 what only step k+1 needs (step 5 and keeping ``e(k)``, ``v_d(k)``) is
@@ -17,12 +21,16 @@ what only step k+1 needs (step 5 and keeping ``e(k)``, ``v_d(k)``) is
 the next step (or anything that reads or resets the state) does first otherwise: the same
 numbers either way, about 1 us of the 7 us paper step off a loop's answer time.
 
+The same class advances a batch of C vehicles (``shape=(C,)``, :mod:`mixers.batch`): every law it
+calls works on arrays with a leading member axis, so campaigns run exactly this code.
+
 Building one
 ------------
 ``make_controller(design, inputs, allocator="adaptive", eta0=..., u_min=..., u_max=...)``
-with ``inputs = mixers.virtual_inputs.virtual_inputs(design, frame, axes)`` and
+with ``inputs = mixers.virtual_inputs.virtual_inputs(design, frame, axes)``,
 ``allocator`` any name in :data:`mixers.allocation.ALLOCATORS` (``pseudo_inverse``,
-``adaptive``). The output says what ``u`` is: :attr:`ControlOutput.speeds` is
+``adaptive``) and optionally ``feedback`` (a :class:`mixers.feedback.base.FeedbackLaw`). The output
+says what ``u`` is: :attr:`ControlOutput.speeds` is
 ``ABOUT_HOVER`` (the paper's (20)) or ``ABSOLUTE`` squared rotor speeds; give it to
 :meth:`mixers.actuation.MotorCommandMap.to_normalised` and to the plants.
 """
@@ -34,10 +42,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .allocation import Allocator, AllocatorRequest, build_allocator
+from .allocation import Allocator, AllocatorRequest, build_allocator, update_law
 from .allocation.noise_robust import NoiseRobustness
 from .design import Design
 from .errors import DesignError
+from .feedback.base import FeedbackLaw
+from .feedback.reference_model import ReferenceModelFeedback
+from .linalg import matvec
 from .virtual_inputs import SquaredSpeeds, VirtualInputs, moment_inputs
 
 
@@ -54,8 +65,8 @@ class ControlOutput:
     e : (n,)      tracking error x(k) - x_r(k), rad/s
     x_r : (n,)    reference-model state x_r(k), rad/s
     speeds : SquaredSpeeds  ``u`` about hover trim (the paper) or absolute
-    saturated : bool  some motor was clipped (adaptation is skipped at the next step)
-    adapted : bool    theta_hat was updated in this step
+    saturated : bool  some motor was clipped (adaptation is skipped at the next step); a batch: (C,) bool
+    adapted : bool    theta_hat was updated in this step (a batch: in some member)
     """
 
     u: np.ndarray
@@ -63,23 +74,33 @@ class ControlOutput:
     e: np.ndarray
     x_r: np.ndarray
     speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER
-    saturated: bool = False
+    saturated: bool | np.ndarray = False
     adapted: bool = False
 
 
 class RateController:
-    """Model-reference rate controller with a pluggable allocator.
+    """A rate controller: a feedback law (what moment), an allocator (which motors), motor limits.
 
     Parameters
     ----------
     design : Design
+        Rate design: ``M``, ``B``, ``P`` (the normaliser of (10)) and, for the default feedback,
+        the reference model.
     allocator : Allocator
+    feedback : FeedbackLaw, optional
+        The paper's reference model (:class:`mixers.feedback.reference_model.ReferenceModelFeedback`)
+        by default; any law of :data:`mixers.feedback.FEEDBACK_LAWS`.
     inputs : VirtualInputs, optional
         What is allocated; the paper's moments (:func:`mixers.virtual_inputs.moment_inputs`)
         by default.
     u_min, u_max : ndarray, shape (l,), optional
         Motor limits on ``u`` in the units ``inputs.speeds`` says
         (see :meth:`mixers.actuation.MotorCommandMap.limits`).
+    shape : tuple of int
+        Leading member axes: ``()`` for one vehicle, ``(C,)`` for a batch (:mod:`mixers.batch`), whose
+        feedback and allocator are built for the same shape; every array then has that leading axis.
+    thrust_scale_per_N : float or ndarray, optional
+        The thrust scale s of ``moments_and_thrust`` (1/N), per member for a batch; ``inputs``' by default.
     """
 
     def __init__(
@@ -87,9 +108,12 @@ class RateController:
         design: Design,
         allocator: Allocator,
         *,
+        feedback: FeedbackLaw | None = None,
         inputs: VirtualInputs | None = None,
         u_min: np.ndarray | None = None,
         u_max: np.ndarray | None = None,
+        shape: tuple[int, ...] = (),
+        thrust_scale_per_N: float | np.ndarray | None = None,
     ) -> None:
         inputs = moment_inputs(design) if inputs is None else inputs
         n, l = design.M.shape
@@ -101,96 +125,132 @@ class RateController:
         self.design = design
         self.inputs = inputs
         self.allocator = allocator
+        self.feedback: FeedbackLaw = ReferenceModelFeedback(design, shape) if feedback is None else feedback
+        self._shape = shape
         self._u_min = None if u_min is None else np.asarray(u_min, dtype=float).copy()
         self._u_max = None if u_max is None else np.asarray(u_max, dtype=float).copy()
         self._u_min_list = [] if self._u_min is None else self._u_min.tolist()
         self._u_max_list = [] if self._u_max is None else self._u_max.tolist()
-        self._K1 = design.K1
-        self._K2 = design.K2
-        self._A_r = design.A_r
-        self._B_r = design.B_r
-        self._x_r = np.zeros(n)
-        self._x_r_next = np.zeros(n)
-        self._e_prev = np.zeros(n)
-        self._v_d_prev = np.zeros(n_v)
+        self._P = design.P
+        self._e_prev = np.zeros((*shape, n))
+        self._v_d_prev = np.zeros((*shape, n_v))
+        self._eps = np.zeros((*shape, n))
         self._have_prev = False
-        self._prev_saturated = False
-        self._work_n = np.empty(n)
-        self._r = np.zeros(n)  # r(k), kept for settle()
+        self._prev_saturated: bool | np.ndarray = False if not shape else np.zeros(shape, dtype=bool)
         self._settled = True
-        self.output = ControlOutput(u=np.zeros(l), v_d=np.zeros(n_v), e=np.zeros(n), x_r=np.zeros(n),
-                                    speeds=inputs.speeds)
-        # The moment part of v is a view: with n_v = n it is v itself (the paper's arithmetic, unchanged).
-        self._tau_d = self.output.v_d[:n]
+        self.output = ControlOutput(u=np.zeros((*shape, l)), v_d=np.zeros((*shape, n_v)), e=np.zeros((*shape, n)),
+                                    x_r=np.zeros((*shape, n)), speeds=inputs.speeds)
+        self.output.saturated = False if not shape else np.zeros(shape, dtype=bool)
+        self._u_wanted = np.zeros((*shape, l))
+        self._unallocated = np.zeros((*shape, n))
         self._moment_scale = None if np.all(inputs.moment_scale == 1.0) else inputs.moment_scale.copy()
+        # The feedback writes tau_d into the moment part of v; with a scale D, into its own buffer first.
+        self._tau_d = self.output.v_d[..., :n] if self._moment_scale is None else np.zeros((*shape, n))
+        self._M_v = inputs.M_v
+        self._thrust_scale = inputs.thrust_scale_per_N if thrust_scale_per_N is None else thrust_scale_per_N
         if n_v > n:
-            self.output.v_d[n] = inputs.thrust_scale_per_N * inputs.thrust_N
+            self.output.v_d[..., n] = self._thrust_scale * inputs.thrust_N
 
     @property
     def x_r(self) -> np.ndarray:
-        """Reference-model state for the *next* step, x_r(k+1); a copy."""
+        """Reference-model state for the *next* step, x_r(k+1) (the default feedback's); a copy."""
         self.settle()
-        return self._x_r.copy()
+        return self.feedback.x_r  # type: ignore[attr-defined]
 
     @property
     def theta_hat(self) -> np.ndarray:
         return self.allocator.theta_hat
 
-    def step(self, x: np.ndarray, r: np.ndarray, *, adapt: bool = True) -> ControlOutput:
-        """Advance one control period. ``x`` and ``r`` have shape (n,), rad/s."""
+    def step(self, x: np.ndarray, r: np.ndarray, *, adapt: bool = True,
+             thrust_N: float | None = None) -> ControlOutput:
+        """Advance one control period. ``x`` and ``r`` have shape (..., n), rad/s; ``thrust_N`` is the
+        collective thrust command of ``moments_and_thrust`` (N; the inputs' hover trim when None)."""
         self.settle()
         out = self.output
-        out.x_r[...] = self._x_r  # slice assignment: np.copyto without its dispatch (0.08 vs 0.29 us)
-        np.subtract(x, self._x_r, out=out.e)
-        out.adapted = adapt and self._have_prev and not self._prev_saturated
-        if out.adapted:
-            self.allocator.adapt(self._e_prev, out.e, self._v_d_prev)
-        # ndarray.dot: the same BLAS call as np.matmul (bit for bit), at half the call overhead.
-        self._K2.dot(r, self._tau_d)
-        self._tau_d -= self._K1.dot(x, self._work_n)
+        feedback = self.feedback
+        tau_d = feedback.step(x, r, self._tau_d)
+        out.x_r[...] = feedback.desired  # slice assignment: np.copyto without its dispatch (0.08 vs 0.29 us)
+        out.e[...] = feedback.error
+        self._learn(adapt)
         if self._moment_scale is not None:
-            self._tau_d *= self._moment_scale
+            np.multiply(tau_d, self._moment_scale, out=out.v_d[..., : tau_d.shape[-1]])
+        if thrust_N is not None:
+            out.v_d[..., -1] = self._thrust_scale * thrust_N
         self.allocator.allocate(out.v_d, out.u)
-        out.saturated = False
-        if self._u_min is not None and self._u_max is not None:
+        self._clip(out)
+        feedback.observe(self._unallocated)
+        self._settled = False
+        return out
+
+    def _learn(self, adapt: bool) -> None:
+        """Step 2 of the module docstring: (10) from the last two steps, unless skipped."""
+        out = self.output
+        if not self._shape:
+            out.adapted = adapt and self._have_prev and not self._prev_saturated
+            if out.adapted:
+                eps = self.feedback.prediction_error(self._eps)
+                self.allocator.adapt(eps, self._v_d_prev, update_law.normaliser(self._P, self._e_prev))
+            elif self._have_prev:
+                self.allocator.interrupt()
+            return
+        where = np.logical_not(self._prev_saturated) if adapt and self._have_prev else None
+        out.adapted = where is not None and bool(np.any(where))
+        if out.adapted:
+            eps = self.feedback.prediction_error(self._eps)
+            self.allocator.adapt(eps, self._v_d_prev, update_law.normaliser(self._P, self._e_prev), where=where)
+
+    def _clip(self, out: ControlOutput) -> None:
+        """Clip ``u`` to the motor limits; what was cut, as a moment, goes to :attr:`_unallocated`."""
+        if self._u_min is None or self._u_max is None:
+            return
+        if not self._shape:
             # Compare first, clip only when needed: the same u as np.clip, a third cheaper per step.
             # l floats compared in Python cost a third of two numpy comparisons and reductions.
             u = out.u.tolist()
             out.saturated = any(map(operator.lt, u, self._u_min_list)) or any(map(operator.gt, u, self._u_max_list))
-            if out.saturated:
-                np.minimum(np.maximum(out.u, self._u_min, out=out.u), self._u_max, out=out.u)
-        self._r[...] = r
-        self._settled = False
-        return out
+            if not out.saturated:
+                if self._prev_saturated:
+                    self._unallocated[...] = 0.0
+                return
+            self._u_wanted[...] = out.u
+            np.minimum(np.maximum(out.u, self._u_min, out=out.u), self._u_max, out=out.u)
+        else:
+            self._u_wanted[...] = out.u
+            np.minimum(np.maximum(out.u, self._u_min, out=out.u), self._u_max, out=out.u)
+            out.saturated = np.any(out.u != self._u_wanted, axis=-1)
+        n = self._unallocated.shape[-1]
+        matvec(self._M_v[..., :n, :], self._u_wanted - out.u, self._unallocated)
+        if self._moment_scale is not None:
+            self._unallocated /= self._moment_scale
 
     def settle(self) -> None:
         """What step k leaves for step k+1: keep ``e(k)``, ``v_d(k)`` and whether ``u(k)`` was
-        clipped, and advance the reference model (8). Idempotent; see the module docstring."""
+        clipped, and settle the feedback (the reference model (8)). Idempotent; see the module docstring."""
         if self._settled:
             return
         out = self.output
         self._e_prev[...] = out.e
         self._v_d_prev[...] = out.v_d
         self._have_prev = True
-        self._prev_saturated = out.saturated
-        self._A_r.dot(self._x_r, self._x_r_next)
-        self._x_r_next += self._B_r.dot(self._r, self._work_n)
-        self._x_r, self._x_r_next = self._x_r_next, self._x_r
+        self._prev_saturated = np.copy(out.saturated) if self._shape else out.saturated
+        self.feedback.settle()
         self._settled = True
 
     def resync(self, x: np.ndarray) -> None:
         """Restart tracking from the measured state after a gap (x_r = x, no adaptation
         across the gap); ``theta_hat`` is kept, so a resume causes no jump in it."""
         self.settle()
-        self._x_r[...] = x
+        self.feedback.resync(x)
         self._have_prev = False
+        self.allocator.interrupt()
 
     def reset(self) -> None:
         """Back to k = 0: x_r = 0 and theta_hat = 0."""
         self._settled = True  # nothing of the last step is kept
-        self._x_r[...] = 0.0
+        self.feedback.reset()
         self._have_prev = False
-        self._prev_saturated = False
+        self._prev_saturated = False if not self._shape else np.zeros(self._shape, dtype=bool)
+        self._unallocated[...] = 0.0
         self.allocator.reset()
 
 
@@ -205,8 +265,10 @@ def make_controller(
     robustness: NoiseRobustness | None = None,
     u_min: np.ndarray | None = None,
     u_max: np.ndarray | None = None,
+    feedback: FeedbackLaw | None = None,
 ) -> RateController:
-    """A controller with the allocator registered as ``allocator`` (:data:`mixers.allocation.ALLOCATORS`).
+    """A controller with the allocator registered as ``allocator`` (:data:`mixers.allocation.ALLOCATORS`)
+    behind ``feedback`` (the paper's reference model by default).
 
     ``inputs`` chooses moments (the paper, the default) or moments and thrust; an adaptive
     allocator checks ``eta0`` against ``inputs.eta0_max`` (bound (19) or (19')), a static one
@@ -216,4 +278,5 @@ def make_controller(
     inputs = moment_inputs(design) if inputs is None else inputs
     request = AllocatorRequest(design=design, inputs=inputs, eta0=eta0, eta0_override=eta0_override,
                                theta_bound=theta_bound, robustness=robustness)
-    return RateController(design, build_allocator(allocator, request), inputs=inputs, u_min=u_min, u_max=u_max)
+    return RateController(design, build_allocator(allocator, request), feedback=feedback, inputs=inputs,
+                          u_min=u_min, u_max=u_max)

@@ -8,6 +8,8 @@ are spectral (2-norm), as in the paper.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,16 +70,17 @@ def plant_matrices(inertia_kg_m2: np.ndarray, period_s: float) -> tuple[np.ndarr
     """Discrete rate dynamics (7) of a rigid body, gyroscopic terms neglected.
 
     ``x(k+1) = A x(k) + B v(k)`` with ``A = I`` and ``B = dt J^-1``; for the
-    paper's Table I at 10 Hz, ``B = diag(0.01, 0.01, 0.0071429)`` (eq. (20)).
+    paper's Table I at 10 Hz, ``B = diag(0.01, 0.01, 0.0071429)`` (eq. (20)). ``J`` is the 3 x 3
+    inertia of a body, or any n x n generalised inertia (a mass for a thrust axis, for instance).
 
     Returns
     -------
-    A, B : ndarray, shape (3, 3)
+    A, B : ndarray, shape (n, n)
     """
     if not np.isfinite(period_s) or period_s <= 0.0:
         raise DesignError(f"period_s: must be a finite number > 0, found {period_s!r}")
-    inertia = check_square(inertia_kg_m2, "inertia_kg_m2", 3)
-    return np.eye(3), period_s * np.linalg.inv(inertia)
+    inertia = check_square(inertia_kg_m2, "inertia_kg_m2")
+    return np.eye(inertia.shape[0]), period_s * np.linalg.inv(inertia)
 
 
 def discrete_reference_model(continuous_A: np.ndarray, period_s: float) -> np.ndarray:
@@ -182,27 +185,37 @@ def check_learning_rate(eta0: float, eta0_max: float, *, override: bool = False)
         )
 
 
-def reference_envelope(A_r: np.ndarray, B_r: np.ndarray, r: np.ndarray,
-                       x_r0: np.ndarray | None = None) -> tuple[float, float]:
+def reference_envelope(A_r: np.ndarray, B_r: np.ndarray, r: Iterable[np.ndarray],
+                       x_r0: np.ndarray | None = None) -> tuple[float | np.ndarray, float | np.ndarray]:
     """``r* = max ||r(k)||`` and ``x_r* = max ||x_r(k)||`` along a reference run of (8).
 
     Parameters
     ----------
-    r : ndarray, shape (N, n)
+    r : array of shape (N, n), or any iterable of r(k) of shape (n,) or (C, n) (C references at once)
         The reference command at each step (rad/s).
 
     Returns
     -------
-    r_star, x_r_star : float
+    r_star, x_r_star : float, or ndarray (C,)
         ``x_r*`` is the supremum over k = 0..N (the state after the last command included).
     """
-    x_r = np.zeros(A_r.shape[0]) if x_r0 is None else np.asarray(x_r0, dtype=float).copy()
-    x_r_star = float(np.linalg.norm(x_r))
+    x_r: np.ndarray | None = None if x_r0 is None else np.asarray(x_r0, dtype=float)
+    r_star: float | np.ndarray = 0.0
+    x_r_star: float | np.ndarray = 0.0 if x_r is None else np.linalg.norm(x_r, axis=-1)
     for r_k in r:
-        x_r = A_r @ x_r + B_r @ r_k
-        x_r_star = max(x_r_star, float(np.linalg.norm(x_r)))
-    r_star = float(np.max(np.linalg.norm(r, axis=1))) if len(r) else 0.0
-    return r_star, x_r_star
+        x_r = (np.zeros(np.shape(r_k)) if x_r is None else x_r) @ A_r.T + r_k @ B_r.T
+        r_star = np.maximum(r_star, np.linalg.norm(r_k, axis=-1))
+        x_r_star = np.maximum(x_r_star, np.linalg.norm(x_r, axis=-1))
+    if np.ndim(r_star) == 0:
+        return float(r_star), float(x_r_star)
+    return np.asarray(r_star), np.asarray(x_r_star)
+
+
+def with_envelope(design: Design, r_star: float, x_r_star: float) -> Design:
+    """``design`` for another command envelope: ``m*`` (29) and the bound (19) recomputed."""
+    m = m_star(design.K1, design.K2, design.P, r_star, x_r_star)
+    return dataclasses.replace(design, r_star=float(r_star), x_r_star=float(x_r_star), m_star=m,
+                               eta0_max=learning_rate_bound(design.M, m))
 
 
 def worst_case_envelope(A_r: np.ndarray, B_r: np.ndarray, r_star: float) -> float:
@@ -297,7 +310,8 @@ def make_design(
     K1, K2, B_r = feedback_gains(A, B, A_r)
     P = lyapunov_P(A_r, R)
     if reference_r is not None:
-        envelope_r, envelope_x = reference_envelope(A_r, B_r, np.asarray(reference_r, dtype=float))
+        envelope_r, envelope_x = (float(value) for value in
+                                  reference_envelope(A_r, B_r, np.asarray(reference_r, dtype=float)))
     elif r_star is not None:
         envelope_r, envelope_x = float(r_star), worst_case_envelope(A_r, B_r, float(r_star))
     else:

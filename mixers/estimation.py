@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Sequence
+
 import numpy as np
 
 # At import, not at the first estimate: importing scipy.optimize takes ~0.2 s, which stalled
@@ -9,6 +12,10 @@ import numpy as np
 import scipy.optimize
 
 from .virtual_inputs import VirtualInputs
+
+#: ``EFF_i`` of ``moments_and_thrust`` averages the commanded squared speeds and the measured thrust
+#: over this last stretch of flight (s): the same for an offline run, a batch and the live loop.
+ESTIMATE_WINDOW_S = 1.0
 
 
 def effectiveness_from_theta(M: np.ndarray, theta_hat: np.ndarray) -> np.ndarray:
@@ -23,11 +30,11 @@ def effectiveness_from_theta(M: np.ndarray, theta_hat: np.ndarray) -> np.ndarray
     Parameters
     ----------
     M : ndarray, shape (n, l)
-    theta_hat : ndarray, shape (l, n)
+    theta_hat : ndarray, shape (l, n), or (C, l, n)
 
     Returns
     -------
-    ndarray, shape (l,)
+    ndarray, shape (l,) or (C, l)
         Estimated effectiveness per motor (1 = nominal).
     """
     return effectiveness_from_allocation(M, np.linalg.pinv(M) + theta_hat)
@@ -36,22 +43,27 @@ def effectiveness_from_theta(M: np.ndarray, theta_hat: np.ndarray) -> np.ndarray
 def effectiveness_from_allocation(M: np.ndarray, G: np.ndarray) -> np.ndarray:
     """Least-squares Lambda diagonal from ``M Lambda G = I`` for any allocation matrix G.
 
+    Minimum norm where the data leave motors undetermined, with the rank cut-off of
+    ``numpy.linalg.lstsq``; NaN for a member whose G is not finite.
+
     Parameters
     ----------
     M : ndarray, shape (n, l)
-    G : ndarray, shape (l, n)
+    G : ndarray, shape (l, n), or (C, l, n) for C members
         E.g. ``M^+ + theta_hat``, or an autopilot's factor table in its normalised units.
 
     Returns
     -------
-    ndarray, shape (l,)
+    ndarray, shape (l,) or (C, l)
     """
     n, l = M.shape
-    basis = np.empty((n * n, l))
-    for i in range(l):
-        basis[:, i] = np.outer(M[:, i], G[i]).ravel()
-    solution, *_ = np.linalg.lstsq(basis, np.eye(n).ravel(), rcond=None)
-    return solution
+    G = np.asarray(G, dtype=float)
+    finite = np.all(np.isfinite(G), axis=(-2, -1))
+    G = np.where(finite[..., None, None], G, 0.0)
+    # basis[..., a * n + b, i] = M[a, i] G[..., i, b]: column i is vec(m_i g_i^T)
+    basis = np.einsum("ai,...ib->...abi", M, G).reshape(*G.shape[:-2], n * n, l)
+    solution = np.linalg.pinv(basis, rcond=np.finfo(float).eps * max(n * n, l)) @ np.eye(n).ravel()
+    return np.where(finite[..., None], solution, np.nan)
 
 
 def effectiveness_from_thrust(inputs: VirtualInputs, theta_hat: np.ndarray, *, speed_squared: np.ndarray | None,
@@ -121,4 +133,53 @@ def estimate_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, *, spee
     ``moments`` (thrust data unused), :func:`effectiveness_from_thrust` for ``moments_and_thrust``."""
     if inputs.axis_count == inputs.M.shape[0]:
         return effectiveness_from_theta(inputs.M, theta_hat)
+    if not np.all(np.isfinite(theta_hat)):
+        return np.full(theta_hat.shape[0], np.nan)
     return effectiveness_from_thrust(inputs, theta_hat, speed_squared=speed_squared, thrust_N=thrust_N)
+
+
+class EffectivenessWindow:
+    """What ``EFF_i`` of ``moments_and_thrust`` averages: the commanded absolute squared rotor speeds
+    and the measured body-z specific force over the last stretch of flight.
+
+    The offline runs add only the last :data:`ESTIMATE_WINDOW_S` of steps (their end is known; a
+    batch of C members adds arrays (C, l) and (C,)); the live loop gives ``capacity`` and adds every
+    sample, the oldest leaving as a new one comes.
+
+    Parameters
+    ----------
+    capacity : int, optional
+        Steps kept (live); None: everything added is averaged.
+    """
+
+    def __init__(self, capacity: int | None = None) -> None:
+        self._speeds: deque[np.ndarray] = deque(maxlen=capacity)
+        self._forces: deque[np.ndarray] = deque(maxlen=capacity)
+
+    @staticmethod
+    def steps(window_s: float, rate_hz: float, total_steps: int | None = None) -> int:
+        """Steps in a window of ``window_s`` at ``rate_hz`` (at least 1, at most ``total_steps``)."""
+        steps = max(1, round(window_s * rate_hz))
+        return steps if total_steps is None else min(steps, max(1, total_steps))
+
+    def add(self, speed_squared: np.ndarray, specific_force_z_m_s2: float | np.ndarray | None = None) -> None:
+        """One step: absolute squared speeds ((rad/s)^2, (..., l)) and, if measured, ``f_z`` (m/s^2;
+        a non-finite reading is left out)."""
+        self._speeds.append(np.array(speed_squared, dtype=float))
+        if specific_force_z_m_s2 is not None and np.all(np.isfinite(specific_force_z_m_s2)):
+            self._forces.append(np.array(specific_force_z_m_s2, dtype=float))
+
+    def estimate(self, inputs: VirtualInputs | Sequence[VirtualInputs], theta_hat: np.ndarray, *,
+                 mass_kg: float | None) -> np.ndarray:
+        """``EFF_i`` (..., l) from ``theta_hat`` (..., l, n_v) and the window's means (thrust ``-m f_z``);
+        a batch gives each member's inputs."""
+        speed_squared = np.mean(self._speeds, axis=0) if self._speeds else None
+        thrust_N = -mass_kg * np.mean(self._forces, axis=0) if self._forces and mass_kg is not None else None
+        if isinstance(inputs, VirtualInputs):
+            return estimate_effectiveness(inputs, theta_hat, speed_squared=speed_squared,
+                                          thrust_N=None if thrust_N is None else float(thrust_N))
+        if inputs[0].axis_count == inputs[0].M.shape[0]:
+            return effectiveness_from_theta(inputs[0].M, theta_hat)
+        return np.array([estimate_effectiveness(
+            member, theta_hat[c], speed_squared=None if speed_squared is None else speed_squared[c],
+            thrust_N=None if thrust_N is None else float(thrust_N[c])) for c, member in enumerate(inputs)])

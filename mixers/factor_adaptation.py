@@ -57,6 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .allocation import update_law
 from .design import check_square
 from .errors import DesignError
 from .geometry import Frame, effectiveness_matrix, thrust_vector
@@ -166,9 +167,11 @@ class FactorTableAdapter:
             raise DesignError(f"eta0: {eta0!r} must be > 0 and below the learning-rate bound (19) "
                               f"eta0_max = {plant.eta0_max:.6g} of the normalised design")
         self.eta0 = float(eta0)
-        self._gain = self.eta0 * plant.M_n.T @ np.linalg.inv(plant.B)  # (l, 4): eta0 M_n^T B^-1
+        self._gain = update_law.learning_gain(self.eta0, plant.M_n, np.linalg.inv(plant.B))  # (l, 4)
         self._BM = plant.B @ plant.M_n
         self._theta = np.zeros_like(plant.F_nominal)
+        self._row = np.zeros(plant.F_nominal.shape[0])
+        self._rank1 = np.zeros_like(plant.F_nominal)
         self._theta_min = FACTOR_MIN - plant.F_nominal
         self._theta_max = np.array([1.0, 1.0, 1.0, THROTTLE_FACTOR_CEILING]) - plant.F_nominal
 
@@ -197,10 +200,11 @@ class FactorTableAdapter:
         return eps + self._BM @ ((self._theta - theta_loaded) @ v_prev)
 
     def adapt(self, eps: np.ndarray, v_prev: np.ndarray, e_prev: np.ndarray) -> None:
-        """One step of (10); a non-finite thrust entry of ``eps`` adapts the moment rows only."""
+        """One step of (10) (:mod:`mixers.allocation.update_law`), then the box; a non-finite thrust
+        entry of ``eps`` adapts the moment rows only."""
         eps = np.where(np.isfinite(eps), eps, 0.0)
-        normaliser = 1.0 + float(e_prev @ self._P @ e_prev)
-        self._theta -= np.multiply.outer(self._gain @ eps, v_prev) / normaliser
+        row = update_law.direction(self._gain, eps, update_law.normaliser(self._P, e_prev), self._row)
+        update_law.rank_one_step(self._theta, row, np.asarray(v_prev, dtype=float), self._rank1)
         np.clip(self._theta, self._theta_min, self._theta_max, out=self._theta)
 
     def restore(self, theta_hat: np.ndarray) -> None:

@@ -1,12 +1,15 @@
 """Reference commands r(t) for the rate loop (rad/s), as scenario files describe them.
 
 Each reference is a small frozen dataclass with ``value_at(t_s, out)``, which
-writes r(t) into a caller-owned buffer so the control loop allocates nothing.
+writes r(t) into a caller-owned buffer so the control loop allocates nothing. Its arrays
+have shape (n,) for one vehicle or (C, n) for a batch of C (:func:`stack_references`),
+the same operations either way.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -15,7 +18,7 @@ import numpy as np
 
 class Reference(Protocol):
     def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
-        """Write r(t_s) (shape (n,), rad/s) into ``out`` and return it."""
+        """Write r(t_s) (shape (n,) or (C, n), rad/s) into ``out`` and return it."""
         ...
 
 
@@ -52,6 +55,11 @@ class SquareReference:
     frequency_hz: np.ndarray
 
     def value_at(self, t_s: float, out: np.ndarray) -> np.ndarray:
+        if self.amplitude_rad_s.ndim > 1:
+            # floor(2 f t) is a whole number n >= 0; n % 2 == 0 exactly when n / 2 is whole.
+            half = np.floor(2.0 * self.frequency_hz * t_s) * 0.5
+            out[...] = np.where(np.floor(half) == half, self.amplitude_rad_s, -self.amplitude_rad_s)
+            return out
         # On Python floats (the same double arithmetic): numpy scalars cost twice as much here.
         amplitudes, frequencies = self.amplitude_rad_s.tolist(), self.frequency_hz.tolist()
         for i, (amplitude, frequency) in enumerate(zip(amplitudes, frequencies, strict=True)):
@@ -65,3 +73,14 @@ def sample(reference: Reference, times_s: np.ndarray, n: int) -> np.ndarray:
     for row, t_s in zip(values, times_s, strict=True):
         reference.value_at(float(t_s), row)
     return values
+
+
+def stack_references(references: Sequence[Reference]) -> Reference:
+    """One reference of C members (arrays (C, n)) from C references of the same type."""
+    first = references[0]
+    kind = type(first)
+    if any(type(reference) is not kind for reference in references):
+        raise ValueError(f"references: expected one type, found {sorted({type(r).__name__ for r in references})}")
+    fields = {name: np.array([getattr(reference, name) for reference in references])
+              for name in first.__dataclass_fields__}  # type: ignore[attr-defined]
+    return kind(**fields)

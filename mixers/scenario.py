@@ -41,6 +41,7 @@ values are errors naming the key::
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -229,25 +230,56 @@ class Scenario:
 
 
 class FaultSchedule:
-    """Diagonal of Lambda as a function of time: initial values, then steps and ramps."""
+    """Diagonal of Lambda as a function of time: initial values, then steps and ramps.
+
+    For one vehicle (``initial`` of shape (l,)) or C at once (:func:`stack_fault_schedules`: (C, l),
+    each member's faults padded to the largest count with never-reached times); either way each
+    member's faults apply in time order (stable, as ``sorted``) with the same arithmetic.
+    """
 
     def __init__(self, initial: np.ndarray, faults: tuple[Fault, ...]) -> None:
         self.initial = np.asarray(initial, dtype=float).copy()
         self.faults = tuple(sorted(faults, key=lambda f: f.time_s))
+        self._set_arrays([self.faults])
+
+    def _set_arrays(self, member_faults: Sequence[Sequence[Fault]]) -> None:
+        """Fault times, motors (0-based), targets and ramps as arrays (members, F)."""
+        width = max((len(faults) for faults in member_faults), default=0)
+        shape = (len(member_faults), width)
+        self._time_s, self._value, self._ramp_s = np.full(shape, np.inf), np.ones(shape), np.zeros(shape)
+        self._motor = np.zeros(shape, dtype=np.intp)
+        for c, faults in enumerate(member_faults):
+            for f, fault in enumerate(faults):
+                self._time_s[c, f], self._value[c, f] = fault.time_s, fault.effectiveness
+                self._ramp_s[c, f], self._motor[c, f] = fault.ramp_s, fault.motor - 1
+        self._rows = np.arange(len(member_faults))
+        # Padding (time inf) and steps (ramp 0) are never ramping: finite stand-ins keep the arithmetic quiet.
+        self._safe_ramp = np.where(self._ramp_s > 0.0, self._ramp_s, 1.0)
+        self._safe_time = np.where(np.isfinite(self._time_s), self._time_s, 0.0)
 
     def effectiveness_at(self, t_s: float) -> np.ndarray:
-        """Lambda diagonal in effect at ``t_s`` (faults apply from ``t_s >= time_s``)."""
-        values = self.initial.copy()
-        for fault in self.faults:
-            if t_s < fault.time_s:
-                break
-            i = fault.motor - 1
-            if fault.ramp_s > 0.0 and t_s < fault.time_s + fault.ramp_s:
-                fraction = (t_s - fault.time_s) / fault.ramp_s
-                values[i] += fraction * (fault.effectiveness - values[i])
-            else:
-                values[i] = fault.effectiveness
-        return values
+        """Lambda diagonal in effect at ``t_s`` (faults apply from ``t_s >= time_s``), shape (l,) or (C, l)."""
+        values = self.initial.reshape(len(self._rows), -1).copy()
+        for f in range(self._time_s.shape[1]):
+            active = t_s >= self._time_s[:, f]
+            if not active.any():
+                break  # times are sorted per member: no later fault is active either
+            motor = self._motor[:, f]
+            current = values[self._rows, motor]
+            target = self._value[:, f]
+            ramping = (self._ramp_s[:, f] > 0.0) & (t_s < self._time_s[:, f] + self._ramp_s[:, f])
+            fraction = (t_s - self._safe_time[:, f]) / self._safe_ramp[:, f]
+            ramped = current + fraction * (target - current)
+            values[self._rows, motor] = np.where(active, np.where(ramping, ramped, target), current)
+        return values.reshape(self.initial.shape)
+
+
+def stack_fault_schedules(schedules: Sequence[FaultSchedule]) -> FaultSchedule:
+    """One schedule of C members (effectiveness (C, l)) from C schedules of the same frame."""
+    stacked = FaultSchedule(np.array([schedule.initial for schedule in schedules]), ())
+    stacked.faults = ()
+    stacked._set_arrays([schedule.faults for schedule in schedules])
+    return stacked
 
 
 def shipped_scenarios() -> list[str]:

@@ -8,9 +8,9 @@ clipping + reference model (8); pseudo-inverse = the same without (10) and with
 Sizes: 3x6 (the paper's hexacopter at 10 Hz), 4x6 and 4x8 (hex X and octo X with the
 collective-thrust row the thrust axis adds, 250 Hz), 6x12 (a fully actuated 6-axis
 vehicle with 12 actuators, a fixed random full-rank matrix, 250 Hz). The benchmark
-design for each is the paper's construction in n axes: A = I, B = dt diag(1/J),
-A_r = expm(-5 I dt) (the paper's own A_m for 3x6), K1, K2 of (23)-(24), P from R = I, eta0
-at half the bound (19) for a 0.1 rad/s command envelope. Motor limits are wide enough
+design for each is the paper's construction in n axes (:func:`mixers.design.make_design`): A = I,
+B = dt diag(1/J), A_r = expm(-5 I dt) (the paper's own A_m for 3x6), K1, K2 of (23)-(24), P from
+R = I, eta0 at half the bound (19) for a 0.1 rad/s command envelope on every axis. Motor limits are wide enough
 never to clip, so the adaptive step adapts every time. ``adaptive_peak_alloc_bytes`` is the
 peak of traced memory over 1000 adaptive steps: the temporaries one step makes.
 """
@@ -23,17 +23,9 @@ import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
-import scipy.linalg
 
 from mixers.controller import RateController, make_controller
-from mixers.design import (
-    Design,
-    feedback_gains,
-    learning_rate_bound,
-    lyapunov_P,
-    m_star,
-    worst_case_envelope,
-)
+from mixers.design import Design, make_design
 from mixers.geometry import effectiveness_matrix, load_frame, thrust_vector
 from mixers.scenario import load_scenario
 
@@ -41,21 +33,6 @@ SIZES = ("3x6", "4x6", "4x8", "6x12")
 _BENCH_RATE_HZ = 250.0
 _ENVELOPE_RAD_S = 0.1
 _BATCHES = 7
-
-
-def _design(M: np.ndarray, inertia: np.ndarray, period_s: float, continuous_A: np.ndarray) -> Design:
-    """The paper's design (Section III) in ``n = M.shape[0]`` axes; see the module docstring."""
-    n = M.shape[0]
-    A, B = np.eye(n), period_s * np.diag(1.0 / inertia)
-    A_r = scipy.linalg.expm(continuous_A * period_s)
-    K1, K2, B_r = feedback_gains(A, B, A_r)
-    R = np.eye(n)
-    P = lyapunov_P(A_r, R)
-    r_star = _ENVELOPE_RAD_S * np.sqrt(n)
-    x_r_star = worst_case_envelope(A_r, B_r, r_star)
-    m = m_star(K1, K2, P, r_star, x_r_star)
-    return Design(period_s=period_s, M=M, A=A, B=B, A_r=A_r, B_r=B_r, K1=K1, K2=K2, R=R, P=P,
-                  r_star=r_star, x_r_star=x_r_star, m_star=m, eta0_max=learning_rate_bound(M, m))
 
 
 def _with_thrust_row(frame_name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +56,8 @@ def bench_design(size: str) -> Design:
     else:
         raise ValueError(f"allocator size {size!r}: expected one of {', '.join(SIZES)}")
     n = M.shape[0]
-    return _design(M, inertia, period_s, -5.0 * np.eye(n))
+    return make_design(M=M, inertia_kg_m2=np.diag(inertia), period_s=period_s, continuous_A=-5.0 * np.eye(n),
+                       R=np.eye(n), r_star=_ENVELOPE_RAD_S * np.sqrt(n))
 
 
 def _controller(design: Design, *, adaptive: bool) -> RateController:

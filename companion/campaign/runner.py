@@ -33,9 +33,9 @@ import numpy as np
 
 from mixers.batch import run_batch
 from mixers.errors import ConfigError
+from mixers.estimation import ESTIMATE_WINDOW_S
 
 from ..atomic import write_atomic
-from ..trajectory import ESTIMATE_WINDOW_S
 from .results import Table, concatenate, read_table, table_suffix, write_table
 from .spec import CampaignSpec
 

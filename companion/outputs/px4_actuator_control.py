@@ -8,7 +8,7 @@ clipping), u mapped to normalised commands ``c`` in 0..1
 (:class:`mixers.actuation.MotorCommandMap`, about hover or absolute as the
 controller's output says), answered with ``time_usec`` = the sample's time.
 With HIGHRES_IMU telemetry the body-z specific force ``zacc`` (m/s^2) and the
-commanded squared speeds of the last :data:`companion.trajectory.ESTIMATE_WINDOW_S`
+commanded squared speeds of the last :data:`mixers.estimation.ESTIMATE_WINDOW_S`
 feed the ``EFF_i`` estimate of ``moments_and_thrust``
 (:func:`mixers.estimation.estimate_effectiveness`). #139 carries 8 controls per group: motors 1-8 go in group
 ``actuator_group``, motors 9-16 in the next group, and so on (a frame of more
@@ -30,11 +30,10 @@ from mixers.allocation import PseudoInverseAllocator
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
-from mixers.estimation import estimate_effectiveness
+from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
-from ..trajectory import ESTIMATE_WINDOW_S
 from .base import TrajectoryRecorder, float32_bits
 
 if TYPE_CHECKING:
@@ -93,9 +92,8 @@ class Px4ActuatorControl:
         self._groups = [(actuator_group + g, [0.0] * CONTROLS_PER_GROUP) for g in range(groups)]
         self._commands = np.zeros(l)
         self._mass_kg = mass_kg
-        window = max(1, round(ESTIMATE_WINDOW_S * rate_hz))
-        self._recent_speed_squared: deque[np.ndarray] = deque(maxlen=window)
-        self._recent_specific_force: deque[float] = deque(maxlen=window)
+        self._window = EffectivenessWindow(EffectivenessWindow.steps(ESTIMATE_WINDOW_S, rate_hz))
+        self._specific_force: float | None = None
         self._tilt_rad = math.nan  # from ATTITUDE; HIGHRES_IMU carries no attitude
 
     def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
@@ -115,8 +113,7 @@ class Px4ActuatorControl:
         """What a validated sample carries beyond the rates: zacc (HIGHRES_IMU) or, for the
         recorder only, the tilt (ATTITUDE)."""
         if self._highres:
-            if math.isfinite(msg.zacc):
-                self._recent_specific_force.append(float(msg.zacc))
+            self._specific_force = float(msg.zacc)
         elif self.recorder is not None:
             # Body z from vertical for ZYX angles: R_zz = cos(roll) cos(pitch).
             self._tilt_rad = math.acos(max(-1.0, min(1.0, math.cos(msg.roll) * math.cos(msg.pitch))))
@@ -129,10 +126,10 @@ class Px4ActuatorControl:
             np.subtract(output.u, self.command_map.hover_speed_squared, out=self.applied_u)
         else:
             self.applied_u[...] = output.u
-        self.saturated = output.saturated
+        self.saturated = bool(output.saturated)
         commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
         if self._highres:  # the thrust they produce is known only from HIGHRES_IMU's zacc
-            self._recent_speed_squared.append(commands * self.command_map.max_speed_squared)
+            self._window.add(commands * self.command_map.max_speed_squared, self._specific_force)
         if self.recorder is not None:
             self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=r, u=output.u,
                                  theta_hat=self.theta_hat, tilt_rad=self._tilt_rad)
@@ -180,12 +177,7 @@ class Px4ActuatorControl:
 
     def effectiveness_estimate(self) -> np.ndarray:
         """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""
-        speed_squared = np.mean(self._recent_speed_squared, axis=0) if self._recent_speed_squared else None
-        thrust_N = None
-        if self._recent_specific_force and self._mass_kg is not None:
-            thrust_N = -self._mass_kg * float(np.mean(self._recent_specific_force))
-        return estimate_effectiveness(self.controller.inputs, self.theta_hat,
-                                      speed_squared=speed_squared, thrust_N=thrust_N)
+        return self._window.estimate(self.controller.inputs, self.theta_hat, mass_kg=self._mass_kg)
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
         """EFF_i, then THETA_i = the moment columns of row i (x, y, z)."""

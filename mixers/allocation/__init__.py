@@ -9,9 +9,9 @@ never a branch in an old one. Build one by name with
 
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
-from .noise_robust import NoiseRobustAdaptiveAllocator, NoiseRobustness
+from .noise_robust import NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
 from .registry import ALLOCATORS, AllocatorRequest, build_allocator
 
-__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "NoiseRobustAdaptiveAllocator",
-           "NoiseRobustness", "PseudoInverseAllocator", "build_allocator"]
+__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "NoiseRobustness",
+           "PseudoInverseAllocator", "build_allocator"]

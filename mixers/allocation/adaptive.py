@@ -1,53 +1,57 @@
-"""The discrete adaptive allocator of Sisson et al., eqs. (4) and (10), for any virtual input.
+"""The discrete adaptive allocator of Sisson et al., eqs. (4) and (10), for any virtual input and feedback.
 
-Registered as ``adaptive`` (:mod:`mixers.allocation.registry`).
+Registered as ``adaptive`` (:mod:`mixers.allocation.registry`). The law itself is
+:mod:`mixers.allocation.update_law`; the noise-robust options (window, per-axis gain, leak) are
+:mod:`mixers.allocation.noise_robust`, and with their plain values this is the paper's (10) exactly.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
 from ..design import check_effectiveness_matrix, check_square
 from ..errors import DesignError
+from . import update_law
+from .noise_robust import NoiseRobustness
 
 
 class AdaptiveAllocator:
     """``u(k) = (M_v^+ + theta_hat(k)) v(k)`` with the normalised update law (10)::
 
-        theta_hat(k+1) = theta_hat(k)
-            - eta0 M^T B^-1 (e(k+1) - A_r e(k)) v(k)^T / (1 + e(k)^T P e(k))
+        theta_hat(k+1) = theta_hat(k) - eta0 M^T B^-1 eps(k) v(k)^T / (1 + e(k)^T P e(k))
 
-    With ``M_v = M`` and ``v = v_d`` this is the paper's law exactly; with
-    ``M_v = M_T = [M; s k^T]`` and ``v = [tau_d; s T]`` the generalised one of
-    :mod:`mixers.virtual_inputs` (``theta_hat`` l x 4, bound (19')).
+    ``eps(k) = x(k+1) - A x(k) - B tau_d(k)`` is the one-step prediction error of the plant given
+    the virtual command, which the feedback law supplies (:meth:`mixers.feedback.base.FeedbackLaw.prediction_error`;
+    ``e(k+1) - A_r e(k)`` for the paper's reference model): the law needs no knowledge of Lambda and
+    works behind any feedback. With ``M_v = M`` and ``v = tau_d`` it is the paper's law exactly; with
+    ``M_v = M_T = [M; s k^T]`` and ``v = [tau_d; s T]`` the generalised one of :mod:`mixers.virtual_inputs`
+    (``theta_hat`` l x 4, bound (19')).
+
+    With ``robustness`` (:class:`~mixers.allocation.noise_robust.NoiseRobustness`, not plain) the update
+    is taken once per window of N adapted steps from the summed errors and regressors, each axis scaled
+    by its gain, and the moment columns leak (laws (10w), (10l) of :mod:`mixers.allocation.noise_robust`).
 
     Parameters
     ----------
-    M_v : ndarray, shape (n_v, l)
+    M_v : ndarray, shape (n_v, l), or (C, n_v, l) per member
         Virtual effectiveness matrix, full row rank: ``M`` (n_v = n) or ``M_T``.
     M : ndarray, shape (n, l), optional
         Moment rows that reach the rates (the gain ``M^T B^-1``); ``M_v`` by default.
-    B : ndarray, shape (n, n)
-        Discrete input matrix of the plant (7); invertible.
-    A_r : ndarray, shape (n, n)
-        Reference-model state matrix (8).
-    P : ndarray, shape (n, n)
-        Solution of ``A_r^T P A_r - P + R = 0``.
-    eta0 : float
-        Learning rate; must satisfy (19), which :func:`mixers.design.check_learning_rate`
-        enforces before an allocator is built by the controller factory.
+    B : ndarray, shape (n, n), or (C, n, n)
+        Discrete input matrix of the plant (7) in the coordinates of ``M``; invertible.
+    eta0 : float, or ndarray (C,)
+        Learning rate; must satisfy (19), which :func:`mixers.design.check_learning_rate` enforces
+        before the registry builds an allocator. 0 for a member that does not learn.
     theta_bound : float, optional
-        Projection radius: after each update ``||theta_hat||_F`` is scaled back to at most
-        this value (none by default, as in the paper).
+        Projection radius: after each update ``||theta_hat||_F`` is scaled back to at most this
+        value (none by default, as in the paper).
+    robustness : NoiseRobustness, optional
+        Window, per-axis gain and leak; None or plain: the one-step law (10).
 
     Notes
     -----
-    ``e(k+1) - A_r e(k) = x(k+1) - A x(k) - B v_d(k)`` is the one-step prediction
-    error of the plant given the virtual command, so the law needs no knowledge
-    of Lambda. The update costs two small mat-vecs and one rank-1 update; all
-    buffers are allocated once.
+    The update costs two small mat-vecs and one rank-1 update; all buffers are allocated once. A
+    batch (``M_v`` of shape (C, n_v, l)) advances every member with the same functions.
     """
 
     def __init__(
@@ -56,97 +60,151 @@ class AdaptiveAllocator:
         *,
         M: np.ndarray | None = None,
         B: np.ndarray,
-        A_r: np.ndarray,
-        P: np.ndarray,
-        eta0: float,
+        eta0: float | np.ndarray,
         theta_bound: float | None = None,
+        robustness: NoiseRobustness | None = None,
     ) -> None:
-        M_v = check_effectiveness_matrix(M_v)
-        M = M_v if M is None else check_effectiveness_matrix(M)
+        M_v = np.asarray(M_v, dtype=float)
+        shape = M_v.shape[:-2]
+        members = [M_v] if not shape else list(M_v.reshape(-1, *M_v.shape[-2:]))
+        for member in members:
+            check_effectiveness_matrix(member)
+        M = members[0] if M is None else check_effectiveness_matrix(M)
         n, l = M.shape
-        if M_v.shape[1] != l or M_v.shape[0] < n:
-            raise DesignError(f"M_v: expected n_v x {l} with n_v >= {n}, found {M_v.shape[0]} x {M_v.shape[1]}")
-        n_v = M_v.shape[0]
-        B = check_square(B, "B", n)
-        A_r = check_square(A_r, "A_r", n)
-        P = check_square(P, "P", n)
-        if not np.isfinite(eta0) or eta0 <= 0.0:
-            raise DesignError(f"eta0: learning rate must be a finite number > 0, found {eta0!r}")
+        if M_v.shape[-1] != l or M_v.shape[-2] < n:
+            raise DesignError(f"M_v: expected n_v x {l} with n_v >= {n}, found {M_v.shape[-2]} x {M_v.shape[-1]}")
+        n_v = M_v.shape[-2]
+        B = np.asarray(B, dtype=float)
+        for member in [B] if B.ndim == 2 else list(B):
+            check_square(member, "B", n)
+        eta0 = np.asarray(eta0, dtype=float)
+        if not np.all(np.isfinite(eta0)) or np.any(eta0 < 0.0) or (eta0.ndim == 0 and eta0 <= 0.0):
+            raise DesignError(f"eta0: learning rate must be a finite number > 0, found {eta0.tolist()!r}")
         if theta_bound is not None and (not np.isfinite(theta_bound) or theta_bound <= 0.0):
             raise DesignError(f"theta_bound: must be a finite number > 0, found {theta_bound!r}")
         try:
             B_inv = np.linalg.inv(B)
         except np.linalg.LinAlgError as exc:
             raise DesignError(f"B: singular input matrix {B.tolist()}") from exc
-        self.eta0 = float(eta0)
+        self.eta0 = float(eta0) if eta0.ndim == 0 else eta0
+        self._learns = None if eta0.ndim == 0 else eta0 > 0.0  # batch members with eta0 = 0 keep theta_hat = 0
         self.theta_bound = theta_bound
         self._pinv = np.linalg.pinv(M_v)
-        self._gain = self.eta0 * M.T @ B_inv  # (l, n): eta0 M^T B^-1
-        self._M = M.copy()
-        self._B_inv = B_inv
-        self._A_r = A_r.copy()
-        self._P = P.copy()
-        self._theta = np.zeros((l, n_v))
-        self._work_n = np.empty(n)
-        self._work_l = np.empty(l)
-        self._rank1 = np.empty((l, n_v))
-        # The update's outer product as a (l, 1) x (1, n_v) BLAS product into _rank1: each entry is
-        # the one product d_i v_j (np.multiply.outer's numbers, an exact zero always +0.0), in half
-        # of np.multiply.outer's time. A view of _work_l, where the update direction is computed.
-        self._direction_column = self._work_l.reshape(-1, 1)
-        self._effective = np.empty((l, n_v))
+        self._n = n
+        self._theta = np.zeros((*shape, l, n_v))
+        self._row = np.empty((*shape, l))
+        self._rank1 = np.empty((*shape, l, n_v))
+        self._effective = np.empty((*shape, l, n_v))
+        robustness = robustness if robustness is not None and not robustness.is_plain else None
+        self.robustness = robustness
+        if robustness is None:
+            self._gain = update_law.learning_gain(eta0, M, B_inv)  # (..., l, n): eta0 M^T B^-1
+            return
+        gain = np.asarray(robustness.axis_gain, dtype=float)
+        if gain.shape != (n,):
+            raise DesignError(f"axis_gain: expected {n} numbers, found {gain.tolist()}")
+        steps = robustness.window_steps
+        # (..., l, n): eta0 M^T Gamma B^-1 / N^2, applied to the summed one-step prediction error.
+        self._gain = update_law.learning_gain(eta0, M, gain[:, None] * B_inv) / float(steps) ** 2
+        self._keep = 1.0 - robustness.leak_per_update
+        self._sum_error = np.zeros((*shape, n))
+        self._sum_v = np.zeros((*shape, n_v))
+        self._window_normaliser: float | np.ndarray = np.ones(shape) if shape else 1.0
+        self._count = np.zeros(shape, dtype=np.int64)
 
     @property
     def axis_count(self) -> int:
-        return self._theta.shape[1]
+        return self._theta.shape[-1]
 
     @property
     def motor_count(self) -> int:
-        return self._theta.shape[0]
+        return self._theta.shape[-2]
 
     @property
     def learning_rate(self) -> float:
-        return self.eta0
+        return self.eta0 if isinstance(self.eta0, float) else float(np.max(self.eta0))
 
     @property
     def theta_hat(self) -> np.ndarray:
         return self._theta.copy()
 
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Eq. (4) with ``v_d`` the virtual input v (n_v,)."""
+        """Eq. (4) with ``v_d`` the virtual input v (..., n_v)."""
         np.add(self._pinv, self._theta, out=self._effective)
-        return self._effective.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
+        if self._theta.ndim == 2:
+            return self._effective.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
+        out[...] = np.matmul(self._effective, v_d[..., None])[..., 0]
+        return out
 
-    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
-        """Eq. (10) with ``e(k) = e_prev``, ``e(k+1) = e_now`` (n,), ``v(k) = v_d_prev`` (n_v,)."""
-        prediction_error = self._work_n
-        self._A_r.dot(e_prev, prediction_error)
-        np.subtract(e_now, prediction_error, out=prediction_error)
-        normaliser = 1.0 + float(e_prev.dot(self._P).dot(e_prev))
-        direction = self._gain.dot(prediction_error, self._work_l)
-        direction /= normaliser
-        self._direction_column.dot(v_d_prev.reshape(1, -1), self._rank1)  # the outer product: see _direction_column
-        self._theta -= self._rank1
-        self._project()
+    def adapt(self, eps: np.ndarray, v_prev: np.ndarray, normaliser: float | np.ndarray,
+              where: np.ndarray | None = None) -> None:
+        """One step of (10) (or of the window, (10w)/(10l)) from ``eps(k)`` (..., n), ``v(k)`` (..., n_v)
+        and ``1 + e(k)^T P e(k)``; a batch adapts only the members in ``where`` (...) bool."""
+        if self._learns is not None:
+            where = self._learns if where is None else where & self._learns
+        if self.robustness is None:
+            row = update_law.direction(self._gain, eps, normaliser, self._row)
+            update_law.rank_one_step(self._theta, row, v_prev, self._rank1, where)
+            update_law.project(self._theta, self.theta_bound)
+            return
+        if self._theta.ndim == 2:
+            self._sum_error += eps
+            self._sum_v += v_prev
+            self._window_normaliser = max(self._window_normaliser, normaliser)
+            self._count += 1
+            if self._count < self.robustness.window_steps:
+                return
+            ends = None
+        else:
+            mask = np.ones(self._count.shape, dtype=bool) if where is None else where
+            self._sum_error += np.where(mask[..., None], eps, 0.0)
+            self._sum_v += np.where(mask[..., None], v_prev, 0.0)
+            self._window_normaliser = np.where(mask, np.maximum(self._window_normaliser, normaliser),
+                                               self._window_normaliser)
+            self._count += mask
+            ends = self._count >= self.robustness.window_steps
+            if not np.any(ends):
+                return
+        row = update_law.direction(self._gain, self._sum_error, self._window_normaliser, self._row)
+        update_law.rank_one_step(self._theta, row, self._sum_v, self._rank1, ends)
+        if self._keep != 1.0:
+            if ends is None:
+                self._theta[:, : self._n] *= self._keep
+            else:
+                self._theta[ends, :, : self._n] *= self._keep
+        update_law.project(self._theta, self.theta_bound)
+        self._start_window(ends)
 
-    def _project(self) -> None:
-        """Scale ``theta_hat`` back to ``||theta_hat||_F <= theta_bound`` (if a bound is set)."""
-        if self.theta_bound is not None:
-            flat = self._theta.ravel()  # np.linalg.norm's own arithmetic, sqrt(x . x), without its checks
-            norm = math.sqrt(float(flat.dot(flat)))
-            if norm > self.theta_bound:
-                self._theta *= self.theta_bound / norm
+    def interrupt(self) -> None:
+        """A step was not adapted (saturation, a gap): (10w) is exact for any set of steps with
+        theta_hat constant, so the window just goes on; nothing to do for the one-step law."""
+
+    def _start_window(self, members: np.ndarray | None = None) -> None:
+        if members is None:
+            self._sum_error[...] = 0.0
+            self._sum_v[...] = 0.0
+            self._window_normaliser = np.ones(self._count.shape) if self._count.ndim else 1.0
+            self._count[...] = 0
+            return
+        self._sum_error[members] = 0.0
+        self._sum_v[members] = 0.0
+        self._window_normaliser = np.where(members, 1.0, self._window_normaliser)
+        self._count[members] = 0
 
     def reset(self) -> None:
         self._theta[...] = 0.0
+        if self.robustness is not None:
+            self._start_window()
 
     def restore(self, theta_hat: np.ndarray) -> None:
         theta_hat = np.asarray(theta_hat, dtype=float)
         if theta_hat.shape != self._theta.shape:
             raise DesignError(
-                f"theta_hat: expected shape {self._theta.shape[0]} x {self._theta.shape[1]}, "
+                f"theta_hat: expected shape {' x '.join(map(str, self._theta.shape))}, "
                 f"found {' x '.join(map(str, theta_hat.shape))}"
             )
         if not np.all(np.isfinite(theta_hat)):
             raise DesignError("theta_hat: contains non-finite values")
         self._theta[...] = theta_hat
+        if self.robustness is not None:
+            self._start_window()

@@ -41,8 +41,15 @@ class Allocator(Protocol):
         """Write ``u`` (shape (l,)) for ``v_d`` (shape (n_v,)) into ``out`` and return it."""
         ...
 
-    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
-        """Learn from one step: ``e(k)``, ``e(k+1)`` (n,) and ``v(k)`` (n_v,); no-op for static allocators."""
+    def adapt(self, eps: np.ndarray, v_prev: np.ndarray, normaliser: float | np.ndarray,
+              where: np.ndarray | None = None) -> None:
+        """Learn from one step: the one-step prediction error ``eps(k)`` (n,), the virtual input
+        ``v(k)`` (n_v,) and the normaliser ``1 + e(k)^T P e(k)``; no-op for static allocators.
+        (A batch passes a leading member axis and ``where``, the members that adapt.)"""
+        ...
+
+    def interrupt(self) -> None:
+        """The controller skipped learning at this step (saturation, a gap, a rejected sample)."""
         ...
 
     def reset(self) -> None:

@@ -1,10 +1,9 @@
 """The adaptive allocator made robust to gyro noise: windowed update, per-axis gain, leakage.
 
-Built by the registry's ``adaptive`` factory when :class:`NoiseRobustness` is not plain (a scenario's
+The options of :class:`~mixers.allocation.adaptive.AdaptiveAllocator` (a scenario's
 ``adaptation.window_s``, ``axis_gain``, ``leak_time_s``; ``auto`` resolves with
 :func:`auto_noise_robustness`). With one-step windows, unit gains and no leakage the law is the
-paper's (10), built as :class:`~mixers.allocation.adaptive.AdaptiveAllocator`, so its numbers stay
-bit for bit.
+paper's (10) itself.
 
 Why: gyro noise
 ---------------
@@ -77,7 +76,6 @@ import numpy as np
 
 from ..errors import DesignError
 from ..geometry import Frame, effectiveness_matrix, hover_speed_squared
-from .adaptive import AdaptiveAllocator
 
 #: ``window_s: auto`` for ``moments_and_thrust``: 5 ms, i.e. one step at 100 Hz and two at 400 Hz.
 #: Measured (hover, motor at 65 %): a one-step window does not hold ``hex_x`` at 400 Hz with 0.2 deg/s
@@ -159,62 +157,3 @@ def auto_noise_robustness(frame: Frame, rate_hz: float) -> NoiseRobustness:
     steps = window_steps(AUTO_WINDOW_S, rate_hz)
     return NoiseRobustness(window_steps=steps, axis_gain=auto_axis_gain(frame),
                            leak_per_update=leak_per_update(AUTO_LEAK_TIME_S, steps, rate_hz))
-
-
-class NoiseRobustAdaptiveAllocator(AdaptiveAllocator):
-    """:class:`AdaptiveAllocator` with the update (10w) once per window and the leak (10l).
-
-    Parameters are those of :class:`AdaptiveAllocator` plus ``robustness`` (:class:`NoiseRobustness`,
-    ``axis_gain`` of length n). Between updates ``theta_hat`` is constant; :meth:`reset` and
-    :meth:`restore` start a new window.
-    """
-
-    def __init__(self, M_v: np.ndarray, *, robustness: NoiseRobustness, **kwargs: object) -> None:
-        super().__init__(M_v, **kwargs)  # type: ignore[arg-type]
-        n = self._A_r.shape[0]
-        gain = np.asarray(robustness.axis_gain, dtype=float)
-        if gain.shape != (n,):
-            raise DesignError(f"axis_gain: expected {n} numbers, found {gain.tolist()}")
-        self.robustness = robustness
-        steps = robustness.window_steps
-        # (l, n): eta0 M^T Gamma B^-1 / N^2, applied to the summed one-step prediction error.
-        self._window_gain = self.eta0 * self._M.T @ (gain[:, None] * self._B_inv) / float(steps) ** 2
-        self._keep = 1.0 - robustness.leak_per_update
-        self._sum_error = np.zeros(n)
-        self._sum_v = np.zeros(self._theta.shape[1])
-        self._normaliser = 1.0
-        self._count = 0
-
-    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
-        """Add step k to the window (``eps(k)``, ``v(k)``, ``1 + e(k)^T P e(k)``); update at its end."""
-        prediction_error = self._work_n
-        self._A_r.dot(e_prev, prediction_error)
-        np.subtract(e_now, prediction_error, out=prediction_error)
-        self._sum_error += prediction_error
-        self._sum_v += v_d_prev
-        self._normaliser = max(self._normaliser, 1.0 + float(e_prev.dot(self._P).dot(e_prev)))
-        self._count += 1
-        if self._count < self.robustness.window_steps:
-            return
-        direction = self._window_gain.dot(self._sum_error, self._work_l)
-        direction /= self._normaliser
-        self._direction_column.dot(self._sum_v.reshape(1, -1), self._rank1)  # the outer product: see _direction_column
-        self._theta -= self._rank1
-        if self._keep != 1.0:
-            self._theta[:, : self._A_r.shape[0]] *= self._keep
-        self._project()
-        self._start_window()
-
-    def _start_window(self) -> None:
-        self._sum_error[...] = 0.0
-        self._sum_v[...] = 0.0
-        self._normaliser = 1.0
-        self._count = 0
-
-    def reset(self) -> None:
-        super().reset()
-        self._start_window()
-
-    def restore(self, theta_hat: np.ndarray) -> None:
-        super().restore(theta_hat)
-        self._start_window()

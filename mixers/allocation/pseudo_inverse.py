@@ -44,8 +44,12 @@ class PseudoInverseAllocator:
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
         return self._pinv.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
 
-    def adapt(self, e_prev: np.ndarray, e_now: np.ndarray, v_d_prev: np.ndarray) -> None:
+    def adapt(self, eps: np.ndarray, v_prev: np.ndarray, normaliser: float | np.ndarray,
+              where: np.ndarray | None = None) -> None:
         """The baseline does not learn."""
+
+    def interrupt(self) -> None:
+        """Nothing learns, nothing to restart."""
 
     def reset(self) -> None:
         """Nothing to forget."""

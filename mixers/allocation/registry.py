@@ -20,7 +20,7 @@ from ..errors import DesignError
 from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
-from .noise_robust import NoiseRobustAdaptiveAllocator, NoiseRobustness
+from .noise_robust import NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
 
 
@@ -55,13 +55,9 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
     if request.eta0 is None:
         raise DesignError("eta0: required for the adaptive allocator")
     check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
-    design, inputs = request.design, request.inputs
-    if request.robustness is not None and not request.robustness.is_plain:
-        return NoiseRobustAdaptiveAllocator(inputs.M_v, robustness=request.robustness, M=inputs.M, B=inputs.B,
-                                            A_r=design.A_r, P=design.P, eta0=request.eta0,
-                                            theta_bound=request.theta_bound)
-    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, A_r=design.A_r, P=design.P, eta0=request.eta0,
-                             theta_bound=request.theta_bound)
+    inputs = request.inputs
+    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=request.eta0, theta_bound=request.theta_bound,
+                             robustness=request.robustness)
 
 
 #: Allocator factories by the name a scenario gives under ``allocation.allocator``.

@@ -9,24 +9,28 @@ from __future__ import annotations
 import numpy as np
 
 from ..actuation import SquaredSpeeds
+from ..linalg import matvec
 
 
 class LinearRatePlant:
-    """Discrete linear rate dynamics at the control rate.
+    """Discrete linear rate dynamics at the control rate, for one vehicle or a batch.
 
     Parameters
     ----------
     A, B : ndarray, shape (n, n)
     M : ndarray, shape (n, l)
-    x0 : ndarray, shape (n,), optional
+    x0 : ndarray, shape (..., n), optional
         Initial rates (rad/s), zero by default.
+    shape : tuple of int
+        Leading member axes (``(C,)`` for a batch of C; then ``u`` and Lambda have shape (C, l)).
     """
 
-    def __init__(self, *, A: np.ndarray, B: np.ndarray, M: np.ndarray, x0: np.ndarray | None = None) -> None:
+    def __init__(self, *, A: np.ndarray, B: np.ndarray, M: np.ndarray, x0: np.ndarray | None = None,
+                 shape: tuple[int, ...] = ()) -> None:
         self.A = np.asarray(A, dtype=float)
         self.B = np.asarray(B, dtype=float)
         self.M = np.asarray(M, dtype=float)
-        self.x = np.zeros(self.A.shape[0]) if x0 is None else np.asarray(x0, dtype=float).copy()
+        self.x = np.zeros((*shape, self.A.shape[0])) if x0 is None else np.asarray(x0, dtype=float).copy()
 
     @property
     def rates_rad_s(self) -> np.ndarray:
@@ -50,4 +54,6 @@ class LinearRatePlant:
     def step(self, u: np.ndarray, effectiveness: np.ndarray,
              speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER) -> None:
         """``x <- A x + B M (Lambda u)``; ``speeds`` only says what the moment includes (see above)."""
-        self.x = self.A @ self.x + self.B @ (self.M @ (np.asarray(effectiveness) * np.asarray(u)))
+        x = self.x
+        moment = matvec(self.M, np.asarray(effectiveness) * np.asarray(u), np.empty_like(x))
+        self.x = matvec(self.A, x, np.empty_like(x)) + matvec(self.B, moment, np.empty_like(x))

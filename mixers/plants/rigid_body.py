@@ -44,6 +44,7 @@ whose integrator leaves out the products by its zero entries).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -535,3 +536,153 @@ def _vector3(value: ArrayLike, name: str) -> np.ndarray:
     if vector.shape != (3,) or not np.all(np.isfinite(vector)):
         raise ValueError(f"{name}: expected 3 finite numbers, found {value!r}")
     return vector
+
+
+#: Steps of gyro noise the batch plant draws per generator call (memory: C x block x 3 floats).
+NOISE_BLOCK_STEPS = 256
+
+
+class BatchRigidBodyPlant:
+    """:class:`mixers.plants.rigid_body.RigidBodyPlant` for C members (same equations,
+    same closed-form motor lag and moment-averaged RK4, same operation order).
+
+    State ``Y`` has shape (7, C): body rates p, q, r (rad/s) and the quaternion a, b, c, d.
+    """
+
+    def __init__(self, scenario: Scenario, seeds: Sequence[int]) -> None:
+        frame, sim = scenario.frame, scenario.simulation
+        if frame.mass_kg is None:
+            raise ValueError(f"frame '{frame.name}': mass_kg is needed by the rigid-body plant")
+        self._mass_kg = float(frame.mass_kg)
+        self._thrust_vector = thrust_vector(frame)
+        count = len(seeds)
+        self.count = count
+        self.substeps = max(1, round(scenario.period_s * sim.physics_rate_hz))
+        self.substep_s = scenario.period_s / self.substeps
+        self.hover_speed_squared = hover_speed_squared(frame)
+        self._max_speed = float(frame.max_rotor_speed_rad_s)
+        self.max_speed_squared = self._max_speed**2
+        self._moment_matrix_T = effectiveness_matrix(frame).T.copy()
+        inertia = np.array(frame.inertia_kg_m2, dtype=float)
+        self._inertia = inertia.tolist()
+        self._inverse = np.linalg.inv(inertia).tolist()
+        self._stage_basis = stage_basis(self.substeps, self.substep_s, frame.motor_time_constant_s)
+        self._decay_per_period = math.exp(-scenario.period_s / frame.motor_time_constant_s)
+        self.state = np.zeros((7, count))
+        self.state[3] = 1.0
+        self.omega = np.tile(np.sqrt(self.hover_speed_squared), (count, 1))
+        self._bias = sim.gyro_bias_rad_s
+        self._noise_std = float(sim.gyro_noise_rad_s)
+        self._gyro_noise = _NoiseStreams([np.random.default_rng(seed) for seed in seeds], 3)
+        self._accel_noise_std = float(sim.accel_noise_m_s2)
+        self._accel_noise = _NoiseStreams([np.random.default_rng([seed, 1]) for seed in seeds], 1)
+        self.effectiveness = np.ones((count, frame.motor_count))
+        self.rates_rad_s = self._measure()
+        self.specific_force_z_m_s2 = self._measure_specific_force()
+
+    def _measure(self) -> np.ndarray:
+        measured = self.state[:3].T + self._bias
+        if self._noise_std > 0.0:
+            measured += self._noise_std * self._gyro_noise.draw()
+        return measured
+
+    def _measure_specific_force(self) -> np.ndarray:
+        """``-T / m`` plus accelerometer noise (m/s^2), shape (C,); T = sum(Lambda k omega^2)."""
+        thrust_N = (self.effectiveness * self.omega**2) @ self._thrust_vector
+        force = -thrust_N / self._mass_kg
+        if self._accel_noise_std > 0.0:
+            force += self._accel_noise_std * self._accel_noise.draw()[:, 0]
+        return force
+
+    def step(self, u: np.ndarray, effectiveness: np.ndarray, speeds: SquaredSpeeds) -> None:
+        """Advance one control period; ``u`` (squared speeds measured as ``speeds`` says) and
+        ``effectiveness`` of shape (C, l)."""
+        absolute = u if speeds is SquaredSpeeds.ABSOLUTE else self.hover_speed_squared + u
+        cmd_sq = np.fmin(np.fmax(absolute, 0.0), self.max_speed_squared)
+        cmd = np.sqrt(cmd_sq)
+        gap = self.omega - cmd
+        terms = np.empty((self.count, 3, cmd.shape[1]))
+        terms[:, 0] = cmd_sq
+        np.multiply(cmd, gap, out=terms[:, 1])
+        terms[:, 1] *= 2.0
+        np.multiply(gap, gap, out=terms[:, 2])
+        terms *= effectiveness[:, None, :]
+        # (C, 2 substeps + 1, 3) -> (2 substeps + 1, 3, C)
+        moments = np.ascontiguousarray((self._stage_basis @ (terms @ self._moment_matrix_T)).transpose(1, 2, 0))
+        self._integrate(moments)
+        self.omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
+        self.effectiveness = effectiveness
+        self.rates_rad_s = self._measure()
+        self.specific_force_z_m_s2 = self._measure_specific_force()
+
+    def _derivative(self, y: np.ndarray, moment: np.ndarray) -> np.ndarray:
+        """``(w', q')``, shape (7, C), for state ``y`` (7, C) and moment (3, C); terms with a
+        zero inertia coefficient are left out, which changes no value."""
+        p, q, r, a, b, c, d = y
+        w = (p, q, r)
+        hx, hy, hz = (_dot(row, w) for row in self._inertia)
+        m = (moment[0] - (q * hz - r * hy), moment[1] - (r * hx - p * hz), moment[2] - (p * hy - q * hx))
+        x, yy, z = 0.5 * p, 0.5 * q, 0.5 * r
+        out = np.empty_like(y)
+        for i, row in enumerate(self._inverse):
+            out[i] = _dot(row, m)
+        out[3] = -b * x - c * yy - d * z
+        out[4] = a * x + c * z - d * yy
+        out[5] = a * yy - b * z + d * x
+        out[6] = a * z + b * yy - c * x
+        return out
+
+    def _integrate(self, moments: np.ndarray) -> None:
+        f = self._derivative
+        h = self.substep_s
+        half, sixth = 0.5 * h, h / 6.0
+        y = self.state
+        for k in range(self.substeps):
+            start, middle, end = moments[2 * k], moments[2 * k + 1], moments[2 * k + 2]
+            k1 = f(y, start)
+            k2 = f(y + half * k1, middle)
+            k3 = f(y + half * k2, middle)
+            k4 = f(y + h * k3, end)
+            k2 += k3
+            k2 *= 2.0
+            k1 += k2
+            k1 += k4
+            k1 *= sixth
+            y = y + k1
+            quaternion = y[3:]
+            norm = 1.0 / np.sqrt(quaternion[0] * quaternion[0] + quaternion[1] * quaternion[1]
+                                 + quaternion[2] * quaternion[2] + quaternion[3] * quaternion[3])
+            quaternion *= norm
+        self.state = y
+
+
+class _NoiseStreams:
+    """Standard-normal samples of ``width`` per member and call, in each member's generator order
+    (drawn in blocks of :data:`NOISE_BLOCK_STEPS` calls; a Generator fills arrays sequentially)."""
+
+    def __init__(self, generators: list[np.random.Generator], width: int) -> None:
+        self._generators = generators
+        self._width = width
+        self._block = np.zeros((0, len(generators), width))
+        self._next = 0
+
+    def draw(self) -> np.ndarray:
+        """Shape (C, width)."""
+        if self._next == len(self._block):
+            self._block = np.stack([g.standard_normal((NOISE_BLOCK_STEPS, self._width)) for g in self._generators],
+                                   axis=1)
+            self._next = 0
+        sample = self._block[self._next]
+        self._next += 1
+        return sample
+
+
+def _dot(row: Sequence[float], values: Sequence[np.ndarray]) -> np.ndarray:
+    """``row . values`` summed left to right, skipping zero coefficients (``v + 0 * w == v``)."""
+    total: np.ndarray | None = None
+    for coefficient, value in zip(row, values, strict=True):
+        if coefficient == 0.0:
+            continue
+        term = coefficient * value
+        total = term if total is None else total + term
+    return np.zeros_like(values[0]) if total is None else total

@@ -21,8 +21,7 @@ def design_for(name, rate_hz=10.0):
 
 
 def adaptive_for(design, eta0_fraction=0.5, **kwargs):
-    return AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P,
-                             eta0=eta0_fraction * design.eta0_max, **kwargs)
+    return AdaptiveAllocator(design.M, B=design.B, eta0=eta0_fraction * design.eta0_max, **kwargs)
 
 
 @pytest.mark.parametrize("name", shipped_frames())
@@ -43,24 +42,23 @@ def test_allocators_satisfy_protocol_and_reproduce_v(name):
 def test_adaptive_update_is_eq_10_by_hand():
     """Two steps of (10) and one of (4), worked on paper for M = diag(2, 4, 1), B = I/2,
     A_r = I/2, P = I, eta0 = 1/4 (so eta0 M^T B^-1 = diag(1, 2, 0.5))."""
-    allocator = AdaptiveAllocator(np.diag([2.0, 4.0, 1.0]), B=0.5 * np.eye(3), A_r=0.5 * np.eye(3), P=np.eye(3),
-                                  eta0=0.25)
-    # Step 1: e(k) = e(k+1) = [1, 0, 0]: prediction error [0.5, 0, 0], gain -> [0.5, 0, 0],
+    allocator = AdaptiveAllocator(np.diag([2.0, 4.0, 1.0]), B=0.5 * np.eye(3), eta0=0.25)
+    # Step 1: e(k) = e(k+1) = [1, 0, 0]: prediction error e(k+1) - A_r e(k) = [0.5, 0, 0], gain -> [0.5, 0, 0],
     # normaliser 1 + 1 = 2; v_d = [0, 3, 0]: theta[0, 1] = -0.5 * 3 / 2 = -0.75.
-    allocator.adapt(np.array([1.0, 0, 0]), np.array([1.0, 0, 0]), np.array([0, 3.0, 0]))
+    allocator.adapt(np.array([0.5, 0, 0]), np.array([0, 3.0, 0]), 2.0)
     assert np.array_equal(allocator.theta_hat, [[0, -0.75, 0], [0, 0, 0], [0, 0, 0]])
     # (4): u = (M^+ + theta) v_d = [0, 0.75, 0] + [-2.25, 0, 0].
     assert np.array_equal(allocator.allocate(np.array([0, 3.0, 0]), np.empty(3)), [-2.25, 0.75, 0])
     # Step 2: e(k) = [0, 2, 0], e(k+1) = 0: prediction error [0, -1, 0], gain -> [0, -2, 0],
     # normaliser 1 + 4 = 5; v_d = [1, 0, 0]: theta[1, 0] = +2 / 5 = 0.4; the rest is kept.
-    allocator.adapt(np.array([0, 2.0, 0]), np.zeros(3), np.array([1.0, 0, 0]))
+    allocator.adapt(np.array([0, -1.0, 0]), np.array([1.0, 0, 0]), 5.0)
     assert_allclose(allocator.theta_hat, [[0, -0.75, 0], [0.4, 0, 0], [0, 0, 0]], rtol=1e-15, atol=0)
 
 
 def test_reset_save_restore_and_projection():
     _, design = design_for("hex_x")
     allocator = adaptive_for(design)
-    allocator.adapt(np.full(3, 0.1), np.full(3, -0.1), np.ones(3))
+    allocator.adapt(np.full(3, -0.1 - 0.1 * design.A_r.sum(axis=1)), np.ones(3), 1.0 + 0.01 * design.P.sum())
     saved = allocator.theta_hat
     assert np.abs(saved).max() > 0
     allocator.reset()
@@ -73,20 +71,20 @@ def test_reset_save_restore_and_projection():
         allocator.restore(np.full((6, 3), np.nan))
     bounded = adaptive_for(design, theta_bound=1.0)
     for _ in range(5):
-        bounded.adapt(np.full(3, 0.1), np.full(3, -0.1), np.ones(3))
+        bounded.adapt(np.full(3, -0.2), np.ones(3), 1.5)
     assert_allclose(np.linalg.norm(bounded.theta_hat), 1.0, rtol=1e-12)
 
 
 def test_adaptive_allocator_rejects_bad_parameters():
     _, design = design_for("quad_x")
     with pytest.raises(DesignError, match=r"eta0: learning rate must be a finite number > 0, found -1.0"):
-        AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=-1.0)
+        AdaptiveAllocator(design.M, B=design.B, eta0=-1.0)
     with pytest.raises(DesignError, match=r"B: expected shape 3 x 3, found 2 x 2"):
-        AdaptiveAllocator(design.M, B=np.eye(2), A_r=design.A_r, P=design.P, eta0=1.0)
+        AdaptiveAllocator(design.M, B=np.eye(2), eta0=1.0)
     with pytest.raises(DesignError, match="B: singular"):
-        AdaptiveAllocator(design.M, B=np.zeros((3, 3)), A_r=design.A_r, P=design.P, eta0=1.0)
+        AdaptiveAllocator(design.M, B=np.zeros((3, 3)), eta0=1.0)
     with pytest.raises(DesignError, match="theta_bound: must be a finite number > 0"):
-        AdaptiveAllocator(design.M, B=design.B, A_r=design.A_r, P=design.P, eta0=1.0, theta_bound=0.0)
+        AdaptiveAllocator(design.M, B=design.B, eta0=1.0, theta_bound=0.0)
 
 
 def test_controller_step_follows_eqs_8_9():

@@ -9,10 +9,11 @@ from numpy.testing import assert_allclose
 
 from companion.campaign.spec import load_campaign
 from companion.simulation import simulate
-from mixers.batch import BatchFaults, BatchReference, effectiveness_estimates, run_batch
+from mixers.batch import run_batch
 from mixers.estimation import effectiveness_from_theta
 from mixers.geometry import effectiveness_matrix, load_frame
-from mixers.scenario import Fault, load_scenario, scenario_from_mapping
+from mixers.references import stack_references
+from mixers.scenario import Fault, load_scenario, scenario_from_mapping, stack_fault_schedules
 
 SPECS = Path(__file__).parents[1] / "data" / "campaigns"
 # The requirement: a batch member's trajectory equals the single run to 1e-12. Measured
@@ -74,7 +75,7 @@ def test_batch_fault_schedule_matches_scalar():
     faults = (Fault(time_s=2.0, motor=3, effectiveness=0.2, ramp_s=1.5), Fault(time_s=1.0, motor=3, effectiveness=0.6),
               Fault(time_s=2.5, motor=1, effectiveness=0.0, ramp_s=0.5))
     members = [scenario, dataclasses.replace(scenario, faults=faults)]
-    batch = BatchFaults(members)
+    batch = stack_fault_schedules([member.fault_schedule() for member in members])
     for t in np.arange(0.0, 4.0, 0.05):
         values = batch.effectiveness_at(float(t))
         for i, member in enumerate(members):
@@ -83,16 +84,23 @@ def test_batch_fault_schedule_matches_scalar():
 
 def test_square_reference_matches_scalar():
     scenario = load_scenario("square_fault")
-    batch = BatchReference.from_scenarios([scenario])
-    out = np.empty(3)
+    batch = stack_references([scenario.reference])
+    out, stacked = np.empty(3), np.empty((1, 3))
     for t in np.arange(0.0, 200.0, 0.1):
-        np.testing.assert_array_equal(batch.value_at(float(t))[0], scenario.reference.value_at(float(t), out))
+        np.testing.assert_array_equal(batch.value_at(float(t), stacked)[0], scenario.reference.value_at(float(t), out))
 
 
 def test_effectiveness_estimates_match_lstsq():
-    # Against mixers.estimation, incl. the paper hexacopter whose basis is rank-deficient.
+    # A stack of estimates (the batch's) against numpy's lstsq on each member's n^2 x l system written out
+    # here, incl. the paper hexacopter whose basis is rank-deficient (both minimum norm).
     for name in ("paper_hexacopter", "hex_x"):
         M = effectiveness_matrix(load_frame(name))
         theta = np.random.default_rng(2).normal(size=(4, M.shape[1], 3)) * 0.3 * np.abs(np.linalg.pinv(M)).max()
-        expected = np.array([effectiveness_from_theta(M, t) for t in theta])
-        assert_allclose(effectiveness_estimates(M, theta), expected, rtol=0, atol=1e-12)
+        expected = []
+        for t in theta:
+            G = np.linalg.pinv(M) + t
+            basis = np.column_stack([np.outer(M[:, i], G[i]).ravel() for i in range(M.shape[1])])
+            expected.append(np.linalg.lstsq(basis, np.eye(3).ravel(), rcond=None)[0])
+        stacked = effectiveness_from_theta(M, theta)
+        assert_allclose(stacked, np.array(expected), rtol=0, atol=1e-12)
+        assert_allclose(stacked, [effectiveness_from_theta(M, t) for t in theta], rtol=0, atol=1e-15)

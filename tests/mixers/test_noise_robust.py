@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from mixers.allocation import AdaptiveAllocator, NoiseRobustAdaptiveAllocator, NoiseRobustness
+from mixers.allocation import AdaptiveAllocator, NoiseRobustness
 from mixers.allocation.noise_robust import auto_axis_gain, leak_per_update, window_steps
 from mixers.design import make_design
 from mixers.errors import DesignError
@@ -20,14 +20,15 @@ def allocators(robustness):
     design = make_design(M=effectiveness_matrix(frame), inertia_kg_m2=frame.inertia_kg_m2, period_s=1 / 400,
                          continuous_A=PAPER_A_C, R=np.eye(3), r_star=0.1)
     inputs = thrust_inputs(design, frame)
-    common = dict(M=inputs.M, B=inputs.B, A_r=design.A_r, P=design.P, eta0=auto_learning_rate(inputs))
+    common = dict(M=inputs.M, B=inputs.B, eta0=auto_learning_rate(inputs))
     return (AdaptiveAllocator(inputs.M_v, **common),
-            NoiseRobustAdaptiveAllocator(inputs.M_v, robustness=robustness, **common))
+            AdaptiveAllocator(inputs.M_v, robustness=robustness, **common))
 
 
 def steps(count, seed=3):
+    """(eps, v, normaliser) of ``count`` random steps."""
     rng = np.random.default_rng(seed)
-    return [(rng.normal(size=3) * 1e-2, rng.normal(size=3) * 1e-2, np.r_[rng.normal(size=3) * 1e-4, 1e-3])
+    return [(rng.normal(size=3) * 1e-2, np.r_[rng.normal(size=3) * 1e-4, 1e-3], 1.0 + rng.uniform() * 1e-3)
             for _ in range(count)]
 
 
@@ -35,10 +36,10 @@ def test_one_step_unit_gains_no_leak_is_the_law_10():
     plain = NoiseRobustness(window_steps=1, axis_gain=np.ones(3), leak_per_update=0.0)
     assert plain.is_plain
     one_step, robust = allocators(plain)
-    for e_prev, e_now, v in steps(50):
-        one_step.adapt(e_prev, e_now, v)
-        robust.adapt(e_prev, e_now, v)
-    # Same law, gain factored as M^T (Gamma B^-1) instead of (M^T B^-1): equal to rounding.
+    assert robust.robustness is None  # a plain configuration builds the one-step law itself
+    for eps, v, nu in steps(50):
+        one_step.adapt(eps, v, nu)
+        robust.adapt(eps, v, nu)
     assert_allclose(robust.theta_hat, one_step.theta_hat, rtol=1e-12, atol=1e-12 * np.abs(one_step.theta_hat).max())
 
 
@@ -46,14 +47,14 @@ def test_theta_hat_is_held_over_the_window_and_the_update_is_the_summed_one():
     window = NoiseRobustness(window_steps=4, axis_gain=np.ones(3), leak_per_update=0.0)
     one_step, robust = allocators(window)
     data = steps(4)
-    for e_prev, e_now, v in data[:3]:
-        robust.adapt(e_prev, e_now, v)
+    for eps, v, nu in data[:3]:
+        robust.adapt(eps, v, nu)
         assert not robust.theta_hat.any()
     robust.adapt(*data[3])
     # (10w): eta0 / N^2 M^T B^-1 (sum eps) (sum v)^T / max nu, written out here from the one-step gain.
-    eps = sum(e_now - one_step._A_r @ e_prev for e_prev, e_now, _ in data)
-    v_sum = sum(v for _, _, v in data)
-    nu = max(1.0 + e_prev @ one_step._P @ e_prev for e_prev, _, _ in data)
+    eps = sum(eps for eps, _, _ in data)
+    v_sum = sum(v for _, v, _ in data)
+    nu = max(nu for _, _, nu in data)
     expected = -np.outer(one_step._gain @ eps, v_sum) / (16.0 * nu)
     assert_allclose(robust.theta_hat, expected, rtol=1e-12)
 
