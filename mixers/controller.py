@@ -48,6 +48,7 @@ from .design import Design
 from .errors import DesignError
 from .feedback.base import FeedbackLaw
 from .feedback.reference_model import ReferenceModelFeedback
+from .geometry import Frame
 from .linalg import matvec
 from .virtual_inputs import SquaredSpeeds, VirtualInputs, moment_inputs
 
@@ -200,7 +201,13 @@ class RateController:
             self.allocator.adapt(eps, self._v_d_prev, update_law.normaliser(self._P, self._e_prev), where=where)
 
     def _clip(self, out: ControlOutput) -> None:
-        """Clip ``u`` to the motor limits; what was cut, as a moment, goes to :attr:`_unallocated`."""
+        """Clip ``u`` to the motor limits; what was cut, as a moment, goes to :attr:`_unallocated`
+        (a desaturating allocator says itself what it could not give)."""
+        if self.allocator.desaturates:
+            unallocated = self.allocator.unallocated
+            out.saturated = bool(np.any(unallocated != 0.0)) if not self._shape else np.any(unallocated != 0.0, axis=-1)
+            np.divide(unallocated, 1.0 if self._moment_scale is None else self._moment_scale, out=self._unallocated)
+            return
         if self._u_min is None or self._u_max is None:
             return
         if not self._shape:
@@ -266,6 +273,7 @@ def make_controller(
     u_min: np.ndarray | None = None,
     u_max: np.ndarray | None = None,
     feedback: FeedbackLaw | None = None,
+    frame: Frame | None = None,
 ) -> RateController:
     """A controller with the allocator registered as ``allocator`` (:data:`mixers.allocation.ALLOCATORS`)
     behind ``feedback`` (the paper's reference model by default).
@@ -276,7 +284,7 @@ def make_controller(
     :mod:`mixers.allocation.noise_robust`); None or plain is the one-step law (10).
     """
     inputs = moment_inputs(design) if inputs is None else inputs
-    request = AllocatorRequest(design=design, inputs=inputs, eta0=eta0, eta0_override=eta0_override,
-                               theta_bound=theta_bound, robustness=robustness)
+    request = AllocatorRequest(design=design, inputs=inputs, frame=frame, u_min=u_min, u_max=u_max, eta0=eta0,
+                               eta0_override=eta0_override, theta_bound=theta_bound, robustness=robustness)
     return RateController(design, build_allocator(allocator, request), feedback=feedback, inputs=inputs,
                           u_min=u_min, u_max=u_max)

@@ -108,6 +108,10 @@ class Section:
     def _name(self, key: str) -> str:
         return f"{self._where}.{key}"
 
+    def keys(self) -> list[str]:
+        """The keys as given (for sections whose keys are names, like a law's parameters)."""
+        return [str(key) for key in self._mapping]
+
     def has(self, key: str) -> bool:
         self._known.append(key)
         return key in self._mapping

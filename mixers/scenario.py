@@ -41,7 +41,7 @@ values are errors naming the key::
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -61,6 +61,7 @@ from .allocation.noise_robust import (
 from .controller import RateController, make_controller
 from .design import ETA0_MAX_FRACTION, Design, check_effectiveness, make_design
 from .errors import ConfigError, DesignError
+from .feedback.registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackRequest, build_feedback, check_parameters
 from .fields import Section, check_number, load_yaml_mapping
 from .geometry import Frame, effectiveness_matrix, load_frame
 from .references import ConstantReference, Reference, SineReference, SquareReference, sample
@@ -88,6 +89,14 @@ class Allocation:
 
     allocator: str | None = None  # None: "adaptive", or "pseudo_inverse" with adaptation.enabled: false
     axes: str = "moments"
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ControllerChoice:
+    """``controller:`` section: the feedback law (by registry name) and its parameters (autopilot names)."""
+
+    feedback: str = DEFAULT_FEEDBACK
+    parameters: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -134,6 +143,7 @@ class Scenario:
     adaptation: Adaptation
     simulation: SimulationSettings
     allocation: Allocation = Allocation()
+    control: ControllerChoice = ControllerChoice()
 
     @property
     def period_s(self) -> float:
@@ -213,9 +223,13 @@ class Scenario:
         command_map = self.command_map()
         inputs = self.virtual_inputs(design)
         limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
+        feedback = build_feedback(self.control.feedback, FeedbackRequest(
+            design=design, frame=self.frame, parameters=self.control.parameters))
         return make_controller(
             design,
             inputs,
+            feedback=feedback,
+            frame=self.frame,
             allocator=self.allocator_name,
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
@@ -329,6 +343,7 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
         raise ConfigError(str(exc)) from exc
     faults = tuple(_fault(item, f"scenario.faults[{i}]", l) for i, item in enumerate(s.sequence("faults", [])))
     allocation = _allocation(s.section("allocation", {}))
+    control = _controller(s.section("controller", {}))
     adaptation = _adaptation(s.section("adaptation"))
     if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
         raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
@@ -338,7 +353,7 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     return Scenario(
         name=name, vehicle=vehicle, frame=frame, model=model, rate_hz=rate_hz, duration_s=duration_s,
         continuous_A=continuous_A, reference=reference, effectiveness=effectiveness, faults=faults,
-        adaptation=adaptation, simulation=simulation, allocation=allocation,
+        adaptation=adaptation, simulation=simulation, allocation=allocation, control=control,
     )
 
 
@@ -395,6 +410,19 @@ def _allocation(s: Section) -> Allocation:
     )
     s.finish()
     return allocation
+
+
+def _controller(s: Section) -> ControllerChoice:
+    feedback = s.string("feedback", DEFAULT_FEEDBACK, choices=tuple(FEEDBACK_LAWS))
+    raw = s.section("parameters", {})
+    parameters = {key: raw.number(key) for key in list(raw.keys())}
+    raw.finish()
+    try:
+        check_parameters(feedback, parameters, "scenario.controller.parameters")
+    except DesignError as exc:
+        raise ConfigError(str(exc)) from exc
+    s.finish()
+    return ControllerChoice(feedback=feedback, parameters=parameters)
 
 
 def _adaptation(s: Section) -> Adaptation:

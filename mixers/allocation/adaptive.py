@@ -112,6 +112,10 @@ class AdaptiveAllocator:
         self._window_normaliser: float | np.ndarray = np.ones(shape) if shape else 1.0
         self._count = np.zeros(shape, dtype=np.int64)
 
+    #: The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`).
+    desaturates = False
+    unallocated = np.zeros(0)
+
     @property
     def axis_count(self) -> int:
         return self._theta.shape[-1]

@@ -37,6 +37,19 @@ class Allocator(Protocol):
         """Current estimate, shape (l, n_v); a copy."""
         ...
 
+    @property
+    def desaturates(self) -> bool:
+        """True for an allocator that keeps ``u`` within the motor limits itself (an autopilot's
+        desaturation) and reports what it could not give in :attr:`unallocated`; False for one whose
+        ``u`` the controller clips (and whose clipped part the controller measures itself)."""
+        ...
+
+    @property
+    def unallocated(self) -> np.ndarray:
+        """For a desaturating allocator: the part of the last ``v_d``'s moment entries (n,), in ``v_d``'s
+        units, that its ``u`` does not give under its model (0 when everything was given)."""
+        ...
+
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write ``u`` (shape (l,)) for ``v_d`` (shape (n_v,)) into ``out`` and return it."""
         ...

@@ -24,6 +24,10 @@ class PseudoInverseAllocator:
         self._pinv = np.linalg.pinv(M)
         self._zeros = np.zeros_like(self._pinv)
 
+    #: The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`).
+    desaturates = False
+    unallocated = np.zeros(0)
+
     @property
     def axis_count(self) -> int:
         return self._pinv.shape[1]

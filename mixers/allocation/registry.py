@@ -15,8 +15,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+import numpy as np
+
 from ..design import Design, check_learning_rate
 from ..errors import DesignError
+from ..geometry import Frame
 from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
@@ -34,6 +37,8 @@ class AllocatorRequest:
     inputs : VirtualInputs   M_v, the moment rows M and the bound (19) or (19') for eta0
     eta0 : float or None     learning rate (None: not given; an adaptive allocator refuses it)
     eta0_override : bool     admit eta0 at or slightly above the bound (logged by the caller)
+    frame : Frame or None    geometry, for an autopilot's allocator that builds its own effectiveness (PX4's)
+    u_min, u_max : (l,) or None  motor limits on u, for an allocator that desaturates itself
     theta_bound : float or None  projection radius for theta_hat (Frobenius norm)
     robustness : NoiseRobustness or None  window, axis gains and leak of the noise-robust law
                    (:mod:`mixers.allocation.noise_robust`); None or plain: the one-step law (10)
@@ -41,6 +46,9 @@ class AllocatorRequest:
 
     design: Design
     inputs: VirtualInputs
+    frame: Frame | None = None
+    u_min: np.ndarray | None = None
+    u_max: np.ndarray | None = None
     eta0: float | None = None
     eta0_override: bool = False
     theta_bound: float | None = None

@@ -1,10 +1,13 @@
 """Feedback laws: measured body rates and a rate command -> desired body moment.
 
 Every law implements :class:`~mixers.feedback.base.FeedbackLaw`; a new law is a new module here and
-one line in :data:`~mixers.feedback.registry.FEEDBACK_LAWS`, never a branch in an old one.
+one line in :data:`~mixers.feedback.registry.FEEDBACK_LAWS`, never a branch in an old one. Build one
+by name with :func:`~mixers.feedback.registry.build_feedback`.
 """
 
 from .base import FeedbackLaw
 from .reference_model import ReferenceModelFeedback
+from .registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackRequest, build_feedback
 
-__all__ = ["FeedbackLaw", "ReferenceModelFeedback"]
+__all__ = ["DEFAULT_FEEDBACK", "FEEDBACK_LAWS", "FeedbackLaw", "FeedbackRequest", "ReferenceModelFeedback",
+           "build_feedback"]

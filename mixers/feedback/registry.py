@@ -1,0 +1,79 @@
+"""Feedback laws by name: the one table a scenario's ``controller.feedback`` is looked up in.
+
+Adding a law is one new module in this package and one line in :data:`FEEDBACK_LAWS`; nothing
+outside the law asks what kind it is. Every factory gets the same :class:`FeedbackRequest`: the rate
+design, the frame, the control rate and the law's own parameters under their autopilot names
+(``MC_ROLLRATE_P`` for PX4's, ``ATC_RAT_RLL_P`` for ArduPilot's), which override its defaults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from ..design import Design
+from ..errors import DesignError
+from ..geometry import Frame
+from .base import FeedbackLaw
+from .reference_model import ReferenceModelFeedback
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FeedbackRequest:
+    """What a feedback-law factory is given.
+
+    Attributes
+    ----------
+    design : Design      rate design at the control rate (B = dt J^-1, the reference model, P)
+    frame : Frame        geometry, inertia, motor lag, motor limits
+    parameters : mapping  the law's parameters by their autopilot names, overriding its defaults
+    shape : tuple         leading member axes (a batch)
+    """
+
+    design: Design
+    frame: Frame
+    parameters: Mapping[str, float] = field(default_factory=dict)
+    shape: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class FeedbackEntry:
+    """A registered law: its factory and its parameters with their defaults (the names a scenario may set)."""
+
+    build: Callable[[FeedbackRequest], FeedbackLaw]
+    defaults: Mapping[str, float]
+
+
+def _reference_model(request: FeedbackRequest) -> FeedbackLaw:
+    return ReferenceModelFeedback(request.design, request.shape)
+
+
+#: Feedback laws by the name a scenario gives under ``controller.feedback``.
+FEEDBACK_LAWS: Mapping[str, FeedbackEntry] = MappingProxyType({
+    ReferenceModelFeedback.name: FeedbackEntry(build=_reference_model, defaults=MappingProxyType({})),
+})
+
+DEFAULT_FEEDBACK = ReferenceModelFeedback.name
+
+
+def check_parameters(name: str, parameters: Mapping[str, float], where: str = "controller.parameters") -> None:
+    """Refuse a parameter the law ``name`` does not have (the message lists the ones it has)."""
+    entry = _entry(name)
+    for key in parameters:
+        if key not in entry.defaults:
+            known = ", ".join(entry.defaults) or "none"
+            raise DesignError(f"{where}.{key}: not a parameter of feedback '{name}' (known: {known})")
+
+
+def build_feedback(name: str, request: FeedbackRequest) -> FeedbackLaw:
+    """The law registered as ``name``, built for ``request``."""
+    check_parameters(name, request.parameters)
+    return _entry(name).build(request)
+
+
+def _entry(name: str) -> FeedbackEntry:
+    try:
+        return FEEDBACK_LAWS[name]
+    except KeyError:
+        raise DesignError(f"controller.feedback: expected one of {', '.join(FEEDBACK_LAWS)}, found {name!r}") from None
