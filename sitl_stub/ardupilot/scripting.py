@@ -27,7 +27,8 @@ Limits kept as ArduPilot keeps them
 
 Not emulated: the heap limit (``SCR_HEAP_SIZE``; :meth:`LuaScript.live_memory_kb` reports what
 the script holds), ``LUA_32BITS`` (lupa's Lua has 64-bit integers and doubles; the script is
-written to work with both), and every binding the script does not use.
+written to work with both, and tests/sitl_stub/test_ardupilot_lua32.py runs it under a
+LUA_32BITS build with mock bindings), and every binding the script does not use.
 """
 
 from __future__ import annotations
