@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .allocation import AdaptiveAllocator
+from .allocation.learning import FilteredLearning
 from .allocation.noise_robust import NoiseRobustness
 from .controller import RateController
 from .design import Design, check_learning_rate, make_design, reference_envelope, with_envelope
@@ -53,12 +54,14 @@ def group_key(scenario: Scenario) -> tuple:
         scenario.duration_s,
         scenario.continuous_A.tobytes(), scenario.adaptation.R.tobytes(), scenario.adaptation.theta_bound,
         type(scenario.reference).__name__, sim.physics_rate_hz, sim.gyro_noise_rad_s, sim.gyro_bias_rad_s.tobytes(),
-        sim.accel_noise_m_s2, _robustness_key(scenario.noise_robustness()),
+        sim.accel_noise_m_s2, _learning_key(scenario.learning_rule()),
     )
 
 
-def _robustness_key(robustness: NoiseRobustness) -> tuple:
-    return robustness.window_steps, np.asarray(robustness.axis_gain, dtype=float).tobytes(), robustness.leak_per_update
+def _learning_key(rule: NoiseRobustness | FilteredLearning | None) -> tuple:
+    if rule is None:
+        return ()
+    return tuple(np.asarray(getattr(rule, name), dtype=float).tobytes() for name in rule.__dataclass_fields__)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -216,7 +219,7 @@ def run_batch(
     command_map = head.command_map()
     u_min, u_max = (None, None) if command_map is None else command_map.limits(inputs.speeds)
     allocator = AdaptiveAllocator(members.M_v, M=inputs.M, B=inputs.B, eta0=members.eta0,
-                                  theta_bound=head.adaptation.theta_bound, robustness=head.noise_robustness())
+                                  theta_bound=head.adaptation.theta_bound, learning=head.learning_rule())
     controller = RateController(design, allocator, inputs=inputs, u_min=u_min, u_max=u_max, shape=(count,),
                                 thrust_scale_per_N=members.thrust_scale_per_N)
     plant: LinearRatePlant | BatchRigidBodyPlant

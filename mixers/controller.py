@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .allocation import Allocator, AllocatorRequest, build_allocator, update_law
+from .allocation.learning import FilteredLearning
 from .allocation.noise_robust import NoiseRobustness
 from .design import Design
 from .errors import DesignError
@@ -269,7 +270,7 @@ def make_controller(
     eta0: float | None = None,
     eta0_override: bool = False,
     theta_bound: float | None = None,
-    robustness: NoiseRobustness | None = None,
+    learning: NoiseRobustness | FilteredLearning | None = None,
     u_min: np.ndarray | None = None,
     u_max: np.ndarray | None = None,
     feedback: FeedbackLaw | None = None,
@@ -280,11 +281,11 @@ def make_controller(
 
     ``inputs`` chooses moments (the paper, the default) or moments and thrust; an adaptive
     allocator checks ``eta0`` against ``inputs.eta0_max`` (bound (19) or (19')), a static one
-    ignores it. ``robustness`` selects the noise-robust update law (window, axis gains, leak,
-    :mod:`mixers.allocation.noise_robust`); None or plain is the one-step law (10).
+    ignores it. ``learning`` selects the learning rule (:mod:`mixers.allocation.learning`: windowed or
+    filtered); None or a plain NoiseRobustness is the one-step law (10).
     """
     inputs = moment_inputs(design) if inputs is None else inputs
     request = AllocatorRequest(design=design, inputs=inputs, frame=frame, u_min=u_min, u_max=u_max, eta0=eta0,
-                               eta0_override=eta0_override, theta_bound=theta_bound, robustness=robustness)
+                               eta0_override=eta0_override, theta_bound=theta_bound, learning=learning)
     return RateController(design, build_allocator(allocator, request), feedback=feedback, inputs=inputs,
                           u_min=u_min, u_max=u_max)

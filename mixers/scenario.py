@@ -31,6 +31,10 @@ values are errors naming the key::
       axis_gain: auto                  #   per-axis gain [roll, pitch, yaw] in (0, 1], moment-column leak time
       leak_time_s: auto                #   constant (s, null: none); auto: the law (10) itself for axes: moments,
                                        #   the noise-robust defaults for moments_and_thrust
+      law: auto                        # paper (10) | windowed (10w) | filtered (10f) | auto (paper or windowed)
+      filter_hz: auto                  # filtered: synchronised low-pass cutoff (Hz)
+      adaptation_time_s: auto          # filtered: adaptation time constant (s)
+      dead_zone_sigmas: auto           # filtered: dead zone, in gyro-noise sigmas measured online
     simulation:                        # optional, SITL stub only
       physics_rate_hz: 1000
       gyro_noise_deg_s: 0.0
@@ -41,15 +45,18 @@ values are errors naming the key::
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .actuation import MotorCommandMap
 from .allocation import ALLOCATORS
+from .allocation.learning import FilteredLearning, auto_filtered_learning
 from .allocation.noise_robust import (
     AUTO_LEAK_TIME_S,
     NoiseRobustness,
@@ -68,6 +75,8 @@ from .references import ConstantReference, Reference, SineReference, SquareRefer
 from .virtual_inputs import AXES_CHOICES, VirtualInputs, auto_learning_rate, virtual_inputs
 
 MODELS = ("linear", "rigid_body")
+#: ``adaptation.law``: the learning rules of mixers.allocation.learning (auto: paper or windowed, see Scenario).
+LEARNING_LAWS = ("auto", "paper", "windowed", "filtered")
 REFERENCE_TYPES = ("constant", "sine", "square")
 AXES = 3
 
@@ -109,6 +118,10 @@ class Adaptation:
     window_s: float | str = "auto"        # s, or "auto"
     axis_gain: np.ndarray | str = "auto"  # (3,) in (0, 1], or "auto"
     leak_time_s: float | str | None = "auto"  # s, None (no leak), or "auto"
+    law: str = "auto"                      # auto | paper | windowed | filtered (mixers.allocation.learning)
+    filter_hz: float | str = "auto"        # filtered: synchronised low-pass cutoff (Hz)
+    adaptation_time_s: float | str = "auto"  # filtered: T_a = dt / mu (s)
+    dead_zone_sigmas: float | str = "auto"   # filtered: dead zone in noise sigmas
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -214,6 +227,32 @@ class Scenario:
             leak = leak_per_update(None if a.leak_time_s is None else float(a.leak_time_s), steps, self.rate_hz)
         return NoiseRobustness(window_steps=steps, axis_gain=gain, leak_per_update=leak)
 
+    def learning_rule(self) -> NoiseRobustness | FilteredLearning | None:
+        """The learning rule of ``adaptation.law`` (:mod:`mixers.allocation.learning`): ``filtered`` ->
+        (10f) with each ``auto`` option from :func:`~mixers.allocation.learning.auto_filtered_learning`;
+        ``windowed`` and ``auto`` -> :meth:`noise_robustness` ((10) itself when it is plain); ``paper``: (10)."""
+        a = self.adaptation
+        if a.law == "paper":
+            return None
+        if a.law != "filtered":
+            return self.noise_robustness()
+        auto = auto_filtered_learning(self.period_s, self.frame.motor_time_constant_s)
+        options: dict[str, Any] = {}
+        if a.filter_hz != "auto":
+            options["cutoff_hz"] = float(a.filter_hz)
+        if a.adaptation_time_s != "auto":
+            options["step"] = min(1.0, self.period_s / float(a.adaptation_time_s))
+        if a.dead_zone_sigmas != "auto":
+            options["dead_zone_sigmas"] = float(a.dead_zone_sigmas)
+        if a.leak_time_s != "auto":
+            options["leak_per_step"] = 0.0 if a.leak_time_s is None else min(0.5, self.period_s / float(a.leak_time_s))
+        if not isinstance(a.axis_gain, str):
+            options["axis_gain"] = a.axis_gain
+        try:
+            return dataclasses.replace(auto, **options)
+        except DesignError as exc:
+            raise ConfigError(f"scenario.adaptation: {exc}") from exc
+
     def command_map(self) -> MotorCommandMap | None:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
         return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
@@ -234,7 +273,7 @@ class Scenario:
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
             theta_bound=self.adaptation.theta_bound,
-            robustness=self.noise_robustness() if self.allocator_name == "adaptive" else None,
+            learning=self.learning_rule() if self.allocator_name == "adaptive" else None,
             u_min=limits[0],
             u_max=limits[1],
         )
@@ -449,6 +488,10 @@ def _adaptation(s: Section) -> Adaptation:
         window_s=_auto_or(s, "window_s", minimum=0.0),
         axis_gain=_axis_gain(s),
         leak_time_s=None if s.raw("leak_time_s", "auto") is None else _auto_or(s, "leak_time_s", positive=True),
+        law=s.string("law", "auto", choices=LEARNING_LAWS),
+        filter_hz=_auto_or(s, "filter_hz", positive=True),
+        adaptation_time_s=_auto_or(s, "adaptation_time_s", positive=True),
+        dead_zone_sigmas=_auto_or(s, "dead_zone_sigmas", minimum=0.0),
     )
     s.finish()
     return adaptation

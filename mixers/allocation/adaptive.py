@@ -12,7 +12,10 @@ import numpy as np
 from ..design import check_effectiveness_matrix, check_square
 from ..errors import DesignError
 from . import update_law
+from .learning import Filtered, FilteredLearning, LearningRule, OneStep, Windowed
 from .noise_robust import NoiseRobustness
+
+_NOTHING = np.zeros(0)
 
 
 class AdaptiveAllocator:
@@ -27,9 +30,9 @@ class AdaptiveAllocator:
     ``M_v = M_T = [M; s k^T]`` and ``v = [tau_d; s T]`` the generalised one of :mod:`mixers.virtual_inputs`
     (``theta_hat`` l x 4, bound (19')).
 
-    With ``robustness`` (:class:`~mixers.allocation.noise_robust.NoiseRobustness`, not plain) the update
-    is taken once per window of N adapted steps from the summed errors and regressors, each axis scaled
-    by its gain, and the moment columns leak (laws (10w), (10l) of :mod:`mixers.allocation.noise_robust`).
+    How each step becomes an update is a learning rule (:mod:`mixers.allocation.learning`): the paper's
+    (10) by default, the windowed (10w)/(10l) of :mod:`mixers.allocation.noise_robust`, or the filtered
+    (10f) of :mod:`mixers.allocation.learning`.
 
     Parameters
     ----------
@@ -45,8 +48,10 @@ class AdaptiveAllocator:
     theta_bound : float, optional
         Projection radius: after each update ``||theta_hat||_F`` is scaled back to at most this
         value (none by default, as in the paper).
-    robustness : NoiseRobustness, optional
-        Window, per-axis gain and leak; None or plain: the one-step law (10).
+    learning : NoiseRobustness or FilteredLearning, optional
+        The learning rule (:mod:`mixers.allocation.learning`): None or a plain NoiseRobustness, the
+        one-step law (10); NoiseRobustness, the windowed (10w)/(10l); FilteredLearning, the filtered,
+        dead-zoned, normalised (10f) that does not diverge on gyro noise (``eta0`` is then unused).
 
     Notes
     -----
@@ -62,7 +67,7 @@ class AdaptiveAllocator:
         B: np.ndarray,
         eta0: float | np.ndarray,
         theta_bound: float | None = None,
-        robustness: NoiseRobustness | None = None,
+        learning: NoiseRobustness | FilteredLearning | None = None,
     ) -> None:
         M_v = np.asarray(M_v, dtype=float)
         shape = M_v.shape[:-2]
@@ -90,31 +95,32 @@ class AdaptiveAllocator:
         self._learns = None if eta0.ndim == 0 else eta0 > 0.0  # batch members with eta0 = 0 keep theta_hat = 0
         self.theta_bound = theta_bound
         self._pinv = np.linalg.pinv(M_v)
-        self._n = n
         self._theta = np.zeros((*shape, l, n_v))
-        self._row = np.empty((*shape, l))
-        self._rank1 = np.empty((*shape, l, n_v))
         self._effective = np.empty((*shape, l, n_v))
-        robustness = robustness if robustness is not None and not robustness.is_plain else None
-        self.robustness = robustness
-        if robustness is None:
-            self._gain = update_law.learning_gain(eta0, M, B_inv)  # (..., l, n): eta0 M^T B^-1
-            return
-        gain = np.asarray(robustness.axis_gain, dtype=float)
-        if gain.shape != (n,):
-            raise DesignError(f"axis_gain: expected {n} numbers, found {gain.tolist()}")
-        steps = robustness.window_steps
-        # (..., l, n): eta0 M^T Gamma B^-1 / N^2, applied to the summed one-step prediction error.
-        self._gain = update_law.learning_gain(eta0, M, gain[:, None] * B_inv) / float(steps) ** 2
-        self._keep = 1.0 - robustness.leak_per_update
-        self._sum_error = np.zeros((*shape, n))
-        self._sum_v = np.zeros((*shape, n_v))
-        self._window_normaliser: float | np.ndarray = np.ones(shape) if shape else 1.0
-        self._count = np.zeros(shape, dtype=np.int64)
+        if isinstance(learning, NoiseRobustness) and learning.is_plain:
+            learning = None
+        self.learning = learning
+        self._rule: LearningRule
+        if learning is None:
+            self._rule = OneStep(update_law.learning_gain(eta0, M, B_inv), theta_bound, shape, l, n_v)
+        elif isinstance(learning, NoiseRobustness):
+            gain = np.asarray(learning.axis_gain, dtype=float)
+            if gain.shape != (n,):
+                raise DesignError(f"axis_gain: expected {n} numbers, found {gain.tolist()}")
+            # (..., l, n): eta0 M^T Gamma B^-1 / N^2, applied to the summed one-step prediction error.
+            window_gain = update_law.learning_gain(eta0, M, gain[:, None] * B_inv) / float(learning.window_steps) ** 2
+            self._rule = Windowed(window_gain, learning, theta_bound, shape, l, n, n_v)
+        else:
+            self._rule = Filtered(learning, M, B, theta_bound, shape, n_v)
 
-    #: The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`).
-    desaturates = False
-    unallocated = np.zeros(0)
+    @property
+    def desaturates(self) -> bool:
+        """The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`)."""
+        return False
+
+    @property
+    def unallocated(self) -> np.ndarray:
+        return _NOTHING
 
     @property
     def axis_count(self) -> int:
@@ -142,63 +148,19 @@ class AdaptiveAllocator:
 
     def adapt(self, eps: np.ndarray, v_prev: np.ndarray, normaliser: float | np.ndarray,
               where: np.ndarray | None = None) -> None:
-        """One step of (10) (or of the window, (10w)/(10l)) from ``eps(k)`` (..., n), ``v(k)`` (..., n_v)
-        and ``1 + e(k)^T P e(k)``; a batch adapts only the members in ``where`` (...) bool."""
+        """One step of the learning rule from ``eps(k)`` (..., n), ``v(k)`` (..., n_v) and
+        ``1 + e(k)^T P e(k)``; a batch adapts only the members in ``where`` (...) bool."""
         if self._learns is not None:
             where = self._learns if where is None else where & self._learns
-        if self.robustness is None:
-            row = update_law.direction(self._gain, eps, normaliser, self._row)
-            update_law.rank_one_step(self._theta, row, v_prev, self._rank1, where)
-            update_law.project(self._theta, self.theta_bound)
-            return
-        if self._theta.ndim == 2:
-            self._sum_error += eps
-            self._sum_v += v_prev
-            self._window_normaliser = max(self._window_normaliser, normaliser)
-            self._count += 1
-            if self._count < self.robustness.window_steps:
-                return
-            ends = None
-        else:
-            mask = np.ones(self._count.shape, dtype=bool) if where is None else where
-            self._sum_error += np.where(mask[..., None], eps, 0.0)
-            self._sum_v += np.where(mask[..., None], v_prev, 0.0)
-            self._window_normaliser = np.where(mask, np.maximum(self._window_normaliser, normaliser),
-                                               self._window_normaliser)
-            self._count += mask
-            ends = self._count >= self.robustness.window_steps
-            if not np.any(ends):
-                return
-        row = update_law.direction(self._gain, self._sum_error, self._window_normaliser, self._row)
-        update_law.rank_one_step(self._theta, row, self._sum_v, self._rank1, ends)
-        if self._keep != 1.0:
-            if ends is None:
-                self._theta[:, : self._n] *= self._keep
-            else:
-                self._theta[ends, :, : self._n] *= self._keep
-        update_law.project(self._theta, self.theta_bound)
-        self._start_window(ends)
+        self._rule.update(self._theta, eps, v_prev, normaliser, where)
 
     def interrupt(self) -> None:
-        """A step was not adapted (saturation, a gap): (10w) is exact for any set of steps with
-        theta_hat constant, so the window just goes on; nothing to do for the one-step law."""
-
-    def _start_window(self, members: np.ndarray | None = None) -> None:
-        if members is None:
-            self._sum_error[...] = 0.0
-            self._sum_v[...] = 0.0
-            self._window_normaliser = np.ones(self._count.shape) if self._count.ndim else 1.0
-            self._count[...] = 0
-            return
-        self._sum_error[members] = 0.0
-        self._sum_v[members] = 0.0
-        self._window_normaliser = np.where(members, 1.0, self._window_normaliser)
-        self._count[members] = 0
+        """A step was not adapted (saturation, a gap): the rule forgets what would span it."""
+        self._rule.restart()
 
     def reset(self) -> None:
         self._theta[...] = 0.0
-        if self.robustness is not None:
-            self._start_window()
+        self._rule.restart()
 
     def restore(self, theta_hat: np.ndarray) -> None:
         theta_hat = np.asarray(theta_hat, dtype=float)
@@ -210,5 +172,4 @@ class AdaptiveAllocator:
         if not np.all(np.isfinite(theta_hat)):
             raise DesignError("theta_hat: contains non-finite values")
         self._theta[...] = theta_hat
-        if self.robustness is not None:
-            self._start_window()
+        self._rule.restart()

@@ -24,9 +24,14 @@ class PseudoInverseAllocator:
         self._pinv = np.linalg.pinv(M)
         self._zeros = np.zeros_like(self._pinv)
 
-    #: The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`).
-    desaturates = False
-    unallocated = np.zeros(0)
+    @property
+    def desaturates(self) -> bool:
+        """The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`)."""
+        return False
+
+    @property
+    def unallocated(self) -> np.ndarray:
+        return self._zeros[:0, 0]
 
     @property
     def axis_count(self) -> int:

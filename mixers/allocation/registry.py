@@ -23,6 +23,7 @@ from ..geometry import Frame
 from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
 from .base import Allocator
+from .learning import FilteredLearning
 from .noise_robust import NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
 
@@ -40,8 +41,8 @@ class AllocatorRequest:
     frame : Frame or None    geometry, for an autopilot's allocator that builds its own effectiveness (PX4's)
     u_min, u_max : (l,) or None  motor limits on u, for an allocator that desaturates itself
     theta_bound : float or None  projection radius for theta_hat (Frobenius norm)
-    robustness : NoiseRobustness or None  window, axis gains and leak of the noise-robust law
-                   (:mod:`mixers.allocation.noise_robust`); None or plain: the one-step law (10)
+    learning : NoiseRobustness, FilteredLearning or None  the learning rule (:mod:`mixers.allocation.learning`):
+                   windowed (10w)/(10l), filtered (10f); None or plain: the one-step law (10)
     """
 
     design: Design
@@ -52,7 +53,7 @@ class AllocatorRequest:
     eta0: float | None = None
     eta0_override: bool = False
     theta_bound: float | None = None
-    robustness: NoiseRobustness | None = None
+    learning: NoiseRobustness | FilteredLearning | None = None
 
 
 def _pseudo_inverse(request: AllocatorRequest) -> Allocator:
@@ -65,7 +66,7 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
     check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
     inputs = request.inputs
     return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=request.eta0, theta_bound=request.theta_bound,
-                             robustness=request.robustness)
+                             learning=request.learning)
 
 
 #: Allocator factories by the name a scenario gives under ``allocation.allocator``.

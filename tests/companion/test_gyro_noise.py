@@ -66,7 +66,7 @@ def test_hover_with_gyro_noise_on_both_frames(name):
     scenario = hover_with_noise(name, 1)
     assert scenario.adaptation.eta0 == "auto" and scenario.adaptation.window_s == "auto"
     _, summary, controller = fly(scenario)
-    assert isinstance(controller.allocator, AdaptiveAllocator) and controller.allocator.robustness is not None
+    assert isinstance(controller.allocator, AdaptiveAllocator) and controller.allocator.learning is not None
     check_hover(summary, 1)
 
 
@@ -146,7 +146,7 @@ def test_windowed_gain_step_never_increases_the_parameter_lyapunov_function(name
     linear model (the proof's world) fed absolute squared speeds."""
     scenario = linear_thrust_form(name, window_s=window_s, leak_time_s=None)
     trajectory, _, controller = fly(scenario)
-    assert isinstance(controller.allocator, AdaptiveAllocator) and controller.allocator.robustness is not None
+    assert isinstance(controller.allocator, AdaptiveAllocator) and controller.allocator.learning is not None
     W, _, _ = parameter_lyapunov(scenario, trajectory, controller)
     assert np.count_nonzero(np.diff(W)) > 10
     assert np.diff(W).max() <= 1e-12 * W.max(), f"W rose by {np.diff(W).max():.3g}"
@@ -176,13 +176,13 @@ def test_auto_is_the_paper_law_for_moments_and_robust_for_moments_and_thrust():
     moments = scenario_from_mapping(BASE)
     assert moments.noise_robustness().is_plain
     allocator = moments.controller(moments.design()).allocator
-    assert isinstance(allocator, AdaptiveAllocator) and allocator.robustness is None
+    assert isinstance(allocator, AdaptiveAllocator) and allocator.learning is None
     thrust = scenario_from_mapping({**BASE, "allocation": {"axes": "moments_and_thrust"}})
     robust = thrust.noise_robustness()
     assert robust.window_steps == 2 and robust.leak_per_update == pytest.approx(2 / (400 * 0.3))
     # sqrt of the authority ratio: roll and pitch near 1, yaw much lower (measured 0.93, 1.0, 0.28).
     assert robust.axis_gain.max() == 1.0 and robust.axis_gain[2] < 0.5
-    assert thrust.controller(thrust.design()).allocator.robustness is not None
+    assert thrust.controller(thrust.design()).allocator.learning is not None
 
 
 def test_explicit_options_and_bad_values():

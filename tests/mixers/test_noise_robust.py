@@ -22,7 +22,7 @@ def allocators(robustness):
     inputs = thrust_inputs(design, frame)
     common = dict(M=inputs.M, B=inputs.B, eta0=auto_learning_rate(inputs))
     return (AdaptiveAllocator(inputs.M_v, **common),
-            AdaptiveAllocator(inputs.M_v, robustness=robustness, **common))
+            AdaptiveAllocator(inputs.M_v, learning=robustness, **common))
 
 
 def steps(count, seed=3):
@@ -36,7 +36,7 @@ def test_one_step_unit_gains_no_leak_is_the_law_10():
     plain = NoiseRobustness(window_steps=1, axis_gain=np.ones(3), leak_per_update=0.0)
     assert plain.is_plain
     one_step, robust = allocators(plain)
-    assert robust.robustness is None  # a plain configuration builds the one-step law itself
+    assert robust.learning is None  # a plain configuration builds the one-step law itself
     for eps, v, nu in steps(50):
         one_step.adapt(eps, v, nu)
         robust.adapt(eps, v, nu)
@@ -55,7 +55,7 @@ def test_theta_hat_is_held_over_the_window_and_the_update_is_the_summed_one():
     eps = sum(eps for eps, _, _ in data)
     v_sum = sum(v for _, v, _ in data)
     nu = max(nu for _, _, nu in data)
-    expected = -np.outer(one_step._gain @ eps, v_sum) / (16.0 * nu)
+    expected = -np.outer(one_step._rule._gain @ eps, v_sum) / (16.0 * nu)
     assert_allclose(robust.theta_hat, expected, rtol=1e-12)
 
 
