@@ -129,6 +129,7 @@ class DdsRecorder:
         self._file = open(self.path, "ab")
         if self._file.tell() == 0:
             self._file.write(MAGIC)
+            self._file.flush()  # a reader may open the file before the first record is pushed
         self._last_flush_s = time.monotonic()
 
     def write(self, direction: str, topic: str, type_name: str, payload: bytes, time_us: int | None = None) -> None:

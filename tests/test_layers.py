@@ -1,7 +1,10 @@
 """Imports point one way (README "What is in the box"; issue 8 item 1).
 
-``mixers`` and ``mavio`` import neither each other nor the rest; ``companion`` never imports
-``sitl_stub`` (it starts the stub as a separate process); replay never imports the service.
+``mixers``, ``mavio`` and ``ddsio`` import none of each other nor the rest (``ddsio`` is the DDS
+twin of ``mavio``, shared by the companion's px4-dds output and the stub's PX4 DDS personality);
+``companion`` never imports ``sitl_stub`` (it starts the stub as a separate process); replay never
+imports the service. cyclonedds is the optional extra ``dds``: only ``ddsio`` and the stub's
+``sitl_stub.px4`` load it on import, so the base install runs everything else without it.
 Each module is imported alone in a fresh interpreter and ``sys.modules`` is read afterwards, so a
 forbidden import anywhere down the chain (not only in the module's own import lines) is caught.
 
@@ -21,12 +24,14 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("mixers", "mavio", "companion", "sitl_stub")
+PACKAGES = ("mixers", "mavio", "ddsio", "companion", "sitl_stub")
+OPTIONAL = ("cyclonedds",)  # third-party, watched too: the `dds` extra
 
 # (importer prefix, forbidden prefixes)
 RULES = [
-    ("mixers", ("mavio", "companion", "sitl_stub")),
-    ("mavio", ("mixers", "companion", "sitl_stub")),
+    ("mixers", ("mavio", "ddsio", "companion", "sitl_stub")),
+    ("mavio", ("mixers", "ddsio", "companion", "sitl_stub")),
+    ("ddsio", ("mixers", "mavio", "companion", "sitl_stub")),
     ("companion", ("sitl_stub",)),
     ("companion.replay", ("companion.service",)),
 ]
@@ -35,7 +40,8 @@ _CHILD = r"""
 import importlib, json, os, sys
 import numpy, scipy.linalg, yaml, pymavlink.mavutil, pymavlink.dialects.v20.ardupilotmega
 ours = {packages!r}
-assert not [m for m in sys.modules if m.split(".")[0] in ours], "parent already holds our modules"
+watched = set(ours) | set({optional!r})
+assert not [m for m in sys.modules if m.split(".")[0] in watched], "parent already holds watched modules"
 result = {{}}
 for name in {modules!r}:
     read, write = os.pipe()
@@ -43,7 +49,7 @@ for name in {modules!r}:
     if pid == 0:
         os.close(read)
         importlib.import_module(name)
-        loaded = sorted(m for m in sys.modules if m.split(".")[0] in ours)
+        loaded = sorted(m for m in sys.modules if m.split(".")[0] in watched)
         os.write(write, json.dumps(loaded).encode())
         os._exit(0)
     os.close(write)
@@ -72,7 +78,7 @@ def our_modules() -> list[str]:
 def loaded_by() -> dict[str, list[str]]:
     if not hasattr(__import__("os"), "fork"):
         pytest.skip("needs os.fork")
-    code = _CHILD.format(packages=PACKAGES, modules=our_modules())
+    code = _CHILD.format(packages=PACKAGES, optional=OPTIONAL, modules=our_modules())
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                             cwd=REPO, check=False)
     assert result.returncode == 0, result.stderr
@@ -81,8 +87,8 @@ def loaded_by() -> dict[str, list[str]]:
 
 def test_every_package_is_walked(loaded_by):
     # A typo in PACKAGES or a broken walk would make every rule pass vacuously.
-    for expected in ("mixers.plants.rigid_body", "mavio.codec", "companion.replay", "companion.service",
-                     "sitl_stub.vehicle"):
+    for expected in ("mixers.plants.rigid_body", "mavio.codec", "ddsio.participant", "companion.replay",
+                     "companion.service", "sitl_stub.vehicle", "sitl_stub.px4.peer"):
         assert expected in loaded_by
 
 
@@ -102,3 +108,15 @@ def test_the_rules_catch_an_arrow(loaded_by):
     """The check sees real imports: the stub's vehicle loads mixers and mavio (allowed there)."""
     assert any(m.startswith("mixers") for m in loaded_by["sitl_stub.vehicle"])
     assert any(m.startswith("mavio") for m in loaded_by["sitl_stub.vehicle"])
+
+
+# Modules that may load cyclonedds on import (the optional `dds` extra): everything else must run
+# on the base install, so the companion imports ddsio only once output px4-dds is chosen.
+DDS_MODULES = ("ddsio", "sitl_stub.px4")
+
+
+def test_only_the_dds_modules_load_cyclonedds(loaded_by):
+    offenders = sorted(module for module, loaded in loaded_by.items()
+                       if "cyclonedds" in loaded and not module.startswith(DDS_MODULES))
+    assert not offenders, f"load cyclonedds on import, which the base install lacks: {offenders}"
+    assert "cyclonedds" in loaded_by["ddsio"] and "cyclonedds" in loaded_by["sitl_stub.px4.peer"]
