@@ -19,7 +19,10 @@ is not self-checking, so bytes that do not parse as a record are an error
 (:class:`~ddsio.errors.RecordFormatError` naming the offset), not skipped.
 
 Decoding a recorded payload (:func:`decode_record`) gives back the sample, and serialising that
-sample again gives the recorded bytes bit for bit (tests/ddsio/test_record.py).
+sample again gives the recorded bytes bit for bit (tests/ddsio/test_record.py). A received payload
+may end in up to 3 bytes more, of no meaning: Cyclone pads serialised data to a multiple of 4 bytes
+on the wire without clearing the pad (and leaves the encapsulation options at 0, where XTypes would
+count the pad), and a record keeps what arrived (tests/ddsio/test_px4_peer_e2e.py).
 """
 
 from __future__ import annotations
