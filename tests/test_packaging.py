@@ -700,6 +700,19 @@ def test_runtime_dependencies_are_bounded_and_leave_plotting_out():
     assert not unbounded, f"no upper bound: {unbounded}"
 
 
+def test_cyclonedds_is_the_bounded_dds_extra_and_the_tests_install_it():
+    from packaging.requirements import Requirement
+
+    project = _pyproject()["project"]
+    runtime = {Requirement(r).name.lower() for r in project["dependencies"]}
+    assert "cyclonedds" not in runtime, "the base install must not need cyclonedds (ddsio is the `dds` extra)"
+    (dds,) = [Requirement(r) for r in project["optional-dependencies"]["dds"]]
+    assert dds.name == "cyclonedds" and any(s.operator in ("<", "<=", "==", "~=") for s in dds.specifier)
+    (own,) = [Requirement(r) for r in project["optional-dependencies"]["test"] if Requirement(r).name ==
+              "adaptive-allocation-companion"]
+    assert "dds" in own.extras
+
+
 def test_the_image_installs_pinned_versions_within_pyproject_ranges():
     from packaging.requirements import Requirement
 

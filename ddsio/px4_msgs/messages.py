@@ -171,7 +171,9 @@ class VehicleTorqueSetpoint(IdlStruct, typename=_PREFIX + "VehicleTorqueSetpoint
 
     ``xyz`` normalised [-1, 1] about the FRD body axes.
 
-    Source: ``msg/VehicleTorqueSetpoint.msg`` (same shape as VehicleThrustSetpoint @07be725).
+    Source: the 1.15-1.18 layout of docs/px4_dds.md section 2 (the thrust setpoint's shape);
+    ``msg/VehicleTorqueSetpoint.msg`` @2d52733 is longer (four more ``float32[3]``), from a firmware
+    of UNVERIFIED release.
     """
 
     timestamp: t.uint64 = 0
@@ -342,7 +344,9 @@ class TimesyncStatus(IdlStruct, typename=_PREFIX + "TimesyncStatus_"):
     ``remote_timestamp`` µs (agent clock), ``observed_offset``/``estimated_offset`` µs,
     ``round_trip_time`` µs; ``source_protocol`` 2 is DDS.
 
-    Source: the layout in docs/px4_dds.md section 2 (``msg/TimesyncStatus.msg``).
+    Source: ``msg/TimesyncStatus.msg`` as in a px4_msgs copy (Askari-Defense-Master/px4_msgs
+    @b901f21) up to ``round_trip_time``; that copy has three more fields after it (docs/px4_dds.md
+    section 2).
     """
 
     SOURCE_PROTOCOL_UNKNOWN = 0
