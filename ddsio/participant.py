@@ -202,7 +202,9 @@ class DdsReader(Generic[T]):
     """Receives samples of one message type on one topic; made by :meth:`DdsLink.reader`.
 
     Samples wait in a queue of the QoS depth (the oldest dropped first) for :meth:`receive`, and
-    go to ``on_sample`` (if given) from inside the event loop as they are taken.
+    go to ``on_sample`` (if given) from inside the event loop as they are taken. An exception
+    from ``on_sample`` closes the link: every later call on it raises
+    :class:`~ddsio.errors.DdsLinkClosedError` naming it (chained), as a pending :meth:`receive` does.
 
     Attributes
     ----------
@@ -231,6 +233,7 @@ class DdsReader(Generic[T]):
         self._on_sample = on_sample
         self._queue: deque[T] = deque(maxlen=qos.depth)
         self._waiter: asyncio.Future[None] | None = None
+        link._readers.append(self)
         self._drain_scheduled = False
         self._matching = _Matching()
         listener = Listener(on_data_available=self._on_data_available, on_subscription_matched=self._on_matched)
@@ -253,6 +256,8 @@ class DdsReader(Generic[T]):
         DdsLinkClosedError
             If the link closed.
         """
+        if self._waiter is not None:
+            raise RuntimeError(f"{self.topic}: receive() is already being awaited")
         deadline = time.monotonic() + timeout_s
         while not self._queue:
             self._link._check_open()
@@ -303,7 +308,11 @@ class DdsReader(Generic[T]):
                     recorder.write("in", self.topic, self.type_name, payload)
                 self._queue.append(sample)
                 if self._on_sample is not None:
-                    self._on_sample(sample)
+                    try:
+                        self._on_sample(sample)
+                    except Exception as exc:  # raised again by every later call on the link
+                        self._link._fail(f"on_sample of {self.topic} raised {type(exc).__name__}: {exc}", exc)
+                        return
         if self._queue:
             self._wake()
 
@@ -355,6 +364,9 @@ class DdsLink:
         self.recorder = recorder
         self._loop: asyncio.AbstractEventLoop | None = None
         self._closed = False
+        self._failure: tuple[str, BaseException] | None = None
+        self._domain_acquired = False
+        self._readers: list[DdsReader[Any]] = []
         self._dp: DomainParticipant | None = None
         self._topics: dict[str, Topic] = {}
         self._endpoints: dict[object, RemoteEndpoint] = {}
@@ -380,6 +392,7 @@ class DdsLink:
         self._loop = asyncio.get_running_loop()
         if self.config is not None:
             _DOMAINS.acquire(self.domain_id, self.config)
+            self._domain_acquired = True
         try:
             self._dp = DomainParticipant(self.domain_id)
         except DDSException as exc:
@@ -408,20 +421,31 @@ class DdsLink:
             self.recorder.flush()
         for waiter in self._discovery_waiters:
             if not waiter.done():
-                waiter.set_exception(DdsLinkClosedError(f"DDS link on domain {self.domain_id} closed"))
+                waiter.set_result(None)  # the waiting discover() finds the link closed and raises
+        for reader in self._readers:
+            reader._wake()
         if self._dp is not None:
             delete_entity(self._dp)  # waits for listener calls in flight; ctypes releases the GIL meanwhile
             self._dp = None
         self._topics.clear()
         self._builtin.clear()
+        self._readers.clear()
         self._release_domain()
 
     def _release_domain(self) -> None:
-        if self.config is not None:
+        if self._domain_acquired:
+            self._domain_acquired = False
             _DOMAINS.release(self.domain_id)
-            self.config = None  # released once
+
+    def _fail(self, reason: str, exc: BaseException) -> None:
+        _log.error("DDS link on domain %d closes: %s", self.domain_id, reason)
+        self._failure = (reason, exc)
+        self.close()
 
     def _check_open(self) -> DomainParticipant:
+        if self._failure is not None:
+            reason, exc = self._failure
+            raise DdsLinkClosedError(f"DDS link on domain {self.domain_id} closed: {reason}") from exc
         if self._closed or self._dp is None:
             raise DdsLinkClosedError(f"DDS link on domain {self.domain_id} is closed or was never opened")
         return self._dp
@@ -518,6 +542,7 @@ class DdsLink:
         loop = self._loop_or_fail()
         deadline = time.monotonic() + timeout_s
         while True:
+            self._check_open()
             endpoints = [e for e in self._endpoints.values() if e.publication == publication]
             matches = match_topics((e.topic for e in endpoints), base, self.namespace)
             if matches:

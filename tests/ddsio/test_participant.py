@@ -193,3 +193,41 @@ def test_one_config_per_domain_in_a_process(domain_id, loopback):
                     pass
 
     asyncio.run(main())
+
+
+def test_an_on_sample_error_closes_the_link_and_is_raised_later(domain_id, loopback, caplog):
+    def broken(_sample):
+        raise ValueError("allocation diverged")
+
+    async def main():
+        async with DdsLink(domain_id=domain_id, release="1.16", config=loopback) as px4, \
+                DdsLink(domain_id=domain_id, release="1.16", config=loopback) as companion:
+            odometry_out = px4.writer("vehicle_odometry", qos=PX4_WRITER)
+            odometry = companion.reader("vehicle_odometry", on_sample=broken)
+            heartbeat = companion.writer("offboard_control_mode")
+            await _until(lambda: odometry.matched)
+            odometry_out.write(odometry_out.message_type())
+            await _until(lambda: companion.closed)
+            with pytest.raises(DdsLinkClosedError, match="on_sample of rt/fmu/out/vehicle_odometry raised "
+                                                         "ValueError: allocation diverged") as raised:
+                heartbeat.write(OffboardControlMode(direct_actuator=True))
+            assert isinstance(raised.value.__cause__, ValueError)
+
+    asyncio.run(main())
+    assert "allocation diverged" in caplog.text
+
+
+def test_closing_wakes_a_pending_receive_at_once(domain_id, loopback):
+    async def main():
+        async with DdsLink(domain_id=domain_id, release="1.16", config=loopback) as link:
+            reader = link.reader("vehicle_status")
+            pending = asyncio.create_task(reader.receive(timeout_s=60.0))
+            await asyncio.sleep(0.05)
+            with pytest.raises(RuntimeError, match="already being awaited"):
+                await reader.receive(timeout_s=0.1)
+            link.close()
+            async with asyncio.timeout(WAIT_S):  # not the 60 s of the receive
+                with pytest.raises(DdsLinkClosedError):
+                    await pending
+
+    asyncio.run(main())
