@@ -231,3 +231,38 @@ def test_closing_wakes_a_pending_receive_at_once(domain_id, loopback):
                     await pending
 
     asyncio.run(main())
+
+
+_OPEN_WITH_ENV_CONFIG = """
+import asyncio, sys
+from ddsio import DdsLink
+from ddsio.errors import DdsConfigError
+
+async def main():
+    try:
+        async with DdsLink(domain_id=int(sys.argv[1]), release="1.16") as link:
+            link.writer("actuator_motors")
+    except DdsConfigError as exc:
+        print("refused:", exc)
+    else:
+        print("opened")
+
+asyncio.run(main())
+"""
+
+
+def test_without_a_config_cyclone_reads_cyclonedds_uri(domain_id, loopback):
+    import os
+    import subprocess
+    import sys
+
+    def run(uri: str) -> str:
+        env = {**os.environ, "CYCLONEDDS_URI": uri}
+        result = subprocess.run([sys.executable, "-c", _OPEN_WITH_ENV_CONFIG, str(domain_id)], capture_output=True,
+                                text=True, timeout=60, env=env)
+        assert result.returncode == 0, result.stderr
+        return result.stdout.strip()
+
+    assert run(loopback) == "opened"
+    broken = loopback.replace('<NetworkInterface name="lo"/>', '<NetworkInterface name="no-such-interface"/>')
+    assert run(broken).startswith(f"refused: domain_id {domain_id}: Cyclone could not create a participant")
