@@ -1,28 +1,94 @@
-"""Offline closed-loop simulation: the live service's controller against a plant model.
+"""Offline closed-loop simulation: the live service's control chain against a plant model.
 
-The loop is (7)-(10): at each step k = 0..N-1 (t = k / rate_hz) the controller
-sees x(k) and r(k) and returns u(k); the plant then advances with Lambda(t_k)
-(initial degradation plus scheduled faults). The controller object is the one
-the live service runs on telemetry.
+At each step k = 0..N-1 (t = k / rate_hz) the plant's measured rates go, as the rate-sample
+message the autopilot would send (HIGHRES_IMU with the body-z specific force on the rigid body,
+ATTITUDE on the linear model), into the same :class:`companion.loop.ControlLoop` and output the
+service runs: sample validation, the sample gate, the controller, the adaptation monitor and its
+fall-back, the projection radius. The command the loop answers with drives the plant over the
+period, with Lambda(t_k) (initial degradation plus scheduled faults); a sample the loop does not
+answer leaves the last command in force, as an autopilot holds it. Messages are handed over
+in-process, unpacked, so the numbers are the controller's doubles (the wire's float32 rounding is
+the demo's, :mod:`companion.demo`).
+
+``live_chain=False`` steps the controller directly, without the gate and the monitor (what the
+campaign engine's batches do); the summary says which ran.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavio.codec import stamp_source
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.plants import RatePlant, make_plant
 from mixers.scenario import AXES, Scenario
 
+from .config import ServiceConfig
+from .loop import ControlLoop, build_loop
+from .outputs.px4_actuator_control import Px4ActuatorControl
 from .trajectory import Trajectory
+
+#: The autopilot the offline chain pretends to be (the config's default ids).
+_AUTOPILOT = (1, 1)
+
+
+def offline_config(scenario: Scenario) -> ServiceConfig:
+    """The service config of an offline run: the SITL stub's link, HIGHRES_IMU where the plant has an
+    accelerometer (its ``zacc`` feeds ``EFF_i``), ATTITUDE otherwise."""
+    return ServiceConfig(scenario=scenario.name, telemetry="highres_imu" if scenario.model == "rigid_body"
+                         else "attitude")
+
+
+def offline_loop(scenario: Scenario, controller: RateController | None = None) -> tuple[ControlLoop, RateController]:
+    """The loop (and its controller) that :func:`simulate` feeds, locked onto the simulated autopilot.
+
+    With ``controller`` given, the loop's output wraps it instead of building the scenario's own
+    (its projection radius is then whatever that controller's allocator has)."""
+    config = offline_config(scenario)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=config.component_id)
+    if controller is None:
+        loop, _ = build_loop(config, scenario, mav)
+        assert isinstance(loop.output, Px4ActuatorControl)  # the default output
+        controller = loop.output.controller
+    else:
+        command_map = scenario.command_map()
+        if command_map is None:
+            raise ValueError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
+        output = Px4ActuatorControl(controller=controller, command_map=command_map, telemetry=config.telemetry,
+                                    actuator_group=config.actuator_group, mass_kg=scenario.frame.mass_kg,
+                                    rate_hz=scenario.rate_hz)
+        loop = ControlLoop(config=config, scenario=scenario, output=output, mav=mav)
+    heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0,
+                                                  mavlink.MAV_STATE_ACTIVE, 3)
+    loop.handle(stamp_source(heartbeat, *_AUTOPILOT), 0.0)
+    return loop, controller
+
+
+def _sample(t_s: float, rates: np.ndarray, plant: RatePlant, highres: bool) -> mavlink.MAVLink_message:
+    p, q, r = (float(v) for v in rates)
+    if highres:
+        force = plant.specific_force_z_m_s2
+        msg = mavlink.MAVLink_highres_imu_message(round(t_s * 1e6), 0.0, 0.0, math.nan if force is None else force,
+                                                  p, q, r, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0b111100)
+    else:
+        roll, pitch, yaw = getattr(plant, "euler_angles", (0.0, 0.0, 0.0))
+        msg = mavlink.MAVLink_attitude_message(round(t_s * 1e3), roll, pitch, yaw, p, q, r)
+    return stamp_source(msg, *_AUTOPILOT)
 
 
 def simulate(scenario: Scenario, *, design: Design | None = None, controller: RateController | None = None,
-             plant: RatePlant | None = None) -> Trajectory:
+             plant: RatePlant | None = None, live_chain: bool = True) -> Trajectory:
     """Run ``scenario`` offline; builds the design, controller and plant it names unless given."""
     design = scenario.design() if design is None else design
-    controller = scenario.controller(design) if controller is None else controller
+    loop: ControlLoop | None = None
+    if live_chain:
+        loop, controller = offline_loop(scenario, controller)
+    elif controller is None:
+        controller = scenario.controller(design)
     plant = make_plant(scenario) if plant is None else plant
     schedule = scenario.fault_schedule()
     steps, l = scenario.step_count, scenario.frame.motor_count
@@ -35,6 +101,8 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     effectiveness = np.empty((steps, l))
     specific_force = np.full(steps, np.nan)
     tilt = np.full(steps, np.nan)
+    command = np.zeros(l) if controller.inputs.speeds.value == "about_hover" else _hover(scenario)
+    highres = loop is not None and loop.config.telemetry == "highres_imu"
     for k in range(steps):
         x[k] = plant.rates_rad_s
         force, angle = plant.specific_force_z_m_s2, plant.tilt_rad
@@ -42,11 +110,40 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
             specific_force[k] = force
         if angle is not None:
             tilt[k] = angle
-        output = controller.step(x[k], r[k])
+        if loop is None:
+            if k == 0:
+                controller.resync(x[k])  # as the live loop: tracking starts from the first measured rates
+            output = controller.step(x[k], r[k])
+            command = output.u
+        else:
+            answered = loop.counters.commands
+            loop.check_stale(float(t_s[k]))
+            loop.handle(_sample(float(t_s[k]), x[k], plant, highres), float(t_s[k]))
+            output = controller.output
+            if loop.counters.commands > answered:
+                command = output.u.copy()
         x_r[k] = output.x_r
-        u[k] = output.u
+        u[k] = command
         theta[k] = controller.theta_hat
         effectiveness[k] = schedule.effectiveness_at(t_s[k])
         plant.step(u[k], effectiveness[k], output.speeds)
+    chain = None if loop is None else _chain_summary(loop)
     return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
-                      speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt)
+                      speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt,
+                      chain=chain)
+
+
+def _hover(scenario: Scenario) -> np.ndarray:
+    command_map = scenario.command_map()
+    return np.zeros(scenario.frame.motor_count) if command_map is None else command_map.hover_speed_squared.copy()
+
+
+def _chain_summary(loop: ControlLoop) -> dict[str, object]:
+    """What the live chain did offline: its counters and the events it would have sent as STATUSTEXT."""
+    counters = loop.counters
+    return {
+        "samples": counters.samples, "commands": counters.commands, "skipped": counters.skipped,
+        "skipped_unpredicted": counters.skipped_unpredicted, "reanchors": counters.reanchors,
+        "fallbacks": counters.fallbacks, "resyncs": counters.resyncs, "saturated_steps": counters.saturated_steps,
+        "events": [text for _, text in loop.events][1:],  # the first names the output
+    }

@@ -38,6 +38,8 @@ class Trajectory:
     speeds : SquaredSpeeds  ``u`` about hover (moments) or absolute (moments and thrust)
     specific_force_z_m_s2 : (N,)  accelerometer body-z specific force seen at step k (NaN: none)
     tilt_rad : (N,)     angle of the body z axis from vertical at step k (NaN: not modelled)
+    chain : dict or None  what the live control chain did (:func:`companion.simulation.simulate`): its
+                        counters and events; None when the controller was stepped without it
     """
 
     t_s: np.ndarray
@@ -50,6 +52,7 @@ class Trajectory:
     speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER
     specific_force_z_m_s2: np.ndarray | None = None
     tilt_rad: np.ndarray | None = None
+    chain: dict[str, object] | None = None
 
     @property
     def error_norm_rad_s(self) -> np.ndarray:
@@ -93,6 +96,8 @@ class Trajectory:
             summary["effectiveness_estimate"] = [float(v) for v in effectiveness_estimate]
         if self.tilt_rad is not None and np.all(np.isfinite(self.tilt_rad)):
             summary["max_tilt_deg"] = float(np.rad2deg(self.tilt_rad.max()))
+        summary["live_chain"] = self.chain if self.chain is not None else {
+            "off": "the controller was stepped without the sample gate, the monitor and the projection radius"}
         return summary
 
     def write_csv(self, path: str | Path) -> None:

@@ -102,6 +102,15 @@ def _layouts(module: ModuleType) -> dict[int, _MessageLayout]:
     return layouts
 
 
+def stamp_source(msg: MAVLink_message, system_id: int, component_id: int) -> MAVLink_message:
+    """Give a message built in-process the header of one received from ``system_id``/``component_id``,
+    without packing it (so its floats keep their double values): for feeding a message handler
+    directly, as the offline simulator feeds the service's control loop."""
+    module = load_dialect("ardupilotmega")
+    msg._header = module.MAVLink_header(msg.get_msgId(), 0, 0, 0, 0, system_id, component_id)
+    return msg
+
+
 def load_dialect(name: str) -> ModuleType:
     """Import ``pymavlink.dialects.v20.<name>``.
 

@@ -218,8 +218,10 @@ def run_batch(
     inputs = members.inputs[0]
     command_map = head.command_map()
     u_min, u_max = (None, None) if command_map is None else command_map.limits(inputs.speeds)
-    allocator = AdaptiveAllocator(members.M_v, M=inputs.M, B=inputs.B, eta0=members.eta0,
-                                  theta_bound=head.adaptation.theta_bound, learning=head.learning_rule())
+    radius = np.array([scenario.projection_radius(member) for scenario, member in zip(scenarios, members.inputs,
+                                                                                         strict=True)])
+    allocator = AdaptiveAllocator(members.M_v, M=inputs.M, B=inputs.B, eta0=members.eta0, theta_bound=radius,
+                                  learning=head.learning_rule())
     controller = RateController(design, allocator, inputs=inputs, u_min=u_min, u_max=u_max, shape=(count,),
                                 thrust_scale_per_N=members.thrust_scale_per_N)
     plant: LinearRatePlant | BatchRigidBodyPlant
@@ -245,6 +247,8 @@ def run_batch(
         x = plant.rates_rad_s
         force = plant.specific_force_z_m_s2
         reference.value_at(float(t_s[k]), r)
+        if k == 0:
+            controller.resync(x)  # tracking starts from the first sample's measured rates, as the live loop's
         out = controller.step(x, r)
         error = np.linalg.norm(out.e, axis=1)
         squared_sum += error * error

@@ -72,6 +72,7 @@ from .feedback.registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackRequest,
 from .fields import Section, check_number, load_yaml_mapping
 from .geometry import Frame, effectiveness_matrix, load_frame
 from .references import ConstantReference, Reference, SineReference, SquareReference, sample
+from .safe_adaptation import default_theta_radius
 from .virtual_inputs import AXES_CHOICES, VirtualInputs, auto_learning_rate, virtual_inputs
 
 MODELS = ("linear", "rigid_body")
@@ -257,8 +258,15 @@ class Scenario:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
         return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
 
+    def projection_radius(self, inputs: VirtualInputs) -> float:
+        """The radius ``theta_hat`` is projected onto and the adaptation monitor's safe set
+        (:mod:`mixers.safe_adaptation`): ``adaptation.theta_bound``, else ``3 ||M_v^+||_F``."""
+        bound = self.adaptation.theta_bound
+        return default_theta_radius(inputs.M_v) if bound is None else bound
+
     def controller(self, design: Design) -> RateController:
-        """The controller this scenario flies: its allocator and axes, clipped to motor limits."""
+        """The controller this scenario flies: its feedback, allocator and axes, clipped to motor limits,
+        theta_hat projected onto :meth:`projection_radius`."""
         command_map = self.command_map()
         inputs = self.virtual_inputs(design)
         limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
@@ -272,7 +280,7 @@ class Scenario:
             allocator=self.allocator_name,
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
-            theta_bound=self.adaptation.theta_bound,
+            theta_bound=self.projection_radius(inputs),
             learning=self.learning_rule() if self.allocator_name == "adaptive" else None,
             u_min=limits[0],
             u_max=limits[1],

@@ -17,7 +17,6 @@ than 8 motors needs a mixer that reads the consecutive groups).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from typing import TYPE_CHECKING, ClassVar
@@ -195,10 +194,6 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Actua
     command_map = scenario.command_map()
     if command_map is None:
         raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
-    if scenario.adaptation.theta_bound is None:  # project onto a radius derived from the frame
-        radius = default_theta_radius(scenario.virtual_inputs(design).M_v)
-        scenario = dataclasses.replace(scenario, adaptation=dataclasses.replace(scenario.adaptation,
-                                                                                 theta_bound=radius))
     return Px4ActuatorControl(controller=scenario.controller(design), command_map=command_map,
                               telemetry=config.telemetry, actuator_group=config.actuator_group,
                               mass_kg=scenario.frame.mass_kg, rate_hz=scenario.rate_hz)

@@ -45,9 +45,9 @@ class AdaptiveAllocator:
     eta0 : float, or ndarray (C,)
         Learning rate; must satisfy (19), which :func:`mixers.design.check_learning_rate` enforces
         before the registry builds an allocator. 0 for a member that does not learn.
-    theta_bound : float, optional
-        Projection radius: after each update ``||theta_hat||_F`` is scaled back to at most this
-        value (none by default, as in the paper).
+    theta_bound : float or ndarray (C,), optional
+        Projection radius (one per member for a batch): after each update ``||theta_hat||_F`` is scaled
+        back to at most this value (none by default, as in the paper).
     learning : NoiseRobustness or FilteredLearning, optional
         The learning rule (:mod:`mixers.allocation.learning`): None or a plain NoiseRobustness, the
         one-step law (10); NoiseRobustness, the windowed (10w)/(10l); FilteredLearning, the filtered,
@@ -66,7 +66,7 @@ class AdaptiveAllocator:
         M: np.ndarray | None = None,
         B: np.ndarray,
         eta0: float | np.ndarray,
-        theta_bound: float | None = None,
+        theta_bound: float | np.ndarray | None = None,
         learning: NoiseRobustness | FilteredLearning | None = None,
     ) -> None:
         M_v = np.asarray(M_v, dtype=float)
@@ -85,8 +85,8 @@ class AdaptiveAllocator:
         eta0 = np.asarray(eta0, dtype=float)
         if not np.all(np.isfinite(eta0)) or np.any(eta0 < 0.0) or (eta0.ndim == 0 and eta0 <= 0.0):
             raise DesignError(f"eta0: learning rate must be a finite number > 0, found {eta0.tolist()!r}")
-        if theta_bound is not None and (not np.isfinite(theta_bound) or theta_bound <= 0.0):
-            raise DesignError(f"theta_bound: must be a finite number > 0, found {theta_bound!r}")
+        if theta_bound is not None and not np.all(np.isfinite(theta_bound) & (np.asarray(theta_bound) > 0.0)):
+            raise DesignError(f"theta_bound: must be a finite number > 0, found {np.asarray(theta_bound).tolist()!r}")
         try:
             B_inv = np.linalg.inv(B)
         except np.linalg.LinAlgError as exc:

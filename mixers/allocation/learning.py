@@ -98,7 +98,8 @@ class OneStep:
     theta_bound : float or None  projection radius
     """
 
-    def __init__(self, gain: np.ndarray, theta_bound: float | None, shape: tuple[int, ...], l: int, n_v: int) -> None:
+    def __init__(self, gain: np.ndarray, theta_bound: float | np.ndarray | None, shape: tuple[int, ...], l: int,
+                 n_v: int) -> None:
         self._gain = gain
         self._bound = theta_bound
         self._row = np.empty((*shape, l))
@@ -124,7 +125,7 @@ class Windowed:
     n : int  rate axes (the moment columns that leak)
     """
 
-    def __init__(self, gain: np.ndarray, robustness: NoiseRobustness, theta_bound: float | None,
+    def __init__(self, gain: np.ndarray, robustness: NoiseRobustness, theta_bound: float | np.ndarray | None,
                  shape: tuple[int, ...], l: int, n: int, n_v: int) -> None:
         self._one_step = OneStep(gain, theta_bound, shape, l, n_v)
         self._steps = robustness.window_steps
@@ -305,7 +306,7 @@ class Filtered:
     shape : leading member axes
     """
 
-    def __init__(self, options: FilteredLearning, M: np.ndarray, B: np.ndarray, theta_bound: float | None,
+    def __init__(self, options: FilteredLearning, M: np.ndarray, B: np.ndarray, theta_bound: float | np.ndarray | None,
                  shape: tuple[int, ...], n_v: int) -> None:
         n, l = M.shape
         self.options = options

@@ -65,8 +65,9 @@ def rank_one_step(theta: np.ndarray, row: np.ndarray, v: np.ndarray, work: np.nd
         np.subtract(theta, work, out=theta, where=where[..., None, None])
 
 
-def project(theta: np.ndarray, radius: float | None) -> None:
-    """Scale ``theta`` back to ``||theta||_F <= radius`` in place (per member); no-op without a radius."""
+def project(theta: np.ndarray, radius: float | np.ndarray | None) -> None:
+    """Scale ``theta`` back to ``||theta||_F <= radius`` in place (per member, a radius each or one for
+    all); no-op without a radius."""
     if radius is None:
         return
     if theta.ndim == 2:
@@ -78,4 +79,4 @@ def project(theta: np.ndarray, radius: float | None) -> None:
     norm = np.sqrt(np.einsum("...lv,...lv->...", theta, theta))
     over = norm > radius
     if np.any(over):
-        theta[over] *= (radius / norm[over])[:, None, None]
+        theta[over] *= (np.broadcast_to(radius, norm.shape)[over] / norm[over])[:, None, None]
