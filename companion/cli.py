@@ -1,7 +1,7 @@
 """companion: MAVLink companion service running discrete adaptive control allocation.
 
 Subcommands: design, simulate (offline), campaign (many simulations), run (the service), replay,
-demo, bridge, bench.
+demo, bridge, bench, identify (per-motor effectiveness from a flight log).
 
 Exit status: 0 on success, 2 for bad input (the message names the key and the
 value), 1 when a check fails (e.g. a replay mismatch) or ``run`` lost its link with
@@ -294,6 +294,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    from .identify import identify_logs
+
+    frame = load_frame(args.frame)
+    report = identify_logs(Path(args.log), frame, baseline=Path(args.baseline) if args.baseline else None,
+                           map_path=Path(args.map) if args.map else None)
+    if args.plot:
+        from .identify.plot import plot_report
+
+        plot_report(report, args.plot)
+    if args.json:
+        _print_json(report.as_dict())
+    else:
+        print(report.text())
+    return 0
 
 
 def _demo_ardupilot(args: argparse.Namespace) -> int:
@@ -421,6 +436,20 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quick", action="store_true", help="short runs (under 2 minutes in all), same keys")
     bench.add_argument("--json", metavar="OUT.json", help="also write the figures as JSON (times in us)")
     bench.set_defaults(func=cmd_bench)
+
+    identify_p = sub.add_parser("identify", help="which motor is weak? per-motor effectiveness from a flight log")
+    identify_p.add_argument("log", metavar="LOG", help="PX4 .ulg, ArduPilot DataFlash .bin, MAVLink .tlog, or "
+                                                       ".csv/.csv.gz with --map")
+    identify_p.add_argument("--baseline", metavar="HEALTHY_LOG",
+                            help="a healthy flight of the same airframe: effectiveness relative to it (1.0 = as "
+                                 "healthy), its trim asymmetry cancelled; default: against the nominal model")
+    identify_p.add_argument("--frame", default="quad_x", metavar="FRAME",
+                            help="frame name or path, motors in the log's output order (default quad_x)")
+    identify_p.add_argument("--map", metavar="MAP.yaml", help="column map of a CSV log (docs/identify.md)")
+    identify_p.add_argument("--json", action="store_true",
+                            help="print effectiveness, uncertainty, weakest_motor (1-based or null), samples_used")
+    identify_p.add_argument("--plot", metavar="FILE.png", help="plot the estimate over time beside rates and outputs")
+    identify_p.set_defaults(func=cmd_identify)
     return parser
 
 
