@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mixers.allocation.adaptive import AdaptiveAllocator
-from mixers.allocation.noise_robust import auto_noise_robustness
+from mixers.allocation.noise_robust import NoiseRobustness, auto_noise_robustness
 from mixers.design import make_design
 from mixers.errors import DesignError
 from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
@@ -68,6 +68,8 @@ AIRBORNE_FRACTION = 0.5
 EDGE_S = 0.5
 #: A step is used only when the sample interval is within this factor of the median (dropped records).
 MAX_INTERVAL_FACTOR = 1.5
+#: Leak (10l) of the moment columns per update: at its limit, the moment columns held at nominal.
+MOMENT_COLUMN_LEAK = 1.0 - 1e-12
 #: Reference model of the shipped scenarios; in a log it only sizes the bound m* that eta0 auto uses.
 _REFERENCE_MODEL_A = np.array([[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]])
 
@@ -82,7 +84,7 @@ class Estimate:
     uncertainty : (l,)       standard error over :data:`SEGMENTS` pieces of the flight
     segments : (SEGMENTS, l) the piece means
     samples_used : int       steps the learner took
-    airborne_s : float       airborne time after the edges are dropped (s)
+    learnt_s : float         flight the learner took steps over (s): samples_used / rate_hz
     rate_hz : float          median sample rate (Hz)
     t_s : (E,)               times of the evaluations (s, log time)
     history : (E, l)         EFF_i at those times
@@ -92,7 +94,7 @@ class Estimate:
     uncertainty: np.ndarray
     segments: np.ndarray
     samples_used: int
-    airborne_s: float
+    learnt_s: float
     rate_hz: float
     t_s: np.ndarray
     history: np.ndarray
@@ -106,33 +108,36 @@ def speed_squared(log: FlightLog, frame: Frame) -> np.ndarray:
 
 
 def airborne(thrust_fraction: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """Samples in flight (N,) bool: mean thrust fraction at least :data:`AIRBORNE_FRACTION` of its median
-    over the samples with thrust, :data:`EDGE_S` dropped at both ends of every such stretch."""
-    on = np.isfinite(thrust_fraction) & (thrust_fraction > 0.0)
+    """Samples with outputs taken in flight (N,) bool: mean thrust fraction at least
+    :data:`AIRBORNE_FRACTION` of its median over the samples with thrust, :data:`EDGE_S` dropped at
+    both ends of every such stretch. A sample without outputs (NaN) is not airborne itself and does
+    not break a stretch (outputs may come at a lower rate than the rates)."""
+    known = np.flatnonzero(np.isfinite(thrust_fraction))
+    values = thrust_fraction[known]
+    keep = np.zeros(thrust_fraction.shape, dtype=bool)
+    on = values > 0.0
     if not np.any(on):
-        return on
-    flying = on & (thrust_fraction >= AIRBORNE_FRACTION * np.median(thrust_fraction[on]))
+        return keep
+    flying = on & (values >= AIRBORNE_FRACTION * np.median(values[on]))
     edges = np.flatnonzero(np.diff(np.concatenate([[0], flying.astype(np.int8), [0]])))
-    keep = np.zeros_like(flying)
+    times = t_s[known]
     for start, stop in zip(edges[::2], edges[1::2], strict=True):
-        inside = (t_s >= t_s[start] + EDGE_S) & (t_s <= t_s[stop - 1] - EDGE_S)
-        keep[start:stop] = inside[start:stop]
+        inside = (times[start:stop] >= times[start] + EDGE_S) & (times[start:stop] <= times[stop - 1] - EDGE_S)
+        keep[known[start:stop]] = inside
     return keep
 
 
 def usable_steps(log: FlightLog) -> np.ndarray:
-    """Steps k -> k+1 (N-1,) bool the learner may take: both samples airborne with finite rates, the
-    outputs of k known and inside their range (a clipped command's thrust is not what it says), and
-    the interval within :data:`MAX_INTERVAL_FACTOR` of the median."""
+    """Steps k -> k+1 (N-1,) bool the learner may take: the outputs of k known, airborne and inside their
+    range (a clipped command's thrust is not what it says), finite rates at k and k+1, and the interval
+    within :data:`MAX_INTERVAL_FACTOR` of the median."""
     c = log.motors_norm
     thrust = c if log.motor_thrust == "linear" else c * c
-    flying = airborne(np.mean(thrust, axis=1), log.t_s)
+    outputs_ok = airborne(np.mean(thrust, axis=1), log.t_s) & np.all((c > 0.0) & (c < 1.0), axis=1)
     rates_ok = np.all(np.isfinite(log.rates_rad_s), axis=1)
-    outputs_ok = np.all(np.isfinite(c), axis=1) & np.all((c > 0.0) & (c < 1.0), axis=1)
-    sample_ok = flying & rates_ok
     dt = np.diff(log.t_s)
     interval_ok = dt <= MAX_INTERVAL_FACTOR * np.median(dt)
-    return sample_ok[:-1] & sample_ok[1:] & outputs_ok[:-1] & interval_ok
+    return outputs_ok[:-1] & rates_ok[:-1] & rates_ok[1:] & interval_ok
 
 
 def make_learner(inputs: VirtualInputs, frame: Frame, rate_hz: float) -> AdaptiveAllocator:
@@ -140,8 +145,10 @@ def make_learner(inputs: VirtualInputs, frame: Frame, rate_hz: float) -> Adaptiv
     defaults (:func:`mixers.allocation.noise_robust.auto_noise_robustness`) at the averaging rate.
     The one place to change when the live learner's form changes."""
     eta0 = auto_learning_rate(inputs) * min(1.0, 1.0 / (rate_hz * AVERAGING_TIME_S))
-    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=eta0,
-                             robustness=auto_noise_robustness(frame, rate_hz))
+    live = auto_noise_robustness(frame, rate_hz)
+    robustness = NoiseRobustness(window_steps=live.window_steps, axis_gain=live.axis_gain,
+                                 leak_per_update=MOMENT_COLUMN_LEAK)
+    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=eta0, robustness=robustness)
 
 
 def learner_step(learner: AdaptiveAllocator, inputs: VirtualInputs, B: np.ndarray, x_prev: np.ndarray,
@@ -221,12 +228,11 @@ def identify(log: FlightLog, frame: Frame) -> Estimate:
     history_array = np.array(history)
     pieces = np.array_split(history_array, SEGMENTS)
     segments = np.array([piece.mean(axis=0) for piece in pieces])
-    flying = airborne(np.mean(w2, axis=1) / frame.max_rotor_speed_rad_s**2, log.t_s)
     return Estimate(
         effectiveness=segments.mean(axis=0),
         uncertainty=segments.std(axis=0, ddof=1) / np.sqrt(SEGMENTS),
         segments=segments, samples_used=learnt,
-        airborne_s=float(np.sum(np.diff(log.t_s)[flying[:-1] & flying[1:]])),
+        learnt_s=learnt / rate_hz,
         rate_hz=rate_hz, t_s=np.array(times), history=history_array,
     )
 

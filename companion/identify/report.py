@@ -65,7 +65,7 @@ class Report:
         contract), then the context."""
         def flight(log: FlightLog, estimate: Estimate) -> dict[str, object]:
             return {"log": str(log.path), "format": log.format, "sources": log.sources,
-                    "rate_hz": round(estimate.rate_hz, 3), "airborne_s": round(estimate.airborne_s, 2),
+                    "rate_hz": round(estimate.rate_hz, 3), "learnt_s": round(estimate.learnt_s, 2),
                     "samples_used": estimate.samples_used,
                     "effectiveness_vs_nominal": [round(float(v), 4) for v in estimate.effectiveness],
                     "uncertainty_vs_nominal": [round(float(v), 4) for v in estimate.uncertainty]}
@@ -86,7 +86,7 @@ class Report:
     def text(self) -> str:
         """The human-readable report."""
         lines = [f"{self.log.path}: {self.estimate.samples_used} samples learnt at {self.estimate.rate_hz:.1f} Hz, "
-                 f"{self.estimate.airborne_s:.1f} s airborne",
+                 f"{self.estimate.learnt_s:.1f} s of flight",
                  f"effectiveness {self.reference_label} (1.0 = as healthy):"]
         for i, (value, spread) in enumerate(zip(self.effectiveness, self.uncertainty, strict=True)):
             lines.append(f"  motor {i + 1}: {value:.3f} +- {spread:.3f}")
