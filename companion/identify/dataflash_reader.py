@@ -36,18 +36,21 @@ class DataflashReader:
         imu: list[tuple[float, ...]] = []
         rcou: list[tuple[float, list[float]]] = []
         params: dict[str, float] = {}
-        while True:
-            msg = reader.recv_match(type=["IMU", "RCOU", "PARM"])
-            if msg is None:
-                break
-            kind = msg.get_type()
-            if kind == "IMU" and getattr(msg, "I", 0) == 0:
-                imu.append((msg.TimeUS * 1e-6, msg.GyrX, msg.GyrY, msg.GyrZ, getattr(msg, "AccZ", np.nan)))
-            elif kind == "RCOU":
-                pwm = [float(getattr(msg, f"C{c}", np.nan)) for c in range(1, _CHANNELS + 1)]
-                rcou.append((msg.TimeUS * 1e-6, pwm))
-            elif kind == "PARM":
-                params[str(msg.Name)] = float(msg.Value)
+        try:
+            while True:
+                msg = reader.recv_match(type=["IMU", "RCOU", "PARM"])
+                if msg is None:
+                    break
+                kind = msg.get_type()
+                if kind == "IMU" and getattr(msg, "I", 0) == 0:
+                    imu.append((msg.TimeUS * 1e-6, msg.GyrX, msg.GyrY, msg.GyrZ, getattr(msg, "AccZ", np.nan)))
+                elif kind == "RCOU":
+                    pwm = [float(getattr(msg, f"C{c}", np.nan)) for c in range(1, _CHANNELS + 1)]
+                    rcou.append((msg.TimeUS * 1e-6, pwm))
+                elif kind == "PARM":
+                    params[str(msg.Name)] = float(msg.Value)
+        finally:
+            reader.close()
         if len(imu) < 2:
             raise LogError(f"{path}: no IMU messages: the log has no body rates")
         if not rcou:
