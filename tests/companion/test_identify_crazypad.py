@@ -85,7 +85,7 @@ def test_healthy_against_healthy_names_no_motor(frame, log):
 @pytest.mark.timeout(120)
 def test_without_a_baseline_the_healthy_asymmetry_reads_as_loss(frame):
     """Against the nominal model the healthy flight's CG offset and yaw trim make every motor look weak
-    (measured 0.62 .. 0.75: the deck mass is not in the frame, and M3 carries 1.10 of the mean load)."""
+    (measured 0.613 .. 0.745: the deck mass is not in the frame, and M3 carries 1.10 of the mean load)."""
     report = identify_logs(BASELINE, frame, map_path=MAP)
     assert np.all(report.effectiveness < 0.8)
     assert report.weakest_motor == 3
