@@ -26,7 +26,8 @@ def plot_report(report: Report, path: str | Path) -> None:
         axes[0].plot(log.t_s, np.rad2deg(log.rates_rad_s[:, i]), lw=0.7, label=name)
     axes[0].set_ylabel("body rate (deg/s, FRD)")
     for i in range(log.motor_count):
-        axes[1].plot(log.t_s, log.motors_norm[:, i], lw=0.7, label=f"motor {i + 1}")
+        known = np.isfinite(log.motors_norm[:, i])  # outputs may come at a lower rate than the rates
+        axes[1].plot(log.t_s[known], log.motors_norm[known, i], lw=0.7, label=f"motor {i + 1}")
     axes[1].set_ylabel("motor command (0..1 of range)")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i in range(log.motor_count):
