@@ -148,7 +148,7 @@ def make_learner(inputs: VirtualInputs, frame: Frame, rate_hz: float) -> Adaptiv
     live = auto_noise_robustness(frame, rate_hz)
     robustness = NoiseRobustness(window_steps=live.window_steps, axis_gain=live.axis_gain,
                                  leak_per_update=MOMENT_COLUMN_LEAK)
-    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=eta0, robustness=robustness)
+    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=eta0, learning=robustness)
 
 
 def learner_step(learner: AdaptiveAllocator, inputs: VirtualInputs, B: np.ndarray, x_prev: np.ndarray,
