@@ -1,0 +1,42 @@
+"""Fixtures of the autopilot-baseline tests: the hexa-X of docs/baselines.md and rate designs."""
+
+import functools
+
+import numpy as np
+import pytest
+
+from mixers.design import Design, make_design
+from mixers.geometry import Frame, effectiveness_matrix, frame_from_mapping, load_frame
+
+#: The example hexa-X of the baselines (L = 0.275 m, CT = k_l w_max^2 = 6.5 N, KM = k_d / k_l = 0.05 m),
+#: ArduPilot's hexa-X motor list (90 CW, -90 CCW, -30 CW, 150 CCW, 30 CCW, -150 CW).
+EXAMPLE_HEXA = {
+    "name": "example_hexa_x", "inertia_kg_m2": [0.03, 0.03, 0.05], "mass_kg": 2.0, "arm_length_m": 0.275,
+    "thrust_coefficient": 6.5e-6, "drag_coefficient": 0.05 * 6.5e-6, "max_rotor_speed_rad_s": 1000.0,
+    "motor_time_constant_s": 0.03,
+    "rotors": [{"azimuth_deg": 90, "spin": "cw"}, {"azimuth_deg": -90, "spin": "ccw"},
+               {"azimuth_deg": -30, "spin": "cw"}, {"azimuth_deg": 150, "spin": "ccw"},
+               {"azimuth_deg": 30, "spin": "ccw"}, {"azimuth_deg": -150, "spin": "cw"}],
+}
+PAPER_A_C = np.array([[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]])
+
+
+@pytest.fixture
+def example_hexa() -> Frame:
+    return frame_from_mapping(dict(EXAMPLE_HEXA))
+
+
+def rate_design(frame: Frame, rate_hz: float = 400.0) -> Design:
+    """The paper's reference model at ``rate_hz`` for ``frame`` (m* takes 0.8 s: one per frame and rate)."""
+    return _rate_design(frame.name, frame.inertia_kg_m2.tobytes(), effectiveness_matrix(frame).tobytes(), rate_hz)
+
+
+@functools.cache
+def _rate_design(name: str, inertia: bytes, M: bytes, rate_hz: float) -> Design:
+    return make_design(M=np.frombuffer(M).reshape(3, -1), inertia_kg_m2=np.frombuffer(inertia).reshape(3, 3),
+                       period_s=1.0 / rate_hz, continuous_A=PAPER_A_C, R=np.eye(3), r_star=0.1)
+
+
+@pytest.fixture
+def hex_x() -> Frame:
+    return load_frame("hex_x")
