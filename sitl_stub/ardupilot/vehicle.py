@@ -6,8 +6,8 @@ No sockets or clocks here: :meth:`ArduPilotVehicle.receive` takes decoded MAVLin
 Loop, each 2.5 ms of simulated time
 -----------------------------------
 1. desired body rates = the scenario's reference at t (ACRO with a stick profile);
-2. :class:`~sitl_stub.ardupilot.control.RatePid` on the gyro (``ATC_RAT_*`` parameters);
-3. :func:`~sitl_stub.ardupilot.control.mix` with the factor table ``Motors_dynamic`` holds
+2. :class:`~mixers.feedback.ardupilot_rate.RatePid` on the gyro (``ATC_RAT_*`` parameters);
+3. :func:`~mixers.allocation.ardupilot_matrix.mix` with the factor table ``Motors_dynamic`` holds
    (loaded by the Lua script) or, with ``oracle=True``, the oracle table for the true
    effectiveness (:func:`mixers.ardupilot.oracle_factor_table`), throttle ``MOT_THST_HOVER``;
 4. motor outputs -> thrust linear in output (``w^2 = out w_max^2``, ``MOT_THST_EXPO`` 0) ->
@@ -37,11 +37,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.common import MAVLink_message as Message
 
 from mixers.actuation import MotorCommandMap
+from mixers.allocation.ardupilot_matrix import MixLimits, mix
 from mixers.ardupilot import oracle_factor_table
+from mixers.feedback.ardupilot_rate import ARDUPILOT_RATE_DEFAULTS, RateGains, RatePid, ardupilot_rate_gains
 from mixers.plants import RigidBodyPlant
 from mixers.scenario import Scenario
 
-from .control import MixLimits, RateGains, RatePid, mix
 from .scripting import (
     AP_MOTORS_MAX_NUM_MOTORS,
     SCR_VM_I_COUNT,
@@ -64,27 +65,15 @@ _CHANNEL = 0
 #: ArduCopter 4.x defaults of the parameters the personality uses (AC_AttitudeControl_Multi.h,
 #: AP_MotorsMulticopter.cpp). ``--param NAME=VALUE`` overrides them.
 DEFAULT_PARAMETERS: dict[str, float] = {
-    "ATC_RAT_RLL_P": 0.135, "ATC_RAT_RLL_I": 0.135, "ATC_RAT_RLL_D": 0.0036, "ATC_RAT_RLL_FF": 0.0,
-    "ATC_RAT_RLL_IMAX": 0.5, "ATC_RAT_RLL_FLTT": 20.0, "ATC_RAT_RLL_FLTE": 0.0, "ATC_RAT_RLL_FLTD": 20.0,
-    "ATC_RAT_PIT_P": 0.135, "ATC_RAT_PIT_I": 0.135, "ATC_RAT_PIT_D": 0.0036, "ATC_RAT_PIT_FF": 0.0,
-    "ATC_RAT_PIT_IMAX": 0.5, "ATC_RAT_PIT_FLTT": 20.0, "ATC_RAT_PIT_FLTE": 0.0, "ATC_RAT_PIT_FLTD": 20.0,
-    "ATC_RAT_YAW_P": 0.18, "ATC_RAT_YAW_I": 0.018, "ATC_RAT_YAW_D": 0.0, "ATC_RAT_YAW_FF": 0.0,
-    "ATC_RAT_YAW_IMAX": 0.5, "ATC_RAT_YAW_FLTT": 20.0, "ATC_RAT_YAW_FLTE": 2.5, "ATC_RAT_YAW_FLTD": 0.0,
+    **ARDUPILOT_RATE_DEFAULTS,
     "MOT_YAW_HEADROOM": 200.0,
     "SCR_VM_I_COUNT": float(SCR_VM_I_COUNT),
 }
-_AXES = ("RLL", "PIT", "YAW")
 
 
 def _gains(parameters: dict[str, float]) -> tuple[RateGains, RateGains, RateGains]:
-    def axis(name: str) -> RateGains:
-        keys = ("P", "I", "D", "FF", "IMAX", "FLTT", "FLTE", "FLTD")
-        value = {key: parameters[f"ATC_RAT_{name}_{key}"] for key in keys}
-        return RateGains(p=value["P"], i=value["I"], d=value["D"], ff=value["FF"], imax=value["IMAX"],
-                         filt_t_hz=value["FLTT"], filt_e_hz=value["FLTE"], filt_d_hz=value["FLTD"])
-
-    roll, pitch, yaw = (axis(name) for name in _AXES)
-    return roll, pitch, yaw
+    return ardupilot_rate_gains({name: value for name, value in parameters.items()
+                                 if name in ARDUPILOT_RATE_DEFAULTS})
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
