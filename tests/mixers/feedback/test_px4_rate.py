@@ -33,7 +33,7 @@ def test_defaults_are_pxs_and_unknown_names_are_refused():
     assert len(PX4_RATE_DEFAULTS) == 20
     with pytest.raises(DesignError, match="MC_ROLLRATE_Q: not a parameter of px4_rate"):
         px4_rate_parameters({"MC_ROLLRATE_Q": 1.0})
-    with pytest.raises(DesignError, match="MC_YAWRATE_P: expected a finite number >= 0, found -1.0"):
+    with pytest.raises(DesignError, match=r"MC_YAWRATE_P: expected a finite number >= 0, found -1\.0"):
         px4_rate_parameters({"MC_YAWRATE_P": -1.0})
 
 

@@ -1,0 +1,85 @@
+"""Discrete low-pass filters the autopilot laws share, as the autopilots write them.
+
+:class:`Butterworth2LowPass` is Paparazzi's ``Butterworth2LowPass`` (``sw/airborne/filters/low_pass_filter.h
+@2c866735``): a biquad from the bilinear transform *without* pre-warping, ``K = dt / (2 tau) = pi f_c dt``
+(the code's approximation of ``tan(pi f_c / f_s)``), ``Q = 0.7071``::
+
+    poly = K^2 + K / Q + 1
+    a1 = 2 (K^2 - 1) / poly,  a2 = (K^2 - K / Q + 1) / poly,  b0 = K^2 / poly,  b1 = 2 b0,  b2 = b0
+    y(k) = b0 x(k) + b1 x(k-1) + b0 x(k-2) - a1 y(k-1) - a2 y(k-2)
+
+Every array may carry leading member axes; the filter runs elementwise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import DesignError
+
+__all__ = ["BUTTERWORTH_Q", "Butterworth2LowPass", "butterworth2_coefficients"]
+
+#: Paparazzi's quality factor for the second-order Butterworth (``init_butterworth_2_low_pass``).
+BUTTERWORTH_Q = 0.7071
+
+
+def butterworth2_coefficients(cutoff_hz: float, dt_s: float) -> tuple[float, float, float, float]:
+    """``(b0, b1, a1, a2)`` of Paparazzi's second-order Butterworth (module docstring).
+
+    Raises
+    ------
+    DesignError
+        The cutoff is not a finite number in (0, f_s / 2).
+
+    >>> b0, b1, a1, a2 = butterworth2_coefficients(20.0, 0.0025)
+    >>> round((b0 + b1 + b0) / (1.0 + a1 + a2), 12)  # unit gain at DC
+    1.0
+    """
+    if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < 0.5 / dt_s):
+        raise DesignError(f"cutoff_hz: expected a number in (0, {0.5 / dt_s:g}) Hz (below Nyquist), "
+                          f"found {cutoff_hz!r}")
+    K = math.pi * cutoff_hz * dt_s
+    poly = K * K + K / BUTTERWORTH_Q + 1.0
+    b0 = K * K / poly
+    return b0, 2.0 * b0, 2.0 * (K * K - 1.0) / poly, (K * K - K / BUTTERWORTH_Q + 1.0) / poly
+
+
+class Butterworth2LowPass:
+    """Paparazzi's second-order Butterworth on arrays of ``shape``, started at ``value`` (its init).
+
+    Attributes
+    ----------
+    output : ndarray
+        ``y(k)``, the last output (Paparazzi's ``o[0]``); a view, updated in place.
+    previous : ndarray
+        ``y(k-1)`` (``o[1]``); a view.
+    """
+
+    def __init__(self, cutoff_hz: float, dt_s: float, shape: tuple[int, ...], value: float = 0.0) -> None:
+        self.b0, self.b1, self.a1, self.a2 = butterworth2_coefficients(cutoff_hz, dt_s)
+        self._x1 = np.full(shape, value, dtype=float)
+        self._x2 = np.full(shape, value, dtype=float)
+        self.output = np.full(shape, value, dtype=float)
+        self.previous = np.full(shape, value, dtype=float)
+        self._work = np.zeros(shape)
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Filter one sample ``x`` (shape as built); returns :attr:`output`."""
+        work = self._work
+        np.multiply(self.b0, x, out=work)
+        work += self.b1 * self._x1
+        work += self.b0 * self._x2
+        work -= self.a1 * self.output
+        work -= self.a2 * self.previous
+        self._x2[...] = self._x1
+        self._x1[...] = x
+        self.previous[...] = self.output
+        self.output[...] = work
+        return self.output
+
+    def reset(self, value: float | np.ndarray = 0.0) -> None:
+        """Every state to ``value`` (a steady state: the next output equals ``value`` for that input)."""
+        for array in (self._x1, self._x2, self.output, self.previous):
+            array[...] = value
