@@ -165,6 +165,11 @@ def _desaturate(u: np.ndarray, d: np.ndarray, u_min: np.ndarray, u_max: np.ndarr
     u += 0.5 * _desaturation_gain(d, u, u_min, u_max) * d
 
 
+def _within(u: np.ndarray, u_min: np.ndarray, u_max: np.ndarray) -> bool:
+    """``u_min <= u <= u_max`` everywhere (Python floats: cheaper than numpy's reductions for a few motors)."""
+    return all(lo <= x <= hi for x, lo, hi in zip(u.tolist(), u_min.tolist(), u_max.tolist(), strict=True))
+
+
 def sequential_desaturation(mix: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
                             out: np.ndarray) -> np.ndarray:
     """``mixAirmodeDisabled`` (``MC_AIRMODE`` 0) followed by the final clip, into ``out``.
@@ -183,12 +188,11 @@ def sequential_desaturation(mix: np.ndarray, c: np.ndarray, u_min: np.ndarray, u
     """
     yaw_column, thrust_z = mix[:, YAW], mix[:, THRUST_Z]
     np.dot(mix, c, out=out)
-    out -= yaw_column * c[YAW]  # the full mix minus yaw: one mat-vec for the common case
-    without_yaw_ok = bool(np.all(out >= u_min) and np.all(out <= u_max))
-    full = out + yaw_column * c[YAW]
-    if without_yaw_ok and np.all(full >= u_min) and np.all(full <= u_max):
-        out[...] = full  # nothing saturates at any stage: every gain below would be 0
+    yaw = yaw_column * c[YAW]
+    # Nothing saturates with or without yaw: every gain below would be 0 (the common case, one mat-vec).
+    if _within(out, u_min, u_max) and _within(out - yaw, u_min, u_max):
         return out
+    out -= yaw
     _desaturate(out, thrust_z, u_min, u_max, increase_only=True)
     _desaturate(out, mix[:, ROLL], u_min, u_max)
     _desaturate(out, mix[:, PITCH], u_min, u_max)

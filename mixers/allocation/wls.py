@@ -120,6 +120,14 @@ class WlsSolution:
     active: np.ndarray
 
 
+def wls_matrix(G: np.ndarray, priorities: np.ndarray | tuple[float, ...] = WLS_PRIORITIES,
+               gamma: float = WLS_GAMMA) -> np.ndarray:
+    """``A = [gamma W_v G; I]`` ((n_v + l) x l), whose least-squares problem ``||A u - b||`` is the WLS cost."""
+    G = np.asarray(G, dtype=float)
+    weights = gamma * np.asarray(priorities, dtype=float)[: G.shape[0]]
+    return np.vstack([weights[:, None] * G, np.eye(G.shape[1])])
+
+
 def wls_alloc(G: np.ndarray, v: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, *,
               priorities: np.ndarray | tuple[float, ...] = WLS_PRIORITIES, gamma: float = WLS_GAMMA,
               u_preferred: np.ndarray | None = None, u_guess: np.ndarray | None = None,
@@ -141,12 +149,20 @@ def wls_alloc(G: np.ndarray, v: np.ndarray, u_min: np.ndarray, u_max: np.ndarray
     -------
     WlsSolution
     """
-    G = np.asarray(G, dtype=float)
-    n_v, n_u = G.shape
+    A = wls_matrix(G, priorities, gamma)
+    n_v, n_u = np.shape(G)
     weights = gamma * np.asarray(priorities, dtype=float)[:n_v]
-    A = np.vstack([weights[:, None] * G, np.eye(n_u)])
     u_p = np.zeros(n_u) if u_preferred is None else np.asarray(u_preferred, dtype=float)
     b = np.concatenate([weights * np.asarray(v, dtype=float), u_p])
+    return active_set(A, b, u_min, u_max, u_guess=u_guess, max_iterations=max_iterations)
+
+
+def active_set(A: np.ndarray, b: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, *,
+               u_guess: np.ndarray | None = None, max_iterations: int = WLS_MAX_ITERATIONS,
+               A_pinv: np.ndarray | None = None) -> WlsSolution:
+    """``wls_alloc``'s iterations on ``min ||A u - b||`` within the bounds; ``A_pinv`` (``A^+``, optional)
+    replaces the least-squares solve while every actuator is free."""
+    n_u = A.shape[1]
     u = 0.5 * (u_min + u_max) if u_guess is None else np.array(u_guess, dtype=float)
     active = np.zeros(n_u, dtype=np.int8)
     span = float(np.max(u_max - u_min, initial=0.0))
@@ -155,12 +171,17 @@ def wls_alloc(G: np.ndarray, v: np.ndarray, u_min: np.ndarray, u_max: np.ndarray
     for iteration in range(1, max_iterations + 1):
         free = active == 0
         d = b - A @ u
-        p = np.zeros(n_u)
-        if free.any():
-            p[free] = np.linalg.lstsq(A[:, free], d, rcond=None)[0]
+        if A_pinv is not None and free.all():
+            p = A_pinv @ d
+        else:
+            p = np.zeros(n_u)
+            if free.any():
+                p[free] = np.linalg.lstsq(A[:, free], d, rcond=None)[0]
         candidate = u + p
         if np.all(candidate >= u_min - u_tolerance) and np.all(candidate <= u_max + u_tolerance):
             u = np.minimum(np.maximum(candidate, u_min), u_max)
+            if not active.any():
+                return WlsSolution(u=u, iterations=iteration, converged=True, active=active)
             multipliers = active * (A.T @ (b - A @ u))
             wrong = multipliers < -multiplier_tolerance
             if not wrong.any():
@@ -240,6 +261,10 @@ class WlsAllocator:
         rows = [self._J_inv @ effectiveness_matrix(frame), thrust_vector(frame) / self._mass_kg]
         self._nominal = w2 * np.vstack(rows)
         self._G = self._nominal.copy()
+        self._weights = WLS_GAMMA * np.array(WLS_PRIORITIES)
+        self._b = np.zeros(4 + l)  # [gamma W_v v; u_p = 0]
+        self._A = wls_matrix(self._G)
+        self._A_pinv = np.linalg.pinv(self._A)
         self._moment_scale = np.asarray(inputs.moment_scale, dtype=float)
         self._thrust_scale = float(inputs.thrust_scale_per_N)
         self._B_v = np.asarray(inputs.B, dtype=float)
@@ -298,7 +323,8 @@ class WlsAllocator:
         objective[:3] = self._J_inv @ tau_Nm
         thrust_N = v_d[3] / self._thrust_scale if self._n_v > 3 else self._mass_kg * GRAVITY_M_S2
         objective[3] = thrust_N / self._mass_kg
-        solution = wls_alloc(self._G, objective, self._c_min, self._c_max)
+        np.multiply(self._weights, objective, out=self._b[:4])
+        solution = active_set(self._A, self._b, self._c_min, self._c_max, A_pinv=self._A_pinv)
         self.solution = solution
         c = solution.u
         if solution.active.any():
@@ -336,6 +362,12 @@ class WlsAllocator:
         error = self._G[:3] @ dc - second_derivative
         self._G[:3] -= (lms.mu * error)[:, None] * dc[None, :]
         np.clip(self._G[:3], self._g_low, self._g_high, out=self._G[:3])
+        self._update_matrix()
+
+    def _update_matrix(self) -> None:
+        """``A`` and ``A^+`` for the ``G`` in use (once per LMS step)."""
+        self._A = wls_matrix(self._G)
+        self._A_pinv = np.linalg.pinv(self._A)
 
     def interrupt(self) -> None:
         """A step without :meth:`adapt`: the acceleration filter restarts from the next sample."""
@@ -345,6 +377,7 @@ class WlsAllocator:
     def reset(self) -> None:
         """Back to the nominal ``G`` and resting filters."""
         self._G[...] = self._nominal
+        self._update_matrix()
         self._unallocated[...] = 0.0
         if self.lms is not None:
             self._actuator[...] = 0.0
