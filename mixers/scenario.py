@@ -19,8 +19,14 @@ values are errors naming the key::
       - {time_s: 30.0, motor: 3, effectiveness: 0.5}          # step
       - {time_s: 40.0, motor: 1, effectiveness: 0.0, ramp_s: 2.0}  # ramp, full loss
     allocation:                        # optional
-      allocator: adaptive              # a name in mixers.allocation.ALLOCATORS (pseudo_inverse, adaptive)
+      allocator: adaptive              # a name in mixers.allocation.ALLOCATORS (pseudo_inverse, adaptive, px4,
+                                       #   ardupilot, wls, wls_lms); default: the feedback law's own
+                                       #   (adaptive for reference_model, px4 for px4_rate, ...)
       axes: moments                    # moments (the paper) | moments_and_thrust
+    controller:                        # optional
+      feedback: reference_model        # a name in mixers.feedback.FEEDBACK_LAWS (reference_model, px4_rate,
+                                       #   ardupilot_rate, indi)
+      parameters: {MC_ROLLRATE_P: 0.2} # the law's parameters by their autopilot names (unknown names refused)
     adaptation:
       enabled: true                    # false: the pseudo-inverse, whatever allocation.allocator defaults to
       eta0: 8.3585e5                   # or "max": just under the bound (19); "auto": the dead-beat rule
@@ -87,7 +93,7 @@ class Fault:
 class Allocation:
     """``allocation:`` section: which allocator (by registry name) and what it allocates."""
 
-    allocator: str | None = None  # None: "adaptive", or "pseudo_inverse" with adaptation.enabled: false
+    allocator: str | None = None  # None: the feedback law's own (Scenario.allocator_name)
     axes: str = "moments"
 
 
@@ -174,10 +180,15 @@ class Scenario:
 
     @property
     def allocator_name(self) -> str:
-        """The registry name of the allocator flown (``adaptation.enabled: false``: the pseudo-inverse)."""
-        if not self.adaptation.enabled:
+        """The registry name of the allocator flown: ``allocation.allocator``, else the one the feedback
+        law's autopilot flies it with (:attr:`mixers.feedback.registry.FeedbackEntry.allocator`: the paper's
+        ``adaptive`` for ``reference_model``, ``px4`` for ``px4_rate``, ...); ``adaptation.enabled: false``
+        turns the adaptive one into the pseudo-inverse."""
+        name = FEEDBACK_LAWS[self.control.feedback].allocator if self.allocation.allocator is None \
+            else self.allocation.allocator
+        if not self.adaptation.enabled and name == "adaptive":
             return "pseudo_inverse"
-        return "adaptive" if self.allocation.allocator is None else self.allocation.allocator
+        return name
 
     def virtual_inputs(self, design: Design) -> VirtualInputs:
         """What is allocated (``allocation.axes``) and its learning-rate bound, for ``design``."""

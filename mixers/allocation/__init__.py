@@ -8,10 +8,13 @@ never a branch in an old one. Build one by name with
 """
 
 from .adaptive import AdaptiveAllocator
+from .ardupilot_matrix import ArduPilotMatrixAllocator
 from .base import Allocator
 from .noise_robust import NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
+from .px4_mixer import Px4Allocator
 from .registry import ALLOCATORS, AllocatorRequest, build_allocator
+from .wls import WlsAllocator
 
-__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "NoiseRobustness",
-           "PseudoInverseAllocator", "build_allocator"]
+__all__ = ["ALLOCATORS", "AdaptiveAllocator", "Allocator", "AllocatorRequest", "ArduPilotMatrixAllocator",
+           "NoiseRobustness", "PseudoInverseAllocator", "Px4Allocator", "WlsAllocator", "build_allocator"]

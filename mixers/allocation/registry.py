@@ -22,9 +22,12 @@ from ..errors import DesignError
 from ..geometry import Frame
 from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
+from .ardupilot_matrix import ArduPilotMatrixAllocator
 from .base import Allocator
 from .noise_robust import NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
+from .px4_mixer import Px4Allocator
+from .wls import LmsSettings, WlsAllocator
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -68,10 +71,40 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
                              robustness=request.robustness)
 
 
-#: Allocator factories by the name a scenario gives under ``allocation.allocator``.
+def _frame(request: AllocatorRequest, name: str) -> Frame:
+    if request.frame is None:
+        raise DesignError(f"allocation.allocator: '{name}' builds its own effectiveness and needs the frame")
+    return request.frame
+
+
+def _px4(request: AllocatorRequest) -> Allocator:
+    return Px4Allocator(request.inputs, _frame(request, "px4"), u_min=request.u_min, u_max=request.u_max)
+
+
+def _ardupilot(request: AllocatorRequest) -> Allocator:
+    return ArduPilotMatrixAllocator(request.inputs, _frame(request, "ardupilot"))
+
+
+def _wls(request: AllocatorRequest) -> Allocator:
+    return WlsAllocator(request.inputs, _frame(request, "wls"), u_min=request.u_min, u_max=request.u_max)
+
+
+def _wls_lms(request: AllocatorRequest) -> Allocator:
+    return WlsAllocator(request.inputs, _frame(request, "wls_lms"), u_min=request.u_min, u_max=request.u_max,
+                        lms=LmsSettings(), dt_s=request.design.period_s)
+
+
+#: Allocator factories by the name a scenario gives under ``allocation.allocator``: the paper's
+#: (``pseudo_inverse``, ``adaptive``) and the autopilots' (``px4``: PX4's sequential desaturation;
+#: ``ardupilot``: AP_MotorsMatrix; ``wls``, ``wls_lms``: Paparazzi's WLS priority allocation, the second
+#: with INDI's LMS effectiveness estimate).
 ALLOCATORS: Mapping[str, Callable[[AllocatorRequest], Allocator]] = MappingProxyType({
     "pseudo_inverse": _pseudo_inverse,
     "adaptive": _adaptive,
+    "px4": _px4,
+    "ardupilot": _ardupilot,
+    "wls": _wls,
+    "wls_lms": _wls_lms,
 })
 
 

@@ -5,9 +5,12 @@ one line in :data:`~mixers.feedback.registry.FEEDBACK_LAWS`, never a branch in a
 by name with :func:`~mixers.feedback.registry.build_feedback`.
 """
 
+from .ardupilot_rate import ArduPilotRateFeedback
 from .base import FeedbackLaw
+from .indi import IndiFeedback
+from .px4_rate import Px4RateFeedback
 from .reference_model import ReferenceModelFeedback
-from .registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackRequest, build_feedback
+from .registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackEntry, FeedbackRequest, build_feedback
 
-__all__ = ["DEFAULT_FEEDBACK", "FEEDBACK_LAWS", "FeedbackLaw", "FeedbackRequest", "ReferenceModelFeedback",
-           "build_feedback"]
+__all__ = ["DEFAULT_FEEDBACK", "FEEDBACK_LAWS", "ArduPilotRateFeedback", "FeedbackEntry", "FeedbackLaw",
+           "FeedbackRequest", "IndiFeedback", "Px4RateFeedback", "ReferenceModelFeedback", "build_feedback"]

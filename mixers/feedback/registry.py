@@ -1,9 +1,14 @@
 """Feedback laws by name: the one table a scenario's ``controller.feedback`` is looked up in.
 
 Adding a law is one new module in this package and one line in :data:`FEEDBACK_LAWS`; nothing
-outside the law asks what kind it is. Every factory gets the same :class:`FeedbackRequest`: the rate
-design, the frame, the control rate and the law's own parameters under their autopilot names
-(``MC_ROLLRATE_P`` for PX4's, ``ATC_RAT_RLL_P`` for ArduPilot's), which override its defaults.
+outside the law asks what kind it is. Each entry names the allocator its autopilot flies it with
+(``px4_rate`` -> ``px4``, ``ardupilot_rate`` -> ``ardupilot``, ``indi`` -> ``wls``, the paper's
+``reference_model`` -> ``adaptive``), so naming only the feedback flies the autopilot as it is.
+
+Every factory gets the same :class:`FeedbackRequest`: the rate design, the frame, the control rate
+and the law's own parameters under their autopilot names (``MC_ROLLRATE_P`` for PX4's,
+``ATC_RAT_RLL_P`` for ArduPilot's, ``STABILIZATION_INDI_REF_RATE_P`` for Paparazzi's INDI), which
+override its defaults.
 """
 
 from __future__ import annotations
@@ -12,10 +17,15 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from ..allocation.ardupilot_matrix import ardupilot_torque_units
+from ..allocation.px4_mixer import px4_mix
 from ..design import Design
 from ..errors import DesignError
 from ..geometry import Frame
+from .ardupilot_rate import ARDUPILOT_RATE_DEFAULTS, ArduPilotRateFeedback, ardupilot_rate_gains
 from .base import FeedbackLaw
+from .indi import INDI_DEFAULTS, IndiFeedback, indi_parameters
+from .px4_rate import PX4_RATE_DEFAULTS, Px4RateFeedback, px4_rate_parameters
 from .reference_model import ReferenceModelFeedback
 
 
@@ -39,19 +49,41 @@ class FeedbackRequest:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class FeedbackEntry:
-    """A registered law: its factory and its parameters with their defaults (the names a scenario may set)."""
+    """A registered law: its factory, its parameters with their defaults (the names a scenario may set)
+    and the allocator its autopilot flies it with (used when a scenario names no ``allocation.allocator``)."""
 
     build: Callable[[FeedbackRequest], FeedbackLaw]
     defaults: Mapping[str, float]
+    allocator: str
 
 
 def _reference_model(request: FeedbackRequest) -> FeedbackLaw:
     return ReferenceModelFeedback(request.design, request.shape)
 
 
+def _px4_rate(request: FeedbackRequest) -> FeedbackLaw:
+    return Px4RateFeedback(request.design, px4_mix(request.frame).torque_units_Nm,
+                           px4_rate_parameters(request.parameters), request.shape)
+
+
+def _ardupilot_rate(request: FeedbackRequest) -> FeedbackLaw:
+    return ArduPilotRateFeedback(request.design, ardupilot_torque_units(request.frame),
+                                 ardupilot_rate_gains(request.parameters), request.shape)
+
+
+def _indi(request: FeedbackRequest) -> FeedbackLaw:
+    return IndiFeedback(request.design, request.frame, indi_parameters(request.parameters, request.frame),
+                        request.shape)
+
+
 #: Feedback laws by the name a scenario gives under ``controller.feedback``.
 FEEDBACK_LAWS: Mapping[str, FeedbackEntry] = MappingProxyType({
-    ReferenceModelFeedback.name: FeedbackEntry(build=_reference_model, defaults=MappingProxyType({})),
+    ReferenceModelFeedback.name: FeedbackEntry(build=_reference_model, defaults=MappingProxyType({}),
+                                               allocator="adaptive"),
+    Px4RateFeedback.name: FeedbackEntry(build=_px4_rate, defaults=PX4_RATE_DEFAULTS, allocator="px4"),
+    ArduPilotRateFeedback.name: FeedbackEntry(build=_ardupilot_rate, defaults=ARDUPILOT_RATE_DEFAULTS,
+                                              allocator="ardupilot"),
+    IndiFeedback.name: FeedbackEntry(build=_indi, defaults=INDI_DEFAULTS, allocator="wls"),
 })
 
 DEFAULT_FEEDBACK = ReferenceModelFeedback.name

@@ -148,3 +148,22 @@ def test_bad_yaml_file(tmp_path):
     path.write_text("- a list\n")
     with pytest.raises(ConfigError, match="expected a mapping at the top level, found list"):
         load_scenario(path)
+
+
+@pytest.mark.parametrize(("feedback", "allocator", "enabled", "flown"), [
+    ("reference_model", None, True, "adaptive"),  # today's behaviour for the paper's law
+    ("reference_model", None, False, "pseudo_inverse"),
+    ("px4_rate", None, True, "px4"),  # naming only the feedback flies the autopilot as it is
+    ("ardupilot_rate", None, True, "ardupilot"),
+    ("indi", None, True, "wls"),
+    ("px4_rate", "adaptive", True, "adaptive"),  # the adaptive allocation behind PX4's rate loop
+    ("indi", "wls_lms", True, "wls_lms"),
+    ("px4_rate", None, False, "px4"),  # a static allocator does not learn anyway
+])
+def test_the_feedback_law_names_its_autopilots_allocator(feedback, allocator, enabled, flown):
+    data = with_change(("adaptation", "enabled"), enabled)
+    data["controller"] = {"feedback": feedback}
+    if allocator is not None:
+        data["allocation"] = {"allocator": allocator}
+    scenario = scenario_from_mapping(data)
+    assert scenario.allocator_name == flown
