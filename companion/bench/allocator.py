@@ -1,4 +1,5 @@
-"""Cost of one controller step, in process: adaptive vs pseudo-inverse vs a bare mat-vec.
+"""Cost of one controller step, in process: adaptive vs pseudo-inverse vs a bare mat-vec, and every
+feedback law with its autopilot's allocator.
 
 For each size ``n x l`` the step is :meth:`mixers.controller.RateController.step`, the one
 the service runs per sample: adaptive = update law (10) + v_d (9) + allocation (4) +
@@ -13,10 +14,20 @@ B = dt diag(1/J), A_r = expm(-5 I dt) (the paper's own A_m for 3x6), K1, K2 of (
 R = I, eta0 at half the bound (19) for a 0.1 rad/s command envelope on every axis. Motor limits are wide enough
 never to clip, so the adaptive step adapts every time. ``adaptive_peak_alloc_bytes`` is the
 peak of traced memory over 1000 adaptive steps: the temporaries one step makes.
+
+Feedback laws (:func:`bench_controller`): one :meth:`RateController.step` of each law of
+:data:`mixers.feedback.FEEDBACK_LAWS` with the allocator a scenario naming only that law flies
+(``reference_model`` + ``adaptive``, ``px4_rate`` + ``px4``, ``ardupilot_rate`` + ``ardupilot``,
+``indi`` + ``wls``), built as :meth:`mixers.scenario.Scenario.controller` builds it for
+``scenarios/hover_motor_fault_hex_x.yaml`` (hex X, 400 Hz, moments and thrust, the motor limits),
+the rates a 2 Hz oscillation about a zero command, within authority, so that every filter and
+integrator works without winding up (no plant answers);
+``peak_alloc_bytes`` as above.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 import tracemalloc
@@ -26,8 +37,9 @@ import numpy as np
 
 from mixers.controller import RateController, make_controller
 from mixers.design import Design, make_design
+from mixers.feedback import FEEDBACK_LAWS
 from mixers.geometry import effectiveness_matrix, load_frame, thrust_vector
-from mixers.scenario import load_scenario
+from mixers.scenario import ControllerChoice, load_scenario
 
 SIZES = ("3x6", "4x6", "4x8", "6x12")
 _BENCH_RATE_HZ = 250.0
@@ -109,6 +121,32 @@ def bench_allocator(size: str, calls: int) -> dict[str, float]:
     }
 
 
+def bench_controller(feedback: str, calls: int) -> dict[str, float]:
+    """``{step_us, peak_alloc_bytes}`` of one step of ``feedback`` with its own allocator (module docstring)."""
+    base = load_scenario("hover_motor_fault_hex_x")
+    scenario = dataclasses.replace(base, control=ControllerChoice(feedback=feedback),
+                                   allocation=dataclasses.replace(base.allocation, allocator=None))
+    controller = scenario.controller(scenario.design())
+    # a 2 Hz, 0.02 rad/s rate oscillation about the hover command: no plant answers the law, so a
+    # non-zero mean error would wind the integrating laws (PX4's I, INDI's increments) into saturation
+    t_s = np.arange(round(scenario.rate_hz / 2.0)) / scenario.rate_hz
+    x = 0.02 * np.sin(2.0 * np.pi * 2.0 * t_s)[:, None] * np.array([1.0, -0.5, 0.2])
+    r = np.zeros(3)
+    k = [0]
+
+    def step() -> None:
+        k[0] = (k[0] + 1) % len(x)
+        controller.step(x[k[0]], r)
+
+    return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
+
+
 def run(quick: bool) -> dict[str, dict[str, float]]:
     calls = 2_000 if quick else 20_000
     return {size: bench_allocator(size, calls) for size in SIZES}
+
+
+def run_controllers(quick: bool) -> dict[str, dict[str, float]]:
+    """:func:`bench_controller` for every registered feedback law."""
+    calls = 2_000 if quick else 20_000
+    return {name: bench_controller(name, calls) for name in FEEDBACK_LAWS}

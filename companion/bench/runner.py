@@ -3,6 +3,7 @@
 JSON keys (times in microseconds)::
 
     allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
+    controller.<feedback law>.{step_us, peak_alloc_bytes}   (each law with its autopilot's allocator)
     loop.<rate_hz>.{p50_us, p99_us, max_us, missed, cpu_percent, echo_p50_us, echo_p99_us,
                     echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent,
                     thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_missed, thrust_cpu_percent,
@@ -29,6 +30,8 @@ import platform
 import time
 from importlib import metadata
 from typing import Any
+
+from mixers.feedback import FEEDBACK_LAWS
 
 from . import allocator, latency, throughput
 from .processes import BenchError
@@ -100,6 +103,7 @@ def run_bench(quick: bool) -> dict[str, Any]:
     results: dict[str, Any] = {
         "quick": quick,
         "allocator": allocator.run(quick),
+        "controller": allocator.run_controllers(quick),
         "loop": latency.run(quick),
         "sim": throughput.run(quick),
     }
@@ -131,6 +135,11 @@ def format_table(results: dict[str, Any]) -> str:
     for size, row in results["allocator"].items():
         lines.append(f"  {size:<30s} {row['adaptive_us']:9.2f} {row['pinv_us']:9.2f} {row['floor_us']:9.2f} "
                      f"{row['adaptive_us'] / row['pinv_us']:14.2f}")
+    lines.append("")
+    lines.append("controller step, hex X 400 Hz (us, median)  allocator   step  peak alloc (B)")
+    for name, row in results["controller"].items():
+        lines.append(f"  {name:<40s} {FEEDBACK_LAWS[name].allocator:>10s} {row['step_us']:6.1f} "
+                     f"{row['peak_alloc_bytes']:15.0f}")
     lines.append("")
     lines.append("loop round trip (us), CPU (%)       p50      p99      max  missed   CPU")
     for rate, row in results["loop"].items():

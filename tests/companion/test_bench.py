@@ -25,16 +25,19 @@ from pymavlink.dialects.v20 import ardupilotmega as ardupilot_mavlink
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.bench import latency
+from companion.bench.allocator import bench_controller
 from companion.bench.ardupilot_side import FakeArdupilot, table_refusal
 from companion.bench.peers import FakeAutopilot, due_and_missed, percentile_us, reply_time_usec
 from companion.bench.runner import format_table
 from companion.bridge.ardupilot.install import install_script
 from companion.outputs.ardupilot_lua import TABLE_EVERY_SAMPLES, table_payload
 from mixers.ardupilot import nominal_factor_table
+from mixers.feedback import FEEDBACK_LAWS
 from mixers.scenario import load_scenario
 
 ALLOCATOR_SIZES = ("3x6", "4x6", "4x8", "6x12")
 ALLOCATOR_KEYS = ("adaptive_us", "pinv_us", "floor_us")
+CONTROLLER_KEYS = ("step_us", "peak_alloc_bytes")
 RATES = ("100", "250", "1000")
 LOOP_KEYS = ("p50_us", "p99_us", "max_us", "missed", "cpu_percent", "echo_p50_us", "echo_p99_us",
              "echo_cpu_percent", "mavsdk_p50_us", "mavsdk_p99_us", "mavsdk_cpu_percent")
@@ -393,7 +396,8 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
                                           ("ardupilot_lua_", ours), ("mavsdk_asyncio_", mavsdk)):
         row.update({f"{prefix}p50_us": p50_us, f"{prefix}p99_us": 2.0 * p50_us, f"{prefix}max_us": 10.0 * p50_us,
                     f"{prefix}missed": 0, f"{prefix}cpu_percent": cpu_percent})
-    return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}}, "loop": {"1000": row},
+    return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}},
+            "controller": {"px4_rate": {"step_us": 27.0, "peak_alloc_bytes": 1928.0}}, "loop": {"1000": row},
             "sim": dict.fromkeys((*SIM_KEYS, "rigid_body_lockstep_echo_x_realtime"), 50.0),
             "machine": {"cpu_model": "cpu", "platform": "linux", "cpu_count": 2, "load_average_1min": 0.1,
                         "python": "3.11.7", "duration_s": 1342.0}}
@@ -401,6 +405,7 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
 
 def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> None:
     table = format_table(results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87)))
+    assert "  px4_rate" in table and "px4   27.0            1928" in table  # the law, its allocator, step, bytes
     assert "added over the echo: p50 8.2 us (MAVSDK 72.8 us), p99 16.4 us, CPU 1.7 % (MAVSDK 7.5 %)" in table
     assert "ours over MAVSDK's: added p50 0.11, added CPU 0.22" in table  # 8.2 / 72.8, 1.67 / 7.47
     # Ours at the echo's median prints as a small difference, never as "-0".
@@ -408,6 +413,13 @@ def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> 
     assert "p50 -0.5 us (MAVSDK 80.3 us)" in table and "added p50 -0.01, added CPU 0.23" in table
     table = format_table(results_with_1khz(ours=(80.0, 6.0), echo=(81.0, 5.0), mavsdk=(79.0, 4.0)))
     assert "added p50 n/a (MAVSDK added none), added CPU n/a (MAVSDK added none)" in table
+
+
+@pytest.mark.parametrize("name", list(FEEDBACK_LAWS))
+def test_controller_step_of_every_feedback_law_has_its_figures(name: str) -> None:
+    row = bench_controller(name, calls=20)
+    assert set(row) == set(CONTROLLER_KEYS)
+    assert all(isinstance(value, float) and math.isfinite(value) and value > 0.0 for value in row.values())
 
 
 def test_json_into_a_missing_directory_is_refused_before_running(tmp_path: Path) -> None:
@@ -435,6 +447,12 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         for key in ALLOCATOR_KEYS:
             value = results["allocator"][size][key]
             assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (size, key, value)
+
+    assert set(results["controller"]) == set(FEEDBACK_LAWS)
+    for name in FEEDBACK_LAWS:
+        for key in CONTROLLER_KEYS:
+            value = results["controller"][name][key]
+            assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (name, key, value)
 
     assert set(results["loop"]) == set(RATES)
     for rate in RATES:
