@@ -22,6 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavio.codec import stamp_source
+from mixers.allocation.oracle import OracleAllocator
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.plants import RatePlant, make_plant
@@ -101,15 +102,22 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     effectiveness = np.empty((steps, l))
     specific_force = np.full(steps, np.nan)
     tilt = np.full(steps, np.nan)
+    true_rates = np.full((steps, AXES), np.nan)
     command = np.zeros(l) if controller.inputs.speeds.value == "about_hover" else _hover(scenario)
     highres = loop is not None and loop.config.telemetry == "highres_imu"
+    oracle = controller.allocator if isinstance(controller.allocator, OracleAllocator) else None
     for k in range(steps):
+        effectiveness[k] = schedule.effectiveness_at(t_s[k])
+        if oracle is not None:
+            oracle.set_effectiveness(effectiveness[k])
         x[k] = plant.rates_rad_s
         force, angle = plant.specific_force_z_m_s2, plant.tilt_rad
         if force is not None:
             specific_force[k] = force
         if angle is not None:
             tilt[k] = angle
+        if hasattr(plant, "true_rates_rad_s"):
+            true_rates[k] = plant.true_rates_rad_s
         if loop is None:
             if k == 0:
                 controller.resync(x[k])  # as the live loop: tracking starts from the first measured rates
@@ -125,12 +133,11 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
         x_r[k] = output.x_r
         u[k] = command
         theta[k] = controller.theta_hat
-        effectiveness[k] = schedule.effectiveness_at(t_s[k])
         plant.step(u[k], effectiveness[k], output.speeds)
     chain = None if loop is None else _chain_summary(loop)
     return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
                       speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt,
-                      chain=chain)
+                      true_rates_rad_s=true_rates, chain=chain)
 
 
 def _hover(scenario: Scenario) -> np.ndarray:

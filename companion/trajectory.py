@@ -38,6 +38,7 @@ class Trajectory:
     speeds : SquaredSpeeds  ``u`` about hover (moments) or absolute (moments and thrust)
     specific_force_z_m_s2 : (N,)  accelerometer body-z specific force seen at step k (NaN: none)
     tilt_rad : (N,)     angle of the body z axis from vertical at step k (NaN: not modelled)
+    true_rates_rad_s : (N, n)  the plant's true body rates at step k (NaN: not modelled apart from the measurement)
     chain : dict or None  what the live control chain did (:func:`companion.simulation.simulate`): its
                         counters and events; None when the controller was stepped without it
     """
@@ -52,6 +53,7 @@ class Trajectory:
     speeds: SquaredSpeeds = SquaredSpeeds.ABOUT_HOVER
     specific_force_z_m_s2: np.ndarray | None = None
     tilt_rad: np.ndarray | None = None
+    true_rates_rad_s: np.ndarray | None = None
     chain: dict[str, object] | None = None
 
     @property

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .allocation import Allocator, AllocatorRequest, build_allocator, update_law
+from .allocation.base import InstrumentedAllocator
 from .allocation.learning import FilteredLearning
 from .allocation.noise_robust import NoiseRobustness
 from .design import Design
@@ -135,7 +136,10 @@ class RateController:
         self._u_max_list = [] if self._u_max is None else self._u_max.tolist()
         self._P = design.P
         self._e_prev = np.zeros((*shape, n))
+        self._desired_prev = np.zeros((*shape, n))
         self._v_d_prev = np.zeros((*shape, n_v))
+        self._z = np.zeros((*shape, n_v))
+        self._B_inv = np.linalg.inv(design.B)
         self._eps = np.zeros((*shape, n))
         self._have_prev = False
         self._prev_saturated: bool | np.ndarray = False if not shape else np.zeros(shape, dtype=bool)
@@ -187,19 +191,36 @@ class RateController:
     def _learn(self, adapt: bool) -> None:
         """Step 2 of the module docstring: (10) from the last two steps, unless skipped."""
         out = self.output
+        where: np.ndarray | None = None
         if not self._shape:
             out.adapted = adapt and self._have_prev and not self._prev_saturated
-            if out.adapted:
-                eps = self.feedback.prediction_error(self._eps)
-                self.allocator.adapt(eps, self._v_d_prev, update_law.normaliser(self._P, self._e_prev))
-            elif self._have_prev:
-                self.allocator.interrupt()
-            return
-        where = np.logical_not(self._prev_saturated) if adapt and self._have_prev else None
-        out.adapted = where is not None and bool(np.any(where))
-        if out.adapted:
-            eps = self.feedback.prediction_error(self._eps)
-            self.allocator.adapt(eps, self._v_d_prev, update_law.normaliser(self._P, self._e_prev), where=where)
+            if not out.adapted:
+                if self._have_prev:
+                    self.allocator.interrupt()
+                return
+        else:
+            where = np.logical_not(self._prev_saturated) if adapt and self._have_prev else None
+            out.adapted = where is not None and bool(np.any(where))
+            if not out.adapted:
+                return
+        eps = self.feedback.prediction_error(self._eps)
+        normaliser = update_law.normaliser(self._P, self._e_prev)
+        allocator = self.allocator
+        if isinstance(allocator, InstrumentedAllocator) and allocator.instrumented:
+            allocator.adapt_with_instrument(eps, self._v_d_prev, self._instrument(), normaliser, where=where)
+        else:
+            allocator.adapt(eps, self._v_d_prev, normaliser, where=where)
+
+    def _instrument(self) -> np.ndarray:
+        """``[D B^-1 (x_d(k) - x_d(k-1)); s T]``: the virtual input of step k-1 that the desired response
+        alone asked for (no measured rate in it), for an instrumented learning rule."""
+        z = self._z
+        n = self._desired_prev.shape[-1]
+        matvec(self._B_inv, self.feedback.desired - self._desired_prev, z[..., :n])
+        if self._moment_scale is not None:
+            z[..., :n] *= self._moment_scale
+        z[..., n:] = self._v_d_prev[..., n:]
+        return z
 
     def _clip(self, out: ControlOutput) -> None:
         """Clip ``u`` to the motor limits; what was cut, as a moment, goes to :attr:`_unallocated`
@@ -238,6 +259,7 @@ class RateController:
             return
         out = self.output
         self._e_prev[...] = out.e
+        self._desired_prev[...] = self.feedback.desired
         self._v_d_prev[...] = out.v_d
         self._have_prev = True
         self._prev_saturated = np.copy(out.saturated) if self._shape else out.saturated
@@ -275,6 +297,7 @@ def make_controller(
     u_max: np.ndarray | None = None,
     feedback: FeedbackLaw | None = None,
     frame: Frame | None = None,
+    desaturate: bool = False,
 ) -> RateController:
     """A controller with the allocator registered as ``allocator`` (:data:`mixers.allocation.ALLOCATORS`)
     behind ``feedback`` (the paper's reference model by default).
@@ -285,7 +308,8 @@ def make_controller(
     filtered); None or a plain NoiseRobustness is the one-step law (10).
     """
     inputs = moment_inputs(design) if inputs is None else inputs
-    request = AllocatorRequest(design=design, inputs=inputs, frame=frame, u_min=u_min, u_max=u_max, eta0=eta0,
-                               eta0_override=eta0_override, theta_bound=theta_bound, learning=learning)
+    request = AllocatorRequest(design=design, inputs=inputs, frame=frame, u_min=u_min, u_max=u_max,
+                               desaturate=desaturate, eta0=eta0, eta0_override=eta0_override,
+                               theta_bound=theta_bound, learning=learning)
     return RateController(design, build_allocator(allocator, request), feedback=feedback, inputs=inputs,
                           u_min=u_min, u_max=u_max)

@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from .actuation import MotorCommandMap
-from .allocation import ALLOCATORS
+from .allocation import ALLOCATORS, Allocator, AllocatorRequest, build_allocator
 from .allocation.learning import FilteredLearning, auto_filtered_learning
 from .allocation.noise_robust import (
     AUTO_LEAK_TIME_S,
@@ -74,7 +74,9 @@ from .allocation.noise_robust import (
 from .controller import RateController, make_controller
 from .design import ETA0_MAX_FRACTION, Design, check_effectiveness, make_design
 from .errors import ConfigError, DesignError
+from .feedback.base import FeedbackLaw
 from .feedback.registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackRequest, build_feedback, check_parameters
+from .feedback.shaping import ShapedFeedback
 from .fields import Section, check_number, load_yaml_mapping
 from .geometry import Frame, effectiveness_matrix, load_frame
 from .references import ConstantReference, Reference, SineReference, SquareReference, sample
@@ -82,6 +84,13 @@ from .safe_adaptation import default_theta_radius
 from .virtual_inputs import AXES_CHOICES, VirtualInputs, auto_learning_rate, virtual_inputs
 
 MODELS = ("linear", "rigid_body")
+#: The feedback law a rigid-body scenario flies when it names none (with the adaptive allocation, thrust
+#: allocated, the filtered law and priority desaturation): measured best against PX4's rate controller
+#: and INDI with the noise a real vehicle has (docs/baselines.md).
+RIGID_BODY_FEEDBACK = "indi"
+#: ``allocation.desaturation``: clip a saturated command, or recompute it by priority; auto: priority on the
+#: rigid body (a real vehicle's motor limits), clip on the paper's linear model.
+DESATURATION_CHOICES = ("auto", "clip", "priority")
 #: ``adaptation.law``: the learning rules of mixers.allocation.learning (auto: paper or windowed, see Scenario).
 LEARNING_LAWS = ("auto", "paper", "windowed", "filtered")
 REFERENCE_TYPES = ("constant", "sine", "square")
@@ -105,14 +114,20 @@ class Allocation:
 
     allocator: str | None = None  # None: the feedback law's own (Scenario.allocator_name)
     axes: str = "moments"
+    desaturation: str = "auto"  # auto | clip | priority (mixers.allocation.desaturation)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class ControllerChoice:
-    """``controller:`` section: the feedback law (by registry name) and its parameters (autopilot names)."""
+    """``controller:`` section: the feedback law (by registry name), its parameters (autopilot names) and
+    whether its setpoint is shaped by the reference model (:mod:`mixers.feedback.shaping`)."""
 
     feedback: str = DEFAULT_FEEDBACK
     parameters: Mapping[str, float] = field(default_factory=dict)
+    shaping: bool = True
+    #: The scenario named no feedback law: it flies the product's default for its model (RIGID_BODY_FEEDBACK
+    #: with the adaptive allocation on the rigid body, the paper's reference model on the linear model).
+    product_default: bool = True
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -198,8 +213,12 @@ class Scenario:
         law's autopilot flies it with (:attr:`mixers.feedback.registry.FeedbackEntry.allocator`: the paper's
         ``adaptive`` for ``reference_model``, ``px4`` for ``px4_rate``, ...); ``adaptation.enabled: false``
         turns the adaptive one into the pseudo-inverse."""
-        name = FEEDBACK_LAWS[self.control.feedback].allocator if self.allocation.allocator is None \
-            else self.allocation.allocator
+        if self.allocation.allocator is not None:
+            name = self.allocation.allocator
+        elif self.control.product_default:
+            name = "adaptive"
+        else:
+            name = FEEDBACK_LAWS[self.control.feedback].allocator
         if not self.adaptation.enabled and name == "adaptive":
             return "pseudo_inverse"
         return name
@@ -240,15 +259,17 @@ class Scenario:
         return NoiseRobustness(window_steps=steps, axis_gain=gain, leak_per_update=leak)
 
     def learning_rule(self) -> NoiseRobustness | FilteredLearning | None:
-        """The learning rule of ``adaptation.law`` (:mod:`mixers.allocation.learning`): ``filtered`` ->
-        (10f) with each ``auto`` option from :func:`~mixers.allocation.learning.auto_filtered_learning`;
-        ``windowed`` and ``auto`` -> :meth:`noise_robustness` ((10) itself when it is plain); ``paper``: (10)."""
+        """The learning rule of ``adaptation.law`` (:mod:`mixers.allocation.learning`): ``filtered`` (and
+        ``auto`` on the rigid body) -> (10f) with each ``auto`` option from
+        :func:`~mixers.allocation.learning.auto_filtered_learning`; ``windowed`` (and ``auto`` on the linear
+        model) -> :meth:`noise_robustness` ((10) itself when it is plain); ``paper``: (10)."""
         a = self.adaptation
         if a.law == "paper":
             return None
-        if a.law != "filtered":
+        if a.law == "windowed" or (a.law == "auto" and self.model != "rigid_body"):
             return self.noise_robustness()
-        auto = auto_filtered_learning(self.period_s, self.frame.motor_time_constant_s)
+        auto = auto_filtered_learning(self.period_s, self.frame.motor_time_constant_s,
+                                      axis_gain=auto_axis_gain(self.frame) if self.frame.mass_kg is not None else None)
         options: dict[str, Any] = {}
         if a.filter_hz != "auto":
             options["cutoff_hz"] = float(a.filter_hz)
@@ -269,6 +290,13 @@ class Scenario:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
         return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
 
+    @property
+    def desaturates(self) -> bool:
+        """Whether the adaptive allocation recomputes a saturated command by priority (``allocation.desaturation``)."""
+        choice = self.allocation.desaturation
+        return choice == "priority" or (choice == "auto" and self.model == "rigid_body"
+                                        and self.allocator_name == "adaptive")
+
     def projection_radius(self, inputs: VirtualInputs) -> float:
         """The radius ``theta_hat`` is projected onto and the adaptation monitor's safe set
         (:mod:`mixers.safe_adaptation`): ``adaptation.theta_bound``, else ``3 ||M_v^+||_F``."""
@@ -283,11 +311,14 @@ class Scenario:
         limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
         feedback = build_feedback(self.control.feedback, FeedbackRequest(
             design=design, frame=self.frame, parameters=self.control.parameters))
+        if self.control.shaping and self.control.feedback != DEFAULT_FEEDBACK:
+            feedback = ShapedFeedback(feedback, design)
         return make_controller(
             design,
             inputs,
             feedback=feedback,
             frame=self.frame,
+            desaturate=self.desaturates,
             allocator=self.allocator_name,
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
@@ -296,6 +327,28 @@ class Scenario:
             u_min=limits[0],
             u_max=limits[1],
         )
+
+    def fallback(self, design: Design, controller: RateController) -> tuple[Allocator, FeedbackLaw | None]:
+        """What flies while the adaptation monitor has frozen the law (:mod:`mixers.safe_adaptation`): the
+        feedback law's own autopilot allocator, nominal (INDI's priority allocation, PX4's desaturation), behind
+        the same feedback law (its integrator or increments hold a degraded motor's trim); for the paper's
+        reference model, which has none, PX4's rate controller and allocator on the rigid body (the bare
+        pseudo-inverse flipped a degraded rigid body, 114-180 deg) and the pseudo-inverse on the linear model.
+
+        Returns ``(allocator, feedback)``; ``feedback`` is None when the controller's own stays."""
+        inputs = controller.inputs
+        command_map = self.command_map()
+        limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
+        name = FEEDBACK_LAWS[self.control.feedback].allocator
+        feedback: FeedbackLaw | None = None
+        if name == "adaptive":
+            if self.model != "rigid_body":
+                return build_allocator("pseudo_inverse", AllocatorRequest(design=design, inputs=inputs)), None
+            name = FEEDBACK_LAWS["px4_rate"].allocator
+            feedback = build_feedback("px4_rate", FeedbackRequest(design=design, frame=self.frame))
+        allocator = build_allocator(name, AllocatorRequest(design=design, inputs=inputs, frame=self.frame,
+                                                           u_min=limits[0], u_max=limits[1]))
+        return allocator, feedback
 
     def fault_schedule(self) -> FaultSchedule:
         return FaultSchedule(self.effectiveness, self.faults)
@@ -400,8 +453,8 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     except DesignError as exc:
         raise ConfigError(str(exc)) from exc
     faults = tuple(_fault(item, f"scenario.faults[{i}]", l) for i, item in enumerate(s.sequence("faults", [])))
-    allocation = _allocation(s.section("allocation", {}))
-    control = _controller(s.section("controller", {}))
+    allocation = _allocation(s.section("allocation", {}), model)
+    control = _controller(s.section("controller", {}), model)
     adaptation = _adaptation(s.section("adaptation"))
     if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
         raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
@@ -461,17 +514,19 @@ def _fault(item: object, where: str, motor_count: int) -> Fault:
     return fault
 
 
-def _allocation(s: Section) -> Allocation:
+def _allocation(s: Section, model: str) -> Allocation:
     allocation = Allocation(
         allocator=s.string("allocator", None, choices=tuple(ALLOCATORS)),
-        axes=s.string("axes", "moments", choices=AXES_CHOICES),
+        axes=s.string("axes", "moments_and_thrust" if model == "rigid_body" else "moments", choices=AXES_CHOICES),
+        desaturation=s.string("desaturation", "auto", choices=DESATURATION_CHOICES),
     )
     s.finish()
     return allocation
 
 
-def _controller(s: Section) -> ControllerChoice:
-    feedback = s.string("feedback", DEFAULT_FEEDBACK, choices=tuple(FEEDBACK_LAWS))
+def _controller(s: Section, model: str) -> ControllerChoice:
+    named = s.string("feedback", None, choices=tuple(FEEDBACK_LAWS))
+    feedback = named if named is not None else RIGID_BODY_FEEDBACK if model == "rigid_body" else DEFAULT_FEEDBACK
     raw = s.section("parameters", {})
     parameters = {key: raw.number(key) for key in list(raw.keys())}
     raw.finish()
@@ -479,8 +534,9 @@ def _controller(s: Section) -> ControllerChoice:
         check_parameters(feedback, parameters, "scenario.controller.parameters")
     except DesignError as exc:
         raise ConfigError(str(exc)) from exc
+    shaping = s.boolean("shaping", True)
     s.finish()
-    return ControllerChoice(feedback=feedback, parameters=parameters)
+    return ControllerChoice(feedback=feedback, parameters=parameters, shaping=shaping, product_default=named is None)
 
 
 def _adaptation(s: Section) -> Adaptation:

@@ -73,7 +73,7 @@ never stalls.
 
 Outside lockstep, when no actuator command has arrived for more than
 ``SIM_FALLBACK_S`` of simulated time (which the real-time clock keeps equal to wall
-time), a nominal pseudo-inverse rate controller holding zero rates takes over
+time), PX4's own rate controller and allocator (stock gains) holding zero rates take over
 (:attr:`mode` ``"fallback"``), as an autopilot taking control back; the next command
 hands control back (``"offboard"``). Both transitions are announced.
 """
@@ -93,6 +93,7 @@ from mavio.statustext import StatustextEncoder
 from mixers.actuation import MotorCommandMap, SquaredSpeeds
 from mixers.controller import RateController, make_controller
 from mixers.errors import ConfigError
+from mixers.feedback import FeedbackRequest, build_feedback
 from mixers.plants import RatePlant, make_plant
 from mixers.scenario import Scenario
 
@@ -409,11 +410,16 @@ class Vehicle:
             ))
 
     def _make_fallback_controller(self) -> RateController:
-        """The pseudo-inverse of the scenario's own allocation axes (moments, or moments and thrust)."""
+        """The autopilot's own rate loop: PX4's rate controller and allocator (:mod:`mixers.feedback.px4_rate`,
+        :mod:`mixers.allocation.px4_mixer`) with its stock gains, on the scenario's allocation axes; its
+        integrator holds a degraded motor's trim, which the bare pseudo-inverse did not."""
         design = self.scenario.design()
         inputs = self.scenario.virtual_inputs(design)
         u_min, u_max = self.command_map.limits(inputs.speeds)
-        return make_controller(design, inputs, allocator="pseudo_inverse", u_min=u_min, u_max=u_max)
+        frame = self.scenario.frame
+        feedback = build_feedback("px4_rate", FeedbackRequest(design=design, frame=frame))
+        return make_controller(design, inputs, allocator="px4", feedback=feedback, frame=frame, u_min=u_min,
+                               u_max=u_max)
 
     def _release_fallback(self, out: list[Message]) -> None:
         self._fallback_active = False

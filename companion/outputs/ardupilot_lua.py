@@ -103,7 +103,7 @@ class ArdupilotLua:
     """
 
     name: ClassVar[str] = "ardupilot-lua"
-    fallback_allocation: ClassVar[str] = "nominal factor table"
+    fallback_allocation = "nominal factor table"
     sample_message_id = _DEBUG_FLOAT_ARRAY
 
     def __init__(self, *, plant: NormalisedPlant, adapter: FactorTableAdapter | None,

@@ -70,7 +70,7 @@ class AutopilotOutput(Protocol):
     """
 
     name: ClassVar[str]
-    fallback_allocation: ClassVar[str]  # what flies while adaptation is frozen, for STATUSTEXT
+    fallback_allocation: str  # what flies while adaptation is frozen, for STATUSTEXT
     sample_message_id: int
     motor_count: int
     eta0: float

@@ -25,11 +25,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.actuation import MotorCommandMap, SquaredSpeeds
-from mixers.allocation import PseudoInverseAllocator
+from mixers.allocation import Allocator, PseudoInverseAllocator
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
 from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
+from mixers.feedback.base import FeedbackLaw
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
@@ -61,10 +62,10 @@ class Px4ActuatorControl:
     """
 
     name: ClassVar[str] = "px4-actuator-control"
-    fallback_allocation: ClassVar[str] = "fixed pseudo-inverse allocation"
 
     def __init__(self, *, controller: RateController, command_map: MotorCommandMap, telemetry: str,
-                 actuator_group: int, mass_kg: float | None, rate_hz: float) -> None:
+                 actuator_group: int, mass_kg: float | None, rate_hz: float,
+                 fallback: tuple[Allocator, FeedbackLaw | None] | None = None) -> None:
         l = command_map.motor_count
         groups = -(-l // CONTROLS_PER_GROUP)
         if actuator_group + groups - 1 > _MAX_GROUP:
@@ -73,7 +74,12 @@ class Px4ActuatorControl:
         self.controller = controller
         self.command_map = command_map
         self._adaptive = controller.allocator
-        self._fixed = PseudoInverseAllocator(controller.inputs.M_v)
+        self._feedback = controller.feedback
+        self._fixed, self._fallback_feedback = (PseudoInverseAllocator(controller.inputs.M_v), None) \
+            if fallback is None else fallback
+        law = self._feedback if self._fallback_feedback is None else self._fallback_feedback
+        #: What flies while adaptation is frozen, for STATUSTEXT.
+        self.fallback_allocation = f"fixed {type(self._fixed).__name__} allocation behind {law.name}"
         bound = getattr(controller.allocator, "theta_bound", None)
         self.safe_radius = bound if bound is not None else default_theta_radius(controller.inputs.M_v)
         self.applied_u = np.zeros(command_map.motor_count)
@@ -149,12 +155,22 @@ class Px4ActuatorControl:
         self.controller.resync(x)
 
     def fall_back(self, theta_hold: np.ndarray) -> None:
-        """The fixed pseudo-inverse from the next step; the adaptive estimate is held at ``theta_hold``."""
+        """The fall-back allocation (and feedback, :meth:`mixers.scenario.Scenario.fallback`) from the next
+        step; the adaptive estimate is held at ``theta_hold``."""
         self._adaptive.restore(theta_hold)
-        self.controller.allocator = self._fixed
+        self._swap(self._fixed, self._fallback_feedback)
 
     def resume_adaptation(self) -> None:
-        self.controller.allocator = self._adaptive  # (10) holds whichever allocator made u(k)
+        self._swap(self._adaptive, self._feedback if self._fallback_feedback is not None else None)
+
+    def _swap(self, allocator: Allocator, feedback: FeedbackLaw | None) -> None:
+        """Fly ``allocator`` (and ``feedback``, started from the last measured rates) from the next step."""
+        controller = self.controller
+        controller.allocator = allocator  # (10) holds whichever allocator made u(k)
+        if feedback is not None and feedback is not controller.feedback:
+            controller.settle()
+            feedback.resync(controller.output.x_r + controller.output.e)  # x(k) = x_r(k) + e(k)
+            controller.feedback = feedback
 
     @property
     def adapting(self) -> bool:
@@ -194,6 +210,8 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Actua
     command_map = scenario.command_map()
     if command_map is None:
         raise ConfigError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
-    return Px4ActuatorControl(controller=scenario.controller(design), command_map=command_map,
+    controller = scenario.controller(design)
+    return Px4ActuatorControl(controller=controller, command_map=command_map,
                               telemetry=config.telemetry, actuator_group=config.actuator_group,
-                              mass_kg=scenario.frame.mass_kg, rate_hz=scenario.rate_hz)
+                              mass_kg=scenario.frame.mass_kg, rate_hz=scenario.rate_hz,
+                              fallback=scenario.fallback(design, controller))

@@ -12,6 +12,7 @@ import numpy as np
 from ..design import check_effectiveness_matrix, check_square
 from ..errors import DesignError
 from . import update_law
+from .desaturation import PriorityDesaturation
 from .learning import Filtered, FilteredLearning, LearningRule, OneStep, Windowed
 from .noise_robust import NoiseRobustness
 
@@ -68,6 +69,7 @@ class AdaptiveAllocator:
         eta0: float | np.ndarray,
         theta_bound: float | np.ndarray | None = None,
         learning: NoiseRobustness | FilteredLearning | None = None,
+        desaturation: PriorityDesaturation | None = None,
     ) -> None:
         M_v = np.asarray(M_v, dtype=float)
         shape = M_v.shape[:-2]
@@ -96,6 +98,10 @@ class AdaptiveAllocator:
         self.theta_bound = theta_bound
         self._pinv = np.linalg.pinv(M_v)
         self._theta = np.zeros((*shape, l, n_v))
+        if desaturation is not None and shape:
+            raise DesignError("desaturation: one vehicle only (a batch clips its commands)")
+        self.desaturation = desaturation
+        self._unallocated = np.zeros(n)
         self._effective = np.empty((*shape, l, n_v))
         if isinstance(learning, NoiseRobustness) and learning.is_plain:
             learning = None
@@ -115,12 +121,13 @@ class AdaptiveAllocator:
 
     @property
     def desaturates(self) -> bool:
-        """The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`)."""
-        return False
+        """With a :class:`~mixers.allocation.desaturation.PriorityDesaturation` it keeps ``u`` within the
+        limits itself; otherwise the controller clips ``u`` (see :class:`~mixers.allocation.base.Allocator`)."""
+        return self.desaturation is not None
 
     @property
     def unallocated(self) -> np.ndarray:
-        return _NOTHING
+        return self._unallocated if self.desaturation is not None else _NOTHING
 
     @property
     def axis_count(self) -> int:
@@ -142,7 +149,14 @@ class AdaptiveAllocator:
         """Eq. (4) with ``v_d`` the virtual input v (..., n_v)."""
         np.add(self._pinv, self._theta, out=self._effective)
         if self._theta.ndim == 2:
-            return self._effective.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
+            self._effective.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
+            desaturation = self.desaturation
+            if desaturation is not None:
+                if desaturation.within(out):
+                    self._unallocated[...] = 0.0
+                else:
+                    desaturation.desaturate(self._effective, v_d, out, self._unallocated)
+            return out
         out[...] = np.matmul(self._effective, v_d[..., None])[..., 0]
         return out
 
@@ -153,6 +167,19 @@ class AdaptiveAllocator:
         if self._learns is not None:
             where = self._learns if where is None else where & self._learns
         self._rule.update(self._theta, eps, v_prev, normaliser, where)
+
+    @property
+    def instrumented(self) -> bool:
+        """The filtered law (10f) learns its moment columns from an instrument (:mod:`mixers.allocation.learning`)."""
+        return isinstance(self._rule, Filtered)
+
+    def adapt_with_instrument(self, eps: np.ndarray, v_prev: np.ndarray, instrument: np.ndarray,
+                              normaliser: float | np.ndarray, where: np.ndarray | None = None) -> None:
+        """:meth:`adapt` for the filtered law, with the step's instrument (..., n_v)."""
+        if self._learns is not None:
+            where = self._learns if where is None else where & self._learns
+        assert isinstance(self._rule, Filtered)  # instrumented only with it
+        self._rule.update(self._theta, eps, v_prev, normaliser, where, instrument=instrument)
 
     def interrupt(self) -> None:
         """A step was not adapted (saturation, a gap): the rule forgets what would span it."""

@@ -72,3 +72,20 @@ class Allocator(Protocol):
     def restore(self, theta_hat: np.ndarray) -> None:
         """Continue from a saved estimate (shape (l, n_v))."""
         ...
+
+
+@runtime_checkable
+class InstrumentedAllocator(Allocator, Protocol):
+    """An allocator whose learning also uses an instrument: the virtual input the desired response alone
+    asks for (``[D B^-1 (x_d(k+1) - x_d(k)); s T]``, no measured rate in it), which is correlated with the
+    regressor but not with the gyro's noise (:mod:`mixers.allocation.learning`, the filtered law)."""
+
+    @property
+    def instrumented(self) -> bool:
+        """True when :meth:`adapt_with_instrument` should be called instead of :meth:`adapt`."""
+        ...
+
+    def adapt_with_instrument(self, eps: np.ndarray, v_prev: np.ndarray, instrument: np.ndarray,
+                              normaliser: float | np.ndarray, where: np.ndarray | None = None) -> None:
+        """:meth:`adapt` with the step's instrument (..., n_v)."""
+        ...

@@ -18,7 +18,7 @@ one-step update also feeds the noise straight to the motors. Motor lag makes it 
 step k acts over the next ``T_m / dt`` steps, so at 400 Hz with ``T_m = 25 ms`` the one-step model is
 wrong by a factor of ten on any change of command.
 
-(10f) learns from the same one-step prediction error, with four changes:
+(10f) learns from the same one-step prediction error, with these changes:
 
 1. *Motor model in the regressor*: the moment that acts over step k is the first-order lag of the
    commands, averaged over the step, ``v_a(k) = v(k) - c (v(k) - v_m(k))`` with ``v_m`` the lagged
@@ -28,14 +28,21 @@ wrong by a factor of ten on any change of command.
 2. *Synchronised low-pass filter*: ``eps_a`` and ``v_a`` go through the same 2nd-order Butterworth at
    ``cutoff_hz`` (F). For a linear plant with ``A = I`` the filter commutes with the plant, so for
    constant theta_hat and Lambda ``F eps_a = B M Lambda theta_tilde F v_a`` exactly: the signal is kept,
-   while the errors-in-variables term becomes ``sigma^2 Re sum_w |F(w)|^2 (e^{jw} - 1) K^T`` ~
-   ``sigma^2 w_c^3 / (6 pi) K^T`` (w_c = 2 pi cutoff / rate): at 4 Hz and 400 Hz, 4e-5 of its unfiltered size.
-3. *Normalised (NLMS) step*: with ``y = B^-1 F eps_a`` (moment units) and ``phi = F v_a``::
+   while the errors-in-variables term from the rate measured in both is attenuated to about
+   ``w_c^3 / (6 pi)`` of itself for a feedback law proportional to the rate (w_c = 2 pi cutoff / rate:
+   4e-5 at 4 Hz and 400 Hz), less for one that differentiates it (INDI).
+3. *Preconditioned, normalised (NLMS) step*: with ``y = B^-1 F eps_a`` (moment units), ``phi = F v_a``
+   and ``N = diag(n_j)`` the running mean squares of the regressor (or of the instrument, item 5, if
+   larger), each at least 1e-6 of the largest::
 
-       theta_hat <- theta_hat - (mu / lambda_max(M M^T)) M^T Gamma y' phi^T / (1 + phi^T phi)      (10f)
+       theta_hat <- theta_hat - (mu / lambda_max(M M^T)) M^T Gamma y' (N^-1 zeta)^T / (1 + phi^T N^-1 phi)   (10f)
 
    ``Gamma`` the per-axis gain (ones by default). The normaliser makes the step size independent of the
-   command envelope, so no bound (19) has to be recomputed for the envelope flown.
+   command envelope, so no bound (19) has to be recomputed for the envelope flown, and ``N`` gives each
+   column its own scale: an integrating feedback law (INDI, a PID) carries a degraded motor's trim in its
+   moment command, whose size would otherwise starve the thrust column that should take it over
+   (measured: INDI on hex_x held 0.19 N m of trim after 28 s, the thrust column moving 0.1 %; with ``N``
+   the trim moves into the allocation within 4 s and ``EFF_1`` reads the true 0.650).
 4. *Dead zone from the noise measured online*: ``y'_i = sign(y_i) max(|y_i| - d_i, 0)`` with
    ``d_i = kappa sigma_i g_F / B_ii``, where ``sigma_i`` is estimated from the second differences of
    ``eps`` (white noise gives ``E[(Delta eps)^2] = 6 sigma^2``; smooth motion adds little), and
@@ -43,23 +50,35 @@ wrong by a factor of ten on any change of command.
    response). Noise alone moves theta_hat only on the ``2 Phi(-kappa)`` of steps where it exceeds
    kappa sigma (0.27 % at kappa = 3), and then by at most its excess.
    The moment columns also leak towards 0 (``(1 - l)`` per step, time constant ``leak_time_s``).
+5. *Instrument for the moment columns*: ``zeta = F z_a`` with ``z(k) = [D B^-1 (x_d(k+1) - x_d(k)); s T]``,
+   the virtual input the desired response alone asks for (the controller supplies it,
+   :class:`~mixers.allocation.base.InstrumentedAllocator`): it contains no measured rate, so it is not
+   correlated with the gyro's noise, while it is with the regressor whenever the vehicle manoeuvres. Its
+   thrust entry is the regressor's. In hover the moment instrument is 0 and the moment columns only leak:
+   learning them from the noise-driven commands diverged (INDI at 1 deg/s: theta_hat 1e6 within 7 s,
+   attitude lost).
+6. *Settling*: after a (re)start (the first sample, a gap, a saturated step), no update for three filter
+   delays, while the filters' start transient lasts.
 
-Guarantees (noise-free, constant theta_hat over the filter's memory, ``0 < Lambda <= I``): with
-``a = M Lambda theta_tilde phi`` and ``W = tr(theta_tilde^T Lambda theta_tilde)`` (the parameter part
-of (15)), ``Gamma <= I``, ``lambda_max(M Lambda M^T) <= lambda_max(M M^T)``:
+Guarantees (noise-free, constant theta_hat over the filter's memory, ``0 < Lambda <= I``, the
+instrument equal to the regressor — always true of the thrust column, true of the moment columns when the
+vehicle follows its desired response): with ``a = M Lambda theta_tilde phi``, ``W = tr(theta_tilde^T
+Lambda theta_tilde)`` (the parameter part of (15)), ``Gamma <= I``, ``lambda_max(M Lambda M^T) <=
+lambda_max(M M^T)`` and ``q = phi^T N^-1 phi``:
 
-    W+ - W = -2 m a^T Gamma y' + m^2 |phi|^2 y'^T Gamma M Lambda M^T Gamma y' / (1 + |phi|^2)
-           <= -m y'^T Gamma y' (2 - mu |phi|^2 / (1 + |phi|^2))          (m = mu / (lambda_max (1 + |phi|^2)))
+    W+ - W = -2 m a^T Gamma y' + m^2 q y'^T Gamma M Lambda M^T Gamma y'
+           <= -m y'^T Gamma y' (2 - mu q / (1 + q))          (m = mu / (lambda_max (1 + q)))
 
 using ``a^T Gamma y' >= y'^T Gamma y'`` (the dead zone only shrinks |y| towards 0 without changing its
-sign). So for ``0 < mu < 2`` W never increases, whatever the regressor's size; with bounded noise
+sign; the preconditioner enters as a change of coordinates ``theta N^{1/2}``, in which the same argument
+holds). So for ``0 < mu < 2`` W never increases, whatever the regressor's size; with bounded noise
 ``|n| <= n_bar`` and a dead zone above the noise's contribution to y, W never increases with noise
 either. The leak bounds the moment columns as in (10l). The assumption "theta_hat constant over the
 filter's memory" is why ``mu`` must be small: an update changes the allocation that the next samples'
 filtered signals still mix with the old one, a delay of about the filter's group delay. ``mu`` is
-therefore set from an adaptation time ``T_a = dt / mu`` several times the filter's delay
-(:func:`auto_filtered_learning`); measured on the rigid body at 400 Hz with a 4 Hz filter, ``mu = 0.5``
-(T_a = 5 ms) oscillates and diverges, ``mu = 0.02`` (T_a = 0.125 s) is stable at every noise level tried.
+therefore set from an adaptation time ``T_a = dt / mu`` well above the filter's delay and the feedback
+law's own response (:func:`auto_filtered_learning`: 1 s); measured on the rigid body at 400 Hz with a
+4 Hz filter, ``mu = 0.5`` (T_a = 5 ms) oscillates and diverges.
 """
 
 from __future__ import annotations
@@ -231,10 +250,17 @@ class FilteredLearning:
         return self.period_s / self.step
 
 
+#: Regressor entries are normalised by their running mean square, at least this fraction of the largest.
+POWER_FLOOR = 1e-6
 #: Synchronised filter cutoff of ``auto`` (Hz): Paparazzi's INDI estimation filter (4 Hz, baselines.md 3.2).
 AUTO_CUTOFF_HZ = 4.0
-#: ``auto`` adaptation time as a multiple of the filter's group delay at low frequency.
-AUTO_DELAY_MULTIPLE = 2.0
+#: ``auto`` adaptation time (s): the slow loop behind the feedback law. A rate controller with integral
+#: action (PX4's PID, INDI) removes a degraded motor's trim moment in 0.1-1 s by itself; the allocation
+#: refines the effectiveness behind it. Measured on hex_x hover at 400 Hz, motor 1 at 65 %, INDI feedback:
+#: at 2 deg/s of gyro noise T_a = 0.11 s (twice the 4 Hz filter's delay) let noise-driven residuals walk the
+#: thrust column into yaw saturation (RMS 0.16 rad/s after the fault against INDI's own 0.028); T_a = 1 s
+#: gives 0.029 and learns 0.65 for the motor noise-free.
+AUTO_ADAPTATION_TIME_S = 1.0
 
 
 def butterworth_delay_s(cutoff_hz: float) -> float:
@@ -242,14 +268,18 @@ def butterworth_delay_s(cutoff_hz: float) -> float:
     return math.sqrt(2.0) / (2.0 * math.pi * cutoff_hz)
 
 
-def auto_filtered_learning(period_s: float, motor_time_constant_s: float, *, n: int = 3) -> FilteredLearning:
+def auto_filtered_learning(period_s: float, motor_time_constant_s: float, *,
+                           axis_gain: np.ndarray | None = None) -> FilteredLearning:
     """``adaptation.law: auto`` for a rigid body: a 4 Hz filter (capped below Nyquist/4 for slow loops),
-    ``T_a = 2 x`` the filter's delay, kappa = 3, noise estimate over 1 s, moment-column leak over 2 s."""
+    ``T_a`` = :data:`AUTO_ADAPTATION_TIME_S` (at least 4 x the filter's delay), kappa = 3, noise estimate
+    over 1 s, moment-column leak over 2 s, ``axis_gain`` (ones by default; the scenario gives
+    :func:`~mixers.allocation.noise_robust.auto_axis_gain`, which slows the weak yaw axis: measured on hex_x at
+    1 deg/s, seeds 1-5, it removed the one run whose thrust column walked into yaw saturation, RMS 0.18 -> 0.0145)."""
     cutoff = min(AUTO_CUTOFF_HZ, 0.125 / period_s)
-    adaptation_s = AUTO_DELAY_MULTIPLE * butterworth_delay_s(cutoff)
+    adaptation_s = max(AUTO_ADAPTATION_TIME_S, 4.0 * butterworth_delay_s(cutoff))
     return FilteredLearning(period_s=period_s, motor_time_constant_s=motor_time_constant_s, cutoff_hz=cutoff,
                             step=min(1.0, period_s / adaptation_s), leak_per_step=min(0.5, period_s / 2.0),
-                            axis_gain=np.ones(n))
+                            axis_gain=axis_gain)
 
 
 class ButterworthFilter:
@@ -332,12 +362,21 @@ class Filtered:
         self._noise_alpha = 1.0 - math.exp(-options.period_s / options.noise_time_s)
         self._v_lagged = np.zeros((*shape, n_v))
         self._v_average = np.zeros((*shape, n_v))
+        self._z_lagged = np.zeros((*shape, n_v))
+        self._z_average = np.zeros((*shape, n_v))
+        self._z_filter = ButterworthFilter(options.cutoff_hz, rate_hz, (*shape, n_v))
         self._eps_lagged = np.zeros((*shape, n))
         self._eps_last = np.zeros((*shape, n))
         self._noise_var = np.zeros((*shape, n))
         self._have_last = np.zeros(shape, dtype=bool)
         self._lag_started = np.zeros(shape, dtype=bool)
         self._y = np.zeros((*shape, n))
+        self._power = np.zeros((*shape, n_v))
+        self._scale = np.zeros((*shape, n_v))
+        self._power_started = np.zeros(shape, dtype=bool)
+        # Steps after a (re)start without an update: the filters' start transient (3 group delays).
+        self._settle_steps = max(1, round(3.0 * butterworth_delay_s(options.cutoff_hz) / options.period_s))
+        self._settling = np.full(shape, self._settle_steps, dtype=np.int64)
         self._row = np.empty((*shape, l))
         self._rank1 = np.empty((*shape, l, n_v))
         self.dead_zone_steps = 0  # steps where every axis was inside the dead zone
@@ -349,25 +388,29 @@ class Filtered:
         return np.sqrt(self._noise_var)
 
     def update(self, theta: np.ndarray, eps: np.ndarray, v: np.ndarray, normaliser: float | np.ndarray,
-               where: np.ndarray | None) -> None:
+               where: np.ndarray | None, instrument: np.ndarray | None = None) -> None:
+        """(10f) from ``eps(k)``, ``v(k)`` and the instrument ``z(k)`` (item 5 of the module docstring;
+        without one, the regressor itself)."""
         n = self._n
         self._estimate_noise(eps, where)
+        started = bool(np.all(self._lag_started))
         # 1. motor model: the command averaged over the step, and the lag's state for the next one
-        if not np.all(self._lag_started):  # a (re)start: the motors are taken as settled on the command
-            np.copyto(self._v_lagged, v, where=~self._lag_started[..., None])
-            self._lag_started[...] = True
-        np.subtract(v, self._v_lagged, out=self._v_average)
-        self._v_average *= -self._average
-        self._v_average += v
-        self._v_lagged -= v
-        self._v_lagged *= self._decay
-        self._v_lagged += v
+        average = self._motor_model(v, self._v_lagged, self._v_average, started)
+        z = average if instrument is None else self._motor_model(instrument, self._z_lagged, self._z_average, started)
+        self._lag_started[...] = True
         # eps re-based to the averaged command: eps + B (v - v_a) over the moment rows
-        matvec(self._B, v[..., :n] - self._v_average[..., :n], self._eps_lagged)
+        matvec(self._B, v[..., :n] - average[..., :n], self._eps_lagged)
         self._eps_lagged += eps
         # 2. synchronised filter
         eps_f = self._eps_filter(self._eps_lagged)
-        phi = self._v_filter(self._v_average)
+        phi = self._v_filter(average)
+        zeta = phi if instrument is None else self._z_filter(z)
+        settling = self._settling > 0
+        self._settling -= settling
+        if theta.ndim == 2 and settling:
+            return
+        if theta.ndim > 2:
+            where = ~settling if where is None else where & ~settling
         # 3.-4. moment units, dead zone, normalised step
         y = matvec(self._B_inv, eps_f, self._y)
         dead = self._dead_per_sigma * np.sqrt(self._noise_var)
@@ -376,9 +419,23 @@ class Filtered:
         np.copysign(magnitude, y, out=y)
         if not np.any(y):
             self.dead_zone_steps += 1
+        # Preconditioned step: each regressor entry scaled by its own running mean square, so that a large
+        # moment regressor (an integrating feedback law's trim) does not starve the thrust column.
+        # The mean square of the larger of regressor and instrument: the step stays bounded by both.
+        square = np.maximum(phi * phi, zeta * zeta)
+        if not np.all(self._power_started):  # a (re)start: the first sample is its own mean square
+            np.copyto(self._power, square, where=~self._power_started[..., None])
+            self._power_started[...] = True
+        self._power += self._noise_alpha * (square - self._power)
+        scale = self._scale
+        # Each entry at least 1e-6 of the largest, so that an entry that is ~0 (an instrument in hover)
+        # is not divided by ~0.
+        np.maximum(self._power, POWER_FLOOR * np.max(self._power, axis=-1, keepdims=True), out=scale)
+        np.divide(1.0, scale, out=scale, where=scale > 0.0)
+        scale[~(scale > 0.0)] = 0.0
         row = matvec(self._gain, y, self._row)
-        row /= (1.0 + np.einsum("...i,...i->...", phi, phi))[..., None]
-        update_law.rank_one_step(theta, row, phi, self._rank1, where)
+        row /= (1.0 + np.einsum("...i,...i,...i->...", phi, scale, phi))[..., None]
+        update_law.rank_one_step(theta, row, zeta * scale, self._rank1, where)
         if self._keep != 1.0:
             if where is None:
                 theta[..., :, :n] *= self._keep
@@ -386,6 +443,19 @@ class Filtered:
                 theta[where, :, :n] *= self._keep
         update_law.project(theta, self._bound)
         self.updates += 1
+
+    def _motor_model(self, v: np.ndarray, lagged: np.ndarray, average: np.ndarray, started: bool) -> np.ndarray:
+        """``v_a = v - c (v - v_m)`` into ``average``, and ``v_m <- v + (v_m - v) e^{-dt/T_m}`` in ``lagged``;
+        at a (re)start the motors are taken as settled on the command."""
+        if not started:
+            np.copyto(lagged, v, where=~self._lag_started[..., None])
+        np.subtract(v, lagged, out=average)
+        average *= -self._average
+        average += v
+        lagged -= v
+        lagged *= self._decay
+        lagged += v
+        return average
 
     def _estimate_noise(self, eps: np.ndarray, where: np.ndarray | None) -> None:
         """EWMA of ``(Delta eps)^2 / 6``: the white-noise variance per axis (module docstring, item 4)."""
@@ -400,9 +470,14 @@ class Filtered:
         """A gap: the filters and the motor model start afresh at the next step; the noise estimate is kept."""
         self._eps_filter.restart(members)
         self._v_filter.restart(members)
+        self._z_filter.restart(members)
         if members is None:
             self._have_last[...] = False
             self._lag_started[...] = False
+            self._power_started[...] = False
+            self._settling[...] = self._settle_steps
         else:
             self._have_last &= ~members
             self._lag_started &= ~members
+            self._power_started &= ~members
+            self._settling[members] = self._settle_steps

@@ -24,8 +24,10 @@ from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
 from .ardupilot_matrix import ArduPilotMatrixAllocator
 from .base import Allocator
+from .desaturation import PriorityDesaturation
 from .learning import FilteredLearning
 from .noise_robust import NoiseRobustness
+from .oracle import OracleAllocator
 from .pseudo_inverse import PseudoInverseAllocator
 from .px4_mixer import Px4Allocator
 from .wls import LmsSettings, WlsAllocator
@@ -43,6 +45,8 @@ class AllocatorRequest:
     eta0_override : bool     admit eta0 at or slightly above the bound (logged by the caller)
     frame : Frame or None    geometry, for an autopilot's allocator that builds its own effectiveness (PX4's)
     u_min, u_max : (l,) or None  motor limits on u, for an allocator that desaturates itself
+    desaturate : bool        the adaptive allocator recomputes a saturated command by priority
+                             (:mod:`mixers.allocation.desaturation`) instead of leaving it to be clipped
     theta_bound : float or None  projection radius for theta_hat (Frobenius norm)
     learning : NoiseRobustness, FilteredLearning or None  the learning rule (:mod:`mixers.allocation.learning`):
                    windowed (10w)/(10l), filtered (10f); None or plain: the one-step law (10)
@@ -53,6 +57,7 @@ class AllocatorRequest:
     frame: Frame | None = None
     u_min: np.ndarray | None = None
     u_max: np.ndarray | None = None
+    desaturate: bool = False
     eta0: float | None = None
     eta0_override: bool = False
     theta_bound: float | None = None
@@ -68,8 +73,13 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
         raise DesignError("eta0: required for the adaptive allocator")
     check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
     inputs = request.inputs
+    desaturation = None
+    if request.desaturate:
+        if request.frame is None or request.u_min is None or request.u_max is None:
+            raise DesignError("allocation.desaturation: priority needs the frame and the motor limits")
+        desaturation = PriorityDesaturation(inputs, request.frame, request.u_min, request.u_max)
     return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=request.eta0, theta_bound=request.theta_bound,
-                             learning=request.learning)
+                             learning=request.learning, desaturation=desaturation)
 
 
 def _frame(request: AllocatorRequest, name: str) -> Frame:
@@ -95,6 +105,10 @@ def _wls_lms(request: AllocatorRequest) -> Allocator:
                         lms=LmsSettings(), dt_s=request.design.period_s)
 
 
+def _oracle(request: AllocatorRequest) -> Allocator:
+    return OracleAllocator(request.inputs.M_v)
+
+
 #: Allocator factories by the name a scenario gives under ``allocation.allocator``: the paper's
 #: (``pseudo_inverse``, ``adaptive``) and the autopilots' (``px4``: PX4's sequential desaturation;
 #: ``ardupilot``: AP_MotorsMatrix; ``wls``, ``wls_lms``: Paparazzi's WLS priority allocation, the second
@@ -106,6 +120,7 @@ ALLOCATORS: Mapping[str, Callable[[AllocatorRequest], Allocator]] = MappingProxy
     "ardupilot": _ardupilot,
     "wls": _wls,
     "wls_lms": _wls_lms,
+    "oracle": _oracle,
 })
 
 
