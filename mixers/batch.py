@@ -53,7 +53,7 @@ def group_key(scenario: Scenario) -> tuple:
         scenario.duration_s,
         scenario.continuous_A.tobytes(), scenario.adaptation.R.tobytes(), scenario.adaptation.theta_bound,
         type(scenario.reference).__name__, sim.physics_rate_hz, sim.gyro_noise_rad_s, sim.gyro_bias_rad_s.tobytes(),
-        sim.accel_noise_m_s2, _robustness_key(scenario.noise_robustness()),
+        sim.accel_noise_m_s2, sim.environment.key(), _robustness_key(scenario.noise_robustness()),
     )
 
 

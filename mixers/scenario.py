@@ -31,12 +31,25 @@ values are errors naming the key::
       axis_gain: auto                  #   per-axis gain [roll, pitch, yaw] in (0, 1], moment-column leak time
       leak_time_s: auto                #   constant (s, null: none); auto: the law (10) itself for axes: moments,
                                        #   the noise-robust defaults for moments_and_thrust
-    simulation:                        # optional, SITL stub only
+    simulation:                        # optional: the rigid-body plant's (offline, batch, SITL stub)
       physics_rate_hz: 1000
-      gyro_noise_deg_s: 0.0
+      gyro_noise_deg_s: 0.0            # white, per control sample
       gyro_bias_deg_s: [0, 0, 0]
       accel_noise_m_s2: 0.0            # accelerometer (body-z specific force) noise
       seed: 0
+      environment: calm                # calm (all below off) | outdoor_hover; each key below overrides it
+      gyro_noise_density_deg_s_rthz: 0 # white noise of the raw gyro (deg/s/sqrt(Hz)), ahead of the low-pass
+      vibration_rotor_deg_s: [0, 0, 0]       # per rotor, at hover speed, at the rotor frequency
+      vibration_blade_pass_deg_s: [0, 0, 0]  # ... at blade_count times it
+      blade_count: 2
+      turbulence_torque_Nm: [0, 0, 0]  # standard deviation per axis (Ornstein-Uhlenbeck)
+      turbulence_time_s: 0.1           # its correlation time
+      cg_offset_m: [0, 0, 0]           # centre of gravity from the geometric centre (FRD)
+      gyro_cutoff_hz: 0                # autopilot's 2nd-order Butterworth gyro low-pass, 0: none
+      sample_jitter_s: 0               # control samples up to this long before the step boundary
+
+The ``simulation`` keys act on the rigid-body plants only (docs/environment.md); the linear model
+ignores them.
 """
 
 from __future__ import annotations
@@ -64,6 +77,7 @@ from .errors import ConfigError, DesignError
 from .feedback.registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackRequest, build_feedback, check_parameters
 from .fields import Section, check_number, load_yaml_mapping
 from .geometry import Frame, effectiveness_matrix, load_frame
+from .plants.environment import PROFILES, EnvironmentSettings, environment_profile
 from .references import ConstantReference, Reference, SineReference, SquareReference, sample
 from .virtual_inputs import AXES_CHOICES, VirtualInputs, auto_learning_rate, virtual_inputs
 
@@ -113,13 +127,14 @@ class Adaptation:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class SimulationSettings:
-    """SITL-stub settings; the offline linear simulator ignores them."""
+    """Rigid-body plant settings (offline, batch, SITL stub); the linear model ignores them."""
 
     physics_rate_hz: float = 1000.0
     gyro_noise_rad_s: float = 0.0
     gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(AXES))
     accel_noise_m_s2: float = 0.0
     seed: int = 0
+    environment: EnvironmentSettings = field(default_factory=EnvironmentSettings)
 
 
 #: Highest control rate a scenario may ask for (the service and the stub run up to 1 kHz).
@@ -348,7 +363,7 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
         raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
                           f"scenario.adaptation.enabled: false (which selects pseudo_inverse)")
-    simulation = _simulation(s.section("simulation", {}))
+    simulation = _simulation(s.section("simulation", {}), frame)
     s.finish()
     return Scenario(
         name=name, vehicle=vehicle, frame=frame, model=model, rate_hz=rate_hz, duration_s=duration_s,
@@ -471,13 +486,53 @@ def _axis_gain(s: Section) -> np.ndarray | str:
     return gain
 
 
-def _simulation(s: Section) -> SimulationSettings:
+#: Longest ``simulation.sample_jitter_s`` (s): sample timing jitter is sub-millisecond, and within a
+#: control period at every rate a scenario may ask for (:data:`MAX_RATE_HZ`).
+MAX_SAMPLE_JITTER_S = 1.0 / MAX_RATE_HZ
+
+
+def _simulation(s: Section, frame: Frame) -> SimulationSettings:
+    """``simulation:``; the profile ``environment`` gives the default of every key after it (SI inside)."""
+    physics_rate_hz = s.number("physics_rate_hz", 1000.0, positive=True)
+    profile = environment_profile(s.string("environment", "calm", choices=PROFILES), frame)
+    base = profile.environment
+    noise_deg_s = s.number("gyro_noise_deg_s", None, minimum=0.0)
+    cutoff_hz = s.number("gyro_cutoff_hz", base.gyro_cutoff_hz, minimum=0.0)
+    if cutoff_hz >= 0.5 * physics_rate_hz:
+        raise ConfigError(f"scenario.simulation.gyro_cutoff_hz: must be below half of physics_rate_hz "
+                          f"({0.5 * physics_rate_hz:g} Hz), found {cutoff_hz!r}")
+    density = s.number("gyro_noise_density_deg_s_rthz", None, minimum=0.0)
+    environment = EnvironmentSettings(
+        gyro_noise_density_rad_s_rthz=base.gyro_noise_density_rad_s_rthz if density is None else np.deg2rad(density),
+        vibration_rotor_rad_s=_degrees_vector(s, "vibration_rotor_deg_s", base.vibration_rotor_rad_s),
+        vibration_blade_pass_rad_s=_degrees_vector(s, "vibration_blade_pass_deg_s", base.vibration_blade_pass_rad_s),
+        blade_count=s.number("blade_count", base.blade_count, integer=True, minimum=1),
+        turbulence_torque_Nm=_nonnegative_vector(s, "turbulence_torque_Nm", base.turbulence_torque_Nm),
+        turbulence_time_s=s.number("turbulence_time_s", base.turbulence_time_s, positive=True),
+        cg_offset_m=s.vector("cg_offset_m", base.cg_offset_m, length=AXES),
+        gyro_cutoff_hz=cutoff_hz,
+        sample_jitter_s=s.number("sample_jitter_s", base.sample_jitter_s, minimum=0.0, maximum=MAX_SAMPLE_JITTER_S),
+    )
     settings = SimulationSettings(
-        physics_rate_hz=s.number("physics_rate_hz", 1000.0, positive=True),
-        gyro_noise_rad_s=np.deg2rad(s.number("gyro_noise_deg_s", 0.0, minimum=0.0)),
+        physics_rate_hz=physics_rate_hz,
+        gyro_noise_rad_s=profile.gyro_noise_rad_s if noise_deg_s is None else np.deg2rad(noise_deg_s),
         gyro_bias_rad_s=np.deg2rad(s.vector("gyro_bias_deg_s", np.zeros(AXES), length=AXES)),
         accel_noise_m_s2=s.number("accel_noise_m_s2", 0.0, minimum=0.0),
         seed=s.number("seed", 0, integer=True, minimum=0),
+        environment=environment,
     )
     s.finish()
     return settings
+
+
+def _nonnegative_vector(s: Section, key: str, default: np.ndarray) -> np.ndarray:
+    """[x, y, z], each >= 0 (``default`` when absent)."""
+    values = s.vector(key, default, length=AXES)
+    for i, value in enumerate(values):
+        check_number(value, f"scenario.simulation.{key}[{i}]", minimum=0.0)
+    return values
+
+
+def _degrees_vector(s: Section, key: str, default_rad: np.ndarray) -> np.ndarray:
+    """[x, y, z] in deg/s in the file, each >= 0, as rad/s (``default_rad`` when absent)."""
+    return default_rad if not s.has(key) else np.deg2rad(_nonnegative_vector(s, key, default_rad))

@@ -15,7 +15,8 @@ Sent:
   ACRO while the fallback rate controller does), system_status ACTIVE/STANDBY.
 - ``SYS_STATUS`` (1 Hz, with the heartbeat).
 - ``ATTITUDE``: roll/pitch/yaw (rad; zero for plants without attitude) and
-  rollspeed/pitchspeed/yawspeed = ``plant.rates_rad_s`` (rad/s), ``time_boot_ms`` =
+  rollspeed/pitchspeed/yawspeed = ``plant.rates_rad_s`` (rad/s; on the rigid body the gyro of the
+  scenario's ``simulation`` environment: noise, vibration, low-pass, jitter), ``time_boot_ms`` =
   simulated time of the sample (ms). Every ``telemetry_decimation`` steps in real
   time, every step in lockstep. Optional ``HIGHRES_IMU`` alongside (gyro fields, and ``zacc`` = -T/m plus
   ``simulation.accel_noise_m_s2`` noise on the rigid-body plant,

@@ -6,20 +6,25 @@ allocator produces them: about hover or absolute, :class:`mixers.actuation.Squar
 under per-motor effectiveness Lambda, and reports the measured body rates, the
 accelerometer's specific force along body z and the tilt where the model has them.
 No clocks, no I/O.
+
+The environment of a scenario (``simulation.environment`` and its keys, :mod:`mixers.plants.environment`)
+acts on the rigid-body plants; the linear model (no rotors, no substeps, no attitude) ignores it.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from ..actuation import SquaredSpeeds
 from ..design import plant_matrices
 from ..geometry import effectiveness_matrix
-from ..scenario import Scenario
 from .linear import LinearRatePlant
 from .rigid_body import RigidBodyPlant
+
+if TYPE_CHECKING:  # mixers.scenario imports this package's environment module
+    from ..scenario import Scenario
 
 
 class RatePlant(Protocol):

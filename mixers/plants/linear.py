@@ -2,6 +2,9 @@
 
 The moment is that of the squared speeds it is given: about hover (the paper's (20),
 which leaves out the trim moment ``M Lambda w_h^2``), or absolute (which includes it).
+
+It has no rotors, substeps or attitude, so a scenario's environment (vibration, turbulence, CG offset,
+gyro low-pass, jitter: :mod:`mixers.plants.environment`) does not act on it, nor does the gyro noise.
 """
 
 from __future__ import annotations

@@ -39,19 +39,31 @@ telemetry. The substep loop works on Python floats, not NumPy: for 3- and
 4-vectors each NumPy call costs about a microsecond, a whole RK4 substep in
 floats about 3.5 us (2.5 us for a diagonal inertia tensor, every shipped frame,
 whose integrator leaves out the products by its zero entries).
+
+Environment
+-----------
+Vibration, turbulence, a CG offset, the autopilot's gyro low-pass and sample jitter come from
+:mod:`mixers.plants.environment` (docs/environment.md): the turbulence torque joins the rotor moment
+at the RK4 stages, the CG offset the effectiveness, and the gyro sample is built from the body rates
+at every substep end. A calm environment (the default) takes none of these paths: the plant's
+numbers are those it had without one, bit for bit.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ..actuation import SquaredSpeeds
 from ..geometry import Frame, effectiveness_matrix, hover_speed_squared, thrust_vector
-from ..scenario import Scenario
+from .environment import Environment, EnvironmentSettings, NoiseStreams, cg_moment_matrix
+
+if TYPE_CHECKING:  # mixers.scenario imports this package's environment module
+    from ..scenario import Scenario
 
 
 def _inertia_coefficients(inertia: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -104,6 +116,9 @@ class RigidBodyPlant:
         its own generator (seeded from ``seed``) so the gyro noise does not change with it.
     initial_rates_rad_s : array_like, shape (3,), optional
         Initial body rates (rad/s), zero by default. The plant starts level at hover trim.
+    environment : EnvironmentSettings, optional
+        Vibration, turbulence, CG offset, gyro low-pass and sample jitter (calm by default); its
+        random streams are seeded from ``seed`` (:func:`mixers.plants.environment.stream_generators`).
 
     Attributes
     ----------
@@ -125,6 +140,7 @@ class RigidBodyPlant:
         seed: int = 0,
         accel_noise_m_s2: float = 0.0,
         initial_rates_rad_s: ArrayLike | None = None,
+        environment: EnvironmentSettings | None = None,
     ) -> None:
         if not (math.isfinite(control_period_s) and control_period_s > 0.0):
             raise ValueError(f"control_period_s: must be a finite number > 0, found {control_period_s!r}")
@@ -151,7 +167,7 @@ class RigidBodyPlant:
         self.max_speed_squared = self._max_speed**2
 
         # Rows: thrust (N), roll, pitch, yaw moment (N m), per squared rotor speed.
-        self._wrench_matrix = np.vstack([thrust_vector(frame), effectiveness_matrix(frame)])
+        self._wrench_matrix = np.vstack([thrust_vector(frame), _moment_matrix(frame, environment)])
         self._inertia, self._inverse_inertia = _inertia_coefficients(self.inertia_kg_m2)
         # Entries 1, 2, 3, 5, 6, 7 of the row-major 3 x 3: the off-diagonal ones, of I and of I^-1.
         self._diagonal_inertia = all(
@@ -173,7 +189,10 @@ class RigidBodyPlant:
         self._effectiveness = [1.0] * self.motor_count
         self._rng = np.random.default_rng(seed)
         self._accel_rng = np.random.default_rng([seed, 1])
-        self._measured = self._measure()
+        self._environment = None if environment is None or not environment.senses else Environment(
+            environment, frame, substeps=self.substeps, substep_s=self.substep_s, seeds=[seed],
+            initial_rates_rad_s=w0[None])
+        self._measured = self._measure(self._w)
         self._accel_noise = self._draw_accel_noise()
 
     @classmethod
@@ -188,11 +207,13 @@ class RigidBodyPlant:
             gyro_bias_rad_s=sim.gyro_bias_rad_s,
             seed=sim.seed,
             accel_noise_m_s2=sim.accel_noise_m_s2,
+            environment=sim.environment,
         )
 
     @property
     def rates_rad_s(self) -> np.ndarray:
-        """Measured rates ``w + bias + noise`` (rad/s), shape (3,); one noise sample per step."""
+        """Measured rates ``w + bias + noise`` (rad/s), shape (3,); one noise sample per step. With an
+        environment ``w`` is the gyro sample of :mod:`mixers.plants.environment` (vibration, low-pass, jitter)."""
         return np.array(self._measured)
 
     @property
@@ -312,18 +333,32 @@ class RigidBodyPlant:
         terms[2] = gap_terms
         # Stage moments (N m), shape (2 substeps + 1, 3): boundary, middle, boundary, ...
         # ndarray.dot: np.matmul's BLAS call (the same bits) without the ufunc overhead.
-        moments = self._stage_basis.dot(terms.dot(self._moment_matrix_T)).tolist()
+        moments = self._stage_basis.dot(terms.dot(self._moment_matrix_T))
+        environment = self._environment
+        boundaries: list[tuple[float, float, float]] | None = None
+        if environment is not None:
+            torques = environment.stage_torques()
+            if torques is not None:
+                moments += torques[0]
+            boundaries = []
         if self._diagonal_inertia:
-            self._integrate_diagonal(moments)
+            self._integrate_diagonal(moments.tolist(), boundaries)
         else:
-            self._integrate(moments)
+            self._integrate(moments.tolist(), boundaries)
+        if environment is None:
+            self._measured = self._measure(self._w)
+        else:
+            # The clamp above as ufuncs (the same bits), for the rotor angles of the vibration.
+            command = np.sqrt(np.fmin(np.fmax(absolute, 0.0), max_sq))
+            sample = environment.measure(np.array(boundaries)[None], np.array(self._omega)[None], command[None])
+            self._measured = self._measure(tuple(sample[0].tolist()))
         self._omega = omega
         self._effectiveness = lam_values
-        self._measured = self._measure()
         self._accel_noise = self._draw_accel_noise()
 
-    def _integrate(self, moments: list[list[float]]) -> None:
-        """RK4 over ``(w, q)``; ``moments`` (N m) alternates substep boundaries and middles.
+    def _integrate(self, moments: list[list[float]], boundaries: list[tuple[float, float, float]] | None) -> None:
+        """RK4 over ``(w, q)``; ``moments`` (N m) alternates substep boundaries and middles; the rates at
+        each substep's end are appended to ``boundaries`` unless it is None.
 
         Each stage evaluates ``w' = I^-1 (tau - w x I w)`` and ``q' = 0.5 q (x) [0, w]``
         (``q = a + b i + c j + d k``), written out in place: a function call per stage costs
@@ -427,10 +462,13 @@ class RigidBodyPlant:
             b *= norm
             c *= norm
             d *= norm
+            if boundaries is not None:
+                boundaries.append((p, q, r))
         self._w = (p, q, r)
         self._q = (a, b, c, d)
 
-    def _integrate_diagonal(self, moments: list[list[float]]) -> None:
+    def _integrate_diagonal(self, moments: list[list[float]],
+                            boundaries: list[tuple[float, float, float]] | None) -> None:
         """:meth:`_integrate` for a diagonal inertia (every shipped frame), without the products
         by its zero entries: the same operations on the non-zero terms, so the same numbers.
         Only the sign of an exact zero can differ (``x + 0.0`` is ``+0.0`` for ``x = -0.0``),
@@ -512,6 +550,8 @@ class RigidBodyPlant:
             b *= norm
             c *= norm
             d *= norm
+            if boundaries is not None:
+                boundaries.append((p, q, r))
         self._w = (p, q, r)
         self._q = (a, b, c, d)
 
@@ -521,8 +561,9 @@ class RigidBodyPlant:
             return self.accel_noise_m_s2 * float(self._accel_rng.standard_normal())
         return 0.0
 
-    def _measure(self) -> tuple[float, float, float]:
-        (p, q, r), (bp, bq, br) = self._w, self._bias
+    def _measure(self, rates: tuple[float, float, float]) -> tuple[float, float, float]:
+        """``rates`` (the body's, or the environment's gyro sample) plus bias and white noise (rad/s)."""
+        (p, q, r), (bp, bq, br) = rates, self._bias
         p, q, r = p + bp, q + bq, r + br
         if self.gyro_noise_rad_s > 0.0:
             sigma = self.gyro_noise_rad_s
@@ -531,15 +572,19 @@ class RigidBodyPlant:
         return p, q, r
 
 
+def _moment_matrix(frame: Frame, environment: EnvironmentSettings | None) -> np.ndarray:
+    """M (3, l), N m per squared rotor speed, about the centre of gravity (an offset one adds its thrust moment)."""
+    M = effectiveness_matrix(frame)
+    if environment is None or not np.any(environment.cg_offset_m):
+        return M
+    return M + cg_moment_matrix(environment.cg_offset_m, thrust_vector(frame))
+
+
 def _vector3(value: ArrayLike, name: str) -> np.ndarray:
     vector = np.array(value, dtype=float)
     if vector.shape != (3,) or not np.all(np.isfinite(vector)):
         raise ValueError(f"{name}: expected 3 finite numbers, found {value!r}")
     return vector
-
-
-#: Steps of gyro noise the batch plant draws per generator call (memory: C x block x 3 floats).
-NOISE_BLOCK_STEPS = 256
 
 
 class BatchRigidBodyPlant:
@@ -562,7 +607,7 @@ class BatchRigidBodyPlant:
         self.hover_speed_squared = hover_speed_squared(frame)
         self._max_speed = float(frame.max_rotor_speed_rad_s)
         self.max_speed_squared = self._max_speed**2
-        self._moment_matrix_T = effectiveness_matrix(frame).T.copy()
+        self._moment_matrix_T = _moment_matrix(frame, sim.environment).T.copy()
         inertia = np.array(frame.inertia_kg_m2, dtype=float)
         self._inertia = inertia.tolist()
         self._inverse = np.linalg.inv(inertia).tolist()
@@ -573,15 +618,19 @@ class BatchRigidBodyPlant:
         self.omega = np.tile(np.sqrt(self.hover_speed_squared), (count, 1))
         self._bias = sim.gyro_bias_rad_s
         self._noise_std = float(sim.gyro_noise_rad_s)
-        self._gyro_noise = _NoiseStreams([np.random.default_rng(seed) for seed in seeds], 3)
+        self._gyro_noise = NoiseStreams([np.random.default_rng(seed) for seed in seeds], 3)
         self._accel_noise_std = float(sim.accel_noise_m_s2)
-        self._accel_noise = _NoiseStreams([np.random.default_rng([seed, 1]) for seed in seeds], 1)
+        self._accel_noise = NoiseStreams([np.random.default_rng([seed, 1]) for seed in seeds], 1)
+        self._environment = None if not sim.environment.senses else Environment(
+            sim.environment, frame, substeps=self.substeps, substep_s=self.substep_s, seeds=seeds,
+            initial_rates_rad_s=self.state[:3].T)
         self.effectiveness = np.ones((count, frame.motor_count))
-        self.rates_rad_s = self._measure()
+        self.rates_rad_s = self._measure(self.state[:3].T)
         self.specific_force_z_m_s2 = self._measure_specific_force()
 
-    def _measure(self) -> np.ndarray:
-        measured = self.state[:3].T + self._bias
+    def _measure(self, rates: np.ndarray) -> np.ndarray:
+        """``rates`` (C, 3) (the bodies', or the environment's gyro samples) plus bias and white noise."""
+        measured = rates + self._bias
         if self._noise_std > 0.0:
             measured += self._noise_std * self._gyro_noise.draw()
         return measured
@@ -607,12 +656,23 @@ class BatchRigidBodyPlant:
         terms[:, 1] *= 2.0
         np.multiply(gap, gap, out=terms[:, 2])
         terms *= effectiveness[:, None, :]
+        stage_moments = self._stage_basis @ (terms @ self._moment_matrix_T)  # (C, 2 substeps + 1, 3)
+        environment = self._environment
+        boundaries: list[np.ndarray] | None = None
+        if environment is not None:
+            torques = environment.stage_torques()
+            if torques is not None:
+                stage_moments += torques
+            boundaries = []
         # (C, 2 substeps + 1, 3) -> (2 substeps + 1, 3, C)
-        moments = np.ascontiguousarray((self._stage_basis @ (terms @ self._moment_matrix_T)).transpose(1, 2, 0))
-        self._integrate(moments)
+        self._integrate(np.ascontiguousarray(stage_moments.transpose(1, 2, 0)), boundaries)
+        if environment is None or boundaries is None:
+            rates = self.state[:3].T
+        else:  # (substeps, 3, C) -> (C, substeps, 3)
+            rates = environment.measure(np.array(boundaries).transpose(2, 0, 1), self.omega, cmd)
         self.omega = np.minimum(np.maximum(cmd + gap * self._decay_per_period, 0.0), self._max_speed)
         self.effectiveness = effectiveness
-        self.rates_rad_s = self._measure()
+        self.rates_rad_s = self._measure(rates)
         self.specific_force_z_m_s2 = self._measure_specific_force()
 
     def _derivative(self, y: np.ndarray, moment: np.ndarray) -> np.ndarray:
@@ -632,7 +692,9 @@ class BatchRigidBodyPlant:
         out[6] = a * z + b * yy - c * x
         return out
 
-    def _integrate(self, moments: np.ndarray) -> None:
+    def _integrate(self, moments: np.ndarray, boundaries: list[np.ndarray] | None) -> None:
+        """RK4 over the state (7, C) with the stage moments (2 substeps + 1, 3, C); the rates (3, C) at
+        each substep's end are appended to ``boundaries`` unless it is None."""
         f = self._derivative
         h = self.substep_s
         half, sixth = 0.5 * h, h / 6.0
@@ -653,28 +715,9 @@ class BatchRigidBodyPlant:
             norm = 1.0 / np.sqrt(quaternion[0] * quaternion[0] + quaternion[1] * quaternion[1]
                                  + quaternion[2] * quaternion[2] + quaternion[3] * quaternion[3])
             quaternion *= norm
+            if boundaries is not None:
+                boundaries.append(y[:3].copy())
         self.state = y
-
-
-class _NoiseStreams:
-    """Standard-normal samples of ``width`` per member and call, in each member's generator order
-    (drawn in blocks of :data:`NOISE_BLOCK_STEPS` calls; a Generator fills arrays sequentially)."""
-
-    def __init__(self, generators: list[np.random.Generator], width: int) -> None:
-        self._generators = generators
-        self._width = width
-        self._block = np.zeros((0, len(generators), width))
-        self._next = 0
-
-    def draw(self) -> np.ndarray:
-        """Shape (C, width)."""
-        if self._next == len(self._block):
-            self._block = np.stack([g.standard_normal((NOISE_BLOCK_STEPS, self._width)) for g in self._generators],
-                                   axis=1)
-            self._next = 0
-        sample = self._block[self._next]
-        self._next += 1
-        return sample
 
 
 def _dot(row: Sequence[float], values: Sequence[np.ndarray]) -> np.ndarray:

@@ -11,8 +11,10 @@ Loop, each 2.5 ms of simulated time
    (loaded by the Lua script) or, with ``oracle=True``, the oracle table for the true
    effectiveness (:func:`mixers.ardupilot.oracle_factor_table`), throttle ``MOT_THST_HOVER``;
 4. motor outputs -> thrust linear in output (``w^2 = out w_max^2``, ``MOT_THST_EXPO`` 0) ->
-   the rigid-body plant of :mod:`mixers.plants` with the scenario's effectiveness and faults
-   (always the rigid body: the scenario's ``model`` and ``rate_hz`` keys are not used here);
+   the rigid-body plant of :mod:`mixers.plants` with the scenario's effectiveness, faults and
+   ``simulation`` settings, environment included (always the rigid body: the scenario's ``model`` and
+   ``rate_hz`` keys are not used here; ``simulation.gyro_cutoff_hz`` is ArduCopter's ``INS_GYRO_FILTER``,
+   20 Hz by default on a real copter, and no other gyro filter runs);
 5. every Lua script whose time has come runs (its ``return update, ms`` schedules it).
 
 MAVLink (ardupilotmega dialect, system ``system_id``, component 1)
@@ -159,11 +161,13 @@ class ArduPilotVehicle:
         self.parameters = {**DEFAULT_PARAMETERS, **config.parameters}
         self.period_s = 1.0 / LOOP_RATE_HZ
         self.step_index = 0
+        simulation = scenario.simulation
         self.plant = RigidBodyPlant(
             self.frame, control_period_s=self.period_s,
-            physics_rate_hz=max(scenario.simulation.physics_rate_hz, 2.0 * LOOP_RATE_HZ),
-            gyro_noise_rad_s=scenario.simulation.gyro_noise_rad_s,
-            gyro_bias_rad_s=scenario.simulation.gyro_bias_rad_s, seed=scenario.simulation.seed,
+            physics_rate_hz=max(simulation.physics_rate_hz, 2.0 * LOOP_RATE_HZ),
+            gyro_noise_rad_s=simulation.gyro_noise_rad_s,
+            gyro_bias_rad_s=simulation.gyro_bias_rad_s, seed=simulation.seed,
+            environment=simulation.environment,
         )
         self.command_map = MotorCommandMap.for_frame(self.frame)
         #: Throttle the simulated pilot holds (0..1): hover with the nominal vehicle.

@@ -11,9 +11,10 @@ from companion.campaign.spec import load_campaign
 from companion.simulation import simulate
 from mixers.batch import run_batch
 from mixers.estimation import effectiveness_from_theta
+from mixers.fields import load_yaml_mapping
 from mixers.geometry import effectiveness_matrix, load_frame
 from mixers.references import stack_references
-from mixers.scenario import Fault, load_scenario, scenario_from_mapping, stack_fault_schedules
+from mixers.scenario import Fault, load_scenario, resolve_scenario_path, scenario_from_mapping, stack_fault_schedules
 
 SPECS = Path(__file__).parents[1] / "data" / "campaigns"
 # The issue's requirement: a batch member's trajectory equals the single run to 1e-12. Measured
@@ -68,6 +69,29 @@ def check_against_single_runs(scenarios):
             assert batch.recovery_time_s[i] == pytest.approx(t_s[above[-1] + 1] - start[i], abs=1e-9)
         design = scenario.design()
         assert batch.eta0_max[i] == pytest.approx(scenario.virtual_inputs(design).eta0_max, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
+def test_members_equal_single_runs_with_the_environment_on(name):
+    """outdoor_hover plus a CG offset, a seed and a fault per member, both allocators: every random stream and the
+    sensor chain per member as in the single run. Measured: pseudo-inverse members 1e-15 rad/s apart, the adaptive
+    one 2e-14 and 2e-13 (the noisy adaptive loop amplifies rounding: 3e-10 after 3 s), within ATOL_RATE."""
+    mapping = load_yaml_mapping(resolve_scenario_path(name), "scenario")
+    mapping["duration_s"] = 1.0
+    mapping["simulation"] = {**mapping["simulation"], "environment": "outdoor_hover",
+                             "cg_offset_m": [0.003, -0.002, 0.01]}
+    scenarios = [scenario_from_mapping({
+        **mapping, "simulation": {**mapping["simulation"], "seed": seed},
+        "faults": [{"time_s": time_s, "motor": 2, "effectiveness": 0.7}],
+        "allocation": {"allocator": allocator, "axes": "moments_and_thrust"}}, name=name)
+        for seed, time_s, allocator in [(1, 1.0, "pseudo_inverse"), (2, 0.5, "adaptive"), (7, 0.5, "pseudo_inverse")]]
+    assert not scenarios[0].simulation.environment.calm
+    batch = run_batch(scenarios, record=True)
+    for i, scenario in enumerate(scenarios):
+        single = simulate(scenario)
+        assert_allclose(batch.x[:, i], single.x, rtol=0, atol=ATOL_RATE)
+        assert_allclose(batch.u[:, i], single.u, rtol=0, atol=1e-12 * np.abs(single.u).max())
+    assert not np.allclose(batch.x[:, 0], batch.x[:, 2], rtol=0, atol=1e-3)  # the seeds differ
 
 
 def test_batch_fault_schedule_matches_scalar():

@@ -14,6 +14,7 @@ from mixers.actuation import MotorCommandMap
 from mixers.design import plant_matrices
 from mixers.errors import ConfigError
 from mixers.geometry import effectiveness_matrix
+from mixers.plants import RigidBodyPlant
 from mixers.scenario import load_scenario, scenario_from_mapping
 from sitl_stub.vehicle import Vehicle, VehicleConfig, parameter_names
 
@@ -444,6 +445,23 @@ def test_rigid_body_scenario_flies_at_hover(tmp_path: Path) -> None:
         (att,) = of_type(vehicle.receive(actuator(hover)), "ATTITUDE")
     # float32 hover commands: residual moment ~1e-7 of full scale over 0.2 s.
     assert_allclose([att.rollspeed, att.pitchspeed, att.yawspeed], 0.0, rtol=0, atol=1e-3)
+
+
+def test_the_scenario_environment_reaches_the_attitude_rates() -> None:
+    """outdoor_hover through the scenario: ATTITUDE carries the plant's filtered, vibrating, turbulence-driven
+    rates, sample for sample those of the plant the scenario builds on its own (same seed)."""
+    mapping = scenario_mapping(vehicle="hex_x", model="rigid_body", rate_hz=250, effectiveness=[1.0] * 6,
+                               simulation={"environment": "outdoor_hover", "seed": 5})
+    scenario = scenario_from_mapping(mapping)
+    vehicle = Vehicle(scenario, VehicleConfig(lockstep=True))
+    plant = RigidBodyPlant.from_scenario(scenario)
+    hover = vehicle.applied_commands_norm.tolist()
+    u = MotorCommandMap.for_frame(scenario.frame).from_normalised(np.array(hover, dtype=np.float32).astype(float))
+    for _ in range(100):
+        (att,) = of_type(vehicle.receive(actuator(hover)), "ATTITUDE")
+        plant.step(u, np.ones(6))
+        assert [att.rollspeed, att.pitchspeed, att.yawspeed] == pytest.approx(plant.rates_rad_s, rel=1e-6, abs=1e-7)
+    assert np.linalg.norm(plant.rates_rad_s - plant.true_rates_rad_s) > 1e-4  # the gyro is not the body
 
 
 def test_frame_without_enough_motors_support_is_refused() -> None:
