@@ -259,7 +259,8 @@ class RotorVibration:
 
     Over a period the rotor speed is ``omega(t) = c + (omega_0 - c) e(t)``, ``e = exp(-t / T_m)``
     (the plants' closed-form motor lag), so the rotation angle is exact too:
-    ``phi(t) = phi_0 + c t + (omega_0 - c) T_m (1 - e(t))``.
+    ``phi(t) = phi_0 + c t + (omega_0 - c) T_m (1 - e(t))``. Each member's generator gives one draw of
+    ``7 l`` uniforms times 2 pi: the initial angles (l), then ``theta`` (2 l, 3), the rotor harmonic's rows first.
     """
 
     def __init__(self, settings: EnvironmentSettings, *, frame: Frame, times_s: np.ndarray,
@@ -356,7 +357,7 @@ class Environment:
         Each member's seed (streams 2-5: turbulence, vibration, jitter, raw gyro noise;
         :func:`stream_generators`).
     initial_rates_rad_s : ndarray, shape (C, 3)
-        Body rates at t = 0: the first sample, where the filter starts settled.
+        Body rates at t = 0, where the filter starts settled and the first jittered sample starts from.
     """
 
     def __init__(self, settings: EnvironmentSettings, frame: Frame, *, substeps: int, substep_s: float,
@@ -379,7 +380,6 @@ class Environment:
         self.jitter = None if settings.sample_jitter_s <= 0.0 else SampleJitter(
             settings.sample_jitter_s, stream_generators(seeds, 4))
         self._last = initial  # the (filtered) gyro at the period's start, (C, 3)
-        self.sample = initial.copy()
 
     def stage_torques(self) -> np.ndarray | None:
         """Turbulence torque at this period's RK4 stages, (C, 2 n + 1, 3) (N m); None without turbulence."""
@@ -402,10 +402,8 @@ class Environment:
         if self._noise is not None:
             raw = raw + self._noise_std_rad_s * self._noise.draw().reshape(raw.shape)
         gyro = raw if self.low_pass is None else self.low_pass.filter(raw)
+        start, self._last = self._last, gyro[:, -1]
         if self.jitter is None:
-            self.sample = gyro[:, -1]
-        else:
-            series = np.concatenate([self._last[:, None], gyro], axis=1)
-            self.sample = interpolate_at(series, self._substeps - self.jitter.delays_s() / self._substep_s)
-        self._last = gyro[:, -1]
-        return self.sample
+            return self._last
+        series = np.concatenate([start[:, None], gyro], axis=1)
+        return interpolate_at(series, self._substeps - self.jitter.delays_s() / self._substep_s)
