@@ -19,8 +19,14 @@ values are errors naming the key::
       - {time_s: 30.0, motor: 3, effectiveness: 0.5}          # step
       - {time_s: 40.0, motor: 1, effectiveness: 0.0, ramp_s: 2.0}  # ramp, full loss
     allocation:                        # optional
-      allocator: adaptive              # a name in mixers.allocation.ALLOCATORS (pseudo_inverse, adaptive)
+      allocator: adaptive              # a name in mixers.allocation.ALLOCATORS (pseudo_inverse, adaptive, px4,
+                                       #   ardupilot, wls, wls_lms); default: the feedback law's own
+                                       #   (adaptive for reference_model, px4 for px4_rate, ...)
       axes: moments                    # moments (the paper) | moments_and_thrust
+    controller:                        # optional
+      feedback: reference_model        # a name in mixers.feedback.FEEDBACK_LAWS (reference_model, px4_rate,
+                                       #   ardupilot_rate, indi)
+      parameters: {MC_ROLLRATE_P: 0.2} # the law's parameters by their autopilot names (unknown names refused)
     adaptation:
       enabled: true                    # false: the pseudo-inverse, whatever allocation.allocator defaults to
       eta0: 8.3585e5                   # or "max": just under the bound (19); "auto": the dead-beat rule
@@ -31,6 +37,10 @@ values are errors naming the key::
       axis_gain: auto                  #   per-axis gain [roll, pitch, yaw] in (0, 1], moment-column leak time
       leak_time_s: auto                #   constant (s, null: none); auto: the law (10) itself for axes: moments,
                                        #   the noise-robust defaults for moments_and_thrust
+      law: auto                        # paper (10) | windowed (10w) | filtered (10f) | auto (paper or windowed)
+      filter_hz: auto                  # filtered: synchronised low-pass cutoff (Hz)
+      adaptation_time_s: auto          # filtered: adaptation time constant (s)
+      dead_zone_sigmas: auto           # filtered: dead zone, in gyro-noise sigmas measured online
     simulation:                        # optional: the rigid-body plant's (offline, batch, SITL stub)
       physics_rate_hz: 1000
       gyro_noise_deg_s: 0.0            # white, per control sample
@@ -54,15 +64,18 @@ ignores them.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .actuation import MotorCommandMap
 from .allocation import ALLOCATORS
+from .allocation.learning import FilteredLearning, auto_filtered_learning
 from .allocation.noise_robust import (
     AUTO_LEAK_TIME_S,
     NoiseRobustness,
@@ -79,9 +92,12 @@ from .fields import Section, check_number, load_yaml_mapping
 from .geometry import Frame, effectiveness_matrix, load_frame
 from .plants.environment import PROFILES, EnvironmentSettings, environment_profile
 from .references import ConstantReference, Reference, SineReference, SquareReference, sample
+from .safe_adaptation import default_theta_radius
 from .virtual_inputs import AXES_CHOICES, VirtualInputs, auto_learning_rate, virtual_inputs
 
 MODELS = ("linear", "rigid_body")
+#: ``adaptation.law``: the learning rules of mixers.allocation.learning (auto: paper or windowed, see Scenario).
+LEARNING_LAWS = ("auto", "paper", "windowed", "filtered")
 REFERENCE_TYPES = ("constant", "sine", "square")
 AXES = 3
 
@@ -101,7 +117,7 @@ class Fault:
 class Allocation:
     """``allocation:`` section: which allocator (by registry name) and what it allocates."""
 
-    allocator: str | None = None  # None: "adaptive", or "pseudo_inverse" with adaptation.enabled: false
+    allocator: str | None = None  # None: the feedback law's own (Scenario.allocator_name)
     axes: str = "moments"
 
 
@@ -123,6 +139,10 @@ class Adaptation:
     window_s: float | str = "auto"        # s, or "auto"
     axis_gain: np.ndarray | str = "auto"  # (3,) in (0, 1], or "auto"
     leak_time_s: float | str | None = "auto"  # s, None (no leak), or "auto"
+    law: str = "auto"                      # auto | paper | windowed | filtered (mixers.allocation.learning)
+    filter_hz: float | str = "auto"        # filtered: synchronised low-pass cutoff (Hz)
+    adaptation_time_s: float | str = "auto"  # filtered: T_a = dt / mu (s)
+    dead_zone_sigmas: float | str = "auto"   # filtered: dead zone in noise sigmas
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -189,10 +209,15 @@ class Scenario:
 
     @property
     def allocator_name(self) -> str:
-        """The registry name of the allocator flown (``adaptation.enabled: false``: the pseudo-inverse)."""
-        if not self.adaptation.enabled:
+        """The registry name of the allocator flown: ``allocation.allocator``, else the one the feedback
+        law's autopilot flies it with (:attr:`mixers.feedback.registry.FeedbackEntry.allocator`: the paper's
+        ``adaptive`` for ``reference_model``, ``px4`` for ``px4_rate``, ...); ``adaptation.enabled: false``
+        turns the adaptive one into the pseudo-inverse."""
+        name = FEEDBACK_LAWS[self.control.feedback].allocator if self.allocation.allocator is None \
+            else self.allocation.allocator
+        if not self.adaptation.enabled and name == "adaptive":
             return "pseudo_inverse"
-        return "adaptive" if self.allocation.allocator is None else self.allocation.allocator
+        return name
 
     def virtual_inputs(self, design: Design) -> VirtualInputs:
         """What is allocated (``allocation.axes``) and its learning-rate bound, for ``design``."""
@@ -229,12 +254,45 @@ class Scenario:
             leak = leak_per_update(None if a.leak_time_s is None else float(a.leak_time_s), steps, self.rate_hz)
         return NoiseRobustness(window_steps=steps, axis_gain=gain, leak_per_update=leak)
 
+    def learning_rule(self) -> NoiseRobustness | FilteredLearning | None:
+        """The learning rule of ``adaptation.law`` (:mod:`mixers.allocation.learning`): ``filtered`` ->
+        (10f) with each ``auto`` option from :func:`~mixers.allocation.learning.auto_filtered_learning`;
+        ``windowed`` and ``auto`` -> :meth:`noise_robustness` ((10) itself when it is plain); ``paper``: (10)."""
+        a = self.adaptation
+        if a.law == "paper":
+            return None
+        if a.law != "filtered":
+            return self.noise_robustness()
+        auto = auto_filtered_learning(self.period_s, self.frame.motor_time_constant_s)
+        options: dict[str, Any] = {}
+        if a.filter_hz != "auto":
+            options["cutoff_hz"] = float(a.filter_hz)
+        if a.adaptation_time_s != "auto":
+            options["step"] = min(1.0, self.period_s / float(a.adaptation_time_s))
+        if a.dead_zone_sigmas != "auto":
+            options["dead_zone_sigmas"] = float(a.dead_zone_sigmas)
+        if a.leak_time_s != "auto":
+            options["leak_per_step"] = 0.0 if a.leak_time_s is None else min(0.5, self.period_s / float(a.leak_time_s))
+        if not isinstance(a.axis_gain, str):
+            options["axis_gain"] = a.axis_gain
+        try:
+            return dataclasses.replace(auto, **options)
+        except DesignError as exc:
+            raise ConfigError(f"scenario.adaptation: {exc}") from exc
+
     def command_map(self) -> MotorCommandMap | None:
         """Normalised-command mapping, or None for a frame without mass (no trim known)."""
         return MotorCommandMap.for_frame(self.frame) if self.frame.mass_kg is not None else None
 
+    def projection_radius(self, inputs: VirtualInputs) -> float:
+        """The radius ``theta_hat`` is projected onto and the adaptation monitor's safe set
+        (:mod:`mixers.safe_adaptation`): ``adaptation.theta_bound``, else ``3 ||M_v^+||_F``."""
+        bound = self.adaptation.theta_bound
+        return default_theta_radius(inputs.M_v) if bound is None else bound
+
     def controller(self, design: Design) -> RateController:
-        """The controller this scenario flies: its allocator and axes, clipped to motor limits."""
+        """The controller this scenario flies: its feedback, allocator and axes, clipped to motor limits,
+        theta_hat projected onto :meth:`projection_radius`."""
         command_map = self.command_map()
         inputs = self.virtual_inputs(design)
         limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
@@ -248,8 +306,8 @@ class Scenario:
             allocator=self.allocator_name,
             eta0=self.learning_rate(design, inputs),
             eta0_override=self.adaptation.eta0_override,
-            theta_bound=self.adaptation.theta_bound,
-            robustness=self.noise_robustness() if self.allocator_name == "adaptive" else None,
+            theta_bound=self.projection_radius(inputs),
+            learning=self.learning_rule() if self.allocator_name == "adaptive" else None,
             u_min=limits[0],
             u_max=limits[1],
         )
@@ -464,6 +522,10 @@ def _adaptation(s: Section) -> Adaptation:
         window_s=_auto_or(s, "window_s", minimum=0.0),
         axis_gain=_axis_gain(s),
         leak_time_s=None if s.raw("leak_time_s", "auto") is None else _auto_or(s, "leak_time_s", positive=True),
+        law=s.string("law", "auto", choices=LEARNING_LAWS),
+        filter_hz=_auto_or(s, "filter_hz", positive=True),
+        adaptation_time_s=_auto_or(s, "adaptation_time_s", positive=True),
+        dead_zone_sigmas=_auto_or(s, "dead_zone_sigmas", minimum=0.0),
     )
     s.finish()
     return adaptation

@@ -22,9 +22,13 @@ from ..errors import DesignError
 from ..geometry import Frame
 from ..virtual_inputs import VirtualInputs
 from .adaptive import AdaptiveAllocator
+from .ardupilot_matrix import ArduPilotMatrixAllocator
 from .base import Allocator
+from .learning import FilteredLearning
 from .noise_robust import NoiseRobustness
 from .pseudo_inverse import PseudoInverseAllocator
+from .px4_mixer import Px4Allocator
+from .wls import LmsSettings, WlsAllocator
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -40,8 +44,8 @@ class AllocatorRequest:
     frame : Frame or None    geometry, for an autopilot's allocator that builds its own effectiveness (PX4's)
     u_min, u_max : (l,) or None  motor limits on u, for an allocator that desaturates itself
     theta_bound : float or None  projection radius for theta_hat (Frobenius norm)
-    robustness : NoiseRobustness or None  window, axis gains and leak of the noise-robust law
-                   (:mod:`mixers.allocation.noise_robust`); None or plain: the one-step law (10)
+    learning : NoiseRobustness, FilteredLearning or None  the learning rule (:mod:`mixers.allocation.learning`):
+                   windowed (10w)/(10l), filtered (10f); None or plain: the one-step law (10)
     """
 
     design: Design
@@ -52,7 +56,7 @@ class AllocatorRequest:
     eta0: float | None = None
     eta0_override: bool = False
     theta_bound: float | None = None
-    robustness: NoiseRobustness | None = None
+    learning: NoiseRobustness | FilteredLearning | None = None
 
 
 def _pseudo_inverse(request: AllocatorRequest) -> Allocator:
@@ -65,13 +69,43 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
     check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
     inputs = request.inputs
     return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=request.eta0, theta_bound=request.theta_bound,
-                             robustness=request.robustness)
+                             learning=request.learning)
 
 
-#: Allocator factories by the name a scenario gives under ``allocation.allocator``.
+def _frame(request: AllocatorRequest, name: str) -> Frame:
+    if request.frame is None:
+        raise DesignError(f"allocation.allocator: '{name}' builds its own effectiveness and needs the frame")
+    return request.frame
+
+
+def _px4(request: AllocatorRequest) -> Allocator:
+    return Px4Allocator(request.inputs, _frame(request, "px4"), u_min=request.u_min, u_max=request.u_max)
+
+
+def _ardupilot(request: AllocatorRequest) -> Allocator:
+    return ArduPilotMatrixAllocator(request.inputs, _frame(request, "ardupilot"))
+
+
+def _wls(request: AllocatorRequest) -> Allocator:
+    return WlsAllocator(request.inputs, _frame(request, "wls"), u_min=request.u_min, u_max=request.u_max)
+
+
+def _wls_lms(request: AllocatorRequest) -> Allocator:
+    return WlsAllocator(request.inputs, _frame(request, "wls_lms"), u_min=request.u_min, u_max=request.u_max,
+                        lms=LmsSettings(), dt_s=request.design.period_s)
+
+
+#: Allocator factories by the name a scenario gives under ``allocation.allocator``: the paper's
+#: (``pseudo_inverse``, ``adaptive``) and the autopilots' (``px4``: PX4's sequential desaturation;
+#: ``ardupilot``: AP_MotorsMatrix; ``wls``, ``wls_lms``: Paparazzi's WLS priority allocation, the second
+#: with INDI's LMS effectiveness estimate).
 ALLOCATORS: Mapping[str, Callable[[AllocatorRequest], Allocator]] = MappingProxyType({
     "pseudo_inverse": _pseudo_inverse,
     "adaptive": _adaptive,
+    "px4": _px4,
+    "ardupilot": _ardupilot,
+    "wls": _wls,
+    "wls_lms": _wls_lms,
 })
 
 

@@ -256,13 +256,14 @@ def test_raw_gyro_noise_through_the_low_pass_has_the_filter_s_noise_bandwidth(he
     assert math.sqrt(np.sum(impulse**2)) == pytest.approx(0.2969, abs=1e-4)
 
 
-# Printed by tests/companion/test_gyro_noise.py's setting (0.2 deg/s, seed 1, 3 s) on main before the
-# environment existed (Intel-independent to 1e-13, see test_paper_unchanged_from_its_printed_values).
+# Printed by tests/companion/test_gyro_noise.py's setting (0.2 deg/s, seed 1, 3 s) with main's code at babc3c4,
+# before the environment existed (simulate runs the live chain there); equal to 1e-13, the limit across CPUs
+# (see test_paper_unchanged_from_its_printed_values).
 BEFORE = {
-    "hover_motor_fault": ([-0.007453353563398211, 0.0006339218139897115, -0.00442945312126852],
-                          [0.004481931988588237, 0.004629647849930172, 0.0038417968545094807]),
-    "hover_motor_fault_hex_x": ([0.0009053649866781488, 0.0032471058870050503, -0.00110734211406616],
-                                [0.0050614213729117605, 0.004580559085564687, 0.003948725199287812]),
+    "hover_motor_fault": ([-0.007227262845024002, 0.0009400579166270646, -0.0035963934373188554],
+                          [0.004559089064113433, 0.004713207003568807, 0.00393585568973373]),
+    "hover_motor_fault_hex_x": ([0.0012526980980307166, 0.0037567549353413375, -0.000260391885282393],
+                                [0.0051820544618676485, 0.004719585717691571, 0.00408757068431491]),
 }
 CALM_KEYS = {"environment": "calm", "gyro_noise_density_deg_s_rthz": 0, "vibration_rotor_deg_s": [0, 0, 0],
              "vibration_blade_pass_deg_s": [0, 0, 0], "turbulence_torque_Nm": [0, 0, 0], "cg_offset_m": [0, 0, 0],
