@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .allocation import AdaptiveAllocator
+from .allocation.desaturation import PriorityDesaturation
 from .allocation.learning import FilteredLearning
 from .allocation.noise_robust import NoiseRobustness
 from .controller import RateController
@@ -55,6 +56,8 @@ def group_key(scenario: Scenario) -> tuple:
         scenario.continuous_A.tobytes(), scenario.adaptation.R.tobytes(), scenario.adaptation.theta_bound,
         type(scenario.reference).__name__, sim.physics_rate_hz, sim.gyro_noise_rad_s, sim.gyro_bias_rad_s.tobytes(),
         sim.accel_noise_m_s2, sim.environment.key(), _learning_key(scenario.learning_rule()),
+        scenario.control.feedback, tuple(sorted(scenario.control.parameters.items())), scenario.control.shaping,
+        scenario.desaturates,
     )
 
 
@@ -220,9 +223,13 @@ def run_batch(
     u_min, u_max = (None, None) if command_map is None else command_map.limits(inputs.speeds)
     radius = np.array([scenario.projection_radius(member) for scenario, member in zip(scenarios, members.inputs,
                                                                                          strict=True)])
+    desaturation = None
+    if head.desaturates and u_min is not None and u_max is not None:
+        desaturation = PriorityDesaturation(inputs, head.frame, u_min, u_max)
     allocator = AdaptiveAllocator(members.M_v, M=inputs.M, B=inputs.B, eta0=members.eta0, theta_bound=radius,
-                                  learning=head.learning_rule())
-    controller = RateController(design, allocator, inputs=inputs, u_min=u_min, u_max=u_max, shape=(count,),
+                                  learning=head.learning_rule(), desaturation=desaturation)
+    controller = RateController(design, allocator, feedback=head.feedback_law(design, (count,)), inputs=inputs,
+                                u_min=u_min, u_max=u_max, shape=(count,),
                                 thrust_scale_per_N=members.thrust_scale_per_N)
     plant: LinearRatePlant | BatchRigidBodyPlant
     if head.model == "linear":

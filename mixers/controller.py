@@ -200,6 +200,8 @@ class RateController:
                 return
         else:
             where = np.logical_not(self._prev_saturated) if adapt and self._have_prev else None
+            if where is not None and not np.all(where):
+                self.allocator.interrupt(np.logical_not(where))
             out.adapted = where is not None and bool(np.any(where))
             if not out.adapted:
                 return

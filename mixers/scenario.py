@@ -307,10 +307,10 @@ class Scenario:
 
     @property
     def desaturates(self) -> bool:
-        """Whether the adaptive allocation recomputes a saturated command by priority (``allocation.desaturation``)."""
+        """Whether the paper's allocators (adaptive, pseudo-inverse) recompute a saturated command by priority
+        (``allocation.desaturation``; the autopilots' allocators desaturate in their own way)."""
         choice = self.allocation.desaturation
-        return choice == "priority" or (choice == "auto" and self.model == "rigid_body"
-                                        and self.allocator_name == "adaptive")
+        return choice == "priority" or (choice == "auto" and self.model == "rigid_body")
 
     def projection_radius(self, inputs: VirtualInputs) -> float:
         """The radius ``theta_hat`` is projected onto and the adaptation monitor's safe set
@@ -324,10 +324,7 @@ class Scenario:
         command_map = self.command_map()
         inputs = self.virtual_inputs(design)
         limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
-        feedback = build_feedback(self.control.feedback, FeedbackRequest(
-            design=design, frame=self.frame, parameters=self.control.parameters))
-        if self.control.shaping and self.control.feedback != DEFAULT_FEEDBACK:
-            feedback = ShapedFeedback(feedback, design)
+        feedback = self.feedback_law(design)
         return make_controller(
             design,
             inputs,
@@ -342,6 +339,15 @@ class Scenario:
             u_min=limits[0],
             u_max=limits[1],
         )
+
+    def feedback_law(self, design: Design, shape: tuple[int, ...] = ()) -> FeedbackLaw:
+        """The ``controller:`` section's feedback law for ``design`` (a batch: ``shape`` leading axes), its
+        setpoint shaped by the reference model unless it is the reference model itself or shaping is off."""
+        feedback = build_feedback(self.control.feedback, FeedbackRequest(
+            design=design, frame=self.frame, parameters=self.control.parameters, shape=shape))
+        if self.control.shaping and self.control.feedback != DEFAULT_FEEDBACK:
+            feedback = ShapedFeedback(feedback, design, shape)
+        return feedback
 
     def fallback(self, design: Design, controller: RateController) -> tuple[Allocator, FeedbackLaw | None]:
         """What flies while the adaptation monitor has frozen the law (:mod:`mixers.safe_adaptation`): the

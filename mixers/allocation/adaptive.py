@@ -98,10 +98,8 @@ class AdaptiveAllocator:
         self.theta_bound = theta_bound
         self._pinv = np.linalg.pinv(M_v)
         self._theta = np.zeros((*shape, l, n_v))
-        if desaturation is not None and shape:
-            raise DesignError("desaturation: one vehicle only (a batch clips its commands)")
         self.desaturation = desaturation
-        self._unallocated = np.zeros(n)
+        self._unallocated = np.zeros((*shape, n))
         self._effective = np.empty((*shape, l, n_v))
         if isinstance(learning, NoiseRobustness) and learning.is_plain:
             learning = None
@@ -158,6 +156,11 @@ class AdaptiveAllocator:
                     desaturation.desaturate(self._effective, v_d, out, self._unallocated)
             return out
         out[...] = np.matmul(self._effective, v_d[..., None])[..., 0]
+        desaturation = self.desaturation
+        if desaturation is not None:  # member by member, only those out of their limits
+            self._unallocated[...] = 0.0
+            for c in np.flatnonzero(~desaturation.within_each(out)):
+                desaturation.desaturate(self._effective[c], v_d[c], out[c], self._unallocated[c])
         return out
 
     def adapt(self, eps: np.ndarray, v_prev: np.ndarray, normaliser: float | np.ndarray,
@@ -181,9 +184,10 @@ class AdaptiveAllocator:
         assert isinstance(self._rule, Filtered)  # instrumented only with it
         self._rule.update(self._theta, eps, v_prev, normaliser, where, instrument=instrument)
 
-    def interrupt(self) -> None:
-        """A step was not adapted (saturation, a gap): the rule forgets what would span it."""
-        self._rule.restart()
+    def interrupt(self, members: np.ndarray | None = None) -> None:
+        """A step was not adapted (saturation, a gap): the rule forgets what would span it (a batch: for
+        ``members`` (...) bool only)."""
+        self._rule.restart(members)
 
     def reset(self) -> None:
         self._theta[...] = 0.0

@@ -232,7 +232,7 @@ class ArduPilotMatrixAllocator:
               where: np.ndarray | None = None) -> None:
         """The mixer does not learn."""
 
-    def interrupt(self) -> None:
+    def interrupt(self, members: np.ndarray | None = None) -> None:
         """Nothing learns, nothing to restart."""
 
     def reset(self) -> None:

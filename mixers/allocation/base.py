@@ -61,8 +61,9 @@ class Allocator(Protocol):
         (A batch passes a leading member axis and ``where``, the members that adapt.)"""
         ...
 
-    def interrupt(self) -> None:
-        """The controller skipped learning at this step (saturation, a gap, a rejected sample)."""
+    def interrupt(self, members: np.ndarray | None = None) -> None:
+        """The controller skipped learning at this step (saturation, a gap, a rejected sample); a batch names
+        the ``members`` (...) bool that skipped it."""
         ...
 
     def reset(self) -> None:

@@ -49,6 +49,7 @@ class PriorityDesaturation:
             scale[n, n] = 1.0 / (inputs.thrust_scale_per_N * frame.mass_kg)
         self._scale = scale
         self._n = n
+        self.axes = n
         self._w2_max = frame.max_rotor_speed_rad_s**2
         self._offset = (np.zeros(frame.motor_count) if inputs.speeds is SquaredSpeeds.ABSOLUTE
                         else hover_speed_squared(frame))
@@ -61,6 +62,10 @@ class PriorityDesaturation:
     def within(self, u: np.ndarray) -> bool:
         """Whether ``u`` (l,) respects the limits."""
         return bool(np.all(u >= self._u_min) and np.all(u <= self._u_max))
+
+    def within_each(self, u: np.ndarray) -> np.ndarray:
+        """For a batch ``u`` (C, l): whether each member's respects the limits, (C,) bool."""
+        return np.all((u >= self._u_min) & (u <= self._u_max), axis=-1)
 
     def desaturate(self, G: np.ndarray, v: np.ndarray, out: np.ndarray, unallocated: np.ndarray) -> None:
         """``u`` (l,) into ``out`` by priority for ``v`` (n_v,) under the allocation ``G`` (l, n_v); the moment

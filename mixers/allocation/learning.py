@@ -318,6 +318,10 @@ class ButterworthFilter:
         self._z1[...] = b2 * x - a2 * y
         return y
 
+    def states(self) -> tuple[np.ndarray, ...]:
+        """The filter's state arrays (for a caller that must undo a step for some members)."""
+        return self._z0, self._z1, self._started
+
     def noise_gain_of_differences(self, steps: int = 4096) -> float:
         """``||Delta f||_2``: the RMS output for white unit input differenced once (``n(k+1) - n(k)``)."""
         impulse = scipy.signal.lfilter(self._b, self._a, np.r_[1.0, np.zeros(steps)])
@@ -390,7 +394,25 @@ class Filtered:
     def update(self, theta: np.ndarray, eps: np.ndarray, v: np.ndarray, normaliser: float | np.ndarray,
                where: np.ndarray | None, instrument: np.ndarray | None = None) -> None:
         """(10f) from ``eps(k)``, ``v(k)`` and the instrument ``z(k)`` (item 5 of the module docstring;
-        without one, the regressor itself)."""
+        without one, the regressor itself). A batch member outside ``where`` is left as if the step had not
+        been given to it (its filters, motor model and estimates keep their state), as one vehicle's law is
+        not called at a step the controller skips."""
+        if where is None or np.all(where):
+            self._update(theta, eps, v, where, instrument)
+            return
+        kept = [state.copy() for state in self._states()]
+        self._update(theta, eps, v, where, instrument)
+        for state, saved in zip(self._states(), kept, strict=True):
+            np.copyto(state, saved, where=np.reshape(~where, where.shape + (1,) * (state.ndim - where.ndim)))
+
+    def _states(self) -> list[np.ndarray]:
+        """Every per-member state of the law (not theta_hat)."""
+        filters = (self._eps_filter, self._v_filter, self._z_filter)
+        return [*(array for f in filters for array in f.states()), self._v_lagged, self._z_lagged, self._eps_last,
+                self._noise_var, self._have_last, self._lag_started, self._power, self._power_started, self._settling]
+
+    def _update(self, theta: np.ndarray, eps: np.ndarray, v: np.ndarray, where: np.ndarray | None,
+                instrument: np.ndarray | None) -> None:
         n = self._n
         self._estimate_noise(eps, where)
         started = bool(np.all(self._lag_started))
@@ -405,6 +427,14 @@ class Filtered:
         eps_f = self._eps_filter(self._eps_lagged)
         phi = self._v_filter(average)
         zeta = phi if instrument is None else self._z_filter(z)
+        # Preconditioned step: each regressor entry scaled by its own running mean square, so that a large
+        # moment regressor (an integrating feedback law's trim) does not starve the thrust column.
+        # The mean square of the larger of regressor and instrument: the step stays bounded by both.
+        square = np.maximum(phi * phi, zeta * zeta)
+        if not np.all(self._power_started):  # a (re)start: the first sample is its own mean square
+            np.copyto(self._power, square, where=~self._power_started[..., None])
+            self._power_started[...] = True
+        self._power += self._noise_alpha * (square - self._power)
         settling = self._settling > 0
         self._settling -= settling
         if theta.ndim == 2 and settling:
@@ -419,14 +449,6 @@ class Filtered:
         np.copysign(magnitude, y, out=y)
         if not np.any(y):
             self.dead_zone_steps += 1
-        # Preconditioned step: each regressor entry scaled by its own running mean square, so that a large
-        # moment regressor (an integrating feedback law's trim) does not starve the thrust column.
-        # The mean square of the larger of regressor and instrument: the step stays bounded by both.
-        square = np.maximum(phi * phi, zeta * zeta)
-        if not np.all(self._power_started):  # a (re)start: the first sample is its own mean square
-            np.copyto(self._power, square, where=~self._power_started[..., None])
-            self._power_started[...] = True
-        self._power += self._noise_alpha * (square - self._power)
         scale = self._scale
         # Each entry at least 1e-6 of the largest, so that an entry that is ~0 (an instrument in hover)
         # is not divided by ~0.

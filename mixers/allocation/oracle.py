@@ -69,7 +69,7 @@ class OracleAllocator:
               where: np.ndarray | None = None) -> None:
         """Knows the truth: nothing to learn."""
 
-    def interrupt(self) -> None:
+    def interrupt(self, members: np.ndarray | None = None) -> None:
         """Nothing learns."""
 
     def reset(self) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..design import check_effectiveness_matrix
+from .desaturation import PriorityDesaturation
 
 
 class PseudoInverseAllocator:
@@ -19,19 +20,22 @@ class PseudoInverseAllocator:
         Virtual effectiveness matrix (``M`` or ``M_T``), full row rank.
     """
 
-    def __init__(self, M: np.ndarray) -> None:
+    def __init__(self, M: np.ndarray, *, desaturation: PriorityDesaturation | None = None) -> None:
         M = check_effectiveness_matrix(M)
         self._pinv = np.linalg.pinv(M)
         self._zeros = np.zeros_like(self._pinv)
+        self.desaturation = desaturation
+        self._unallocated = np.zeros(M.shape[0] if desaturation is None else desaturation.axes)
 
     @property
     def desaturates(self) -> bool:
-        """The controller clips ``u`` to the motor limits (see :class:`~mixers.allocation.base.Allocator`)."""
-        return False
+        """With a :class:`~mixers.allocation.desaturation.PriorityDesaturation` it keeps ``u`` within the limits
+        itself; otherwise the controller clips ``u`` (see :class:`~mixers.allocation.base.Allocator`)."""
+        return self.desaturation is not None
 
     @property
     def unallocated(self) -> np.ndarray:
-        return self._zeros[:0, 0]
+        return self._unallocated
 
     @property
     def axis_count(self) -> int:
@@ -51,13 +55,20 @@ class PseudoInverseAllocator:
         return self._zeros.copy()
 
     def allocate(self, v_d: np.ndarray, out: np.ndarray) -> np.ndarray:
-        return self._pinv.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
+        self._pinv.dot(v_d, out)  # np.matmul's BLAS call, half its overhead
+        desaturation = self.desaturation
+        if desaturation is not None:
+            if desaturation.within(out):
+                self._unallocated[...] = 0.0
+            else:
+                desaturation.desaturate(self._pinv, v_d, out, self._unallocated)
+        return out
 
     def adapt(self, eps: np.ndarray, v_prev: np.ndarray, normaliser: float | np.ndarray,
               where: np.ndarray | None = None) -> None:
         """The baseline does not learn."""
 
-    def interrupt(self) -> None:
+    def interrupt(self, members: np.ndarray | None = None) -> None:
         """Nothing learns, nothing to restart."""
 
     def reset(self) -> None:

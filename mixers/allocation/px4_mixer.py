@@ -298,7 +298,7 @@ class Px4Allocator:
               where: np.ndarray | None = None) -> None:
         """PX4's allocator does not learn."""
 
-    def interrupt(self) -> None:
+    def interrupt(self, members: np.ndarray | None = None) -> None:
         """Nothing learns, nothing to restart."""
 
     def reset(self) -> None:

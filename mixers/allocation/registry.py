@@ -65,7 +65,15 @@ class AllocatorRequest:
 
 
 def _pseudo_inverse(request: AllocatorRequest) -> Allocator:
-    return PseudoInverseAllocator(request.inputs.M_v)
+    return PseudoInverseAllocator(request.inputs.M_v, desaturation=_desaturation(request))
+
+
+def _desaturation(request: AllocatorRequest) -> PriorityDesaturation | None:
+    if not request.desaturate:
+        return None
+    if request.frame is None or request.u_min is None or request.u_max is None:
+        raise DesignError("allocation.desaturation: priority needs the frame and the motor limits")
+    return PriorityDesaturation(request.inputs, request.frame, request.u_min, request.u_max)
 
 
 def _adaptive(request: AllocatorRequest) -> Allocator:
@@ -73,13 +81,8 @@ def _adaptive(request: AllocatorRequest) -> Allocator:
         raise DesignError("eta0: required for the adaptive allocator")
     check_learning_rate(request.eta0, request.inputs.eta0_max, override=request.eta0_override)
     inputs = request.inputs
-    desaturation = None
-    if request.desaturate:
-        if request.frame is None or request.u_min is None or request.u_max is None:
-            raise DesignError("allocation.desaturation: priority needs the frame and the motor limits")
-        desaturation = PriorityDesaturation(inputs, request.frame, request.u_min, request.u_max)
     return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=request.eta0, theta_bound=request.theta_bound,
-                             learning=request.learning, desaturation=desaturation)
+                             learning=request.learning, desaturation=_desaturation(request))
 
 
 def _frame(request: AllocatorRequest, name: str) -> Frame:

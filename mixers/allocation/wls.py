@@ -369,7 +369,7 @@ class WlsAllocator:
         self._A = wls_matrix(self._G)
         self._A_pinv = np.linalg.pinv(self._A)
 
-    def interrupt(self) -> None:
+    def interrupt(self, members: np.ndarray | None = None) -> None:
         """A step without :meth:`adapt`: the acceleration filter restarts from the next sample."""
         if self.lms is not None:
             self._restart = True
