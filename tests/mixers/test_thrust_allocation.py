@@ -72,15 +72,18 @@ def test_auto_learning_rate_is_the_dead_beat_rule():
 def test_every_registered_allocator_reproduces_v_with_thrust(name, allocator):
     frame, design = design_for(name)
     inputs = thrust_inputs(design, frame)
-    built = build_allocator(allocator, AllocatorRequest(design=design, inputs=inputs, eta0=0.5 * inputs.eta0_max))
+    built = build_allocator(allocator, AllocatorRequest(design=design, inputs=inputs, frame=frame,
+                                                        eta0=0.5 * inputs.eta0_max))
     assert isinstance(built, Allocator)
     assert (built.axis_count, built.motor_count) == (4, frame.motor_count)
     assert built.theta_hat.shape == (frame.motor_count, 4)
     v = np.array([0.1, -0.2, 0.05, inputs.thrust_scale_per_N * inputs.thrust_N])
     u = built.allocate(v, np.empty(frame.motor_count))
-    assert_allclose(inputs.M_v @ u, v, rtol=1e-10)
+    # WLS's regulariser ||c|| leaves a few 1e-9 of the demand (measured 4.4e-9 on paper_hexacopter)
+    rtol = 1e-8 if allocator.startswith("wls") else 1e-10
+    assert_allclose(inputs.M_v @ u, v, rtol=rtol)
     # Absolute squared speeds: moments D^-1 v[:3], thrust v[3] / s.
-    assert_allclose(thrust_vector(frame) @ u, inputs.thrust_N, rtol=1e-10)
+    assert_allclose(thrust_vector(frame) @ u, inputs.thrust_N, rtol=rtol)
     expected_rate = 0.5 * inputs.eta0_max if allocator == "adaptive" else 0.0
     assert built.learning_rate == expected_rate
 
@@ -88,7 +91,8 @@ def test_every_registered_allocator_reproduces_v_with_thrust(name, allocator):
 def test_registry_refuses_unknown_names_and_missing_eta0():
     _, design = design_for("quad_x")
     request = AllocatorRequest(design=design, inputs=moment_inputs(design))
-    expected = r"allocation\.allocator: expected one of pseudo_inverse, adaptive, found 'lqr'"
+    expected = (r"allocation\.allocator: expected one of pseudo_inverse, adaptive, px4, ardupilot, wls, wls_lms, "
+                r"found 'lqr'")
     with pytest.raises(DesignError, match=expected):
         build_allocator("lqr", request)
     with pytest.raises(DesignError, match="eta0: required for the adaptive allocator"):
