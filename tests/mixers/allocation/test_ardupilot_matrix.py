@@ -1,4 +1,7 @@
-"""ArduPilot's matrix mixer behind the controller's virtual input (mixers.allocation.ardupilot_matrix)."""
+"""ArduPilot's matrix mixer behind the controller's virtual input (mixers.allocation.ardupilot_matrix).
+
+Tolerances of 1e-12 to 1e-15 allow rounding only (measured at most 1.9e-15 relative).
+"""
 
 import numpy as np
 import pytest

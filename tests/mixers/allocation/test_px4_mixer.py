@@ -1,4 +1,8 @@
-"""PX4's allocation (mixers.allocation.px4_mixer): effectiveness, normalisation, sequential desaturation."""
+"""PX4's allocation (mixers.allocation.px4_mixer): effectiveness, normalisation, sequential desaturation.
+
+Tolerances of 1e-12 to 1e-15 allow rounding only (measured at most 1.7e-15 relative; B M_n = diag(1/s) to
+8e-14 of its largest entry, 36 N).
+"""
 
 import math
 
@@ -16,12 +20,13 @@ from ..conftest import EXAMPLE_HEXA, rate_design
 
 
 def test_torque_units_of_the_example_hexa_are_438_and_195_mNm(example_hexa):
-    # baselines.md 1.4: sqrt(6) L T_max = 4.38 N m (roll, pitch), 6 KM T_max = 1.95 N m (yaw), to their 3 digits
+    # docs/reference.md section 8 (the baselines survey, 1.4): sqrt(6) L T_max = 4.38 N m (roll, pitch),
+    # 6 KM T_max = 1.95 N m (yaw), to their 3 digits
     units = px4_mix(example_hexa).torque_units_Nm
     assert_allclose(units, [4.38, 4.38, 1.95], rtol=0, atol=0.005)
     # and exactly the closed forms (rounding only: measured 4e-16 relative)
     assert_allclose(units, [math.sqrt(6) * 0.275 * 6.5] * 2 + [6 * 0.05 * 6.5], rtol=1e-14)
-    # stock gains in N m: Kp = 0.15 * 4.38 = 0.657 N m s/rad, I-limit 0.3 * 4.38 = 1.31 N m (baselines.md 1.4)
+    # stock gains in N m: Kp = 0.15 * 4.38 = 0.657 N m s/rad, I-limit 0.3 * 4.38 = 1.31 N m (the same section)
     assert 0.15 * units[0] == pytest.approx(0.657, abs=5e-4) and 0.3 * units[0] == pytest.approx(1.31, abs=5e-3)
 
 

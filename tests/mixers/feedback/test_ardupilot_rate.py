@@ -1,4 +1,7 @@
-"""ArduPilot's rate loop (mixers.feedback.ardupilot_rate): AC_PID by hand, as the personality runs it, in N m."""
+"""ArduPilot's rate loop (mixers.feedback.ardupilot_rate): AC_PID by hand, as the personality runs it, in N m.
+
+Tolerances of 1e-14 and 1e-15 allow rounding only (measured at most 1.7e-16 relative).
+"""
 
 import math
 
@@ -22,7 +25,8 @@ DT = 0.0025
 
 
 def test_torque_units_of_the_example_hexa(example_hexa):
-    # baselines.md 2.2: 1.5 L T_max = 2.68, sqrt(3) L T_max = 3.10, 3 KM T_max = 0.975 N m (3 digits)
+    # docs/reference.md section 8 (the baselines survey, 2.2): 1.5 L T_max = 2.68, sqrt(3) L T_max = 3.10,
+    # 3 KM T_max = 0.975 N m (3 digits)
     units = ardupilot_torque_units(example_hexa)
     assert_allclose(units, [2.68, 3.10, 0.975], rtol=0, atol=0.005)
     assert_allclose(units, [1.5 * 0.275 * 6.5, math.sqrt(3) * 0.275 * 6.5, 3 * 0.05 * 6.5], rtol=1e-14)

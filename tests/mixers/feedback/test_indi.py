@@ -1,4 +1,7 @@
-"""INDI (mixers.feedback.indi): the virtual increment form equals Paparazzi's actuator-increment form."""
+"""INDI (mixers.feedback.indi): the virtual increment form equals Paparazzi's actuator-increment form.
+
+Tolerances of 1e-12 to 1e-15 allow rounding only (measured at most 2.1e-16 relative, the identity 3e-15).
+"""
 
 import math
 

@@ -1,4 +1,8 @@
-"""PX4's rate controller (mixers.feedback.px4_rate): one step by hand, the I-term factor, anti-windup, filters."""
+"""PX4's rate controller (mixers.feedback.px4_rate): one step by hand, the I-term factor, anti-windup, filters.
+
+Tolerances of 1e-12 to 1e-15 on hand-derived values allow rounding only: the same operations in another
+order (measured at most 2.6e-15 relative).
+"""
 
 import math
 
