@@ -79,8 +79,10 @@ class RateGains:
     filt_d_hz: float = 20.0
 
 
-def ardupilot_rate_gains(parameters: Mapping[str, float] | None = None) -> tuple[RateGains, RateGains, RateGains]:
-    """:data:`ARDUPILOT_RATE_DEFAULTS` overridden by ``parameters`` (ArduPilot names), per axis.
+def ardupilot_rate_gains(parameters: Mapping[str, float] | None = None, *,
+                         where: str = "controller.parameters") -> tuple[RateGains, RateGains, RateGains]:
+    """:data:`ARDUPILOT_RATE_DEFAULTS` overridden by ``parameters`` (ArduPilot names), per axis; ``where``
+    names them in errors.
 
     Raises
     ------
@@ -90,11 +92,11 @@ def ardupilot_rate_gains(parameters: Mapping[str, float] | None = None) -> tuple
     values = dict(ARDUPILOT_RATE_DEFAULTS)
     for name, value in (parameters or {}).items():
         if name not in ARDUPILOT_RATE_DEFAULTS:
-            raise DesignError(f"controller.parameters.{name}: not a parameter of ardupilot_rate")
+            raise DesignError(f"{where}.{name}: not a parameter of ardupilot_rate")
         values[name] = float(value)
     for name, value in values.items():
         if not math.isfinite(value) or value < 0.0:
-            raise DesignError(f"controller.parameters.{name}: expected a finite number >= 0, found {value!r}")
+            raise DesignError(f"{where}.{name}: expected a finite number >= 0, found {value!r}")
 
     def axis(name: str) -> RateGains:
         value = {key: values[f"ATC_RAT_{name}_{key}"] for key in _KEYS}

@@ -73,7 +73,7 @@ DEFAULT_PARAMETERS: dict[str, float] = {
 
 def _gains(parameters: dict[str, float]) -> tuple[RateGains, RateGains, RateGains]:
     return ardupilot_rate_gains({name: value for name, value in parameters.items()
-                                 if name in ARDUPILOT_RATE_DEFAULTS})
+                                 if name in ARDUPILOT_RATE_DEFAULTS}, where="--param")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
