@@ -51,10 +51,11 @@ Units and what differs from Paparazzi
 -------------------------------------
 SI inside: ``J`` is the frame's inertia (kg m^2), so ``G^+`` never appears in the law: the allocator
 inverts the moments. ``Kw`` in 1/s (gains on the rate error, 25/25/12 by default: the set of
-baselines.md 5.3; Paparazzi airframes define their own, there is no code default). The rotor-inertia
-term ``G2`` is not modelled (the plant has none). ``nu`` uses the measured (already sensor-filtered)
-rate ``x``; the synchronisation filter starts at 0 as Paparazzi's does, the optional first-order rate
-filter at the first rate. Works for one vehicle or a batch (``shape`` leading axes).
+the baselines survey, docs/reference.md section 8; Paparazzi airframes define their own, there is
+no code default). The rotor-inertia term ``G2`` is not modelled (the plant has none). ``nu`` uses
+the measured (already sensor-filtered) rate ``x``; the synchronisation filter starts at 0 as
+Paparazzi's does, the optional first-order rate filter at the first rate. Works for one vehicle or a
+batch (``shape`` leading axes).
 """
 
 from __future__ import annotations

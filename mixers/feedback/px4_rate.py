@@ -143,7 +143,7 @@ def alpha_filter_coefficient(dt_s: float, cutoff_hz: float) -> float:
 
 def bandwidth_matched_parameters(frame: Frame, torque_units_Nm: np.ndarray,
                                  omega_m_rad_s: float | np.ndarray) -> dict[str, float]:
-    """PX4 gains whose rate loop has the bandwidth ``omega_m`` of a reference model (baselines B1b).
+    """PX4 gains whose rate loop has the bandwidth ``omega_m`` of a reference model (docs/baselines.md, B1b).
 
     ``tau_unit Kp / J = omega_m`` (the P loop's crossover on the rigid body ``J w' = tau``),
     ``Ki = Kp omega_m / 8`` (a design choice, not a PX4 value), D, FF, K, INT_LIM and the filters stock.
