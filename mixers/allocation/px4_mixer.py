@@ -120,6 +120,11 @@ def px4_mix(frame: Frame) -> Px4Mix:
     array([3.1615, 3.1615, 0.5763])
     """
     B = px4_effectiveness(frame)
+    dropped = [axis for axis, row in zip(("roll", "pitch", "yaw"), B[:3], strict=True) if not row.any()]
+    if dropped:
+        raise DesignError(f"frame '{frame.name}': PX4's allocator drops the {', '.join(dropped)} row(s): every "
+                          f"entry is within {_WEAK_ROW} N m per unit command (CT = {np.abs(B[5]).max():.3g} N), "
+                          "so it cannot control this frame")
     M = np.linalg.pinv(B)
     scale = np.ones(6)
     roll_pitch = []

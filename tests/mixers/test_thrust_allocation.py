@@ -8,10 +8,18 @@ from numpy.testing import assert_allclose
 
 from mixers.actuation import MotorCommandMap, SquaredSpeeds
 from mixers.allocation import ALLOCATORS, Allocator, AllocatorRequest, build_allocator
+from mixers.allocation.px4_mixer import px4_effectiveness
 from mixers.controller import make_controller
 from mixers.design import ETA0_MAX_FRACTION, learning_rate_bound, m_star, make_design
 from mixers.errors import ConfigError, DesignError
-from mixers.geometry import GRAVITY_M_S2, effectiveness_matrix, load_frame, shipped_frames, thrust_vector
+from mixers.geometry import (
+    GRAVITY_M_S2,
+    effectiveness_matrix,
+    hover_speed_squared,
+    load_frame,
+    shipped_frames,
+    thrust_vector,
+)
 from mixers.scenario import load_scenario, scenario_from_mapping
 from mixers.virtual_inputs import auto_learning_rate, moment_inputs, thrust_inputs, virtual_inputs
 
@@ -72,12 +80,21 @@ def test_auto_learning_rate_is_the_dead_beat_rule():
 def test_every_registered_allocator_reproduces_v_with_thrust(name, allocator):
     frame, design = design_for(name)
     inputs = thrust_inputs(design, frame)
-    built = build_allocator(allocator, AllocatorRequest(design=design, inputs=inputs, frame=frame,
-                                                        eta0=0.5 * inputs.eta0_max))
+    request = AllocatorRequest(design=design, inputs=inputs, frame=frame, eta0=0.5 * inputs.eta0_max)
+    if allocator == "px4" and not np.all(np.any(px4_effectiveness(frame)[:3] != 0.0, axis=1)):
+        # PX4 zeroes every row whose entries are all within 0.05 (crazyflie21: CT 0.159 N, all three moments)
+        with pytest.raises(DesignError, match="PX4's allocator drops the"):
+            build_allocator(allocator, request)
+        return
+    built = build_allocator(allocator, request)
     assert isinstance(built, Allocator)
     assert (built.axis_count, built.motor_count) == (4, frame.motor_count)
     assert built.theta_hat.shape == (frame.motor_count, 4)
-    v = np.array([0.1, -0.2, 0.05, inputs.thrust_scale_per_N * inputs.thrust_N])
+    # Moments well within the frame's authority (a fifteenth of a tenth of the weakest axis' moment at hover),
+    # so that the allocators that desaturate give them whole (hex_x: [0.016, -0.031, 0.008] N m).
+    authority_Nm = 0.1 * np.abs(effectiveness_matrix(frame)).sum(axis=1).min() * hover_speed_squared(frame).mean()
+    v = np.append(inputs.moment_scale * np.array([1.0, -2.0, 0.5]) * authority_Nm / 1.5,
+                  inputs.thrust_scale_per_N * inputs.thrust_N)
     u = built.allocate(v, np.empty(frame.motor_count))
     # WLS's regulariser ||c|| leaves a few 1e-9 of the demand (measured 4.4e-9 on paper_hexacopter)
     rtol = 1e-8 if allocator.startswith("wls") else 1e-10

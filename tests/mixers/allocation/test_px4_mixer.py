@@ -44,7 +44,7 @@ def test_weak_rows_are_zeroed():
     weak = dict(EXAMPLE_HEXA, drag_coefficient=0.04 / 6.5 * 6.5e-6)
     frame = frame_from_mapping(weak)
     assert np.all(px4_effectiveness(frame)[2] == 0.0)
-    with pytest.raises(DesignError, match="roll, pitch and yaw need a positive scale"):
+    with pytest.raises(DesignError, match=r"PX4's allocator drops the yaw row\(s\): every entry is within 0.05"):
         px4_mix(frame)
 
 
