@@ -41,16 +41,19 @@ NOISES_DEG_S = (0.0, 1.0)
 SETTLE_DEG_S = 2.0
 FAULT_S = 5.0
 
-#: label -> (feedback, allocator or None for the law's own, eta0, bandwidth-matched PX4 gains)
-CONTROLLERS: dict[str, tuple[str, str | None, str | None, bool]] = {
-    "R0 reference model + pseudo-inverse (no integrator)": ("reference_model", "pseudo_inverse", None, False),
-    "product: reference model + adaptive": ("reference_model", "adaptive", "auto", False),
-    "B1a PX4 rate PID + PX4 allocator (stock)": ("px4_rate", None, None, False),
-    "B1b PX4, bandwidth-matched to the reference model": ("px4_rate", None, None, True),
-    "PX4 rate PID + adaptive allocation": ("px4_rate", "adaptive", "auto", False),
-    "B3 ArduPilot AC_PID + AP_MotorsMatrix (stock)": ("ardupilot_rate", None, None, False),
-    "B2 INDI + WLS (fixed G)": ("indi", None, None, False),
-    "B2a INDI + WLS with LMS (Paparazzi's bound 2)": ("indi", "wls_lms", None, False),
+#: label -> (feedback, allocator or None for the law's own, adaptation overrides, bandwidth-matched PX4 gains)
+CONTROLLERS: dict[str, tuple[str, str | None, dict[str, object], bool]] = {
+    "R0 reference model + pseudo-inverse (no integrator)": ("reference_model", "pseudo_inverse", {}, False),
+    "product: reference model + adaptive": ("reference_model", "adaptive", {"eta0": "auto"}, False),
+    "product, filtered law (10f)": ("reference_model", "adaptive", {"eta0": "auto", "law": "filtered"}, False),
+    "B1a PX4 rate PID + PX4 allocator (stock)": ("px4_rate", None, {}, False),
+    "B1b PX4, bandwidth-matched to the reference model": ("px4_rate", None, {}, True),
+    "PX4 rate PID + adaptive allocation": ("px4_rate", "adaptive", {"eta0": "auto"}, False),
+    "PX4 rate PID + adaptive, filtered law (10f)": ("px4_rate", "adaptive", {"eta0": "auto", "law": "filtered"},
+                                                    False),
+    "B3 ArduPilot AC_PID + AP_MotorsMatrix (stock)": ("ardupilot_rate", None, {}, False),
+    "B2 INDI + WLS (fixed G)": ("indi", None, {}, False),
+    "B2a INDI + WLS with LMS (Paparazzi's bound 2)": ("indi", "wls_lms", {}, False),
 }
 
 
@@ -85,7 +88,7 @@ SURVEY_FAULT_S = 1.0
 def variant(base: str, label: str, noise_deg_s: float, eta: float, duration_s: float | None,
             fault_s: float = FAULT_S, vehicle: str | None = None) -> dict:
     """The scenario mapping of one run."""
-    feedback, allocator, eta0, matched = CONTROLLERS[label]
+    feedback, allocator, adaptation, matched = CONTROLLERS[label]
     mapping = copy.deepcopy(load_yaml_mapping(resolve_scenario_path(base), "scenario"))
     if vehicle is not None:
         mapping["vehicle"] = vehicle
@@ -95,8 +98,7 @@ def variant(base: str, label: str, noise_deg_s: float, eta: float, duration_s: f
     allocation.pop("allocator", None)
     if allocator is not None:
         allocation["allocator"] = allocator
-    if eta0 is not None:
-        mapping["adaptation"]["eta0"] = eta0
+    mapping["adaptation"].update(adaptation)
     mapping.setdefault("simulation", {})["gyro_noise_deg_s"] = noise_deg_s
     mapping["faults"] = [{"time_s": fault_s, "motor": 1, "effectiveness": eta}]
     if duration_s is not None:
@@ -173,8 +175,9 @@ def survey(scenarios: Path | None) -> None:
 
 
 def _stem(label: str) -> str:
-    feedback, allocator, _, matched = CONTROLLERS[label]
-    return f"{feedback}_{allocator or 'own'}{'_matched' if matched else ''}"
+    feedback, allocator, adaptation, matched = CONTROLLERS[label]
+    law = f"_{adaptation['law']}" if "law" in adaptation else ""
+    return f"{feedback}_{allocator or 'own'}{law}{'_matched' if matched else ''}"
 
 
 def main() -> None:

@@ -37,9 +37,11 @@ class TrueRates:
         self.plant.step(u, effectiveness, speeds)
 
 
-def fly(base: str, feedback: str, allocator: str | None = None, *, eta: float = 0.7, duration_s: float = 12.0):
+def fly(base: str, feedback: str, allocator: str | None = None, *, eta: float = 0.7, duration_s: float = 12.0,
+        adaptation: dict | None = None):
     """(scenario, controller, trajectory, true error deg/s per step) of one hover run with motor 1 at ``eta``."""
     mapping = copy.deepcopy(load_yaml_mapping(resolve_scenario_path(base), "scenario"))
+    mapping["adaptation"].update(adaptation or {})
     mapping["controller"] = {"feedback": feedback}
     mapping["allocation"].pop("allocator", None)
     if allocator is not None:
@@ -109,3 +111,12 @@ def test_px4_rate_with_the_adaptive_allocation_behind_it_flies_the_paper_hexacop
 def test_px4_rate_with_the_adaptive_allocation_holds_hex_x():
     _, _, trajectory, error = fly("hover_motor_fault_hex_x", "px4_rate", "adaptive")
     assert peak_and_settle(trajectory, error)[0] < 20.0
+
+
+def test_px4_rate_with_the_filtered_adaptive_law_flies_hex_x():
+    _, controller, trajectory, error = fly("hover_motor_fault_hex_x", "px4_rate", "adaptive",
+                                           adaptation={"law": "filtered"})
+    assert controller.allocator.learning_rate > 0.0
+    peak, settle = peak_and_settle(trajectory, error)
+    # measured 17.65 deg/s (PX4 alone 17.81), 2.78 s, 0.121 deg/s at 12 s (PX4 alone 0.134)
+    assert peak < 21.5 and settle < 3.4 and error[-1] < 0.15
