@@ -15,7 +15,8 @@ rotor axis ``a = (0, 0, -1)`` (FRD, thrust up), position ``p_i``::
 with ``CA_ROTORn_CT = k_l w_max^2`` (thrust at full command, N) and ``CA_ROTORn_KM = spin k_d / k_l``
 (m; positive for a counter-clockwise rotor). So ``B[0:3] = w_max^2 M`` (:func:`mixers.geometry.effectiveness_matrix`)
 and ``B[5] = -w_max^2 k_l``. Any row whose entries are all ``|B| <= 0.05`` is zeroed (``ControlAllocator.cpp
-@009c3002``): thrust_x and thrust_y for a planar multirotor.
+@009c3002``): thrust_x and thrust_y for a planar multirotor; a frame small enough to lose a moment row
+this way (``crazyflie21``: CT = 0.159 N, every moment row) is refused, as PX4 could not control it.
 
 Normalised mix (``ControlAllocationPseudoInverse.cpp @a9210cd3``)
 -----------------------------------------------------------------
