@@ -41,14 +41,15 @@ NOISES_DEG_S = (0.0, 1.0)
 SETTLE_DEG_S = 2.0
 FAULT_S = 5.0
 
-#: label -> (feedback, allocator or None for the law's own, adaptation overrides, bandwidth-matched PX4 gains)
+#: label -> (feedback, allocator or None for the law's own, adaptation overrides, bandwidth-matched PX4 gains).
+#: The product's rows name their learning rule: (10w), the default of moments_and_thrust when measured.
 CONTROLLERS: dict[str, tuple[str, str | None, dict[str, object], bool]] = {
     "R0 reference model + pseudo-inverse (no integrator)": ("reference_model", "pseudo_inverse", {}, False),
-    "product: reference model + adaptive": ("reference_model", "adaptive", {"eta0": "auto"}, False),
+    "product: reference model + adaptive": ("reference_model", "adaptive", {"eta0": "auto", "law": "windowed"}, False),
     "product, filtered law (10f)": ("reference_model", "adaptive", {"eta0": "auto", "law": "filtered"}, False),
     "B1a PX4 rate PID + PX4 allocator (stock)": ("px4_rate", None, {}, False),
     "B1b PX4, bandwidth-matched to the reference model": ("px4_rate", None, {}, True),
-    "PX4 rate PID + adaptive allocation": ("px4_rate", "adaptive", {"eta0": "auto"}, False),
+    "PX4 rate PID + adaptive allocation": ("px4_rate", "adaptive", {"eta0": "auto", "law": "windowed"}, False),
     "PX4 rate PID + adaptive, filtered law (10f)": ("px4_rate", "adaptive", {"eta0": "auto", "law": "filtered"},
                                                     False),
     "B3 ArduPilot AC_PID + AP_MotorsMatrix (stock)": ("ardupilot_rate", None, {}, False),

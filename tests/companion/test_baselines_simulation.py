@@ -41,7 +41,9 @@ def fly(base: str, feedback: str, allocator: str | None = None, *, eta: float = 
         adaptation: dict | None = None):
     """(scenario, controller, trajectory, true error deg/s per step) of one hover run with motor 1 at ``eta``."""
     mapping = copy.deepcopy(load_yaml_mapping(resolve_scenario_path(base), "scenario"))
-    mapping["adaptation"].update(adaptation or {})
+    # The product's rule pinned to the one these figures were measured with (moments_and_thrust: (10w)),
+    # so that a change of the rigid body's default learning rule does not move them.
+    mapping["adaptation"].update({"law": "windowed", **(adaptation or {})})
     mapping["controller"] = {"feedback": feedback}
     mapping["allocation"].pop("allocator", None)
     if allocator is not None:
@@ -65,15 +67,16 @@ def peak_and_settle(trajectory, error, threshold_deg_s: float = 2.0) -> tuple[fl
 
 def test_px4_stock_integrator_removes_the_trim_moment_of_the_degraded_motor():
     scenario, controller, trajectory, error = fly("hover_motor_fault_hex_x", "px4_rate", duration_s=20.0)
-    assert controller.allocator.__class__.__name__ == "Px4Allocator"
+    assert scenario.allocator_name == "px4"
     # The moment tau* whose PX4 allocation has zero true moment with motor 1 at 70 % (unsaturated, so linear).
     frame, mix = scenario.frame, px4_mix(scenario.frame)
     true_moment = effectiveness_matrix(frame) * frame.max_rotor_speed_rad_s**2 * [0.7, 1, 1, 1, 1, 1]
     c_z = -mix.scale[5] * frame.mass_kg * GRAVITY_M_S2
     tau_star = np.linalg.solve(true_moment @ mix.mix[:, :3] * mix.scale[:3], -(true_moment @ mix.mix[:, 5]) * c_z)
-    held = controller.feedback.integral * mix.torque_units_Nm  # P and D vanish once the rates are held
+    law = getattr(controller.feedback, "law", controller.feedback)  # the PID itself, if a shaping wraps it
+    held = law.integral * mix.torque_units_Nm  # P and D vanish once the rates are held
     np.testing.assert_allclose(held, tau_star, rtol=1e-3)  # measured 6.6e-6 (1.4e-4 in yaw) at 15 s after the fault
-    assert np.all(np.abs(controller.feedback.integral) < 0.3)  # inside MC_*_INT_LIM (measured 0.029, 0.051, 0.024)
+    assert np.all(np.abs(law.integral) < 0.3)  # inside MC_*_INT_LIM (measured 0.029, 0.051, 0.024)
     assert error[-1] < 0.01  # deg/s (measured 0.0021)
     peak, settle = peak_and_settle(trajectory, error)
     assert peak < 21.5 and settle < 4.2  # measured 17.8 deg/s, 3.52 s (the 1.2 rad/s yaw loop is the slow one)

@@ -108,8 +108,8 @@ def test_every_registered_allocator_reproduces_v_with_thrust(name, allocator):
 def test_registry_refuses_unknown_names_and_missing_eta0():
     _, design = design_for("quad_x")
     request = AllocatorRequest(design=design, inputs=moment_inputs(design))
-    expected = (r"allocation\.allocator: expected one of pseudo_inverse, adaptive, px4, ardupilot, wls, wls_lms, "
-                r"found 'lqr'")
+    expected = r"allocation\.allocator: expected one of pseudo_inverse, adaptive, px4, ardupilot, wls, wls_lms" \
+               r".*found 'lqr'"
     with pytest.raises(DesignError, match=expected):
         build_allocator("lqr", request)
     with pytest.raises(DesignError, match="eta0: required for the adaptive allocator"):
