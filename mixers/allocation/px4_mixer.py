@@ -15,7 +15,8 @@ rotor axis ``a = (0, 0, -1)`` (FRD, thrust up), position ``p_i``::
 with ``CA_ROTORn_CT = k_l w_max^2`` (thrust at full command, N) and ``CA_ROTORn_KM = spin k_d / k_l``
 (m; positive for a counter-clockwise rotor). So ``B[0:3] = w_max^2 M`` (:func:`mixers.geometry.effectiveness_matrix`)
 and ``B[5] = -w_max^2 k_l``. Any row whose entries are all ``|B| <= 0.05`` is zeroed (``ControlAllocator.cpp
-@009c3002``): thrust_x and thrust_y for a planar multirotor.
+@009c3002``): thrust_x and thrust_y for a planar multirotor; a frame small enough to lose a moment row
+this way (``crazyflie21``: CT = 0.159 N, every moment row) is refused, as PX4 could not control it.
 
 Normalised mix (``ControlAllocationPseudoInverse.cpp @a9210cd3``)
 -----------------------------------------------------------------
@@ -120,6 +121,11 @@ def px4_mix(frame: Frame) -> Px4Mix:
     array([3.1615, 3.1615, 0.5763])
     """
     B = px4_effectiveness(frame)
+    dropped = [axis for axis, row in zip(("roll", "pitch", "yaw"), B[:3], strict=True) if not row.any()]
+    if dropped:
+        raise DesignError(f"frame '{frame.name}': PX4's allocator drops the {', '.join(dropped)} row(s): every "
+                          f"entry is within {_WEAK_ROW} N m per unit command (CT = {np.abs(B[5]).max():.3g} N), "
+                          "so it cannot control this frame")
     M = np.linalg.pinv(B)
     scale = np.ones(6)
     roll_pitch = []
