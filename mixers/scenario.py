@@ -349,14 +349,15 @@ class Scenario:
             feedback = ShapedFeedback(feedback, design, shape)
         return feedback
 
-    def fallback(self, design: Design, controller: RateController) -> tuple[Allocator, FeedbackLaw | None]:
+    def fallback(self, design: Design, controller: RateController) -> tuple[Allocator, FeedbackLaw | None, str]:
         """What flies while the adaptation monitor has frozen the law (:mod:`mixers.safe_adaptation`): the
         feedback law's own autopilot allocator, nominal (INDI's priority allocation, PX4's desaturation), behind
         the same feedback law (its integrator or increments hold a degraded motor's trim); for the paper's
         reference model, which has none, PX4's rate controller and allocator on the rigid body (the bare
         pseudo-inverse flipped a degraded rigid body, 114-180 deg) and the pseudo-inverse on the linear model.
 
-        Returns ``(allocator, feedback)``; ``feedback`` is None when the controller's own stays."""
+        Returns ``(allocator, feedback, description)``; ``feedback`` is None when the controller's own stays,
+        ``description`` says what flies (for STATUSTEXT)."""
         inputs = controller.inputs
         command_map = self.command_map()
         limits = (None, None) if command_map is None else command_map.limits(inputs.speeds)
@@ -364,12 +365,14 @@ class Scenario:
         feedback: FeedbackLaw | None = None
         if name == "adaptive":
             if self.model != "rigid_body":
-                return build_allocator("pseudo_inverse", AllocatorRequest(design=design, inputs=inputs)), None
+                return (build_allocator("pseudo_inverse", AllocatorRequest(design=design, inputs=inputs)), None,
+                        "fixed pseudo-inverse allocation")
             name = FEEDBACK_LAWS["px4_rate"].allocator
             feedback = build_feedback("px4_rate", FeedbackRequest(design=design, frame=self.frame))
         allocator = build_allocator(name, AllocatorRequest(design=design, inputs=inputs, frame=self.frame,
                                                            u_min=limits[0], u_max=limits[1]))
-        return allocator, feedback
+        law = self.control.feedback if feedback is None else "px4_rate"
+        return allocator, feedback, f"fixed {name} allocation behind {law}"
 
     def fault_schedule(self) -> FaultSchedule:
         return FaultSchedule(self.effectiveness, self.faults)

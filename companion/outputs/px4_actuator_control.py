@@ -65,7 +65,7 @@ class Px4ActuatorControl:
 
     def __init__(self, *, controller: RateController, command_map: MotorCommandMap, telemetry: str,
                  actuator_group: int, mass_kg: float | None, rate_hz: float,
-                 fallback: tuple[Allocator, FeedbackLaw | None] | None = None) -> None:
+                 fallback: tuple[Allocator, FeedbackLaw | None, str] | None = None) -> None:
         l = command_map.motor_count
         groups = -(-l // CONTROLS_PER_GROUP)
         if actuator_group + groups - 1 > _MAX_GROUP:
@@ -75,11 +75,10 @@ class Px4ActuatorControl:
         self.command_map = command_map
         self._adaptive = controller.allocator
         self._feedback = controller.feedback
-        self._fixed, self._fallback_feedback = (PseudoInverseAllocator(controller.inputs.M_v), None) \
-            if fallback is None else fallback
-        law = self._feedback if self._fallback_feedback is None else self._fallback_feedback
-        #: What flies while adaptation is frozen, for STATUSTEXT.
-        self.fallback_allocation = f"fixed {type(self._fixed).__name__} allocation behind {law.name}"
+        #: What flies while adaptation is frozen; fallback_allocation says it in STATUSTEXT.
+        self._fixed, self._fallback_feedback, self.fallback_allocation = (
+            (PseudoInverseAllocator(controller.inputs.M_v), None, "fixed pseudo-inverse allocation")
+            if fallback is None else fallback)
         bound = getattr(controller.allocator, "theta_bound", None)
         self.safe_radius = bound if bound is not None else default_theta_radius(controller.inputs.M_v)
         self.applied_u = np.zeros(command_map.motor_count)

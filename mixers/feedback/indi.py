@@ -207,6 +207,11 @@ class IndiFeedback:
         return self._e
 
     @property
+    def bandwidth_rad_s(self) -> np.ndarray:
+        """The rate loop's bandwidth per axis (rad/s): the reference-rate gain Kw, (3,)."""
+        return self._kw
+
+    @property
     def angular_acceleration(self) -> np.ndarray:
         """``wdot_f(k)`` (rad/s^2) of the last step, shape (..., 3); a view."""
         return self._wdot

@@ -120,7 +120,8 @@ def test_px4_rate_with_the_filtered_adaptive_law_flies_hex_x():
     _, controller, trajectory, error = fly("hover_motor_fault_hex_x", "px4_rate", "adaptive",
                                            adaptation={"law": "filtered"})
     assert controller.allocator.learning_rate > 0.0
-    peak, _ = peak_and_settle(trajectory, error)
-    # measured 17.65 deg/s (PX4 alone 17.81) and at most 0.148 deg/s over the last second (PX4 alone: 0.134 at 12 s).
-    # Its settling (2.78 s here) is left to docs/baselines.md: (10f) is being reworked on main (4.98 s there).
-    assert peak < 21.5 and error[trajectory.t_s >= trajectory.t_s[-1] - 1.0].max() < 0.3
+    # measured 17.80 deg/s (PX4 alone 17.81), settling to 2 deg/s 4.97 s after the fault (PX4 alone 3.52) and at
+    # most 1.79 deg/s over the last second (PX4 alone 0.134 at 12 s; 0.33 at 25 s): the allocation takes the
+    # trim over from PX4's integrator slowly, a tail that PX4 alone does not have (docs/baselines.md).
+    peak, settle = peak_and_settle(trajectory, error)
+    assert peak < 21.5 and settle < 6.0 and error[trajectory.t_s >= trajectory.t_s[-1] - 1.0].max() < 2.2

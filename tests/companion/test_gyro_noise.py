@@ -1,4 +1,4 @@
-"""Gyro noise and the noise-robust update law of mixers.allocation.noise_robust (docs/thrust_allocation.md,
+"""Gyro noise and the windowed noise-robust update law of mixers.allocation.noise_robust (docs/thrust_allocation.md,
 'Gyro noise'): the hover and square-fault targets with 0.2 deg/s (1 sigma) of white gyro noise on both frames,
 no drift over a long noisy hover, the law's own Lyapunov statements, and the options' parsing."""
 
@@ -11,13 +11,27 @@ from companion.simulation import simulate
 from companion.trajectory import run_summary
 from mixers.allocation import AdaptiveAllocator
 from mixers.errors import ConfigError
-from mixers.scenario import Fault, load_scenario, scenario_from_mapping
+from mixers.scenario import ControllerChoice, Fault, load_scenario, scenario_from_mapping
 
 NOISE_DEG_S = 0.2
 #: ||e|| of a perfect controller is the noise itself, sqrt(3) sigma (rad/s); the final-error targets are a
 #: multiple of it (measured 0.97-1.9 times in the hover test, 1.4 in the square fault).
 NOISE_FLOOR_RAD_S = np.sqrt(3.0) * np.deg2rad(NOISE_DEG_S)
 FLOOR_MULTIPLE = 3.0
+
+
+def windowed(scenario):
+    """The controller this file is about: the paper's reference-model feedback with the windowed law (10w)/(10l)
+    and clipped commands (the rigid body's defaults are INDI and the filtered law now; tests/companion/
+    test_noise_baselines.py holds those)."""
+    return dataclasses.replace(
+        scenario, control=ControllerChoice(feedback="reference_model", product_default=False),
+        adaptation=dataclasses.replace(scenario.adaptation, law="windowed"),
+        allocation=dataclasses.replace(scenario.allocation, desaturation="clip"))
+
+
+def load(name):
+    return windowed(load_scenario(name))
 
 
 def with_options(scenario, *, gyro_noise_deg_s=None, faults=None, duration_s=None, **adaptation):
@@ -47,7 +61,7 @@ def fly(scenario):
 
 def hover_with_noise(name, motor):
     faults = (Fault(time_s=5.0, motor=motor, effectiveness=0.65),)
-    return with_options(load_scenario(name), gyro_noise_deg_s=NOISE_DEG_S, faults=faults)
+    return with_options(load(name), gyro_noise_deg_s=NOISE_DEG_S, faults=faults)
 
 
 def check_hover(summary, motor):
@@ -92,7 +106,7 @@ def test_hover_with_gyro_noise_each_motor(name, motor, request):
 def test_square_fault_with_gyro_noise(name):
     """Issue 9's RMS target with 0.2 deg/s of noise (measured RMS 0.0082 and 0.0089 rad/s), final ||e|| at the
     noise floor (measured 1.4 times it on both)."""
-    _, summary, _ = fly(with_options(load_scenario(name), gyro_noise_deg_s=NOISE_DEG_S))
+    _, summary, _ = fly(with_options(load(name), gyro_noise_deg_s=NOISE_DEG_S))
     assert summary["rms_error_rad_s"] < 0.05
     assert summary["final_error_rad_s"] < FLOOR_MULTIPLE * NOISE_FLOOR_RAD_S
 
@@ -101,11 +115,11 @@ def test_square_fault_with_gyro_noise(name):
 def test_no_drift_over_a_long_noisy_hover(name):
     """60 s of hover without a fault, 0.2 deg/s of noise: the one-step law's theta_hat drifts until the motors
     saturate and the vehicle spins up; the noise-robust law's stays below the norm the fault itself needs."""
-    noisy = with_options(load_scenario(name), gyro_noise_deg_s=NOISE_DEG_S, faults=(), duration_s=60.0)
+    noisy = with_options(load(name), gyro_noise_deg_s=NOISE_DEG_S, faults=(), duration_s=60.0)
     _, one_step, _ = fly(plain(noisy))
     assert one_step["final_error_rad_s"] > 10.0  # measured 107 and 177 rad/s
     trajectory, robust, _ = fly(noisy)
-    fault_trajectory, _, _ = fly(load_scenario(name))  # noise-free, motor 1 at 65 %
+    fault_trajectory, _, _ = fly(load(name))  # noise-free, motor 1 at 65 %
     needed = np.linalg.norm(fault_trajectory.theta_hat[-1])
     # ||theta_hat||_F per 10 s: stationary noise, no trend (measured RMS 0.71-0.76 and 0.96-1.08 times the norm
     # the fault needs in every segment, peaks 1.9-2.3 times it).
@@ -131,7 +145,7 @@ def parameter_lyapunov(scenario, trajectory, controller):
 
 
 def linear_thrust_form(name, **adaptation):
-    scenario = load_scenario(name)
+    scenario = load(name)
     scenario = dataclasses.replace(
         scenario, faults=(),  # the argument assumes a constant Lambda
         allocation=dataclasses.replace(scenario.allocation, axes="moments_and_thrust", allocator="adaptive"),
@@ -167,7 +181,7 @@ def test_leak_keeps_the_parameter_error_bounded(name, leak_time_s):
     assert np.isfinite(summary["final_error_rad_s"]) and summary["final_error_rad_s"] < 0.05
 
 
-BASE = {"vehicle": "paper_hexacopter", "rate_hz": 400, "duration_s": 1,
+BASE = {"vehicle": "paper_hexacopter", "rate_hz": 400, "duration_s": 1, "controller": {"feedback": "reference_model"},
         "reference_model": {"continuous_A": [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]},
         "reference": {"type": "constant", "value_deg_s": [0, 0, 0]}, "adaptation": {}}
 
@@ -177,7 +191,8 @@ def test_auto_is_the_paper_law_for_moments_and_robust_for_moments_and_thrust():
     assert moments.noise_robustness().is_plain
     allocator = moments.controller(moments.design()).allocator
     assert isinstance(allocator, AdaptiveAllocator) and allocator.learning is None
-    thrust = scenario_from_mapping({**BASE, "allocation": {"axes": "moments_and_thrust"}})
+    thrust = scenario_from_mapping({**BASE, "allocation": {"axes": "moments_and_thrust"},
+                                    "adaptation": {"law": "windowed"}})
     robust = thrust.noise_robustness()
     assert robust.window_steps == 2 and robust.leak_per_update == pytest.approx(2 / (400 * 0.3))
     # sqrt of the authority ratio: roll and pitch near 1, yaw much lower (measured 0.93, 1.0, 0.28).

@@ -276,6 +276,11 @@ def test_calm_leaves_seeded_runs_unchanged(name):
     to the last bit to the shipped scenario, and to the values printed on main before (to 1e-13, the CPU limit)."""
     mapping = load_yaml_mapping(resolve_scenario_path(name), "scenario")
     mapping["duration_s"] = 3.0
+    # The controller the values were printed with (the rigid body's defaults have changed since: INDI, the
+    # filtered law, priority desaturation): this test is about the plant.
+    mapping["controller"] = {"feedback": "reference_model"}
+    mapping["adaptation"] = {**mapping["adaptation"], "law": "windowed"}
+    mapping["allocation"] = {**mapping["allocation"], "desaturation": "clip"}
     runs = []
     for extra in ({}, CALM_KEYS):
         mapping["simulation"] = {**mapping["simulation"], "gyro_noise_deg_s": 0.2, "seed": 1, **extra}

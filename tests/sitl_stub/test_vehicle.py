@@ -409,10 +409,11 @@ def test_fallback_engages_after_timeout_and_releases_on_commands() -> None:
     for _ in range(200):
         vehicle.step()
         norms.append(np.linalg.norm(vehicle.rates_rad_s))
-    # Pseudo-inverse control towards zero rates with the reference model's poles (yaw: 0.1 1/s):
-    # the rates decay monotonically, at least as fast as exp(-0.1 t) over these 4 s.
-    assert np.all(np.diff(norms) <= 0.0)
+    # PX4's rate controller and allocator (stock gains) towards zero rates: over these 4 s the rates fall to
+    # 0.38 of the start (measured 0.0275 -> 0.0105 rad/s; 0.29 at 1 s, 0.25 at 2 s, the PID's slow yaw tail
+    # after that), below exp(-0.1 t) of the pseudo-inverse this replaced (0.67).
     assert norms[-1] < math.exp(-0.1 * 4.0) * norms[0]
+    assert min(norms[:60]) < 0.5 * norms[0]
     out = vehicle.receive(actuator(vehicle.applied_commands_norm.tolist()))
     assert vehicle.mode == "offboard" and vehicle.counters.fallback_releases == 1
     assert any(t.startswith("offboard: actuator commands resumed") for t in texts(out))
