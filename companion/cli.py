@@ -36,10 +36,11 @@ from mixers.scenario import load_scenario, resolve_scenario_path
 from mixers.virtual_inputs import thrust_inputs
 
 from .atomic import write_atomic
+from .baselines import first_fault_s, fly_baselines, true_rate_metrics
 from .bridge.command import add_bridge_parser
 from .config import ServiceConfig, SigningConfig, check_connect, load_config
 from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
-from .simulation import simulate
+from .simulation import offline_loop, simulate
 from .trajectory import PlottingUnavailableError, plot_trajectory, require_plotting, run_summary
 
 log = logging.getLogger("companion")
@@ -118,13 +119,18 @@ def _learning_rate_report(eta0: float, eta0_max: float) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    design = scenario.design()
-    controller = scenario.controller(design)
+    loop = offline_loop(scenario)
+    controller = loop[1]
     eta0, eta0_max = controller.allocator.learning_rate, controller.inputs.eta0_max
     _learning_rate_report(eta0, eta0_max)
-    trajectory = simulate(scenario, design=design, controller=controller)
-    summary = {"scenario": scenario.name, "model": scenario.model, "allocator": scenario.allocator_name,
-               "axes": controller.inputs.axes, **run_summary(trajectory, scenario, controller)}
+    trajectory = simulate(scenario, loop=loop)
+    summary = {"scenario": scenario.name, "model": scenario.model, "feedback": scenario.control.feedback,
+               "allocator": scenario.allocator_name, "axes": controller.inputs.axes,
+               **run_summary(trajectory, scenario, controller)}
+    if scenario.model == "rigid_body":
+        summary["true_rates"] = true_rate_metrics(trajectory, first_fault_s(scenario))
+        if not args.no_baselines:
+            summary["baselines"] = fly_baselines(scenario)
     if args.trajectory:
         trajectory.write_csv(args.trajectory)
         summary["trajectory"] = str(args.trajectory)
@@ -364,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate_p.add_argument("--json", action="store_true", help="print the summary as JSON")
     simulate_p.add_argument("--trajectory", metavar="OUT.csv", help="write t, x_i, xr_i, u_i per step")
     simulate_p.add_argument("--plot", metavar="OUT.png", help="plot rates, reference model and theta_hat")
+    simulate_p.add_argument("--no-baselines", action="store_true",
+                            help="rigid body: leave out the same run flown by px4_rate, indi and the oracle "
+                                 "(JSON 'baselines')")
     simulate_p.set_defaults(func=cmd_simulate)
 
     campaign = sub.add_parser("campaign", help="sweep a scenario over many cases (batch simulation) into a table")

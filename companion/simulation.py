@@ -82,12 +82,16 @@ def _sample(t_s: float, rates: np.ndarray, plant: RatePlant, highres: bool) -> m
 
 
 def simulate(scenario: Scenario, *, design: Design | None = None, controller: RateController | None = None,
-             plant: RatePlant | None = None, live_chain: bool = True) -> Trajectory:
-    """Run ``scenario`` offline; builds the design, controller and plant it names unless given."""
+             plant: RatePlant | None = None, live_chain: bool = True,
+             loop: tuple[ControlLoop, RateController] | None = None) -> Trajectory:
+    """Run ``scenario`` offline; builds the design, controller, plant and (``live_chain``) the loop it names
+    unless given (``loop``: from :func:`offline_loop`)."""
     design = scenario.design() if design is None else design
-    loop: ControlLoop | None = None
-    if live_chain:
-        loop, controller = offline_loop(scenario, controller)
+    chain: ControlLoop | None = None
+    if loop is not None:
+        chain, controller = loop
+    elif live_chain:
+        chain, controller = offline_loop(scenario, controller)
     elif controller is None:
         controller = scenario.controller(design)
     plant = make_plant(scenario) if plant is None else plant
@@ -104,7 +108,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     tilt = np.full(steps, np.nan)
     true_rates = np.full((steps, AXES), np.nan)
     command = np.zeros(l) if controller.inputs.speeds.value == "about_hover" else _hover(scenario)
-    highres = loop is not None and loop.config.telemetry == "highres_imu"
+    highres = chain is not None and chain.config.telemetry == "highres_imu"
     oracle = controller.allocator if isinstance(controller.allocator, OracleAllocator) else None
     for k in range(steps):
         effectiveness[k] = schedule.effectiveness_at(t_s[k])
@@ -118,26 +122,25 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
             tilt[k] = angle
         if hasattr(plant, "true_rates_rad_s"):
             true_rates[k] = plant.true_rates_rad_s
-        if loop is None:
+        if chain is None:
             if k == 0:
                 controller.resync(x[k])  # as the live loop: tracking starts from the first measured rates
             output = controller.step(x[k], r[k])
             command = output.u
         else:
-            answered = loop.counters.commands
-            loop.check_stale(float(t_s[k]))
-            loop.handle(_sample(float(t_s[k]), x[k], plant, highres), float(t_s[k]))
+            answered = chain.counters.commands
+            chain.check_stale(float(t_s[k]))
+            chain.handle(_sample(float(t_s[k]), x[k], plant, highres), float(t_s[k]))
             output = controller.output
-            if loop.counters.commands > answered:
+            if chain.counters.commands > answered:
                 command = output.u.copy()
         x_r[k] = output.x_r
         u[k] = command
         theta[k] = controller.theta_hat
         plant.step(u[k], effectiveness[k], output.speeds)
-    chain = None if loop is None else _chain_summary(loop)
     return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
                       speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt,
-                      true_rates_rad_s=true_rates, chain=chain)
+                      true_rates_rad_s=true_rates, chain=None if chain is None else _chain_summary(chain))
 
 
 def _hover(scenario: Scenario) -> np.ndarray:

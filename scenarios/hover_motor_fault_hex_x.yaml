@@ -7,8 +7,8 @@ vehicle: hex_x
 model: rigid_body
 rate_hz: 400
 duration_s: 35
-reference_model:
-  continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
+reference_model:                   # the desired response: an autopilot rate loop's bandwidth (PX4's stock
+  continuous_A: [[-20, 0, 0], [0, -20, 0], [0, 0, -10]]   # roll/pitch loop is 14-22 rad/s on these frames)
 reference:
   type: constant
   value_deg_s: [0, 0, 0]

@@ -4,8 +4,8 @@ vehicle: paper_hexacopter
 model: rigid_body
 rate_hz: 100
 duration_s: 200
-reference_model:
-  continuous_A: [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
+reference_model:                   # the desired response: an autopilot rate loop's bandwidth (PX4's stock
+  continuous_A: [[-20, 0, 0], [0, -20, 0], [0, 0, -10]]   # roll/pitch loop is 14-22 rad/s on these frames)
 reference:
   type: square
   amplitude_deg_s: [5, 5, 5]

@@ -39,8 +39,10 @@ ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 FLOAT32_TOLERANCE = 1e-5  # of each column's peak; see the module docstring
 
 
-def relative_to_peak(a, b):
-    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+def relative_to_peak(a, b, floor=1e-300):
+    """``max |a - b|`` over the larger of ``b``'s peak and ``floor`` (a column that stays ~0 is judged on the
+    floor's scale, not on its own vanishing peak)."""
+    return np.abs(a - b).max() / max(np.abs(b).max(), floor)
 
 
 def start_stub(scenario, connect, *args):
@@ -455,9 +457,11 @@ def test_demo_of_moments_and_thrust_on_the_rigid_body_equals_simulate(tmp_path):
     offline = simulate(scenario)
     live = read_trajectory_csv(tmp_path / "demo.csv")
     assert len(live["t"]) == scenario.step_count
+    # INDI holds the rates at ~1e-9 rad/s here: rates are judged on a 0.01 rad/s scale (the float32 commands
+    # move them by ~1e-12 rad/s; measured 3e-12).
     for i in range(3):
-        assert relative_to_peak(live[f"x_{i + 1}"], offline.x[:, i]) < FLOAT32_TOLERANCE
-        assert relative_to_peak(live[f"xr_{i + 1}"], offline.x_r[:, i]) < FLOAT32_TOLERANCE
+        assert relative_to_peak(live[f"x_{i + 1}"], offline.x[:, i], 0.01) < FLOAT32_TOLERANCE
+        assert relative_to_peak(live[f"xr_{i + 1}"], offline.x_r[:, i], 0.01) < FLOAT32_TOLERANCE
     for i in range(6):  # absolute squared speeds: the peak is the hover trim, 6e5 (rad/s)^2
         assert relative_to_peak(live[f"u_{i + 1}"], offline.u[:, i]) < FLOAT32_TOLERANCE
     theta = np.array(summary["theta_hat"])

@@ -20,12 +20,17 @@ NOISE_FLOOR_RAD_S = np.sqrt(3.0) * np.deg2rad(NOISE_DEG_S)
 FLOOR_MULTIPLE = 3.0
 
 
+#: The paper's reference model, which the hover scenarios had when these figures were measured.
+PAPER_A_M = [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]
+
+
 def windowed(scenario):
     """The controller this file is about: the paper's reference-model feedback with the windowed law (10w)/(10l)
     and clipped commands (the rigid body's defaults are INDI and the filtered law now; tests/companion/
     test_noise_baselines.py holds those)."""
     return dataclasses.replace(
         scenario, control=ControllerChoice(feedback="reference_model", product_default=False),
+        continuous_A=np.array(PAPER_A_M),
         adaptation=dataclasses.replace(scenario.adaptation, law="windowed"),
         allocation=dataclasses.replace(scenario.allocation, desaturation="clip"))
 

@@ -9,11 +9,17 @@ import pytest
 
 from companion.simulation import simulate
 from companion.trajectory import run_summary
-from mixers.scenario import Fault, load_scenario
+from mixers.scenario import ControllerChoice, Fault, load_scenario
 
 
-def configured(name, *, axes=None, allocator=None, enabled=True, eta0="keep", faults=None):
+def configured(name, *, axes=None, allocator=None, enabled=True, eta0="keep", faults=None, paper_feedback=False):
+    """The scenario with its allocation form, allocator, learning and faults changed; ``paper_feedback``: the
+    paper's reference-model law (no integrator) instead of the rigid body's default (INDI)."""
     scenario = load_scenario(name)
+    if paper_feedback:
+        scenario = dataclasses.replace(
+            scenario, control=ControllerChoice(feedback="reference_model", product_default=False),
+            adaptation=dataclasses.replace(scenario.adaptation, law="paper"))
     allocation = scenario.allocation
     if axes is not None:
         allocation = dataclasses.replace(allocation, axes=axes, allocator=allocator)
@@ -41,27 +47,27 @@ def test_hover_with_a_motor_at_65_percent(name, motor):
     assert scenario.allocation.axes == "moments_and_thrust" and scenario.adaptation.eta0 == "auto"
     assert scenario.rate_hz == {"hover_motor_fault": 100.0, "hover_motor_fault_hex_x": 400.0}[name]
     _, thrust = fly(scenario)
-    _, paper = fly(configured(name, axes="moments", eta0=None, faults=faults))
-    _, baseline = fly(configured(name, axes="moments", enabled=False, faults=faults))
+    _, paper = fly(configured(name, axes="moments", eta0=None, faults=faults, paper_feedback=True))
+    _, baseline = fly(configured(name, axes="moments", enabled=False, faults=faults, paper_feedback=True))
     print(f"{name} motor {motor}: thrust form tilt {thrust['max_tilt_deg']:.3f} deg, final "
           f"{thrust['final_error_rad_s']:.3g} rad/s, EFF {np.round(thrust['effectiveness_estimate'], 4).tolist()}; "
           f"paper form tilt {paper['max_tilt_deg']:.1f} deg, final {paper['final_error_rad_s']:.3g}; "
           f"pseudo-inverse tilt {baseline['max_tilt_deg']:.1f} deg, final {baseline['final_error_rad_s']:.3g}")
-    # The issue's targets: tilt < 2 deg, final ||e|| < 0.01 rad/s (measured with the noise-robust default law at
-    # most 0.81 deg and 2.3e-4 on paper_hexacopter, 1.36 deg and 3.8e-4 on hex_x).
-    assert thrust["max_tilt_deg"] < 2.0
-    assert thrust["final_error_rad_s"] < 0.01
+    # The rigid body's default (INDI, adaptive allocation, filtered law, priority desaturation): measured tilt
+    # 0.406 deg on paper_hexacopter and 0.511-0.619 on hex_x, final ||e|| at most 5.2e-6 and 8.1e-6 rad/s.
+    assert thrust["max_tilt_deg"] < 1.2
+    assert thrust["final_error_rad_s"] < 1.6e-5
     # The diagnosis names the failed motor and is within 0.05 of the truth on every motor
-    # (measured within 1e-3 with 0.05 m/s^2 accelerometer noise).
+    # (measured within 0.0114 on paper_hexacopter and 0.0283 on hex_x with 0.05 m/s^2 accelerometer noise).
     estimate = np.array(thrust["effectiveness_estimate"])
     truth = np.ones(6)
     truth[motor - 1] = 0.65
     assert int(np.argmin(estimate)) == motor - 1
     np.testing.assert_allclose(estimate, truth, rtol=0, atol=0.05)
-    # Beside it, the paper's form and the pseudo-inverse do not hold the vehicle: they spin up
-    # (measured final 0.70-0.81 and 1.3-12.7 rad/s, tilt 10-180 deg).
-    assert paper["final_error_rad_s"] > 0.3 and paper["max_tilt_deg"] > 5.0
-    assert baseline["final_error_rad_s"] > 0.3 and baseline["max_tilt_deg"] > 5.0
+    # Beside it, the paper's law (no integrator, the autopilot-bandwidth reference model) leaves the vehicle
+    # tilting 10.3-30.4 deg, and its pseudo-inverse flips it (168-174 deg).
+    assert paper["max_tilt_deg"] > 5.0
+    assert baseline["max_tilt_deg"] > 100.0
 
 
 @pytest.mark.parametrize("name", ["square_fault_rigid_body", "square_fault_rigid_body_hex_x"])
@@ -69,9 +75,12 @@ def test_square_fault_on_the_rigid_body(name):
     scenario = load_scenario(name)
     assert scenario.model == "rigid_body" and scenario.rate_hz >= 100.0
     trajectory, summary = fly(scenario)
-    # Issue 9: RMS < 0.05 and final < 1e-3 rad/s (measured 2.8e-3 / 1.2e-5 at 100 Hz, 4.2e-3 / 1.1e-5 on hex_x).
-    assert summary["rms_error_rad_s"] < 0.05
-    assert summary["final_error_rad_s"] < 1e-3
+    # The default controller: measured RMS 9.16e-3 / final 4.7e-8 rad/s at 100 Hz, 5.82e-3 / 4.0e-8 on hex_x at
+    # 400 Hz (the square command's steps through the -20 1/s model; the paper's law with the windowed rule
+    # reached RMS 2.8e-3 there by learning the response, without an integrator).
+    bound = {"square_fault_rigid_body": 0.0183, "square_fault_rigid_body_hex_x": 0.0117}[name]
+    assert summary["rms_error_rad_s"] < bound
+    assert summary["final_error_rad_s"] < 1e-7
     assert trajectory.theta_hat.shape[1:] == (6, 4)
 
 

@@ -279,6 +279,7 @@ def test_calm_leaves_seeded_runs_unchanged(name):
     # The controller the values were printed with (the rigid body's defaults have changed since: INDI, the
     # filtered law, priority desaturation): this test is about the plant.
     mapping["controller"] = {"feedback": "reference_model"}
+    mapping["reference_model"] = {"continuous_A": [[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]]}
     mapping["adaptation"] = {**mapping["adaptation"], "law": "windowed"}
     mapping["allocation"] = {**mapping["allocation"], "desaturation": "clip"}
     runs = []
