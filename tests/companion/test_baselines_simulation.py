@@ -108,12 +108,13 @@ def test_px4_rate_with_the_adaptive_allocation_behind_it_flies_the_paper_hexacop
     assert peak < 2.7 and settle < 0.05 and error[-1] < 0.0125  # measured 2.20 deg/s, 0.04 s, 0.0102 deg/s at 12 s
 
 
-@pytest.mark.xfail(strict=True, reason="measured: px4_rate + adaptive (eta0 auto) on hex_x at 400 Hz leaves 20 deg/s "
-                                       "0.25 s after a 30 % loss and tumbles (theta_hat ~5e7); at 35 % it holds "
-                                       "(peak 8.8 deg/s). Reported in docs/baselines.md, not tuned here.")
 def test_px4_rate_with_the_adaptive_allocation_holds_hex_x():
+    # Before the rigid-body scenarios took an autopilot-bandwidth reference model (diag(-20, -20, -10)) this
+    # tumbled 0.25 s after the loss (theta_hat ~5e7). Measured now: peak 3.08 deg/s, settled in 0.03 s, but
+    # 1.56 deg/s left at 12 s (PX4's integrator and the allocation share the trim; docs/baselines.md).
     _, _, trajectory, error = fly("hover_motor_fault_hex_x", "px4_rate", "adaptive")
-    assert peak_and_settle(trajectory, error)[0] < 20.0
+    peak, settle = peak_and_settle(trajectory, error)
+    assert peak < 3.7 and settle < 0.05 and error[-1] < 1.9
 
 
 def test_px4_rate_with_the_filtered_adaptive_law_flies_hex_x():
