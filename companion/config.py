@@ -13,6 +13,9 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
       system_id: 1                   # MAV_SYS_ID of the autopilot; null (first heartbeat seen) only with signing
       component_id: 1
     telemetry: attitude              # px4-actuator-control samples: attitude (#30) | highres_imu (#105)
+    sample_rate_hz: null             # the rate the autopilot sends samples at, when known before the start:
+                                     #   rate_hz must equal it (else exit 2); null: the ArduPilot bridge's
+                                     #   100 Hz tick for ardupilot-lua, else only measured from the stream
     reference_source: scenario       # scenario | mavlink (SET_ATTITUDE_TARGET body rates)
     max_command_rate_deg_s: 30       # envelope of live commands, for the bound (19)
     actuator_group: 0                # SET_ACTUATOR_CONTROL_TARGET.group_mlx
@@ -27,7 +30,12 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
                                      #   from the prediction A x + B M u are dropped and counted
       prediction_floor_deg_s: 3      # added to that limit on every axis (gyro noise)
       resume_after_s: 1              # clean telemetry needed before adaptation resumes after a fall-back
-    health_rate_hz: 2                # NAMED_VALUE_FLOAT / DEBUG_VECT health telemetry
+                                     #   (doubled with each further trip of the same cause)
+      rate_mismatch: redesign        # measured sample rate off rate_hz by > 10 %: redesign (for the measured
+                                     #   rate) | refuse (no adaptation for the run)
+      frozen_after_s: 0.25           # rates repeated bit for bit this long while the model predicts motion: the
+                                     #   rate sensor is frozen, commands stop (the autopilot keeps control)
+    health_rate_hz: 2                # NAMED_VALUE_FLOAT / DEBUG_VECT health telemetry; 0: none
     checkpoint:
       path: null                     # theta_hat checkpoint file; null: none
       interval_s: 10
@@ -57,6 +65,7 @@ from mixers.fields import Section, load_yaml_mapping
 from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
 
 TELEMETRY_SOURCES = ("attitude", "highres_imu")
+RATE_MISMATCH_ACTIONS = ("redesign", "refuse")
 REFERENCE_SOURCES = ("scenario", "mavlink")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
@@ -76,6 +85,8 @@ class SafetyConfig:
     prediction_margin: float = 2.0
     prediction_floor_rad_s: float = math.radians(3.0)
     resume_after_s: float = 1.0
+    rate_mismatch: str = "redesign"
+    frozen_after_s: float = 0.25
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -99,6 +110,7 @@ class ServiceConfig:
     system_id: int | None = None
     autopilot: AutopilotSelector = AutopilotSelector()
     telemetry: str = "attitude"
+    sample_rate_hz: float | None = None
     reference_source: str = "scenario"
     max_command_rate_rad_s: float = math.radians(30.0)
     actuator_group: int = 0
@@ -155,6 +167,8 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         prediction_floor_rad_s=math.radians(safety.number("prediction_floor_deg_s", 3.0, minimum=0.0,
                                                           maximum=1e6)),
         resume_after_s=safety.number("resume_after_s", 1.0, positive=True, maximum=3600.0),
+        rate_mismatch=safety.string("rate_mismatch", "redesign", choices=RATE_MISMATCH_ACTIONS),
+        frozen_after_s=safety.number("frozen_after_s", 0.25, positive=True, maximum=60.0),
     )
     safety.finish()
     checkpoint = s.section("checkpoint", {})
@@ -185,12 +199,13 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         system_id=s.number("system_id", None, integer=True, minimum=1, maximum=255),
         autopilot=selector,
         telemetry=s.string("telemetry", "attitude", choices=TELEMETRY_SOURCES),
+        sample_rate_hz=s.number("sample_rate_hz", None, positive=True, maximum=1000.0),
         reference_source=s.string("reference_source", "scenario", choices=REFERENCE_SOURCES),
         max_command_rate_rad_s=math.radians(s.number("max_command_rate_deg_s", 30.0, positive=True)),
         actuator_group=s.number("actuator_group", 0, integer=True, minimum=0, maximum=255),
         operators=tuple(operators),
         safety=safety_config,
-        health_rate_hz=s.number("health_rate_hz", 2.0, positive=True, maximum=50.0),
+        health_rate_hz=s.number("health_rate_hz", 2.0, minimum=0.0, maximum=50.0),
         checkpoint=checkpoint_config,
         tlog=_path(s.raw("tlog", None), f"{where}.tlog", base_dir),
         health_file=_path(s.raw("health_file", None), f"{where}.health_file", base_dir),

@@ -6,11 +6,15 @@ wake ~0.6 ms late). Periodic tasks in one TaskGroup:
 
 - ``heartbeat``  1 Hz HEARTBEAT (component 191, MAV_TYPE_ONBOARD_CONTROLLER,
   autopilot INVALID, system_status from the loop's true state);
-- ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz``;
-- ``supervise``  STATUSTEXT for loop events, theta_hat checkpoints, the health file and
-  the systemd watchdog; it sleeps until the next of those is due (at most
-  :data:`SUPERVISE_MAX_SLEEP_S`), not every control period: at 1 kHz a wake per period
-  cost as much as the control step.
+- ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz`` (none at 0); an ``EFF_i``
+  estimate that costs a linear programme (1-2.5 ms, ``moments_and_thrust``) runs in one worker
+  process (:class:`EstimateWorker`) and the messages carry the last one finished: a thread
+  would hold the GIL against the receive path (measured: wake-ups 0.4 ms late at p50, 7.5 ms
+  at most, against 0.07 and 0.3 ms without it);
+- ``supervise``  STATUSTEXT for loop events, theta_hat checkpoints, the health file, the
+  periodic log line (every :data:`STATUS_LOG_S`) and the systemd watchdog; it sleeps until the
+  next of those is due (at most :data:`SUPERVISE_MAX_SLEEP_S`), not every control period: at
+  1 kHz a wake per period cost as much as the control step.
 
 Stale telemetry is caught by a timer armed for the moment the loop would go stale
 (:attr:`companion.loop.ControlLoop.stale_deadline_s`) and moved on when it fires early;
@@ -23,7 +27,9 @@ import asyncio
 import contextlib
 import json
 import logging
+import multiprocessing
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +41,7 @@ from mavio.statustext import StatustextEncoder
 from mavio.tlog import TlogWriter
 from mavio.transport import Link, open_link
 from mavio.url import parse_url
+from mixers.design import Design
 from mixers.errors import ConfigError
 from mixers.scenario import AXES, Scenario
 
@@ -44,7 +51,7 @@ from .config import ServiceConfig
 from .identity import Identity, check_can_fly, requires_signature
 from .loop import STREAM_END_TEXT, LoopState, build_loop
 from .notify import SystemdNotifier
-from .outputs.base import TrajectoryRecorder
+from .outputs.base import EstimateJob, TrajectoryRecorder
 from .progress import ProgressWatchdog
 from .trajectory import Trajectory
 
@@ -54,6 +61,7 @@ _SYSTEM_STATUS = {
     LoopState.WAITING: mavlink.MAV_STATE_STANDBY,
     LoopState.ACTIVE: mavlink.MAV_STATE_ACTIVE,
     LoopState.STALE: mavlink.MAV_STATE_CRITICAL,
+    LoopState.SENSOR_FAULT: mavlink.MAV_STATE_CRITICAL,
 }
 _LOG_LEVEL = {mavlink.MAV_SEVERITY_INFO: logging.INFO, mavlink.MAV_SEVERITY_NOTICE: logging.WARNING,
               mavlink.MAV_SEVERITY_WARNING: logging.WARNING}
@@ -67,6 +75,10 @@ STATUSTEXT_PER_S = 5
 SUPERVISE_MAX_SLEEP_S = 0.1
 #: ... and it and the stale timer wait at least this long (s): a deadline due now cannot spin.
 SUPERVISE_MIN_SLEEP_S = 1e-4
+#: The periodic log line (state, counters, adaptation shares) every this many seconds.
+STATUS_LOG_S = 10.0
+#: An EFF_i estimate not back from the worker after this long is given up (s).
+ESTIMATE_TIMEOUT_S = 10.0
 
 
 def _check_output_directories(config: ServiceConfig) -> None:
@@ -75,6 +87,42 @@ def _check_output_directories(config: ServiceConfig) -> None:
                       ("health_file", config.health_file)):
         if path is not None and not path.parent.is_dir():
             raise ConfigError(f"{key}: directory '{path.parent}' of '{path}' does not exist")
+
+
+class EstimateWorker:
+    """One worker process for ``EFF_i`` estimates, started at the first job (spawned: a fork of a
+    process with an event loop and threads is not safe). :meth:`latest` never waits."""
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._pending: Future[np.ndarray] | None = None
+        self._started_s = 0.0
+        self.result: np.ndarray | None = None
+
+    def latest(self, job: EstimateJob) -> np.ndarray | None:
+        """The last estimate finished (None before one), handing ``job`` to the worker if it is idle."""
+        pending = self._pending
+        if pending is not None:
+            if pending.done():
+                self._pending = None
+                try:
+                    self.result = pending.result()
+                except Exception as exc:  # the estimate's own error (e.g. a solver failure): say it, go on
+                    log.warning("EFF_i estimate failed in the worker: %s", exc)
+            elif time.monotonic() - self._started_s > ESTIMATE_TIMEOUT_S:
+                log.warning("EFF_i estimate not back after %.0f s: given up", ESTIMATE_TIMEOUT_S)
+                self._pending = None
+        if self._pending is None:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            self._pending = self._pool.submit(job)
+            self._started_s = time.monotonic()
+        return self.result
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -102,7 +150,8 @@ class Service:
                                   signing=self.signing)
         self.identity = Identity(config, self.codec.mav, signed=requires_signature(config),
                                  track_address=parse_url(config.connect).scheme == "udpin")
-        self.loop, self.design = build_loop(config, scenario, self.codec.mav, self.identity)
+        self.loop, _ = build_loop(config, scenario, self.codec.mav, self.identity)
+        self.estimator = EstimateWorker()
         if record:
             self.loop.recorder = TrajectoryRecorder(max_rows=limits.max_steps or _MAX_RECORDED_STEPS)
         self.notifier = SystemdNotifier()
@@ -132,6 +181,12 @@ class Service:
         self.reconnect_times_s: list[float] = []  # link lost -> open again, per reconnect
         self.exit_code = 0  # 1: the link was lost and reconnect is off
         self._progress = ProgressWatchdog()
+
+    @property
+    def design(self) -> Design:
+        """The design flown (the loop's: a re-design for the measured sample rate replaces it)."""
+        assert self.loop.design is not None  # build_loop gives one
+        return self.loop.design
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -227,6 +282,7 @@ class Service:
             self._stale_timer = None
         self._event_loop = None
         self._end_actuator_stream()
+        self.estimator.close()
         self.notifier.stopping()
         self.notifier.close()
         self._save_checkpoint()
@@ -342,13 +398,20 @@ class Service:
             self._send_statustext(severity, text)
 
     async def _health(self) -> None:
+        if self.config.health_rate_hz == 0.0:
+            return
         period_s = 1.0 / self.config.health_rate_hz
         while True:
             await asyncio.sleep(period_s)
             if self.loop.autopilot is None:
                 continue
             time_boot_ms = int((time.monotonic() - self._started_s) * 1000) & 0xFFFFFFFF
-            for msg in self.loop.health_messages(time_boot_ms):
+            job = self.loop.output.effectiveness_job()
+            effectiveness = None
+            if job is not None:
+                latest = self.estimator.latest(job)
+                effectiveness = np.full(self.loop.output.motor_count, np.nan) if latest is None else latest
+            for msg in self.loop.health_messages(time_boot_ms, effectiveness):
                 self._send(msg)
 
     def _report_loop(self, now: float) -> None:
@@ -376,6 +439,7 @@ class Service:
         checkpoint_s = self.config.checkpoint.interval_s
         watchdog_s = self.notifier.watchdog_interval_s()
         next_checkpoint = next_watchdog = next_second = time.monotonic()
+        next_status = next_second + STATUS_LOG_S
         while True:
             now = time.monotonic()
             self.loop.check_stale(now)  # the timer's backstop
@@ -397,7 +461,10 @@ class Service:
                 if self.tlog is not None:
                     self.tlog.flush()  # a crash loses at most the last second, even when traffic stops
                 if self.config.health_file is not None:
-                    self._write_health_file()
+                    self._write_health_file(now)
+            if now >= next_status:
+                next_status = now + STATUS_LOG_S
+                log.info("%s", self.status_line(now))
             wake = min(now + SUPERVISE_MAX_SLEEP_S, next_second, next_checkpoint + checkpoint_s)
             if watchdog_s is not None:
                 wake = min(wake, next_watchdog)
@@ -434,12 +501,24 @@ class Service:
         except OSError as exc:
             log.error("checkpoint %s not written: %s", path, exc)
 
-    def _write_health_file(self) -> None:
+    def status_line(self, now: float) -> str:
+        """The periodic log line: loop state, counters, ADAPT with its reason and last minute's shares."""
+        counters = self.loop.counters
+        adapt = self.loop.adaptation_report(now)
+        reason = f" ({adapt['reason']})" if adapt["reason"] else ""
+        shares = ", ".join(f"{name} {100.0 * share:.0f} %" for name, share in adapt["shares_last_60_s"].items()
+                           if share > 0.0)
+        return (f"companion: {self.loop.state.name}, {counters.commands} commands, {counters.skipped} skipped, "
+                f"adapt {adapt['state']}{reason}; last 60 s: {shares or 'no samples'}")
+
+    def _write_health_file(self, now: float) -> None:
         assert self.config.health_file is not None
         counters = self.loop.counters
         data = {"state": self.loop.state.name, "unix_s": time.time(), "samples": counters.samples,
                 "commands": counters.commands, "skipped": counters.skipped,
-                "error_norm_rad_s": self.loop.last_error_norm_rad_s}
+                "error_norm_rad_s": self.loop.last_error_norm_rad_s,
+                "adapt": self.loop.adaptation_report(now), "fallbacks": counters.fallbacks,
+                "frozen_sensor": counters.frozen_sensor, "sample_rate": self.loop.rate_check}
         try:
             write_atomic(self.config.health_file, json.dumps(data))
         except OSError as exc:

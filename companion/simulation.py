@@ -25,6 +25,7 @@ from mavio.codec import stamp_source
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.plants import RatePlant, make_plant
+from mixers.safe_adaptation import AdaptState
 from mixers.scenario import AXES, Scenario
 
 from .config import ServiceConfig
@@ -103,8 +104,12 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     tilt = np.full(steps, np.nan)
     command = np.zeros(l) if controller.inputs.speeds.value == "about_hover" else _hover(scenario)
     highres = loop is not None and loop.config.telemetry == "highres_imu"
+    stuck_at_s = scenario.simulation.gyro_stuck_at_s
+    reported = np.zeros(AXES)  # what the rate sensor says: frozen from gyro_stuck_at_s on
     for k in range(steps):
         x[k] = plant.rates_rad_s
+        if stuck_at_s is None or t_s[k] < stuck_at_s:
+            reported = x[k]
         force, angle = plant.specific_force_z_m_s2, plant.tilt_rad
         if force is not None:
             specific_force[k] = force
@@ -113,12 +118,12 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
         if loop is None:
             if k == 0:
                 controller.resync(x[k])  # as the live loop: tracking starts from the first measured rates
-            output = controller.step(x[k], r[k])
+            output = controller.step(reported, r[k])
             command = output.u
         else:
             answered = loop.counters.commands
             loop.check_stale(float(t_s[k]))
-            loop.handle(_sample(float(t_s[k]), x[k], plant, highres), float(t_s[k]))
+            loop.handle(_sample(float(t_s[k]), reported, plant, highres), float(t_s[k]))
             output = controller.output
             if loop.counters.commands > answered:
                 command = output.u.copy()
@@ -127,7 +132,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
         theta[k] = controller.theta_hat
         effectiveness[k] = schedule.effectiveness_at(t_s[k])
         plant.step(u[k], effectiveness[k], output.speeds)
-    chain = None if loop is None else _chain_summary(loop)
+    chain = None if loop is None else _chain_summary(loop, steps / scenario.rate_hz)
     return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
                       speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt,
                       chain=chain)
@@ -138,12 +143,17 @@ def _hover(scenario: Scenario) -> np.ndarray:
     return np.zeros(scenario.frame.motor_count) if command_map is None else command_map.hover_speed_squared.copy()
 
 
-def _chain_summary(loop: ControlLoop) -> dict[str, object]:
-    """What the live chain did offline: its counters and the events it would have sent as STATUSTEXT."""
+def _chain_summary(loop: ControlLoop, end_s: float) -> dict[str, object]:
+    """What the live chain did offline: its counters, the share of the run in each adaptation state
+    (:class:`mixers.safe_adaptation.AdaptState`, by simulated time) and the events it would have
+    sent as STATUSTEXT."""
     counters = loop.counters
     return {
         "samples": counters.samples, "commands": counters.commands, "skipped": counters.skipped,
         "skipped_unpredicted": counters.skipped_unpredicted, "reanchors": counters.reanchors,
         "fallbacks": counters.fallbacks, "resyncs": counters.resyncs, "saturated_steps": counters.saturated_steps,
+        "repeated": counters.repeated, "frozen_sensor": counters.frozen_sensor,
+        "adapt_shares": {state.name.lower(): round(share, 6) for state, share in
+                         zip(AdaptState, loop.adapt_shares.total_shares(end_s), strict=True)},
         "events": [text for _, text in loop.events][1:],  # the first names the output
     }

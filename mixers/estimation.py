@@ -169,12 +169,17 @@ class EffectivenessWindow:
         if specific_force_z_m_s2 is not None and np.all(np.isfinite(specific_force_z_m_s2)):
             self._forces.append(np.array(specific_force_z_m_s2, dtype=float))
 
+    def means(self, *, mass_kg: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The window's mean squared speeds (..., l) and thrust ``-m f_z`` (N, (...)); None where there is none."""
+        speed_squared = np.mean(self._speeds, axis=0) if self._speeds else None
+        thrust_N = -mass_kg * np.mean(self._forces, axis=0) if self._forces and mass_kg is not None else None
+        return speed_squared, thrust_N
+
     def estimate(self, inputs: VirtualInputs | Sequence[VirtualInputs], theta_hat: np.ndarray, *,
                  mass_kg: float | None) -> np.ndarray:
         """``EFF_i`` (..., l) from ``theta_hat`` (..., l, n_v) and the window's means (thrust ``-m f_z``);
         a batch gives each member's inputs."""
-        speed_squared = np.mean(self._speeds, axis=0) if self._speeds else None
-        thrust_N = -mass_kg * np.mean(self._forces, axis=0) if self._forces and mass_kg is not None else None
+        speed_squared, thrust_N = self.means(mass_kg=mass_kg)
         if isinstance(inputs, VirtualInputs):
             return estimate_effectiveness(inputs, theta_hat, speed_squared=speed_squared,
                                           thrust_N=None if thrust_N is None else float(thrust_N))

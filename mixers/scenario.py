@@ -41,6 +41,8 @@ values are errors naming the key::
       gyro_bias_deg_s: [0, 0, 0]
       accel_noise_m_s2: 0.0            # accelerometer (body-z specific force) noise
       seed: 0
+      gyro_stuck_at_s: null            # from this time on the reported rates stay at their last value
+                                       #   (the plant keeps moving); null: never
 """
 
 from __future__ import annotations
@@ -134,6 +136,7 @@ class SimulationSettings:
     gyro_bias_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(AXES))
     accel_noise_m_s2: float = 0.0
     seed: int = 0
+    gyro_stuck_at_s: float | None = None
 
 
 #: Highest control rate a scenario may ask for (the service and the stub run up to 1 kHz).
@@ -529,6 +532,7 @@ def _simulation(s: Section) -> SimulationSettings:
         gyro_bias_rad_s=np.deg2rad(s.vector("gyro_bias_deg_s", np.zeros(AXES), length=AXES)),
         accel_noise_m_s2=s.number("accel_noise_m_s2", 0.0, minimum=0.0),
         seed=s.number("seed", 0, integer=True, minimum=0),
+        gyro_stuck_at_s=s.number("gyro_stuck_at_s", None, minimum=0.0),
     )
     s.finish()
     return settings

@@ -49,8 +49,11 @@ Parameters (all ``MAV_PARAM_TYPE_REAL32``, in this order)
 ``SIM_MOT1_EFF`` .. ``SIM_MOT{l}_EFF`` in [0, 1]: effectiveness Lambda_i in effect;
 ``SIM_TELEM_EN`` in {0, 1}: stream ATTITUDE/HIGHRES_IMU; ``SIM_FALLBACK_S`` in
 [0.01, 60]: command timeout (s); ``SYS_FAILURE_EN`` in {0, 1}: accept
-``MAV_CMD_INJECT_FAILURE`` (as PX4). A refused ``PARAM_SET`` is answered with the
-unchanged ``PARAM_VALUE`` and a ``STATUSTEXT`` saying why.
+``MAV_CMD_INJECT_FAILURE`` (as PX4); ``SIM_GYRO_STUCK`` in {0, 1}: the reported rates
+(ATTITUDE and HIGHRES_IMU gyro fields) stay at their last value while the plant keeps
+moving (a frozen rate sensor; also from ``simulation.gyro_stuck_at_s`` of the scenario on).
+The fallback rate controller, the autopilot's own, flies on the true rates. A refused
+``PARAM_SET`` is answered with the unchanged ``PARAM_VALUE`` and a ``STATUSTEXT`` saying why.
 
 Effectiveness
 -------------
@@ -131,6 +134,7 @@ _MOTOR_PARAM = "SIM_MOT{}_EFF"
 _PARAM_TELEM = "SIM_TELEM_EN"
 _PARAM_FALLBACK = "SIM_FALLBACK_S"
 _PARAM_FAILURE = "SYS_FAILURE_EN"
+_PARAM_GYRO_STUCK = "SIM_GYRO_STUCK"
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -198,7 +202,8 @@ class VehicleCounters:
 
 def parameter_names(motor_count: int) -> list[str]:
     """Parameter ids in index order: ``SIM_MOT1_EFF`` .. ``SIM_MOT{l}_EFF``, then the rest."""
-    return [_MOTOR_PARAM.format(i) for i in range(1, motor_count + 1)] + [_PARAM_TELEM, _PARAM_FALLBACK, _PARAM_FAILURE]
+    return [_MOTOR_PARAM.format(i) for i in range(1, motor_count + 1)] + [
+        _PARAM_TELEM, _PARAM_FALLBACK, _PARAM_FAILURE, _PARAM_GYRO_STUCK]
 
 
 def _decimation(rate_hz: float, wanted_hz: float) -> int:
@@ -267,6 +272,9 @@ class Vehicle:
         self.mode = "offboard"
         self.telemetry_enabled = True
         self.failure_injection_enabled = True
+        self.gyro_stuck = False
+        self._gyro_stuck_at_s = scenario.simulation.gyro_stuck_at_s
+        self._reported_rates = (0.0, 0.0, 0.0)  # the last rates sent: what a frozen sensor keeps saying
         self.fallback_timeout_s = config.fallback_timeout_s
         self.peer_seen = False
         self._last_command_s = 0.0
@@ -348,6 +356,9 @@ class Vehicle:
         t_s = self.time_s
         out: list[Message] = []
         self._apply_schedule(t_s, out)
+        if self._gyro_stuck_at_s is not None and t_s >= self._gyro_stuck_at_s:
+            self._gyro_stuck_at_s = None
+            out.extend(self._freeze_gyro(True, "schedule"))
         if not self.config.lockstep:
             self._check_fallback(t_s, out)
         self._applied_u = self._command_in_force()
@@ -453,7 +464,10 @@ class Vehicle:
 
     def sample_messages(self) -> list[Message]:
         """The current sample: ATTITUDE (and HIGHRES_IMU if enabled), stamped with t_k."""
-        p, q, r = self.plant.measured_rates
+        if self.gyro_stuck:
+            p, q, r = self._reported_rates
+        else:
+            p, q, r = self._reported_rates = self.plant.measured_rates
         roll, pitch, yaw = self.plant.euler_angles if self._has_attitude else (0.0, 0.0, 0.0)  # type: ignore[attr-defined]
         t_s = self.time_s
         self.counters.samples += 1
@@ -650,6 +664,13 @@ class Vehicle:
     def _announce_effectiveness(self, i: int, old: float, new: float, how: str) -> list[Message]:
         return self.statustext(f"motor {i + 1} effectiveness {old:.2f} -> {new:.2f} ({how})")
 
+    def _freeze_gyro(self, stuck: bool, how: str) -> list[Message]:
+        if stuck == self.gyro_stuck:
+            return []
+        self.gyro_stuck = stuck
+        what = "frozen at its last value" if stuck else "live again"
+        return self.statustext(f"rate sensor {what} ({how})", mavlink.MAV_SEVERITY_WARNING)
+
     # ------------------------------------------------------------- parameters
 
     def _param_value(self, index: int) -> float:
@@ -660,6 +681,8 @@ class Vehicle:
             return float(self.telemetry_enabled)
         if name == _PARAM_FALLBACK:
             return self.fallback_timeout_s
+        if name == _PARAM_GYRO_STUCK:
+            return float(self.gyro_stuck)
         return float(self.failure_injection_enabled)
 
     def _param_message(self, index: int) -> Message:
@@ -724,5 +747,7 @@ class Vehicle:
         if name == _PARAM_TELEM:
             self.telemetry_enabled = value == 1.0
             return None, self.statustext(f"rate telemetry {'enabled' if self.telemetry_enabled else 'disabled'}")
+        if name == _PARAM_GYRO_STUCK:
+            return None, self._freeze_gyro(value == 1.0, "param")
         self.failure_injection_enabled = value == 1.0
         return None, []

@@ -34,3 +34,12 @@ DEFAULT_OUTPUT = px4_actuator_control.Px4ActuatorControl.name
 def make_output(config: ServiceConfig, scenario: Scenario, design: Design) -> AutopilotOutput:
     """The output named by ``config.output``, built for ``scenario``."""
     return OUTPUTS[config.output](config, scenario, design)
+
+
+def known_sample_rate(config: ServiceConfig) -> tuple[float, str] | None:
+    """The rate (Hz) samples come at when it is known before the start, and where that is said."""
+    if config.sample_rate_hz is not None:
+        return config.sample_rate_hz, "config sample_rate_hz"
+    if config.output == ardupilot_lua.ArdupilotLua.name:
+        return ardupilot_lua.BRIDGE_SAMPLE_RATE_HZ, "the ArduPilot bridge sends AAC_SAMP at its tick"
+    return None

@@ -54,6 +54,8 @@ if TYPE_CHECKING:
     from ..config import ServiceConfig
 
 SAMPLE_NAME = "AAC_SAMP"
+#: AAC_SAMP rate: one per tick of the shipped script (its TICK_MS = 10).
+BRIDGE_SAMPLE_RATE_HZ = 100.0
 TABLE_NAME = "AAC_MIX"
 #: One table per this many samples: 25 Hz at the script's 100 Hz tick (counted in samples, so
 #: that replay sends the same tables).
@@ -119,6 +121,7 @@ class ArdupilotLua:
         self.recorder: TrajectoryRecorder | None = None
         self.last_error_norm_rad_s = 0.0
         self.saturated = False
+        self.adapted = False
         self.tables_sent = 0
         self.samples_not_learnt = 0  # flown table unknown or ramping, v not finite
         self._F_nominal32 = plant.F_nominal.astype(np.float32).astype(float)
@@ -145,6 +148,7 @@ class ArdupilotLua:
 
     def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
                 reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
+        self.adapted = False
         data = msg.data
         self._report_script(int(data[7]), int(data[8]), data[14])
         x_now = np.array([x[0], x[1], x[2], data[9]])
@@ -217,6 +221,7 @@ class ArdupilotLua:
         theta_flown = flown_prev - self.plant.F_nominal
         eps = self.adapter.prediction_error(x_prev, v_prev, x_now, theta_flown)
         self.adapter.adapt(eps, v_prev, e_prev)
+        self.adapted = True
 
     def _table_message(self, time_usec: int, table: np.ndarray, target: tuple[int, int]) -> mavlink.MAVLink_message:
         self._sequence = self._sequence % (_SEQUENCE_MODULUS - 1) + 1  # 1..65535, 65535 -> 1
@@ -261,11 +266,17 @@ class ArdupilotLua:
         """``EFF_i`` implied by the table in use, ``F_nominal + theta_hat``."""
         return effectiveness_from_allocation(self.plant.M_n, self.plant.F_nominal + self.theta_hat)
 
-    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
+    def effectiveness_job(self) -> None:
+        """The estimate is a least-squares solve on a 16 x l system: cheap, no worker."""
+        return None
+
+    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
+                        effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:
         """EFF_i from the table in use, THETA_i = row i (roll, pitch, yaw) and THETAT_i (throttle)."""
         encode = mav.named_value_float_encode
-        messages = [encode(time_boot_ms, f"EFF_{i + 1}".encode(), float(v))
-                    for i, v in enumerate(self.effectiveness_estimate())]
+        if effectiveness is None:
+            effectiveness = self.effectiveness_estimate()
+        messages = [encode(time_boot_ms, f"EFF_{i + 1}".encode(), float(v)) for i, v in enumerate(effectiveness)]
         theta = self.theta_hat
         usec = time_boot_ms * 1000
         messages += [mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row[:3]))

@@ -10,8 +10,9 @@ same for every autopilot.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -30,6 +31,18 @@ def output_text(name: str) -> str:
 def float32_bits(values: object) -> np.ndarray:
     """The float32 wire values of ``values`` as uint32 (bit-for-bit comparison)."""
     return np.asarray(values, dtype=np.float32).view(np.uint32)
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateJob:
+    """``function(*args, **kwargs)``: an ``EFF_i`` estimate to run in a worker process (all picklable)."""
+
+    function: Callable[..., np.ndarray]
+    args: tuple[Any, ...]
+    kwargs: dict[str, Any]
+
+    def __call__(self) -> np.ndarray:
+        return self.function(*self.args, **self.kwargs)
 
 
 @dataclass(slots=True)
@@ -65,6 +78,7 @@ class AutopilotOutput(Protocol):
     speeds                     what the recorded ``u`` is (squared speeds about hover or absolute)
     safe_radius : float        radius of theta_hat's safe set (the projection radius; :mod:`mixers.safe_adaptation`)
     applied_u : (l,)           squared rotor speeds about hover the last response applied ((rad/s)^2)
+    adapted : bool             the last response learnt from the step that led to it
     recorder                   optional per-step recorder (set by the service)
     events                     (MAV_SEVERITY, text) the output wants sent as STATUSTEXT
     """
@@ -82,6 +96,11 @@ class AutopilotOutput(Protocol):
     recorder: TrajectoryRecorder | None
     saturated: bool  # the last response was clipped to a limit
     events: deque[tuple[int, str]]  # (MAV_SEVERITY, text) to send as STATUSTEXT; the loop's queue
+
+    @property
+    def adapted(self) -> bool:
+        """The last response learnt from its step (ADAPT: learning)."""
+        ...
 
     @property
     def last_error_norm_rad_s(self) -> float:
@@ -133,6 +152,13 @@ class AutopilotOutput(Protocol):
         """``EFF_i``, shape (l,): the per-motor effectiveness the estimate implies."""
         ...
 
-    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
-        """EFF_i (NAMED_VALUE_FLOAT) and THETA_i (DEBUG_VECT, row i) health telemetry."""
+    def effectiveness_job(self) -> EstimateJob | None:
+        """What :meth:`effectiveness_estimate` would compute, as a picklable call for a worker
+        process when it costs too much for the event loop (a linear programme); None: cheap."""
+        ...
+
+    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
+                        effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:
+        """EFF_i (NAMED_VALUE_FLOAT; ``effectiveness`` if given, else the estimate now) and THETA_i
+        (DEBUG_VECT, row i) health telemetry."""
         ...

@@ -29,11 +29,11 @@ from mixers.allocation import PseudoInverseAllocator
 from mixers.controller import RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
-from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
+from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow, estimate_effectiveness
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
-from .base import TrajectoryRecorder, float32_bits
+from .base import EstimateJob, TrajectoryRecorder, float32_bits
 
 if TYPE_CHECKING:
     from ..config import ServiceConfig
@@ -162,6 +162,11 @@ class Px4ActuatorControl:
         return self.controller.allocator is self._adaptive
 
     @property
+    def adapted(self) -> bool:
+        """The last step updated theta_hat with (10)."""
+        return self.controller.allocator is self._adaptive and self.controller.output.adapted
+
+    @property
     def theta_hat(self) -> np.ndarray:
         """The adaptive estimate (kept, frozen, during a fall-back)."""
         return self._adaptive.theta_hat
@@ -178,11 +183,24 @@ class Px4ActuatorControl:
         """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""
         return self._window.estimate(self.controller.inputs, self.theta_hat, mass_kg=self._mass_kg)
 
-    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
+    def effectiveness_job(self) -> EstimateJob | None:
+        """``moments_and_thrust``: the linear programme of :func:`mixers.estimation.effectiveness_from_thrust`
+        (1-2.5 ms); ``moments``: None (a 9 x l pseudo-inverse, cheap)."""
+        inputs = self.controller.inputs
+        if inputs.axis_count == inputs.M.shape[0]:
+            return None
+        speed_squared, thrust_N = self._window.means(mass_kg=self._mass_kg)
+        return EstimateJob(estimate_effectiveness, (inputs, self.theta_hat),
+                           {"speed_squared": speed_squared, "thrust_N": None if thrust_N is None else float(thrust_N)})
+
+    def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
+                        effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:
         """EFF_i, then THETA_i = the moment columns of row i (x, y, z)."""
         theta = self.theta_hat
+        if effectiveness is None:
+            effectiveness = self.effectiveness_estimate()
         messages = [mav.named_value_float_encode(time_boot_ms, f"EFF_{i + 1}".encode(), float(v))
-                    for i, v in enumerate(self.effectiveness_estimate())]
+                    for i, v in enumerate(effectiveness)]
         usec = time_boot_ms * 1000
         messages += [mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row[:AXES]))
                      for i, row in enumerate(theta)]

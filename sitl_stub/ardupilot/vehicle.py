@@ -13,6 +13,8 @@ Loop, each 2.5 ms of simulated time
 4. motor outputs -> thrust linear in output (``w^2 = out w_max^2``, ``MOT_THST_EXPO`` 0) ->
    the rigid-body plant of :mod:`mixers.plants` with the scenario's effectiveness and faults
    (always the rigid body: the scenario's ``model`` and ``rate_hz`` keys are not used here);
+   from ``simulation.gyro_stuck_at_s`` on, the gyro the scripts read and ATTITUDE reports stays
+   at its last value (a frozen sensor) while the rate loop keeps the true gyro;
 5. every Lua script whose time has come runs (its ``return update, ms`` schedules it).
 
 MAVLink (ardupilotmega dialect, system ``system_id``, component 1)
@@ -186,6 +188,7 @@ class ArduPilotVehicle:
         self._telemetry_every = max(1, round(LOOP_RATE_HZ / config.telemetry_hz))
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=1)
         self.peer_seen = False
+        self._gyro_stuck_at_s = scenario.simulation.gyro_stuck_at_s
         self._update_signals(np.zeros(3), np.zeros(3))
         self._boot_messages = self._run_scripts()
 
@@ -234,7 +237,8 @@ class ArduPilotVehicle:
     def _update_signals(self, rpy: np.ndarray, ff: np.ndarray) -> None:
         s = self.signals
         s.time_us = self.time_us
-        s.gyro_rad_s = self.plant.rates_rad_s
+        if self._gyro_stuck_at_s is None or self.time_s < self._gyro_stuck_at_s:
+            s.gyro_rad_s = self.plant.rates_rad_s
         s.accel_m_s2 = np.array([0.0, 0.0, -self.plant.thrust_N / float(self.frame.mass_kg or 1.0)])
         s.rpy_out = np.asarray(rpy, dtype=float).copy()
         s.rpy_ff = np.asarray(ff, dtype=float).copy()

@@ -164,7 +164,7 @@ def test_health_messages_have_the_documented_names():
     names = [(m.get_type(), m.name) for m in messages]
     floats = {name for kind, name in names if kind == "NAMED_VALUE_FLOAT"}
     vectors = [name for kind, name in names if kind == "DEBUG_VECT"]
-    assert {"ERR_NORM", "LOOP_STATE", "SKIPPED", *(f"EFF_{i}" for i in range(1, 7))} == floats
+    assert {"ERR_NORM", "LOOP_STATE", "ADAPT", "SKIPPED", *(f"EFF_{i}" for i in range(1, 7))} == floats
     assert vectors == [f"THETA_{i}" for i in range(1, 7)]
     theta = loop.output.controller.theta_hat
     vect = messages[-1]

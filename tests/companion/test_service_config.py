@@ -43,7 +43,10 @@ def test_full_config_with_relative_paths(tmp_path):
         ({"safety": {"stale_after_periods": 0.5}}, r"config.safety.stale_after_periods: must be >= 1.0, found 0.5"),
         ({"safety": {"stale": 3}}, "config.safety: unknown key 'stale'"),
         ({"checkpoint": {"path": 5}}, "config.checkpoint.path: expected a file path, found 5"),
-        ({"health_rate_hz": -1}, r"config.health_rate_hz: must be > 0, found -1.0"),
+        ({"health_rate_hz": -1}, r"config.health_rate_hz: must be >= 0.0, found -1.0"),
+        ({"safety": {"rate_mismatch": "ignore"}},
+         "config.safety.rate_mismatch: 'ignore' is not one of redesign, refuse"),
+        ({"sample_rate_hz": 0}, r"config.sample_rate_hz: must be > 0, found 0"),
         ({"reference_source": "joystick"}, "config.reference_source: 'joystick' is not one of scenario, mavlink"),
     ],
 )
