@@ -36,6 +36,7 @@ from mixers.scenario import load_scenario, resolve_scenario_path
 from .atomic import write_atomic
 from .bridge.ardupilot.install import install_script
 from .config import ServiceConfig
+from .loop import check_known_sample_rate
 from .outputs.ardupilot_lua import SAMPLE_NAME, TABLE_NAME
 from .trajectory import plotting_available
 
@@ -225,6 +226,7 @@ def run_ardupilot_demo(scenario_name: str, *, tlog: Path | None, speedup: float 
     if not scenario.faults:
         raise ConfigError(f"scenario '{scenario_name}': the ArduPilot demo compares before and after a fault; "
                           f"it has no faults")
+    check_known_sample_rate(ServiceConfig(output="ardupilot-lua"), scenario)  # before three runs, not in each
     outputs = DEFAULT_OUTPUT_DIR if tlog is None else tlog.parent
     outputs.mkdir(parents=True, exist_ok=True)
     tlog = tlog or outputs / "ardupilot.tlog"

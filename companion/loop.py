@@ -596,18 +596,22 @@ def _sample_gate(config: ServiceConfig, scenario: Scenario) -> SampleGate:
                       margin=config.safety.prediction_margin, floor_rad_s=config.safety.prediction_floor_rad_s)
 
 
-def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink,
-               identity: Identity | None = None) -> tuple[ControlLoop, Design]:
-    """The control loop the service and replay run, with the output ``config.output`` (each
-    output validates its learning rate against its bound (19)); theta_hat is projected onto
-    ``safety.theta_bound``, else the scenario's, else a radius the output derives from the frame.
-
-    Raises ConfigError when the autopilot's sample rate is known before the start (config
-    ``sample_rate_hz``, the ArduPilot bridge's tick) and ``rate_hz`` disagrees with it."""
+def check_known_sample_rate(config: ServiceConfig, scenario: Scenario) -> None:
+    """ConfigError when the autopilot's sample rate is known before the start (config
+    ``sample_rate_hz``, the ArduPilot bridge's tick) and the scenario's ``rate_hz`` disagrees."""
     known = known_sample_rate(config)
     if known is not None and abs(known[0] / scenario.rate_hz - 1.0) > 1e-9:
         raise ConfigError(f"rate_hz: {scenario.rate_hz:g} Hz (scenario '{scenario.name}') disagrees with the "
                           f"autopilot's sample rate {known[0]:g} Hz ({known[1]}): set rate_hz: {known[0]:g}")
+
+
+def build_loop(config: ServiceConfig, scenario: Scenario, mav: mavlink.MAVLink,
+               identity: Identity | None = None) -> tuple[ControlLoop, Design]:
+    """The control loop the service and replay run, with the output ``config.output`` (each
+    output validates its learning rate against its bound (19)); theta_hat is projected onto
+    ``safety.theta_bound``, else the scenario's, else a radius the output derives from the frame;
+    a known sample rate is checked first (:func:`check_known_sample_rate`)."""
+    check_known_sample_rate(config, scenario)
 
     def redesign(at: Scenario) -> tuple[AutopilotOutput, Design]:
         design = service_design(config, at)

@@ -196,6 +196,9 @@ class Service:
     async def run(self) -> None:
         self._event_loop = asyncio.get_running_loop()
         self._load_checkpoint()
+        job = self.loop.output.effectiveness_job() if self.config.health_rate_hz > 0.0 else None
+        if job is not None:
+            self.estimator.latest(job)  # the worker starts (imports scipy) before the autopilot streams
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
         self.link = await open_link(self.config.connect)

@@ -95,13 +95,13 @@ def default_theta_radius(M: np.ndarray) -> float:
 
 
 def typical_interval_s(intervals: Sequence[float]) -> float:
-    """The sample interval a stream keeps (s): the mean of the intervals within half and one and a
-    half times their median, so that a dropped sample (twice the interval) or an extra one (a
-    short interval) does not move it, while timestamps rounded to a clock tick average out
+    """The sample interval a stream keeps (s): the mean of the intervals strictly between half and one
+    and a half times their median, so that a dropped sample (twice the interval) or an extra one
+    (half of it or less) does not move it, while timestamps rounded to a clock tick average out
     (2.5 ms samples stamped in whole ms: 2 and 3 ms, mean 2.5 ms). ``intervals``: at least one, > 0."""
     ordered = sorted(intervals)
     median = ordered[len(ordered) // 2]
-    kept = [v for v in ordered if 0.5 * median <= v <= 1.5 * median]
+    kept = [v for v in ordered if 0.5 * median < v < 1.5 * median]
     return sum(kept) / len(kept)
 
 

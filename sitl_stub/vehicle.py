@@ -274,7 +274,7 @@ class Vehicle:
         self.failure_injection_enabled = True
         self.gyro_stuck = False
         self._gyro_stuck_at_s = scenario.simulation.gyro_stuck_at_s
-        self._reported_rates = (0.0, 0.0, 0.0)  # the last rates sent: what a frozen sensor keeps saying
+        self._reported_rates: tuple[float, ...] = (0.0, 0.0, 0.0)  # the last sent: a frozen sensor repeats them
         self.fallback_timeout_s = config.fallback_timeout_s
         self.peer_seen = False
         self._last_command_s = 0.0

@@ -24,6 +24,11 @@ p50 by 2x on these hosts) falls on all three alike. The other rows come one afte
   ``mavsdk_set_actuator_control_on_wire_percent``, the share of samples that put a
   #139 on the wire.
 
+:func:`health_run` (the ``health`` section): ``companion run`` with the thrust axis at
+:data:`HEALTH_RATE_HZ`, health telemetry at its highest rate (50 Hz: an ``EFF_i`` linear
+programme every 20 ms, in the worker process) against the same with ``health_rate_hz: 0``,
+taking turns as the compared rows do: ``on_*``, ``off_*`` and ``p99_added_us``.
+
 CPU is that of the answering process only, over its measured windows.
 """
 
@@ -42,6 +47,9 @@ from mixers.scenario import resolve_scenario_path
 from .processes import BenchError, free_udp_port, listening_port, python_module, run_json, started
 
 RATES_HZ = (100, 250, 1000)
+#: The health row: the rate of ArduPilot's rate loop, and health telemetry at its highest rate.
+HEALTH_RATE_HZ = 400
+HEALTH_TELEMETRY_HZ = 50.0
 _PEERS = "companion.bench.peers"
 _QUICK_SECONDS = 1.5
 _FULL_SECONDS = 60.0
@@ -72,6 +80,13 @@ def ardupilot_scenario(folder: Path, rate_hz: float) -> Path:
     mapping = _shipped_at("ardupilot_hex_fault", rate_hz)
     mapping.update(effectiveness=ARDUPILOT_EFFECTIVENESS, faults=[])
     return _written(folder, "ardupilot_hex_fault", rate_hz, mapping)
+
+
+def companion_config(folder: Path, name: str, scenario: Path, **keys: Any) -> Path:
+    """A config file for ``companion run --config``: ``scenario`` and ``keys``."""
+    path = folder / f"bench_{name}.config.yaml"
+    path.write_text(yaml.safe_dump({"scenario": str(scenario), **keys}), encoding="utf-8")
+    return path
 
 
 def _shipped_at(name: str, rate_hz: float) -> dict[str, Any]:
@@ -125,8 +140,11 @@ def measure_ardupilot_lua(rate_hz: float, samples: int, folder: Path, duration_s
     script side took tables and refused none for anything but their age (else the figure would
     time nothing real; a table older than 200 ms is the script's answer to a stalled companion)."""
     scenario = ardupilot_scenario(folder, rate_hz)
+    # The fake plays the bridge ticking at the benchmark rate, not the shipped script's 100 Hz.
+    config = companion_config(folder, f"ardupilot_{rate_hz:g}hz", scenario, output="ardupilot-lua",
+                              sample_rate_hz=rate_hz)
     result = measure_listening(
-        python_module("companion", "run", "--output", "ardupilot-lua", "--scenario", str(scenario),
+        python_module("companion", "run", "--config", str(config),
                       "--connect", "udpin://127.0.0.1:0", "--duration", duration_s),
         "companion run --output ardupilot-lua", rate_hz, samples, "autopilot-ardupilot",
         ("--scenario", str(scenario)))
@@ -202,6 +220,27 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path, rounds: int) -> dic
         "ardupilot_lua_tables_refused": sum(lua["tables_refused"].values()),
         "ardupilot_lua_flown_change_from_nominal_max": lua["flown_change_from_nominal_max"],
     }
+
+
+def health_run(quick: bool) -> dict[str, dict[str, Any]]:
+    """The ``health`` section (module docstring): health telemetry on and off, taking turns."""
+    seconds, rounds = (_QUICK_SECONDS, 1) if quick else (_FULL_SECONDS, ROUNDS)
+    rate_hz = HEALTH_RATE_HZ
+    samples = round(seconds * rate_hz)
+    duration_s = 120.0 + 9.0 * seconds
+    with tempfile.TemporaryDirectory(prefix="companion-bench-") as name, contextlib.ExitStack() as stack:
+        folder = Path(name)
+        scenario = thrust_scenario(folder, rate_hz)
+        peers = [_start_peer(stack, python_module(
+            "companion", "run", "--config", str(companion_config(folder, what, scenario, health_rate_hz=health_hz)),
+            "--connect", "udpin://127.0.0.1:0", "--duration", str(duration_s)), f"companion run, health {what}")
+            for what, health_hz in (("on", HEALTH_TELEMETRY_HZ), ("off", 0.0))]
+        on, off = _autopilot(peers, rate_hz, samples, rounds)
+    row: dict[str, Any] = {"samples": samples, "health_rate_hz": HEALTH_TELEMETRY_HZ, "compared_windows": on["windows"]}
+    for what, result in (("on", on), ("off", off)):
+        row.update({f"{what}_{key}": result[key] for key in ("p50_us", "p99_us", "max_us", "missed", "cpu_percent")})
+    row["p99_added_us"] = on["p99_us"] - off["p99_us"]
+    return {str(rate_hz): row}
 
 
 def run(quick: bool) -> dict[str, dict[str, Any]]:

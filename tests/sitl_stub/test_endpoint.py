@@ -207,7 +207,7 @@ def test_param_set_and_inject_failure_over_udp() -> None:
             client.param_set("SIM_MOT3_EFF", 0.5)
             reply = await client.take("PARAM_VALUE")
             fields = (reply.param_id, reply.param_value, reply.param_index, reply.param_count)
-            assert fields == ("SIM_MOT3_EFF", 0.5, 2, 9)
+            assert fields == ("SIM_MOT3_EFF", 0.5, 2, 10)
             assert await client.statustext("motor 3") == "motor 3 effectiveness 0.70 -> 0.50 (param)"
             assert vehicle.effectiveness[2] == 0.5
 

@@ -229,7 +229,7 @@ def test_heartbeat_type_follows_motor_count(frame: str, mav_type: int) -> None:
     motors = 4 if frame == "quad_x" else 8
     vehicle = make_vehicle(vehicle=frame, effectiveness=[1.0] * motors)
     assert vehicle.heartbeat_messages()[0].type == mav_type
-    assert len(parameter_names(motors)) == motors + 3
+    assert len(parameter_names(motors)) == motors + 4
 
 
 def test_disarmed_ignores_commands_and_holds_hover_trim() -> None:
@@ -251,7 +251,7 @@ def test_param_set_motor_effectiveness_overrides_the_schedule() -> None:
     vehicle = make_vehicle(faults=[{"time_s": 0.2, "motor": 3, "effectiveness": 0.1}])
     out = vehicle.receive(param_set("SIM_MOT3_EFF", 0.5))
     (value,) = of_type(out, "PARAM_VALUE")
-    assert (value.param_id, value.param_value, value.param_index, value.param_count) == ("SIM_MOT3_EFF", 0.5, 2, 9)
+    assert (value.param_id, value.param_value, value.param_index, value.param_count) == ("SIM_MOT3_EFF", 0.5, 2, 10)
     assert value.param_type == mavlink.MAV_PARAM_TYPE_REAL32
     assert texts(out) == ["motor 3 effectiveness 0.70 -> 0.50 (param)"]
     hover = vehicle.applied_commands_norm.tolist()
@@ -261,7 +261,8 @@ def test_param_set_motor_effectiveness_overrides_the_schedule() -> None:
 
 
 @pytest.mark.parametrize(("name", "value"), [("SIM_MOT3_EFF", 1.5), ("SIM_MOT1_EFF", -0.1), ("SIM_MOT2_EFF", math.nan),
-                                             ("SIM_TELEM_EN", 0.5), ("SIM_FALLBACK_S", 0.0), ("SYS_FAILURE_EN", 2.0)])
+                                             ("SIM_TELEM_EN", 0.5), ("SIM_FALLBACK_S", 0.0), ("SYS_FAILURE_EN", 2.0),
+                                             ("SIM_GYRO_STUCK", 0.5)])
 def test_param_set_out_of_range_is_refused_with_the_unchanged_value(name: str, value: float) -> None:
     vehicle = make_vehicle()
     before = {m.param_id: m.param_value for m in vehicle.receive(
@@ -287,9 +288,9 @@ def test_param_list_and_read_by_id_and_index() -> None:
     listing = vehicle.receive(wire(mavlink.MAVLink_param_request_list_message(1, 1)))
     names = parameter_names(6)
     assert [m.param_id for m in listing] == names
-    assert [m.param_index for m in listing] == list(range(9))
-    assert {m.param_count for m in listing} == {9}
-    assert_allclose([m.param_value for m in listing], [1, 0.8, 0.7, 0.9, 1, 0.9, 1, 0.5, 1], rtol=1e-7)
+    assert [m.param_index for m in listing] == list(range(10))
+    assert {m.param_count for m in listing} == {10}
+    assert_allclose([m.param_value for m in listing], [1, 0.8, 0.7, 0.9, 1, 0.9, 1, 0.5, 1, 0], rtol=1e-7)
     (by_id,) = vehicle.receive(wire(mavlink.MAVLink_param_request_read_message(1, 1, b"SIM_FALLBACK_S", -1)))
     assert (by_id.param_index, by_id.param_value) == (7, 0.5)
     (by_index,) = vehicle.receive(wire(mavlink.MAVLink_param_request_read_message(1, 1, b"", 8)))
@@ -481,3 +482,34 @@ def test_fallback_uses_the_scenarios_axes() -> None:
     thrust_N = k_l * 1200.0**2 * float(np.sum(vehicle.applied_commands_norm))
     assert thrust_N == pytest.approx(mass_kg * 9.80665, rel=1e-9)
     assert not np.allclose(vehicle.applied_commands_norm, vehicle.applied_commands_norm[0])  # moments too
+
+
+def test_gyro_stuck_freezes_the_reported_rates_while_the_plant_moves() -> None:
+    """SIM_GYRO_STUCK 1: ATTITUDE and HIGHRES_IMU repeat the last rates sent; the plant goes on; 0 releases."""
+    vehicle = make_vehicle(highres_imu=True)
+    out = vehicle.receive(actuator([0.6, 0.4, 0.5, 0.6, 0.4, 0.5]))
+    (last,) = of_type(out, "ATTITUDE")
+    out = vehicle.receive(param_set("SIM_GYRO_STUCK", 1))
+    assert texts(out) == ["rate sensor frozen at its last value (param)"]
+    for _ in range(3):
+        out = vehicle.receive(actuator([0.6, 0.4, 0.5, 0.6, 0.4, 0.5]))
+        (attitude,) = of_type(out, "ATTITUDE")
+        (imu,) = of_type(out, "HIGHRES_IMU")
+        assert (attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed) == (
+            last.rollspeed, last.pitchspeed, last.yawspeed)
+        assert (imu.xgyro, imu.ygyro, imu.zgyro) == (last.rollspeed, last.pitchspeed, last.yawspeed)
+    assert abs(vehicle.rates_rad_s[0] - last.rollspeed) > 1e-3, "the plant kept moving"
+    assert texts(vehicle.receive(param_set("SIM_GYRO_STUCK", 0))) == ["rate sensor live again (param)"]
+    (attitude,) = of_type(vehicle.receive(actuator([0.5] * 6)), "ATTITUDE")
+    assert attitude.rollspeed == pytest.approx(vehicle.rates_rad_s[0], rel=1e-6)
+
+
+def test_gyro_stuck_from_the_scenario_time_on() -> None:
+    vehicle = make_vehicle(simulation={"gyro_stuck_at_s": 0.3})
+    rolls, announced = [], []
+    for _ in range(6):
+        out = vehicle.receive(actuator([0.6, 0.4, 0.5, 0.6, 0.4, 0.5]))
+        announced += texts(out)
+        rolls.append(of_type(out, "ATTITUDE")[0].rollspeed)
+    assert announced == ["rate sensor frozen at its last value (schedule)"]
+    assert rolls[2] == rolls[3] == rolls[4] == rolls[5] != rolls[1], "frozen at its reading at 0.3 s"
