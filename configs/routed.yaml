@@ -16,6 +16,7 @@ autopilot:
   system_id: 1                     # the autopilot's MAV_SYS_ID (SYSID_THISMAV on ArduPilot)
   component_id: 1
 telemetry: attitude
+sample_rate_hz: null               # known stream rate (rate_hz must equal it); null: measured
 reference_source: scenario
 max_command_rate_deg_s: 30
 actuator_group: 0
@@ -27,6 +28,8 @@ safety:
   prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
   prediction_floor_deg_s: 3         # gyro noise allowance on every axis
   resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
+  rate_mismatch: redesign           # measured rate off rate_hz by > 10 %: redesign | refuse
+  frozen_after_s: 0.25              # repeated rates while the model predicts motion: sensor frozen
 health_rate_hz: 2
 checkpoint:
   path: null

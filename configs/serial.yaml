@@ -21,6 +21,7 @@ autopilot:
   system_id: 1                     # only this autopilot's messages are used
   component_id: 1
 telemetry: highres_imu             # HIGHRES_IMU #105 gyro (rad/s); or attitude (ATTITUDE #30)
+sample_rate_hz: null               # known stream rate (rate_hz must equal it); null: measured
 reference_source: mavlink          # body rates from SET_ATTITUDE_TARGET, not the scenario's
 max_command_rate_deg_s: 30         # envelope of live commands: the bound (19) is computed for it
 actuator_group: 0
@@ -32,6 +33,8 @@ safety:
   prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
   prediction_floor_deg_s: 3         # gyro noise allowance on every axis
   resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
+  rate_mismatch: redesign           # measured rate off rate_hz by > 10 %: redesign | refuse
+  frozen_after_s: 0.25              # repeated rates while the model predicts motion: sensor frozen
 health_rate_hz: 2
 checkpoint:
   path: /var/lib/companion/theta_hat.json   # StateDirectory=companion in the systemd unit

@@ -15,6 +15,7 @@ autopilot:
   system_id: 1                     # the stub's (--system-id, default 1); null only with signing
   component_id: 1
 telemetry: attitude                # ATTITUDE #30 rollspeed/pitchspeed/yawspeed, rad/s
+sample_rate_hz: null               # known stream rate (rate_hz must equal it); null: measured
 reference_source: scenario         # the scenario's reference, as in `companion simulate paper`
 max_command_rate_deg_s: 30
 actuator_group: 0
@@ -26,6 +27,8 @@ safety:
   prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
   prediction_floor_deg_s: 3         # gyro noise allowance on every axis
   resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
+  rate_mismatch: redesign           # measured rate off rate_hz by > 10 %: redesign | refuse
+  frozen_after_s: 0.25              # repeated rates while the model predicts motion: sensor frozen
 health_rate_hz: 2
 checkpoint:
   path: null                       # every SITL run starts from theta_hat = 0

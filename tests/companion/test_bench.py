@@ -393,7 +393,12 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
                                           ("ardupilot_lua_", ours), ("mavsdk_asyncio_", mavsdk)):
         row.update({f"{prefix}p50_us": p50_us, f"{prefix}p99_us": 2.0 * p50_us, f"{prefix}max_us": 10.0 * p50_us,
                     f"{prefix}missed": 0, f"{prefix}cpu_percent": cpu_percent})
+    health = {"samples": 24000, "health_rate_hz": 50.0, "compared_windows": 12, "p99_added_us": 3.5}
+    for what, (p50_us, cpu_percent) in (("on", ours), ("off", ours)):
+        health.update({f"{what}_p50_us": p50_us, f"{what}_p99_us": 2.0 * p50_us, f"{what}_max_us": 10.0 * p50_us,
+                       f"{what}_missed": 0, f"{what}_cpu_percent": cpu_percent})
     return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}}, "loop": {"1000": row},
+            "health": {"400": health},
             "sim": dict.fromkeys((*SIM_KEYS, "rigid_body_lockstep_echo_x_realtime"), 50.0),
             "machine": {"cpu_model": "cpu", "platform": "linux", "cpu_count": 2, "load_average_1min": 0.1,
                         "python": "3.11.7", "duration_s": 1342.0}}
@@ -401,6 +406,8 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
 
 def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> None:
     table = format_table(results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87)))
+    assert "    health at 50 Hz                    68      136      680       0   5.1" in table
+    assert "    p99 added by health: 3.5 us" in table
     assert "added over the echo: p50 8.2 us (MAVSDK 72.8 us), p99 16.4 us, CPU 1.7 % (MAVSDK 7.5 %)" in table
     assert "ours over MAVSDK's: added p50 0.11, added CPU 0.22" in table  # 8.2 / 72.8, 1.67 / 7.47
     # Ours at the echo's median prints as a small difference, never as "-0".
@@ -462,6 +469,13 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         assert row["ardupilot_lua_flown_change_from_nominal_max"] > 0.1
         for prefix in ("thrust_", "ardupilot_lua_"):
             assert row[f"{prefix}p50_us"] <= row[f"{prefix}p99_us"] <= row[f"{prefix}max_us"]
+
+    row = results["health"]["400"]
+    assert row["samples"] == 600 and row["health_rate_hz"] == 50.0 and row["compared_windows"] == 1
+    for what in ("on", "off"):
+        assert row[f"{what}_missed"] <= row["samples"]
+        assert row[f"{what}_p50_us"] <= row[f"{what}_p99_us"] <= row[f"{what}_max_us"]
+    assert row["p99_added_us"] == row["on_p99_us"] - row["off_p99_us"]
 
     assert set(SIM_KEYS) <= set(results["sim"])
     for key in SIM_KEYS:
