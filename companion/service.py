@@ -6,11 +6,14 @@ wake ~0.6 ms late). Periodic tasks in one TaskGroup:
 
 - ``heartbeat``  1 Hz HEARTBEAT (component 191, MAV_TYPE_ONBOARD_CONTROLLER,
   autopilot INVALID, system_status from the loop's true state);
-- ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz`` (none at 0); an ``EFF_i``
-  estimate that costs a linear programme (1-2.5 ms, ``moments_and_thrust``) runs in one worker
-  process (:class:`EstimateWorker`) and the messages carry the last one finished: a thread
-  would hold the GIL against the receive path (measured: wake-ups 0.4 ms late at p50, 7.5 ms
-  at most, against 0.07 and 0.3 ms without it);
+- ``health``     NAMED_VALUE_FLOAT / DEBUG_VECT at ``health_rate_hz`` (none at 0), sent by the
+  receive path right after its next command (the gap before the next sample; the task sends
+  them itself only when no command goes out within :data:`HEALTH_GRACE_PERIODS` control
+  periods): sent from the task they waited in front of a sample. An ``EFF_i`` estimate that
+  costs a linear programme (1-2.5 ms, ``moments_and_thrust``) runs in one worker process
+  (:class:`EstimateWorker`) and the messages carry the last one finished: a thread would hold
+  the GIL against the receive path (measured: wake-ups 0.4 ms late at p50, 7.5 ms at most,
+  against 0.07 and 0.3 ms without it);
 - ``supervise``  STATUSTEXT for loop events, theta_hat checkpoints, the health file, the
   periodic log line (every :data:`STATUS_LOG_S`) and the systemd watchdog; it sleeps until the
   next of those is due (at most :data:`SUPERVISE_MAX_SLEEP_S`), not every control period: at
@@ -29,6 +32,7 @@ import json
 import logging
 import multiprocessing
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -79,6 +83,11 @@ SUPERVISE_MIN_SLEEP_S = 1e-4
 STATUS_LOG_S = 10.0
 #: An EFF_i estimate not back from the worker after this long is given up (s).
 ESTIMATE_TIMEOUT_S = 10.0
+#: ... and one is started at most this often (s): EFF_i averages the last second of flight, and at
+#: health_rate_hz 50 a linear programme per message took a tenth of a core beside the loop.
+ESTIMATE_EVERY_S = 0.5
+#: Health telemetry waits this many control periods for a command to follow (see the docstring).
+HEALTH_GRACE_PERIODS = 2.0
 
 
 def _check_output_directories(config: ServiceConfig) -> None:
@@ -96,11 +105,12 @@ class EstimateWorker:
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._pending: Future[np.ndarray] | None = None
-        self._started_s = 0.0
+        self._started_s = -ESTIMATE_EVERY_S
         self.result: np.ndarray | None = None
 
-    def latest(self, job: EstimateJob) -> np.ndarray | None:
-        """The last estimate finished (None before one), handing ``job`` to the worker if it is idle."""
+    def latest(self, job: Callable[[], EstimateJob]) -> np.ndarray | None:
+        """The last estimate finished (None before one); a new one from ``job()`` goes to the worker
+        when it is idle and the last started :data:`ESTIMATE_EVERY_S` ago."""
         pending = self._pending
         if pending is not None:
             if pending.done():
@@ -112,11 +122,12 @@ class EstimateWorker:
             elif time.monotonic() - self._started_s > ESTIMATE_TIMEOUT_S:
                 log.warning("EFF_i estimate not back after %.0f s: given up", ESTIMATE_TIMEOUT_S)
                 self._pending = None
-        if self._pending is None:
+        now = time.monotonic()
+        if self._pending is None and now - self._started_s >= ESTIMATE_EVERY_S:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            self._pending = self._pool.submit(job)
-            self._started_s = time.monotonic()
+            self._pending = self._pool.submit(job())
+            self._started_s = now
         return self.result
 
     def close(self) -> None:
@@ -181,6 +192,7 @@ class Service:
         self.reconnect_times_s: list[float] = []  # link lost -> open again, per reconnect
         self.exit_code = 0  # 1: the link was lost and reconnect is off
         self._progress = ProgressWatchdog()
+        self._health_due = False  # the receive path sends health telemetry after its next command
 
     @property
     def design(self) -> Design:
@@ -196,9 +208,9 @@ class Service:
     async def run(self) -> None:
         self._event_loop = asyncio.get_running_loop()
         self._load_checkpoint()
-        job = self.loop.output.effectiveness_job() if self.config.health_rate_hz > 0.0 else None
-        if job is not None:
-            self.estimator.latest(job)  # the worker starts (imports scipy) before the autopilot streams
+        if self.config.health_rate_hz > 0.0 and self.loop.output.effectiveness_is_costly:
+            # The worker starts (spawns, imports scipy) before the autopilot streams.
+            self.estimator.latest(self.loop.output.effectiveness_job)
         if self.config.tlog is not None:
             self.tlog = TlogWriter(self.config.tlog)
         self.link = await open_link(self.config.connect)
@@ -335,6 +347,8 @@ class Service:
             if commands:
                 if self.latencies_ns is not None:
                     self.latencies_ns.append(time.perf_counter_ns() - received_ns)
+                if self._health_due:
+                    self._send_health()
                 if self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
                     self._end_actuator_stream()
                     self.stop()
@@ -408,14 +422,21 @@ class Service:
             await asyncio.sleep(period_s)
             if self.loop.autopilot is None:
                 continue
-            time_boot_ms = int((time.monotonic() - self._started_s) * 1000) & 0xFFFFFFFF
-            job = self.loop.output.effectiveness_job()
-            effectiveness = None
-            if job is not None:
-                latest = self.estimator.latest(job)
-                effectiveness = np.full(self.loop.output.motor_count, np.nan) if latest is None else latest
-            for msg in self.loop.health_messages(time_boot_ms, effectiveness):
-                self._send(msg)
+            self._health_due = True
+            await asyncio.sleep(min(0.5 * period_s, HEALTH_GRACE_PERIODS * self.loop.scenario.period_s))
+            if self._health_due:  # no command went out meanwhile (no samples, stale telemetry)
+                self._send_health()
+
+    def _send_health(self) -> None:
+        self._health_due = False
+        time_boot_ms = int((time.monotonic() - self._started_s) * 1000) & 0xFFFFFFFF
+        output = self.loop.output
+        effectiveness = None
+        if output.effectiveness_is_costly:
+            latest = self.estimator.latest(output.effectiveness_job)
+            effectiveness = np.full(output.motor_count, np.nan) if latest is None else latest
+        for msg in self.loop.health_messages(time_boot_ms, effectiveness):
+            self._send(msg)
 
     def _report_loop(self, now: float) -> None:
         """HEARTBEAT at once when the loop's state changed, then its events; an ACTIVE loop

@@ -48,7 +48,7 @@ from mixers.factor_adaptation import (
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import Scenario
 
-from .base import TrajectoryRecorder, float32_bits
+from .base import EstimateJob, TrajectoryRecorder, float32_bits
 
 if TYPE_CHECKING:
     from ..config import ServiceConfig
@@ -266,9 +266,10 @@ class ArdupilotLua:
         """``EFF_i`` implied by the table in use, ``F_nominal + theta_hat``."""
         return effectiveness_from_allocation(self.plant.M_n, self.plant.F_nominal + self.theta_hat)
 
-    def effectiveness_job(self) -> None:
-        """The estimate is a least-squares solve on a 16 x l system: cheap, no worker."""
-        return None
+    effectiveness_is_costly = False  # a least-squares solve on a 16 x l system
+
+    def effectiveness_job(self) -> EstimateJob:
+        return EstimateJob(effectiveness_from_allocation, (self.plant.M_n, self.plant.F_nominal + self.theta_hat), {})
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
                         effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:

@@ -152,9 +152,14 @@ class AutopilotOutput(Protocol):
         """``EFF_i``, shape (l,): the per-motor effectiveness the estimate implies."""
         ...
 
-    def effectiveness_job(self) -> EstimateJob | None:
-        """What :meth:`effectiveness_estimate` would compute, as a picklable call for a worker
-        process when it costs too much for the event loop (a linear programme); None: cheap."""
+    @property
+    def effectiveness_is_costly(self) -> bool:
+        """:meth:`effectiveness_estimate` costs too much for the event loop (a linear programme):
+        the service runs :meth:`effectiveness_job` in a worker process instead."""
+        ...
+
+    def effectiveness_job(self) -> EstimateJob:
+        """What :meth:`effectiveness_estimate` computes now, as a picklable call."""
         ...
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,

@@ -183,12 +183,15 @@ class Px4ActuatorControl:
         """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""
         return self._window.estimate(self.controller.inputs, self.theta_hat, mass_kg=self._mass_kg)
 
-    def effectiveness_job(self) -> EstimateJob | None:
+    @property
+    def effectiveness_is_costly(self) -> bool:
         """``moments_and_thrust``: the linear programme of :func:`mixers.estimation.effectiveness_from_thrust`
-        (1-2.5 ms); ``moments``: None (a 9 x l pseudo-inverse, cheap)."""
+        (1-2.5 ms); ``moments``: a 9 x l pseudo-inverse (tens of us)."""
         inputs = self.controller.inputs
-        if inputs.axis_count == inputs.M.shape[0]:
-            return None
+        return inputs.axis_count != inputs.M.shape[0]
+
+    def effectiveness_job(self) -> EstimateJob:
+        inputs = self.controller.inputs
         speed_squared, thrust_N = self._window.means(mass_kg=self._mass_kg)
         return EstimateJob(estimate_effectiveness, (inputs, self.theta_hat),
                            {"speed_squared": speed_squared, "thrust_N": None if thrust_N is None else float(thrust_N)})

@@ -374,13 +374,19 @@ def test_health_file_and_log_line_carry_the_adaptation_state(tmp_path) -> None:
 def test_effectiveness_worker_answers_without_being_waited_for() -> None:
     scenario = load_scenario("hover_motor_fault")
     loop, _ = build_loop(ServiceConfig(telemetry="highres_imu"), scenario, mavlink.MAVLink(None))
-    job = loop.output.effectiveness_job()
-    assert job is not None, "moments_and_thrust: a linear programme"
+    assert loop.output.effectiveness_is_costly, "moments_and_thrust: a linear programme"
     worker = EstimateWorker()
+    jobs = []
+
+    def job():
+        jobs.append(loop.output.effectiveness_job())
+        return jobs[-1]
+
     try:
         started = time.perf_counter()
         assert worker.latest(job) is None
         assert time.perf_counter() - started < 0.05, "submitting does not wait for the worker"  # measured 2 ms
+        assert worker.latest(job) is None and len(jobs) == 1, "one estimate at a time"
         deadline = time.monotonic() + 60.0
         while (result := worker.latest(job)) is None:
             assert time.monotonic() < deadline
@@ -388,8 +394,9 @@ def test_effectiveness_worker_answers_without_being_waited_for() -> None:
     finally:
         worker.close()
     np.testing.assert_array_equal(result, loop.output.effectiveness_estimate())
-    assert load_scenario("paper") and build_loop(ServiceConfig(), load_scenario("paper"),
-                                                 mavlink.MAVLink(None))[0].output.effectiveness_job() is None
+    paper, _ = build_loop(ServiceConfig(), load_scenario("paper"), mavlink.MAVLink(None))
+    assert not paper.output.effectiveness_is_costly
+    np.testing.assert_array_equal(paper.output.effectiveness_job()(), paper.output.effectiveness_estimate())
 
 
 # --- processes (real time, loopback) ----------------------------------------------------------
