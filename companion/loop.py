@@ -387,8 +387,7 @@ class ControlLoop:
         else:
             self._adapt(AdaptState.GATE, not_learnt if verdict is not GateVerdict.ACCEPT
                         else "not learnt by the output (saturated step, or the flown table unknown)", arrival_s)
-        if self._refused is None:
-            self._watch_adaptation(implausible=False)
+        self._watch_adaptation(implausible=False)
         self.gate.commit(t_s, (p, q, r), output.applied_u)
         if output.saturated:
             counters.saturated_steps += 1
@@ -494,7 +493,10 @@ class ControlLoop:
 
     def _watch_adaptation(self, *, implausible: bool) -> None:
         """Fixed allocation while theta_hat is outside its safe set or telemetry is implausible
-        (rule in :mod:`mixers.safe_adaptation`); switches take effect from the next command."""
+        (rule in :mod:`mixers.safe_adaptation`); switches take effect from the next command. Adaptation
+        refused for the run stays so."""
+        if self._refused is not None:
+            return
         monitor = self.monitor
         change = monitor.observe(implausible=implausible, theta_hat=self.output.theta_hat)
         if change is True:
