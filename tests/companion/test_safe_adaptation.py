@@ -15,6 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import ServiceConfig
+from companion.loop import LoopState
 from mixers.geometry import effectiveness_matrix
 from mixers.safe_adaptation import (
     REANCHOR_AFTER,
@@ -186,3 +187,24 @@ def test_monitor_trips_on_three_implausible_of_ten() -> None:
     assert monitor.observe(implausible=True, theta_hat=theta) is True
     assert monitor.observe(implausible=False, theta_hat=theta) is None
     assert monitor.observe(implausible=False, theta_hat=theta) is False
+
+
+def test_a_gyro_frozen_at_its_last_reading_hands_control_back(flight) -> None:
+    """The issue's stuck gyro, inside the one-step bound: before, it was learnt from and, after 4
+    samples, the truth (the error 5 s later 5815x the undisturbed run's). Now the repeated samples are
+    not learnt from and the third (0.3 s, safety.frozen_after_s 0.25 s at 10 Hz) stops the commands."""
+    frozen: dict[str, tuple[int, float, float, float]] = {}
+
+    def freeze(k, t_ms, x):
+        if k >= EVENT_K:
+            return [(t_ms, *frozen["x"][1:])]
+        frozen["x"] = honest(k, t_ms, x)[0]
+        return honest(k, t_ms, x)
+
+    run = flight("paper", freeze)
+    loop = run.loop
+    assert loop.state is LoopState.SENSOR_FAULT
+    assert len(run.commands) == EVENT_K + 2, "the first two repeats answered (not learnt from), then none"
+    assert run.theta_norm[EVENT_K:].tolist() == [run.theta_norm[EVENT_K - 1]] * (len(run.theta_norm) - EVENT_K)
+    [text] = [t for _, t in loop.events if "rate sensor frozen" in t]
+    assert "unchanged for 0.30 s (3 samples)" in text
