@@ -114,9 +114,10 @@ def test_fuzzed_telemetry_from_the_autopilot_address(flight, undisturbed) -> Non
 
 def test_persistently_implausible_telemetry_falls_back_and_resumes(flight) -> None:
     # A gyro 20 rad/s off on roll for 3 s: the jump is more than the motors could do in 4 periods.
-    # After REANCHOR_AFTER + 1 rejections the offset is taken as the truth (the companion cannot
-    # tell a stuck gyro from a real change; the autopilot's sensor checks can): what is tested
-    # here is the fall-back while the samples disagree, and the resume.
+    # After REANCHOR_AFTER rejections the next implausible sample (the 4th) is taken as the truth:
+    # an offset still moves with the vehicle, so the companion cannot tell it from a real change
+    # (a frozen value it can: test_a_gyro_frozen_at_its_last_reading_hands_control_back). What is
+    # tested here is the fall-back while the samples disagree, and the resume.
     def stuck(k, t_ms, x):
         if EVENT_K <= k < EVENT_K + 30:
             return [(t_ms, float(x[0]) + 20.0, float(x[1]), float(x[2]))]
