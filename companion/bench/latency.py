@@ -238,7 +238,8 @@ def health_run(quick: bool) -> dict[str, dict[str, Any]]:
         on, off = _autopilot(peers, rate_hz, samples, rounds)
     row: dict[str, Any] = {"samples": samples, "health_rate_hz": HEALTH_TELEMETRY_HZ, "compared_windows": on["windows"]}
     for what, result in (("on", on), ("off", off)):
-        row.update({f"{what}_{key}": result[key] for key in ("p50_us", "p99_us", "max_us", "missed", "cpu_percent")})
+        row.update({f"{what}_{key}": result[key] for key in ("p50_us", "p90_us", "p99_us", "max_us", "missed",
+                                                             "cpu_percent")})
     row["p99_added_us"] = on["p99_us"] - off["p99_us"]
     return {str(rate_hz): row}
 

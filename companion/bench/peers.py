@@ -303,6 +303,7 @@ def _result(autopilot: FakeAutopilot, samples: int, windows: _Windows) -> dict[s
         "answered": len(trips),
         "missed": missed,
         "p50_us": percentile_us(trips, 0.50),
+        "p90_us": percentile_us(trips, 0.90),
         "p99_us": percentile_us(trips, 0.99),
         "max_us": trips[-1] / 1000.0 if trips else math.nan,
         "cpu_percent": 100.0 * windows.cpu_s / windows.wall_s,

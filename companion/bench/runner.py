@@ -8,7 +8,7 @@ JSON keys (times in microseconds)::
                     thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_missed, thrust_cpu_percent,
                     ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us,
                     ardupilot_lua_missed, ardupilot_lua_cpu_percent, ardupilot_lua_answered, ...}
-    health.<rate_hz>.{on_p50_us, on_p99_us, on_max_us, on_missed, on_cpu_percent, off_..., p99_added_us,
+    health.<rate_hz>.{on_p50_us, on_p90_us, on_p99_us, on_max_us, on_missed, on_cpu_percent, off_..., p99_added_us,
                       health_rate_hz, samples, compared_windows}
     sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime,
          rigid_body_lockstep_echo_x_realtime}
@@ -154,11 +154,12 @@ def format_table(results: dict[str, Any]) -> str:
                      f"{row['ardupilot_lua_tables_refused']} (stale); largest factor change "
                      f"{row['ardupilot_lua_flown_change_from_nominal_max']:.3f} from nominal")
     lines.append("")
-    lines.append("health telemetry (us, round trip)     p50      p99      max  missed   CPU")
+    lines.append("health telemetry (us, round trip)     p50      p90      p99      max  missed   CPU")
     for rate, row in results["health"].items():
         lines.append(f"  {rate} Hz, thrust axis, {row['samples']} samples each, in {row['compared_windows']} turns")
         for what, label in (("on", f"health at {row['health_rate_hz']:g} Hz"), ("off", "health off")):
-            lines.append(f"    {label:<28s} {row[f'{what}_p50_us']:8.0f} {row[f'{what}_p99_us']:8.0f} "
+            lines.append(f"    {label:<28s} {row[f'{what}_p50_us']:8.0f} {row[f'{what}_p90_us']:8.0f} "
+                         f"{row[f'{what}_p99_us']:8.0f} "
                          f"{row[f'{what}_max_us']:8.0f} {row[f'{what}_missed']:7d} {row[f'{what}_cpu_percent']:5.1f}")
         lines.append(f"    p99 added by health: {row['p99_added_us']:.1f} us")
     lines.append("")

@@ -395,7 +395,8 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
                     f"{prefix}missed": 0, f"{prefix}cpu_percent": cpu_percent})
     health = {"samples": 24000, "health_rate_hz": 50.0, "compared_windows": 12, "p99_added_us": 3.5}
     for what, (p50_us, cpu_percent) in (("on", ours), ("off", ours)):
-        health.update({f"{what}_p50_us": p50_us, f"{what}_p99_us": 2.0 * p50_us, f"{what}_max_us": 10.0 * p50_us,
+        health.update({f"{what}_p50_us": p50_us, f"{what}_p90_us": 1.5 * p50_us, f"{what}_p99_us": 2.0 * p50_us,
+                       f"{what}_max_us": 10.0 * p50_us,
                        f"{what}_missed": 0, f"{what}_cpu_percent": cpu_percent})
     return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}}, "loop": {"1000": row},
             "health": {"400": health},
@@ -406,7 +407,7 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
 
 def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> None:
     table = format_table(results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87)))
-    assert "    health at 50 Hz                    68      136      680       0   5.1" in table
+    assert "    health at 50 Hz                    68      102      136      680       0   5.1" in table
     assert "    p99 added by health: 3.5 us" in table
     assert "added over the echo: p50 8.2 us (MAVSDK 72.8 us), p99 16.4 us, CPU 1.7 % (MAVSDK 7.5 %)" in table
     assert "ours over MAVSDK's: added p50 0.11, added CPU 0.22" in table  # 8.2 / 72.8, 1.67 / 7.47
@@ -474,7 +475,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
     assert row["samples"] == 600 and row["health_rate_hz"] == 50.0 and row["compared_windows"] == 1
     for what in ("on", "off"):
         assert row[f"{what}_missed"] <= row["samples"]
-        assert row[f"{what}_p50_us"] <= row[f"{what}_p99_us"] <= row[f"{what}_max_us"]
+        assert row[f"{what}_p50_us"] <= row[f"{what}_p90_us"] <= row[f"{what}_p99_us"] <= row[f"{what}_max_us"]
     assert row["p99_added_us"] == row["on_p99_us"] - row["off_p99_us"]
 
     assert set(SIM_KEYS) <= set(results["sim"])
