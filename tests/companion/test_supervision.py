@@ -467,7 +467,7 @@ def test_a_frozen_gyro_on_the_stub_hands_control_back_within_a_second(tmp_path) 
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
-def test_a_stub_streaming_at_half_rate_hz_is_redesigned_over_udp(tmp_path, processes) -> None:
+def test_a_stub_streaming_at_half_rate_hz_is_redesigned_over_udp(tmp_path) -> None:
     """sitl-stub --telemetry-hz 50 against a 100 Hz scenario: the companion says once, in STATUSTEXT and
     its health file, that it re-designed for 50 Hz, and learns (ADAPT learning)."""
     health = tmp_path / "health.json"
