@@ -57,6 +57,8 @@ values are errors naming the key::
       cg_offset_m: [0, 0, 0]           # centre of gravity from the geometric centre (FRD)
       gyro_cutoff_hz: 0                # autopilot's 2nd-order Butterworth gyro low-pass, 0: none
       sample_jitter_s: 0               # control samples up to this long before the step boundary
+      gyro_stuck_at_s: null            # from this time on the reported rates stay at their last value
+                                       #   (the plant keeps moving); null: never
 
 The ``simulation`` keys act on the rigid-body plants only (docs/environment.md); the linear model
 ignores them.
@@ -170,6 +172,7 @@ class SimulationSettings:
     accel_noise_m_s2: float = 0.0
     seed: int = 0
     environment: EnvironmentSettings = field(default_factory=EnvironmentSettings)
+    gyro_stuck_at_s: float | None = None
 
 
 #: Highest control rate a scenario may ask for (the service and the stub run up to 1 kHz).
@@ -647,6 +650,7 @@ def _simulation(s: Section, frame: Frame) -> SimulationSettings:
         accel_noise_m_s2=s.number("accel_noise_m_s2", 0.0, minimum=0.0),
         seed=s.number("seed", 0, integer=True, minimum=0),
         environment=environment,
+        gyro_stuck_at_s=s.number("gyro_stuck_at_s", None, minimum=0.0),
     )
     s.finish()
     return settings

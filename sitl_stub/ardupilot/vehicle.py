@@ -15,6 +15,8 @@ Loop, each 2.5 ms of simulated time
    ``simulation`` settings, environment included (always the rigid body: the scenario's ``model`` and
    ``rate_hz`` keys are not used here; ``simulation.gyro_cutoff_hz`` is ArduCopter's ``INS_GYRO_FILTER``,
    20 Hz by default on a real copter, and no other gyro filter runs);
+   from ``simulation.gyro_stuck_at_s`` on, the gyro the scripts read and ATTITUDE reports stays
+   at its last value (a frozen sensor) while the rate loop keeps the true gyro;
 5. every Lua script whose time has come runs (its ``return update, ms`` schedules it).
 
 MAVLink (ardupilotmega dialect, system ``system_id``, component 1)
@@ -179,6 +181,7 @@ class ArduPilotVehicle:
         self._telemetry_every = max(1, round(LOOP_RATE_HZ / config.telemetry_hz))
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=1)
         self.peer_seen = False
+        self._gyro_stuck_at_s = scenario.simulation.gyro_stuck_at_s
         self._update_signals(np.zeros(3), np.zeros(3))
         self._boot_messages = self._run_scripts()
 
@@ -227,7 +230,8 @@ class ArduPilotVehicle:
     def _update_signals(self, rpy: np.ndarray, ff: np.ndarray) -> None:
         s = self.signals
         s.time_us = self.time_us
-        s.gyro_rad_s = self.plant.rates_rad_s
+        if self._gyro_stuck_at_s is None or self.time_s < self._gyro_stuck_at_s:
+            s.gyro_rad_s = self.plant.rates_rad_s
         s.accel_m_s2 = np.array([0.0, 0.0, -self.plant.thrust_N / float(self.frame.mass_kg or 1.0)])
         s.rpy_out = np.asarray(rpy, dtype=float).copy()
         s.rpy_ff = np.asarray(ff, dtype=float).copy()

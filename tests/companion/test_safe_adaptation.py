@@ -15,6 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import ServiceConfig
+from companion.loop import LoopState
 from mixers.geometry import effectiveness_matrix
 from mixers.safe_adaptation import (
     REANCHOR_AFTER,
@@ -113,9 +114,10 @@ def test_fuzzed_telemetry_from_the_autopilot_address(flight, undisturbed) -> Non
 
 def test_persistently_implausible_telemetry_falls_back_and_resumes(flight) -> None:
     # A gyro 20 rad/s off on roll for 3 s: the jump is more than the motors could do in 4 periods.
-    # After REANCHOR_AFTER + 1 rejections the offset is taken as the truth (the companion cannot
-    # tell a stuck gyro from a real change; the autopilot's sensor checks can): what is tested
-    # here is the fall-back while the samples disagree, and the resume.
+    # After REANCHOR_AFTER rejections the next implausible sample (the 4th) is taken as the truth:
+    # an offset still moves with the vehicle, so the companion cannot tell it from a real change
+    # (a frozen value it can: test_a_gyro_frozen_at_its_last_reading_hands_control_back). What is
+    # tested here is the fall-back while the samples disagree, and the resume.
     def stuck(k, t_ms, x):
         if EVENT_K <= k < EVENT_K + 30:
             return [(t_ms, float(x[0]) + 20.0, float(x[1]), float(x[2]))]
@@ -186,3 +188,24 @@ def test_monitor_trips_on_three_implausible_of_ten() -> None:
     assert monitor.observe(implausible=True, theta_hat=theta) is True
     assert monitor.observe(implausible=False, theta_hat=theta) is None
     assert monitor.observe(implausible=False, theta_hat=theta) is False
+
+
+def test_a_gyro_frozen_at_its_last_reading_hands_control_back(flight) -> None:
+    """The issue's stuck gyro, inside the one-step bound: before, it was learnt from and, after 4
+    samples, the truth (the error 5 s later 5815x the undisturbed run's). Now the repeated samples are
+    not learnt from and the third (0.3 s, safety.frozen_after_s 0.25 s at 10 Hz) stops the commands."""
+    frozen: dict[str, tuple[int, float, float, float]] = {}
+
+    def freeze(k, t_ms, x):
+        if k >= EVENT_K:
+            return [(t_ms, *frozen["x"][1:])]
+        frozen["x"] = honest(k, t_ms, x)[0]
+        return honest(k, t_ms, x)
+
+    run = flight("paper", freeze)
+    loop = run.loop
+    assert loop.state is LoopState.SENSOR_FAULT
+    assert len(run.commands) == EVENT_K + 2, "the first two repeats answered (not learnt from), then none"
+    assert run.theta_norm[EVENT_K:].tolist() == [run.theta_norm[EVENT_K - 1]] * (len(run.theta_norm) - EVENT_K)
+    [text] = [t for _, t in loop.events if "rate sensor frozen" in t]
+    assert "unchanged for 0.30 s (3 samples)" in text
