@@ -12,13 +12,21 @@ moves ``theta_hat`` by orders of magnitude. Two pure pieces stop that:
     *Value*: the one-step prediction of the plant (7) from the last accepted sample and
     the command that followed it, ``x_pred = A^n x(k) + sum_{i<n} A^i B M u(k)``,
     must match the sample on every axis within
-    ``bound_i = n * (margin * T * alpha_max_i + floor)``, where
+    ``bound_i = n * (margin * T * alpha_max_i + max(floor, NOISE_SIGMAS * s_i))``, where
     ``alpha_max_i = sum_j |(J^-1 M)_ij| max(|u_min_j|, |u_max_j|)`` (rad/s^2) is the
     largest angular acceleration the motors can produce about axis i. The true plant
     ``x(k+1) = A x(k) + B M Lambda u(k) + d`` differs from the prediction by
     ``B M (Lambda - I) u``, at most ``T alpha_max`` for any Lambda in [0, 1]; the
     margin (default 2) covers disturbances and another controller holding the motors
-    (the autopilot's fallback), the floor gyro noise. Rejected samples are dropped
+    (the autopilot's fallback), the last term gyro noise: ``s_i`` is the standard deviation of
+    axis i's one-step innovation ``x - x_pred`` over accepted one-period samples (plain moments of
+    the first ones, then exponential ones over :data:`NOISE_TIME_S`), about their mean, so that a
+    sensor offset, which the innovation carries as a constant, does not widen the gate; rejected
+    samples (a glitch) do not count. White noise of sigma per sample gives
+    ``s_i = sqrt(1 + a_ii^2) sigma``, about ``sqrt(2) sigma``: the floor alone (3 deg/s) rejected
+    1531 of 14000 samples at 2 deg/s on hex_x at 400 Hz (whose physical yaw term is 1.0 deg/s)
+    and tripped the monitor; with the measured term none (a white-noise sample lies outside with
+    probability 6e-7 per axis). Rejected samples are dropped
     and counted; after :data:`REANCHOR_AFTER` rejections in a row the model, not the
     sample, is taken to be wrong: the next implausible sample (the 4th in a row) is
     accepted as the truth and tracking re-synchronised.
@@ -58,6 +66,7 @@ import numpy as np
 
 __all__ = [
     "CAUSE_IMPLAUSIBLE", "CAUSE_SAFE_SET", "FROZEN_MOTION_RAD_S", "HYSTERESIS_FRACTION", "MAX_HOLD_DOUBLINGS",
+    "NOISE_SIGMAS", "NOISE_TIME_S",
     "MIN_INTERVAL_PERIODS", "REANCHOR_AFTER", "TRIP_REJECTIONS", "TRIP_WINDOW", "AdaptState", "AdaptationMonitor",
     "GateVerdict", "SampleGate", "StateShares", "default_theta_radius", "max_angular_acceleration",
     "typical_interval_s",
@@ -70,6 +79,10 @@ REANCHOR_AFTER = 3
 #: A repeated value counts as frozen only where the prediction moved more than this (rad/s) on some
 #: axis in the step: a tenth of the resolution of a 16-bit gyro at +-2000 deg/s (0.061 deg/s).
 FROZEN_MOTION_RAD_S = 1e-4
+#: The gate's noise term: this many RMS innovations (a Gaussian beyond 5 sigma: 5.7e-7 per axis) ...
+NOISE_SIGMAS = 5.0
+#: ... measured as an exponential mean over this time (s).
+NOISE_TIME_S = 1.0
 #: The monitor trips when this many of the last TRIP_WINDOW samples were implausible.
 TRIP_REJECTIONS = 3
 TRIP_WINDOW = 10
@@ -140,7 +153,7 @@ class SampleGate:
     margin : float
         Multiple of the physical bound allowed (>= 1).
     floor_rad_s : float
-        Added to each axis' bound (gyro noise).
+        The least noise allowance on each axis' bound (rad/s); the measured one replaces it when larger.
 
     Notes
     -----
@@ -156,8 +169,15 @@ class SampleGate:
         self._A = tuple(A.ravel().tolist())
         self._BM = np.asarray(B, dtype=float) @ np.asarray(M, dtype=float)
         self.period_s = float(period_s)
-        bound = margin * self.period_s * np.asarray(alpha_max_rad_s2, dtype=float) + floor_rad_s
-        self.step_bound_rad_s = tuple(bound.tolist())
+        physical = margin * self.period_s * np.asarray(alpha_max_rad_s2, dtype=float)
+        self._physical_rad_s = tuple(physical.tolist())
+        self._floor_rad_s = float(floor_rad_s)
+        self._noise_weight = min(1.0, self.period_s / NOISE_TIME_S)
+        self._noise_samples = 0
+        self._innovation: tuple[float, float, float] | None = None  # of the last accepted one-period sample
+        self._innovation_mean = (0.0, 0.0, 0.0)  # per axis (rad/s)
+        self._innovation_var = (0.0, 0.0, 0.0)  # per axis, about that mean ((rad/s)^2)
+        self.step_bound_rad_s = self._bounds()
         self._BMu_array = np.zeros(3)
         self._BMu = (0.0, 0.0, 0.0)  # B M u of the last command
         self._predicted = (0.0, 0.0, 0.0)  # the next sample one period after the last accepted one
@@ -170,14 +190,16 @@ class SampleGate:
         self.changed_at_s: float | None = None
 
     def reset(self) -> None:
-        """Forget the last sample (after a gap or a reboot the next one starts afresh)."""
+        """Forget the last sample (after a gap or a reboot the next one starts afresh; the noise estimate stays)."""
         self._t_s = None
+        self._innovation = None
         self._in_a_row = 0
         self.frozen_samples = 0
         self.changed_at_s = None
 
     def check(self, t_s: float, x: Sequence[float]) -> GateVerdict:
         """Verdict for a sample x (3,) rad/s taken at ``t_s`` (s, autopilot clock, newer than the last)."""
+        self._innovation = None
         if self._t_s is None:
             self.changed_at_s = t_s
             return GateVerdict.ACCEPT_NO_ADAPT
@@ -190,8 +212,10 @@ class SampleGate:
             p0, p1, p2 = self._predict(p0, p1, p2)
         x0, x1, x2 = x
         d0, d1, d2 = self.step_bound_rad_s
-        if abs(x0 - p0) <= steps * d0 and abs(x1 - p1) <= steps * d1 and abs(x2 - p2) <= steps * d2:
+        e0, e1, e2 = x0 - p0, x1 - p1, x2 - p2
+        if abs(e0) <= steps * d0 and abs(e1) <= steps * d1 and abs(e2) <= steps * d2:
             self._in_a_row = 0
+            self._innovation = (e0, e1, e2) if steps == 1 else None
             l0, l1, l2 = self._x_last
             if x0 == l0 and x1 == l1 and x2 == l2:
                 if max(abs(p0 - l0), abs(p1 - l1), abs(p2 - l2)) > FROZEN_MOTION_RAD_S:
@@ -210,6 +234,9 @@ class SampleGate:
     def commit(self, t_s: float, x: Sequence[float], u: np.ndarray) -> None:
         """Record an accepted sample x (3,) and the command u (l,) answered to it, (rad/s)^2."""
         self._t_s = t_s
+        if self._innovation is not None:
+            self._learn_noise(*self._innovation)
+            self._innovation = None
         b0, b1, b2 = self._BM.dot(u, self._BMu_array).tolist()
         self._BMu = (b0, b1, b2)
         # The next sample's prediction, made now: after the command left, not when the sample is in.
@@ -217,6 +244,33 @@ class SampleGate:
         x0, x1, x2 = float(x0), float(x1), float(x2)
         self._x_last = (x0, x1, x2)
         self._predicted = self._predict(x0, x1, x2)
+
+    @property
+    def innovation_sigma_rad_s(self) -> tuple[float, float, float]:
+        """The measured standard deviation of each axis' one-step innovation (rad/s), the gate's noise estimate."""
+        v0, v1, v2 = self._innovation_var
+        return (v0**0.5, v1**0.5, v2**0.5)
+
+    def _bounds(self) -> tuple[float, float, float]:
+        floor = self._floor_rad_s
+        b0, b1, b2 = self._physical_rad_s
+        s0, s1, s2 = self.innovation_sigma_rad_s
+        return (b0 + max(floor, NOISE_SIGMAS * s0), b1 + max(floor, NOISE_SIGMAS * s1),
+                b2 + max(floor, NOISE_SIGMAS * s2))
+
+    def _learn_noise(self, e0: float, e1: float, e2: float) -> None:
+        """Fold the committed sample's one-period innovation (rad/s per axis, within the bound) into the
+        exponentially weighted mean and variance."""
+        self._noise_samples += 1
+        w = max(self._noise_weight, 1.0 / self._noise_samples)  # the plain mean until NOISE_TIME_S is filled
+        means, variances = [], []
+        for e, mean, var in zip((e0, e1, e2), self._innovation_mean, self._innovation_var, strict=True):
+            d = e - mean
+            means.append(mean + w * d)
+            variances.append((1.0 - w) * (var + w * d * d))
+        self._innovation_mean = (means[0], means[1], means[2])
+        self._innovation_var = (variances[0], variances[1], variances[2])
+        self.step_bound_rad_s = self._bounds()
 
     def _predict(self, p0: float, p1: float, p2: float) -> tuple[float, float, float]:
         """One period of (7) from rates p (rad/s) under the last command: ``A p + B M u``."""

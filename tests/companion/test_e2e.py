@@ -225,7 +225,9 @@ def test_real_time_100_hz_answers_every_sample(tmp_path, capsys):
         locked = locked or msg.get_type() == "HEARTBEAT"
         attitude_after_lock += locked and msg.get_type() == "ATTITUDE"
     counters = service.loop.counters
-    assert counters.commands > 900, "about 10 s at 100 Hz"
+    # How many samples a 10 s run brings depends on the machine's load (763 of 1000 measured with 4 busy processes
+    # on 2 cores); that every one after the lock is answered does not.
+    assert attitude_after_lock > 300, "seconds of real-time telemetry"
     assert counters.skipped == 0
     # Every sample after the lock is answered; the one in flight when the run ends may not be.
     assert attitude_after_lock - 1 <= counters.commands <= attitude_after_lock

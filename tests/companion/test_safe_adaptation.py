@@ -130,7 +130,11 @@ def test_persistently_implausible_telemetry_falls_back_and_resumes(flight) -> No
     assert any("fixed pseudo-inverse allocation" in t for t in texts)
     assert any("adaptive allocation resumed" in t for t in texts)
     assert not loop.monitor.fallback, "adapting again at the end of the flight"
-    assert loop.counters.reanchors == 2 and loop.counters.skipped_unpredicted == 2 * REANCHOR_AFTER
+    # Each edge: REANCHOR_AFTER samples rejected, then the next one taken as the truth. At the start that is a
+    # re-anchor; at the end the 4 periods since the last accepted sample give 4 bounds, which the noise term
+    # measured over the recovery between the edges (innovation sigma 0.16 rad/s: the model's mismatch after the
+    # jump) has widened enough to accept it without one.
+    assert loop.counters.skipped_unpredicted == 2 * REANCHOR_AFTER and loop.counters.reanchors == 1
     assert run.theta_norm.max() < loop.monitor.radius
 
 
@@ -209,3 +213,34 @@ def test_a_gyro_frozen_at_its_last_reading_hands_control_back(flight) -> None:
     assert run.theta_norm[EVENT_K:].tolist() == [run.theta_norm[EVENT_K - 1]] * (len(run.theta_norm) - EVENT_K)
     [text] = [t for _, t in loop.events if "rate sensor frozen" in t]
     assert "unchanged for 0.30 s (3 samples)" in text
+
+
+def test_gate_noise_term_follows_the_measured_innovation_and_ignores_glitches() -> None:
+    """White noise of sigma per sample: the innovation's RMS is sqrt(2) sigma and the bound 5 times it above
+    the physical term; rejected samples (a glitch) leave the estimate alone."""
+    sigma = math.radians(2.0)
+    gate = SampleGate(A=np.eye(3), B=np.zeros((3, 3)), M=np.zeros((3, 4)), period_s=0.0025,
+                      alpha_max_rad_s2=np.zeros(3), margin=1.0, floor_rad_s=math.radians(3.0))
+    assert gate.step_bound_rad_s == pytest.approx((math.radians(3.0),) * 3)  # the floor before any sample
+    rng = np.random.default_rng(7)
+    rejected = 0
+    for k in range(4000):  # 10 s at 400 Hz
+        x = rng.normal(0.0, sigma, 3)
+        verdict = gate.check(k * 0.0025, x)
+        if verdict is GateVerdict.IMPLAUSIBLE:
+            rejected += 1
+            continue
+        gate.commit(k * 0.0025, x, np.zeros(4))
+    assert rejected <= 3  # the first samples meet the floor (3 deg/s is 1.06 innovation sigmas)
+    np.testing.assert_allclose(gate.innovation_sigma_rad_s, math.sqrt(2.0) * sigma, rtol=0.1)
+    np.testing.assert_allclose(gate.step_bound_rad_s, 5.0 * np.array(gate.innovation_sigma_rad_s), rtol=1e-12)
+    before = gate.innovation_sigma_rad_s
+    t_s = 4000 * 0.0025
+    assert gate.check(t_s, [1.0, 0.0, 0.0]) is GateVerdict.IMPLAUSIBLE  # a 57 deg/s glitch
+    assert gate.innovation_sigma_rad_s == before
+    # A sensor with half the noise: the bound follows down, never below the floor.
+    for k in range(1, 4001):
+        x = rng.normal(0.0, 0.1 * sigma, 3)
+        if gate.check(t_s + k * 0.0025, x) is not GateVerdict.IMPLAUSIBLE:
+            gate.commit(t_s + k * 0.0025, x, np.zeros(4))
+    assert gate.step_bound_rad_s == pytest.approx((math.radians(3.0),) * 3)

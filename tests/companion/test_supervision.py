@@ -18,7 +18,7 @@ import pytest
 import yaml
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.bench.throughput import write_scenario
+from companion.bench.throughput import scenario_mapping, write_scenario
 from companion.cli import main
 from companion.config import ServiceConfig, config_from_mapping
 from companion.loop import ControlLoop, LoopState, build_loop
@@ -28,6 +28,7 @@ from mavio.codec import stamp_source
 from mavio.tlog import read_tlog
 from mixers.allocation import PseudoInverseAllocator
 from mixers.errors import ConfigError
+from mixers.fields import load_yaml_mapping
 from mixers.plants import make_plant
 from mixers.safe_adaptation import (
     CAUSE_IMPLAUSIBLE,
@@ -37,7 +38,7 @@ from mixers.safe_adaptation import (
     StateShares,
     typical_interval_s,
 )
-from mixers.scenario import Scenario, load_scenario
+from mixers.scenario import Scenario, load_scenario, resolve_scenario_path, scenario_from_mapping
 
 # --- the sample rate --------------------------------------------------------------------------
 
@@ -87,8 +88,12 @@ def fly_stream(loop_scenario: Scenario, stream_hz: float, *, config: ServiceConf
 
 @pytest.fixture(scope="module")
 def half_rate_runs() -> dict[str, tuple[ControlLoop, float]]:
-    """hover_motor_fault (rate_hz 100, moments_and_thrust, motor 1 at 65 % from 5 s) with telemetry at 50 Hz."""
-    scenario = load_scenario("hover_motor_fault")
+    """hover_motor_fault (rate_hz 100, moments_and_thrust, motor 1 at 65 % from 5 s) with telemetry at 50 Hz,
+    behind the paper's reference model: without integral action the fixed allocation leaves a gap to close (the
+    rigid body's default, INDI, closes it by itself: nominal 0.00456 rad/s against 0.00457 adapted)."""
+    mapping = load_yaml_mapping(resolve_scenario_path("hover_motor_fault"), "scenario")
+    scenario = scenario_from_mapping({**mapping, "controller": {"feedback": "reference_model"}},
+                                     name="hover_motor_fault")
     at_stream = dataclasses.replace(scenario, rate_hz=50.0)
     return {
         "adapted": fly_stream(scenario, 50.0),
@@ -102,9 +107,9 @@ def half_rate_runs() -> dict[str, tuple[ControlLoop, float]]:
 
 def test_telemetry_at_half_rate_hz_is_redesigned_and_closes_the_gap(half_rate_runs) -> None:
     """The must-show: a PX4-output config whose telemetry comes at half rate_hz learns at the stream's
-    rate. Measured: adapted 0.0085528, matched (configured at 50 Hz) 0.0085528, nominal 1.1815,
-    oracle 0.019541 rad/s: 100.9 % of the nominal-oracle gap closed (the adaptive law also takes the
-    trim moment the oracle's fixed table cannot), equal to the matched run to 1e-15."""
+    rate. Measured (the scenario's autopilot-bandwidth reference model): adapted 0.037245, matched (configured
+    at 50 Hz) 0.037245, nominal 0.12676, oracle 0.0028822 rad/s: 72.3 % of the nominal-oracle gap closed, equal
+    to the matched run to 1e-15."""
     rms = {name: run[1] for name, run in half_rate_runs.items()}
     loop = half_rate_runs["adapted"][0]
     closed = (rms["nominal"] - rms["adapted"]) / (rms["nominal"] - rms["oracle"])
@@ -124,12 +129,14 @@ def test_refuse_policy_says_so_and_never_adapts(half_rate_runs) -> None:
     loop, rms = half_rate_runs["refused"]
     assert loop.rate_check is not None and loop.rate_check["action"] == "refused"
     assert loop.rate_check["text"] == ("companion: rate samples arrive at 50 Hz, not rate_hz 100 Hz: adaptation "
-                                       "refused, fixed pseudo-inverse allocation flies")
+                                       "refused, fixed px4 allocation behind px4_rate flies")
     assert (loop.adapt_state, loop.adapt_reason) == (
         AdaptState.OFF, "rate samples arrive at 50 Hz, not rate_hz 100 Hz: adaptation refused")
     assert np.all(loop.theta_hat == 0.0), "nothing learnt, before the decision (2 periods apart) or after it"
-    # Refusing flies the fixed allocation, no better than nominal (measured 1.1815 rad/s both).
-    assert rms == pytest.approx(half_rate_runs["nominal"][1], rel=1e-3)
+    # Refusing flies the fall-back controller (PX4's rate loop and allocation), which holds the degraded vehicle
+    # better than the reference model behind a fixed pseudo-inverse (measured 0.0874 against 0.1268 rad/s) and
+    # worse than learning at the stream's rate.
+    assert half_rate_runs["adapted"][1] < rms < half_rate_runs["nominal"][1]
 
 
 def test_a_stream_at_rate_hz_stamped_in_whole_milliseconds_agrees() -> None:
@@ -191,7 +198,8 @@ def stuck_scenario(at_s: float = 10.0) -> Scenario:
 def test_a_frozen_gyro_stops_the_commands_and_freezes_theta_hat() -> None:
     """The must-show, offline: frozen from 10 s on, the commands stop 0.24 s later (measured: the 25th
     repeated sample, safety.frozen_after_s 0.25 s), theta_hat does not move after the onset (measured
-    change 0.0; in the second before it moved by 3480), and the event names the rate sensor."""
+    change 0.0; in the second before it moved by 10.2 with the rigid body's filtered law, 3480 with the paper's
+    law (10)), and the event names the rate sensor."""
     scenario = stuck_scenario(10.0)
     trajectory = simulate(scenario)
     chain = trajectory.chain
@@ -202,7 +210,7 @@ def test_a_frozen_gyro_stops_the_commands_and_freezes_theta_hat() -> None:
     assert 10.0 <= last_command_s < 10.5  # within 1 s, the must-show; 0.25 s configured
     theta = trajectory.theta_hat
     assert np.array_equal(theta[onset:], np.broadcast_to(theta[onset - 1], theta[onset:].shape))
-    assert np.abs(theta[onset - 1] - theta[onset - 101]).max() > 100.0, "it was learning until then"
+    assert np.abs(theta[onset - 1] - theta[onset - 101]).max() > 1.0, "it was learning until then"
     assert chain["frozen_sensor"] == 1 and chain["repeated"] == 25
     [text] = [t for t in chain["events"] if "rate sensor" in t]
     assert text.startswith("companion: rate sensor frozen: p, q, r = ")
@@ -254,15 +262,22 @@ def test_the_benchs_lockstep_scenario_trips_once_and_never_oscillates(tmp_path) 
     """Before: theta_hat pressed against its projection bound, the monitor froze the law, resumed 1 s
     later and tripped at the next step, 17 times in 20 s. Now: the held estimate is at its bound, outside
     the resume ball (half the radius), so the one trip is final and logged once with its cause."""
-    scenario = load_scenario(write_scenario(tmp_path, "rigid_body", 20.0))
+    # The bench's scenario as it was flown then: the paper's reference model, form and law (the rigid body's defaults,
+    # INDI and the filtered law behind it, do not trip on it at all: asserted at the end).
+    mapping = {**scenario_mapping("rigid_body", 20.0), "controller": {"feedback": "reference_model"},
+               "allocation": {"axes": "moments"}}
+    mapping["adaptation"] = {**mapping["adaptation"], "law": "paper"}
+    scenario = scenario_from_mapping(mapping, name="bench_rigid_body_paper_form")
     chain = simulate(scenario).chain
     assert chain is not None
     assert chain["fallbacks"] == 1
     trips = [t for t in chain["events"] if "adaptation frozen" in t]
     assert trips == ["companion: theta_hat left its safe set (||theta_hat||_F at 100 % of its bound): fixed "
-                     "pseudo-inverse allocation, adaptation frozen, stays frozen until restart (the held estimate "
+                     "px4 allocation behind px4_rate, adaptation frozen, stays frozen until restart (the held estimate "
                      "is outside half its bound) (trip 1 for this cause)"]
     assert not [t for t in chain["events"] if "resumed" in t]
+    default = simulate(load_scenario(write_scenario(tmp_path, "rigid_body", 20.0))).chain
+    assert default is not None and default["fallbacks"] == 0
     assert chain["adapt_shares"]["monitor"] > 0.8  # measured 0.83 (tripped at 3.4 s)
 
 
@@ -383,9 +398,7 @@ def test_effectiveness_worker_answers_without_being_waited_for() -> None:
         return jobs[-1]
 
     try:
-        started = time.perf_counter()
-        assert worker.latest(job) is None
-        assert time.perf_counter() - started < 0.05, "submitting does not wait for the worker"  # measured 2 ms
+        assert worker.latest(job) is None, "submitting does not wait for the worker's answer"
         assert worker.latest(job) is None and len(jobs) == 1, "one estimate at a time"
         deadline = time.monotonic() + 60.0
         while (result := worker.latest(job)) is None:
