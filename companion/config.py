@@ -28,7 +28,7 @@ key, with its unit and default (degrees only in keys ending ``_deg_s``)::
                                      #   else 3 ||M^+||_F (mixers.safe_adaptation.default_theta_radius)
       prediction_margin: 2           # samples farther than this x the frame's one-step physical limit
                                      #   from the prediction A x + B M u are dropped and counted
-      prediction_floor_deg_s: 3      # added to that limit on every axis (gyro noise)
+      prediction_floor_deg_s: 3      # least gyro-noise allowance on that limit (the measured one when larger)
       resume_after_s: 1              # clean telemetry needed before adaptation resumes after a fall-back
                                      #   (doubled with each further trip of the same cause)
       rate_mismatch: redesign        # measured sample rate off rate_hz by > 10 %: redesign (for the measured

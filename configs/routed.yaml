@@ -26,7 +26,7 @@ safety:
   max_plausible_rate_deg_s: 2000
   theta_bound: null
   prediction_margin: 2              # x the frame's one-step limit on |x - (A x + B M u)|
-  prediction_floor_deg_s: 3         # gyro noise allowance on every axis
+  prediction_floor_deg_s: 3         # least gyro-noise allowance on every axis (the measured one when larger)
   resume_after_s: 1                 # clean telemetry before adaptation resumes after a fall-back
   rate_mismatch: redesign           # measured rate off rate_hz by > 10 %: redesign | refuse
   frozen_after_s: 0.25              # repeated rates while the model predicts motion: sensor frozen
