@@ -22,40 +22,16 @@ import statistics
 import sys
 from pathlib import Path
 
-from companion.baselines import first_fault_s, fly_baselines, ratio, true_rate_metrics
-from companion.simulation import simulate
-from mixers.fields import load_yaml_mapping
-from mixers.scenario import resolve_scenario_path, scenario_from_mapping
+from companion.baselines import best_px4, compare, noise_case, ratio
+from mixers.scenario import load_scenario
 
 BASELINE_NAMES = ("px4_rate", "px4_rate_matched", "indi", "oracle")
 
 
-def case_scenario(name: str, *, motor: int, seed: int, noise: str, fault: bool, cg_offset_m: float):
-    path = resolve_scenario_path(name)
-    mapping = load_yaml_mapping(path, "scenario")
-    faults = mapping.get("faults", [])
-    if fault and faults:
-        mapping["faults"] = [{**faults[0], "motor": motor}]
-    elif not fault:
-        mapping["faults"] = []
-    simulation = {**mapping.get("simulation", {}), "seed": seed}
-    try:
-        simulation["gyro_noise_deg_s"] = float(noise)
-    except ValueError:
-        simulation["environment"] = noise
-    if cg_offset_m:
-        simulation["cg_offset_m"] = [cg_offset_m, 0.0, 0.0]
-    mapping["simulation"] = simulation
-    return scenario_from_mapping(mapping, name=name, base_dir=path.parent)
-
-
 def fly_case(case: dict) -> dict:
-    scenario = case_scenario(case["scenario"], motor=case["motor"], seed=case["seed"], noise=case["noise"],
-                             fault=case["fault"], cg_offset_m=case["cg_offset_m"])
-    trajectory = simulate(scenario)
-    product = true_rate_metrics(trajectory, first_fault_s(scenario))
-    baselines = fly_baselines(scenario, BASELINE_NAMES)
-    return {**case, "product": product, "baselines": baselines}
+    scenario = noise_case(case["scenario"], motor=case["motor"], seed=case["seed"], noise=case["noise"],
+                          fault=case["fault"], cg_offset_m=case["cg_offset_m"])
+    return {**case, **compare(scenario, BASELINE_NAMES)}
 
 
 def _range(text: str) -> list[int]:
@@ -63,13 +39,6 @@ def _range(text: str) -> list[int]:
         low, high = text.split("-")
         return list(range(int(low), int(high) + 1))
     return [int(v) for v in text.split(",")]
-
-
-def best_px4(result: dict, key: str) -> dict:
-    """The better of PX4's stock and bandwidth-matched gains on ``key`` (a diverged run counts as worse)."""
-    runs = [result["baselines"][name] for name in ("px4_rate", "px4_rate_matched")]
-    flown = [run for run in runs if not run["diverged"] and isinstance(run.get(key), float)]
-    return min(flown, key=lambda run: run[key]) if flown else runs[0]
 
 
 def summary(results: list[dict]) -> list[str]:
@@ -86,7 +55,7 @@ def summary(results: list[dict]) -> list[str]:
                               ("max_tilt_after_fault_deg", "indi"), ("rms_after_fault_rad_s", "indi")):
             values = []
             for r in group:
-                base = best_px4(r, key) if baseline == "px4" else r["baselines"]["indi"]
+                base = best_px4(r["baselines"], key) if baseline == "px4" else r["baselines"]["indi"]
                 value = ratio(r["product"], base, key)
                 if value is not None:
                     values.append(value)
@@ -113,7 +82,7 @@ def main(argv: list[str]) -> int:
     cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n, "fault": not args.no_fault,
               "cg_offset_m": args.cg_offset_m}
              for s in args.scenarios.split(",") for n in args.noise.split(",")
-             for m in _range(args.motors) for seed in _range(args.seeds)]
+             for m in _range(args.motors) if m <= load_scenario(s).frame.motor_count for seed in _range(args.seeds)]
     results = []
     out = args.jsonl.open("w", encoding="utf-8") if args.jsonl else None
     try:

@@ -30,7 +30,8 @@ import numpy as np
 
 from mixers.allocation.px4_mixer import px4_mix
 from mixers.feedback.px4_rate import bandwidth_matched_parameters
-from mixers.scenario import Allocation, ControllerChoice, Scenario
+from mixers.fields import load_yaml_mapping
+from mixers.scenario import Allocation, ControllerChoice, Scenario, resolve_scenario_path, scenario_from_mapping
 
 from .simulation import simulate
 from .trajectory import Trajectory
@@ -119,3 +120,49 @@ def ratio(product: Mapping[str, object], baseline: Mapping[str, object], key: st
     if not isinstance(a, float) or not isinstance(b, float) or b == 0.0 or not math.isfinite(b):
         return None
     return a / b
+
+
+def best_px4(baselines: Mapping[str, Mapping[str, object]], key: str) -> Mapping[str, object]:
+    """The better on ``key`` of PX4's stock and bandwidth-matched gains (the issue's "best PX4"); a diverged run
+    or a missing figure counts as worse."""
+    runs = [baselines[name] for name in ("px4_rate", "px4_rate_matched") if name in baselines]
+    flown = [run for run in runs if not run["diverged"] and isinstance(run.get(key), float)]
+    return min(flown, key=lambda run: float(run[key])) if flown else runs[0]  # type: ignore[arg-type]
+
+
+def noise_case(name: str, *, motor: int | None = None, seed: int = 0, noise: str | float = 0.0,
+               fault: bool = True, cg_offset_m: float = 0.0, duration_s: float | None = None) -> Scenario:
+    """Shipped scenario ``name`` varied as the comparisons vary it (benchmarks/noise_grid.py, the tests).
+
+    ``motor``: the scenario's first fault (its time and effectiveness) moved to this motor (1-based), the other
+    faults dropped; ``fault=False`` drops them all. ``noise``: white gyro noise in deg/s (a number) or the name
+    of an environment profile. ``cg_offset_m`` moves the centre of gravity along x (a pure moment
+    disturbance); ``duration_s`` shortens the run.
+    """
+    path = resolve_scenario_path(name)
+    mapping = load_yaml_mapping(path, "scenario")
+    faults = mapping.get("faults", [])
+    if not fault:
+        mapping["faults"] = []
+    elif motor is not None and faults:
+        mapping["faults"] = [{**faults[0], "motor": motor}]
+    simulation = {**mapping.get("simulation", {}), "seed": seed}
+    try:
+        simulation["gyro_noise_deg_s"] = float(noise)
+    except ValueError:
+        simulation["environment"] = str(noise)
+    if cg_offset_m:
+        simulation["cg_offset_m"] = [cg_offset_m, 0.0, 0.0]
+    mapping["simulation"] = simulation
+    if duration_s is not None:
+        mapping["duration_s"] = duration_s
+    return scenario_from_mapping(mapping, name=name, base_dir=path.parent)
+
+
+def compare(scenario: Scenario, names: tuple[str, ...] = tuple(BASELINES)) -> dict[str, object]:
+    """``{"product": metrics, "baselines": {name: metrics}}``: the scenario flown by its own controller through
+    the live chain and by each baseline, all measured by :func:`true_rate_metrics`."""
+    with np.errstate(all="ignore"):
+        trajectory = simulate(scenario)
+    return {"product": true_rate_metrics(trajectory, first_fault_s(scenario)),
+            "baselines": fly_baselines(scenario, names)}
