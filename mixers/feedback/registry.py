@@ -25,7 +25,6 @@ from ..geometry import Frame
 from .ardupilot_rate import ARDUPILOT_RATE_DEFAULTS, ArduPilotRateFeedback, ardupilot_rate_gains
 from .base import FeedbackLaw
 from .indi import INDI_DEFAULTS, IndiFeedback, indi_parameters
-from .observer import OBSERVER_DEFAULTS, ObserverFeedback, observer_parameters
 from .px4_rate import PX4_RATE_DEFAULTS, Px4RateFeedback, px4_rate_parameters
 from .reference_model import ReferenceModelFeedback
 
@@ -72,11 +71,6 @@ def _ardupilot_rate(request: FeedbackRequest) -> FeedbackLaw:
                                  ardupilot_rate_gains(request.parameters), request.shape)
 
 
-def _observer(request: FeedbackRequest) -> FeedbackLaw:
-    return ObserverFeedback(request.design, request.frame, observer_parameters(request.parameters, request.frame),
-                            request.shape)
-
-
 def _indi(request: FeedbackRequest) -> FeedbackLaw:
     return IndiFeedback(request.design, request.frame, indi_parameters(request.parameters, request.frame),
                         request.shape)
@@ -90,7 +84,6 @@ FEEDBACK_LAWS: Mapping[str, FeedbackEntry] = MappingProxyType({
     ArduPilotRateFeedback.name: FeedbackEntry(build=_ardupilot_rate, defaults=ARDUPILOT_RATE_DEFAULTS,
                                               allocator="ardupilot"),
     IndiFeedback.name: FeedbackEntry(build=_indi, defaults=INDI_DEFAULTS, allocator="wls"),
-    ObserverFeedback.name: FeedbackEntry(build=_observer, defaults=OBSERVER_DEFAULTS, allocator="adaptive"),
 })
 
 DEFAULT_FEEDBACK = ReferenceModelFeedback.name
