@@ -41,12 +41,15 @@ NOISES_DEG_S = (0.0, 1.0)
 SETTLE_DEG_S = 2.0
 FAULT_S = 5.0
 
-#: label -> (feedback, allocator or None for the law's own, adaptation overrides, bandwidth-matched PX4 gains).
-#: The product's rows name their learning rule: (10w), the default of moments_and_thrust when measured.
-CONTROLLERS: dict[str, tuple[str, str | None, dict[str, object], bool]] = {
+#: label -> (feedback (None: the scenario's default), allocator or None for the law's own, adaptation overrides,
+#: bandwidth-matched PX4 gains). The reference-model rows name their learning rule.
+CONTROLLERS: dict[str, tuple[str | None, str | None, dict[str, object], bool]] = {
+    "product (default): INDI + adaptive (10f), priority desaturation": (None, None, {"eta0": "auto"}, False),
     "R0 reference model + pseudo-inverse (no integrator)": ("reference_model", "pseudo_inverse", {}, False),
-    "product: reference model + adaptive": ("reference_model", "adaptive", {"eta0": "auto", "law": "windowed"}, False),
-    "product, filtered law (10f)": ("reference_model", "adaptive", {"eta0": "auto", "law": "filtered"}, False),
+    "reference model + adaptive (10w): the product before": ("reference_model", "adaptive",
+                                                              {"eta0": "auto", "law": "windowed"}, False),
+    "reference model + adaptive, filtered law (10f)": ("reference_model", "adaptive",
+                                                       {"eta0": "auto", "law": "filtered"}, False),
     "B1a PX4 rate PID + PX4 allocator (stock)": ("px4_rate", None, {}, False),
     "B1b PX4, bandwidth-matched to the reference model": ("px4_rate", None, {}, True),
     "PX4 rate PID + adaptive allocation": ("px4_rate", "adaptive", {"eta0": "auto", "law": "windowed"}, False),
@@ -94,7 +97,10 @@ def variant(base: str, label: str, noise_deg_s: float, eta: float, duration_s: f
     if vehicle is not None:
         mapping["vehicle"] = vehicle
         mapping.setdefault("simulation", {})["physics_rate_hz"] = 2000.0
-    mapping["controller"] = {"feedback": feedback}
+    if feedback is None:
+        mapping.pop("controller", None)
+    else:
+        mapping["controller"] = {"feedback": feedback}
     allocation = mapping.setdefault("allocation", {})
     allocation.pop("allocator", None)
     if allocator is not None:
@@ -178,7 +184,7 @@ def survey(scenarios: Path | None) -> None:
 def _stem(label: str) -> str:
     feedback, allocator, adaptation, matched = CONTROLLERS[label]
     law = f"_{adaptation['law']}" if "law" in adaptation else ""
-    return f"{feedback}_{allocator or 'own'}{law}{'_matched' if matched else ''}"
+    return f"{feedback or 'default'}_{allocator or 'own'}{law}{'_matched' if matched else ''}"
 
 
 def main() -> None:

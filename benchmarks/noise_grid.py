@@ -7,6 +7,7 @@ JSON (``--jsonl OUT``) and, at the end, the table of ratios docs/noise.md shows:
 
     python benchmarks/noise_grid.py [--scenarios hover_motor_fault,hover_motor_fault_hex_x,...]
         [--motors 1,2,...] [--seeds 1-10] [--noise 0,0.5,1,2,outdoor_hover] [--workers 2] [--jsonl OUT]
+    python benchmarks/noise_grid.py --summarise OUT      # the table of an earlier run
 
 ``--noise`` takes white gyro noise levels in deg/s or the name of an environment profile. The fault is the
 scenario's own (its first fault's time and effectiveness) moved to ``--motors``; ``--no-fault`` flies the
@@ -59,7 +60,7 @@ def summary(results: list[dict]) -> list[str]:
                 value = ratio(r["product"], base, key)
                 if value is not None:
                     values.append(value)
-            cells.append(f"{statistics.median(values):.2f}, {max(values):.2f}" if values else "n/a")
+            cells.append(f"{statistics.median(values):.3f}, {max(values):.3f}" if values else "n/a")
         diverged = sum(r["product"]["diverged"] for r in group)
         tilts = [r["product"].get("max_tilt_after_fault_deg") for r in group]
         tilt_text = f"{statistics.median([t for t in tilts if isinstance(t, float)]):.2f}" if any(
@@ -78,7 +79,13 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--no-fault", action="store_true")
     parser.add_argument("--cg-offset-m", type=float, default=0.0)
     parser.add_argument("--jsonl", type=Path)
+    parser.add_argument("--summarise", type=Path, metavar="JSONL",
+                        help="print the table of an earlier --jsonl; fly nothing")
     args = parser.parse_args(argv)
+    if args.summarise is not None:
+        lines = args.summarise.read_text(encoding="utf-8").splitlines()
+        print("\n".join(summary([json.loads(line) for line in lines])))
+        return 0
     cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n, "fault": not args.no_fault,
               "cg_offset_m": args.cg_offset_m}
              for s in args.scenarios.split(",") for n in args.noise.split(",")

@@ -1,0 +1,153 @@
+"""Issue 22's must-show: the default controller through real gyro noise, against PX4's rate loop and INDI.
+
+Each case is a shipped hover scenario with its fault moved to another motor, a seed and a noise (white gyro
+noise in deg/s, or the ``outdoor_hover`` environment), flown by the scenario's default controller through
+the live chain and by the baselines on the same plant and noise draws (:func:`companion.baselines.compare`);
+everything is measured on the true body rates against the same desired response. "PX4" is the better, per
+metric, of its stock gains and gains matched to the reference model's bandwidth. The cases here are a few
+of the grid ``benchmarks/noise_grid.py`` flies (docs/noise.md has its table); the bounds are the issue's
+ratios where the product meets them and strict xfails with the measured figure where it does not.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from companion.baselines import best_px4, compare, noise_case, ratio
+from companion.simulation import simulate
+from companion.trajectory import run_summary
+
+pytestmark = pytest.mark.slow
+
+TILT = "max_tilt_after_fault_deg"
+RMS = "rms_after_fault_rad_s"
+BASELINES = ("px4_rate", "px4_rate_matched", "indi")
+
+
+@functools.cache
+def flown(name: str, motor: int, seed: int, noise: str, fault: bool = True, cg_offset_m: float = 0.0) -> dict:
+    return compare(noise_case(name, motor=motor, seed=seed, noise=noise, fault=fault, cg_offset_m=cg_offset_m),
+                   BASELINES)
+
+
+def ratios(result: dict, key: str) -> tuple[float, float]:
+    """(product / best PX4, product / INDI) on ``key``."""
+    product, baselines = result["product"], result["baselines"]
+    to_px4, to_indi = ratio(product, best_px4(baselines, key), key), ratio(product, baselines["indi"], key)
+    assert to_px4 is not None and to_indi is not None, result
+    return to_px4, to_indi
+
+
+def case_id(case: tuple) -> str:
+    return "-".join(map(str, case))
+
+
+# (scenario, motor, seed, noise): both hexacopters, the quadrotor, white noise up to 1 deg/s and outdoor.
+AFTER_THE_FAULT = [
+    ("hover_motor_fault", 5, 4, "1"),
+    ("hover_motor_fault", 2, 6, "outdoor_hover"),
+    ("hover_motor_fault_hex_x", 3, 2, "outdoor_hover"),
+    ("hover_motor_fault_hex_x", 6, 7, "0.5"),
+    ("hover_motor_fault_quad_x", 2, 3, "1"),
+]
+
+
+@pytest.mark.parametrize("case", AFTER_THE_FAULT, ids=case_id)
+def test_after_the_fault_the_default_holds_the_vehicle_at_half_px4s_tilt(case) -> None:
+    result = flown(*case)
+    assert not result["product"]["diverged"]
+    tilt_px4, tilt_indi = ratios(result, TILT)
+    # measured (grid, seeds 1-3): 0.07-0.30 of PX4's tilt, 0.69-1.05 of INDI's
+    assert tilt_px4 <= 0.5, result
+    assert tilt_indi <= 1.1, result
+
+
+FAST_LOOP_WHITE_NOISE = [c for c in AFTER_THE_FAULT if c[0] != "hover_motor_fault" and c[3] != "outdoor_hover"]
+
+
+@pytest.mark.parametrize("case", FAST_LOOP_WHITE_NOISE, ids=case_id)
+def test_after_the_fault_rms_at_most_three_quarters_of_px4s_where_the_loop_is_fast(case) -> None:
+    """hex_x and the quad at 400 Hz with white noise up to 1 deg/s (measured 0.19-0.63)."""
+    rms_px4, rms_indi = ratios(flown(*case), RMS)
+    assert rms_px4 <= 0.75
+    assert rms_indi <= 1.01  # measured 1.000-1.005: the product is INDI plus the learnt allocation
+
+
+@pytest.mark.xfail(strict=True, reason="measured: RMS 0.96-0.97 of the best PX4's on the paper's hexacopter outdoors "
+                                       "(0.76-0.82 on hex_x and the quad), 0.98-1.57 at 0.5-1 deg/s at 100 Hz: INDI's "
+                                       "measured-acceleration term feeds the gyro noise to the motors; PX4's soft, "
+                                       "filtered PID does not (docs/noise.md)")
+def test_after_the_fault_rms_at_most_three_quarters_of_px4s_outdoors_at_100_hz() -> None:
+    assert ratios(flown("hover_motor_fault", 2, 6, "outdoor_hover"), RMS)[0] <= 0.75
+
+
+@pytest.mark.xfail(strict=True, reason="measured 1.003-1.005 noise-free: the learnt allocation adds nothing to INDI's "
+                                       "RMS (INDI's increments already cancel the lost motor; the allocation's gain is "
+                                       "in tilt, EFF_i and the fall-back), and a little of its learning transient")
+def test_rms_at_most_indis() -> None:
+    assert ratios(flown("hover_motor_fault_hex_x", 4, 9, "0"), RMS)[1] <= 1.0
+
+
+def test_at_2_deg_s_the_default_tilts_less_than_px4() -> None:
+    result = flown("hover_motor_fault_hex_x", 2, 8, "2")
+    assert not result["product"]["diverged"]
+    assert ratios(result, TILT)[0] <= 1.0  # measured 0.16-0.18 (hex_x), 0.46-0.50 (paper hexacopter)
+
+
+@pytest.mark.xfail(strict=True, reason="measured at 2 deg/s: RMS 1.15 of PX4's on hex_x, 1.65 on the paper's "
+                                       "hexacopter (0.48 on the quad)")
+def test_at_2_deg_s_rms_at_most_px4s() -> None:
+    assert ratios(flown("hover_motor_fault_hex_x", 2, 8, "2"), RMS)[0] <= 1.0
+
+
+def test_the_default_never_diverges_at_4_deg_s() -> None:
+    trajectory = simulate(noise_case("hover_motor_fault_hex_x", motor=5, seed=11, noise=4.0))
+    assert np.all(np.isfinite(trajectory.x)) and np.abs(trajectory.true_rates_rad_s).max() < 1.0  # measured 0.3
+    assert trajectory.chain is not None and trajectory.chain["fallbacks"] == 0
+
+
+def test_without_a_fault_outdoors_rms_within_1_1_of_px4s() -> None:
+    result = flown("hover_motor_fault_hex_x", 1, 12, "outdoor_hover", fault=False)
+    assert ratios(result, "rms_rad_s")[0] <= 1.1  # measured 0.81 (seed 1)
+
+
+@pytest.mark.xfail(strict=True, reason="measured with 1 deg/s of white noise and no fault: RMS 3.8 times PX4's stock "
+                                       "gains on the paper's hexacopter (0.0173 against 0.0045 rad/s), 2.8 on hex_x: "
+                                       "a softer loop wins when there is nothing to reject")
+def test_without_a_fault_at_1_deg_s_rms_within_1_1_of_px4s() -> None:
+    assert ratios(flown("hover_motor_fault", 1, 12, "1", fault=False), "rms_rad_s")[0] <= 1.1
+
+
+@pytest.mark.parametrize("noise", ["0", "outdoor_hover"])
+def test_a_centre_of_gravity_1_cm_off_is_no_worse_than_px4(noise) -> None:
+    result = flown("hover_motor_fault_hex_x", 1, 13, noise, fault=False, cg_offset_m=0.01)
+    to_px4, _ = ratios(result, "rms_rad_s")
+    assert to_px4 <= 1.0  # measured 0.09 noise-free (0.0029 against 0.0327 rad/s), 0.61 outdoors
+    assert ratios(result, "max_tilt_deg")[0] <= 1.0  # measured 0.02, 0.03
+
+
+@functools.cache
+def outdoor_estimate(motor: int) -> np.ndarray:
+    """Final ``EFF_i`` of the hex_x hover outdoors (seed 1) with motor ``motor`` at 65 %."""
+    scenario = noise_case("hover_motor_fault_hex_x", motor=motor, seed=1, noise="outdoor_hover")
+    design = scenario.design()
+    controller = scenario.controller(design)
+    trajectory = simulate(scenario, design=design, controller=controller)
+    return np.array(run_summary(trajectory, scenario, controller)["effectiveness_estimate"])
+
+
+@pytest.mark.parametrize("motor", [1, 2, 3, 4, 5, 6])
+def test_outdoors_the_lowest_eff_names_the_failed_motor(motor) -> None:
+    estimate = outdoor_estimate(motor)
+    assert int(np.argmin(estimate)) + 1 == motor
+    assert abs(estimate[motor - 1] - 0.65) < 0.1  # measured 0.023-0.061 above
+
+
+@pytest.mark.xfail(strict=True, reason="measured 0.023-0.061 above the true 0.65 (motor 6: 0.711; 0.02 noise-free): "
+                                       "the law's 1 s adaptation time leaves the weakly excited thrust column short "
+                                       "of converged after 30 s of hover")
+def test_outdoors_eff_within_0_05_of_the_truth() -> None:
+    assert max(abs(outdoor_estimate(motor)[motor - 1] - 0.65) for motor in range(1, 7)) <= 0.05
