@@ -37,7 +37,8 @@ values are errors naming the key::
       axis_gain: auto                  #   per-axis gain [roll, pitch, yaw] in (0, 1], moment-column leak time
       leak_time_s: auto                #   constant (s, null: none); auto: the law (10) itself for axes: moments,
                                        #   the noise-robust defaults for moments_and_thrust
-      law: auto                        # paper (10) | windowed (10w) | filtered (10f) | auto (paper or windowed)
+      law: auto                        # paper (10) | windowed (10w) | filtered (10f); auto: filtered on the
+                                       #   rigid body, else windowed
       filter_hz: auto                  # filtered: synchronised low-pass cutoff (Hz)
       adaptation_time_s: auto          # filtered: adaptation time constant (s)
       dead_zone_sigmas: auto           # filtered: dead zone, in gyro-noise sigmas measured online
