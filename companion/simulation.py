@@ -108,6 +108,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     specific_force = np.full(steps, np.nan)
     tilt = np.full(steps, np.nan)
     true_rates = np.full((steps, AXES), np.nan)
+    saturated = np.zeros(steps, dtype=bool)
     command = np.zeros(l) if controller.inputs.speeds.value == "about_hover" else _hover(scenario)
     highres = chain is not None and chain.config.telemetry == "highres_imu"
     oracle = controller.allocator if isinstance(controller.allocator, OracleAllocator) else None
@@ -141,11 +142,12 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
                 command = output.u.copy()
         x_r[k] = output.x_r
         u[k] = command
+        saturated[k] = bool(output.saturated)
         theta[k] = controller.theta_hat
         plant.step(u[k], effectiveness[k], output.speeds)
     return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
                       speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt,
-                      true_rates_rad_s=true_rates,
+                      true_rates_rad_s=true_rates, saturated=saturated,
                       chain=None if chain is None else _chain_summary(chain, steps / scenario.rate_hz))
 
 

@@ -41,6 +41,8 @@ class Trajectory:
     true_rates_rad_s : (N, n)  the plant's true body rates at step k (NaN: not modelled apart from the measurement)
     chain : dict or None  what the live control chain did (:func:`companion.simulation.simulate`): its
                         counters and events; None when the controller was stepped without it
+    saturated : (N,) bool or None  the controller clipped (or could not allocate) some motor at step k
+                        (:attr:`mixers.controller.ControlOutput.saturated`); None: not recorded
     """
 
     t_s: np.ndarray
@@ -55,6 +57,7 @@ class Trajectory:
     tilt_rad: np.ndarray | None = None
     true_rates_rad_s: np.ndarray | None = None
     chain: dict[str, object] | None = None
+    saturated: np.ndarray | None = None
 
     @property
     def error_norm_rad_s(self) -> np.ndarray:

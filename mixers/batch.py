@@ -12,8 +12,12 @@ members and keeps the figures a campaign reports.
 Members differ in their reference amplitude and frequency, degradation, faults,
 learning rate and allocator (adaptive or pseudo-inverse: the pseudo-inverse is the
 adaptive form with no update); everything in :func:`group_key` (frame, model, allocation
-form, rate, ...) is shared. Each member's virtual inputs and bound (19) / (19') follow its
-own reference envelope, through the functions the single run uses.
+form, rate, feedback law and its parameters, ...) is shared. Every registered feedback law
+(:data:`mixers.feedback.FEEDBACK_LAWS`) has a batch form; the autopilots' allocators (``px4``,
+``ardupilot``, ``wls``, ...) have none, so a caller flies those one scenario at a time (the
+campaign runner does, through the single-run simulator) and :func:`run_batch` refuses them.
+Each member's virtual inputs and bound (19) / (19') follow its own reference envelope,
+through the functions the single run uses.
 Agreement with the single runs is to rounding (a few ulp per step from the order of
 the sums inside small matrix products), which tests hold to 1e-12.
 
@@ -138,6 +142,32 @@ def member_inputs(scenarios: Sequence[Scenario], design: Design, *,
         except DesignError as exc:
             raise DesignError(f"member {c} ({scenario.name}): {exc}") from exc
     return MemberInputs(inputs=inputs_of, eta0=eta0, eta0_max=np.array([inputs.eta0_max for inputs in inputs_of]))
+
+
+def recovery_times(last_exceeded: np.ndarray, start_s: np.ndarray, *, rate_hz: float, steps: int,
+                   hold_s: float) -> np.ndarray:
+    """Recovery time (s) of each member from the last step it was above the threshold.
+
+    Parameters
+    ----------
+    last_exceeded : ndarray of int, shape (C,)
+        The last step k* at or after ``start_s`` with ``||e(k*)|| > threshold`` (not ``<=``, so a NaN
+        error counts), -1 if there is none.
+    start_s : ndarray, shape (C,)
+        Time of the fault recovered from (s); NaN: no recovery time.
+    rate_hz, steps : control rate (Hz) and N steps of the run
+    hold_s : float
+        A k* in the last ``hold_s`` of the run (at least the last step) is not a recovery.
+
+    Returns
+    -------
+    ndarray, shape (C,)
+        ``t(k* + 1) - start``; 0 where k* = -1; NaN where not recovered or no start.
+    """
+    recovery = np.where(last_exceeded < 0, 0.0, (last_exceeded + 1) / rate_hz - start_s)
+    hold_steps = max(1, round(hold_s * rate_hz))
+    recovery[np.isnan(start_s) | (last_exceeded >= steps - hold_steps)] = np.nan
+    return recovery
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -273,9 +303,7 @@ def run_batch(
         plant.step(out.u, faults.effectiveness_at(float(t_s[k])), out.speeds)
     diverged = ~np.isfinite(squared_sum)
     max_error[diverged] = np.inf
-    recovery = np.where(last_exceeded < 0, 0.0, (last_exceeded + 1) / head.rate_hz - start)
-    hold_steps = max(1, round(recovery_hold_s * head.rate_hz))
-    recovery[np.isnan(start) | (last_exceeded >= steps - hold_steps)] = np.nan
+    recovery = recovery_times(last_exceeded, start, rate_hz=head.rate_hz, steps=steps, hold_s=recovery_hold_s)
     theta = allocator.theta_hat
     return BatchResult(
         eta0=members.eta0, eta0_max=members.eta0_max, rms_error_rad_s=np.sqrt(squared_sum / steps),

@@ -10,7 +10,9 @@ from numpy.testing import assert_allclose
 from companion.campaign.spec import load_campaign
 from companion.simulation import simulate
 from mixers.batch import run_batch
+from mixers.errors import DesignError
 from mixers.estimation import effectiveness_from_theta
+from mixers.feedback import FEEDBACK_LAWS
 from mixers.fields import load_yaml_mapping
 from mixers.geometry import effectiveness_matrix, load_frame
 from mixers.references import stack_references
@@ -92,6 +94,30 @@ def test_members_equal_single_runs_with_the_environment_on(name):
         assert_allclose(batch.x[:, i], single.x, rtol=0, atol=ATOL_RATE)
         assert_allclose(batch.u[:, i], single.u, rtol=0, atol=1e-12 * np.abs(single.u).max())
     assert not np.allclose(batch.x[:, 0], batch.x[:, 2], rtol=0, atol=1e-3)  # the seeds differ
+
+
+@pytest.mark.parametrize("model", ["linear", "rigid_body"])
+@pytest.mark.parametrize("feedback", list(FEEDBACK_LAWS))
+def test_every_feedback_law_has_a_batch_form(feedback, model):
+    """Each registered law (shaped by the reference model where it is not the reference model) behind both batch
+    allocators, a fault per member, gyro noise on the rigid body: members equal their single runs."""
+    mapping = load_yaml_mapping(SPECS / "feedback.yaml", "campaign")["base"]
+    scenarios = [scenario_from_mapping({
+        **mapping, "model": model, "duration_s": 1.0, "controller": {"feedback": feedback},
+        "faults": [{"time_s": time_s, "motor": motor, "effectiveness": 0.6}],
+        "allocation": {"allocator": allocator, "axes": "moments_and_thrust" if model == "rigid_body" else "moments"},
+        "adaptation": {**mapping["adaptation"], "enabled": allocator == "adaptive"}}, name=f"{feedback}_{allocator}")
+        for allocator, motor, time_s in [("adaptive", 2, 0.3), ("pseudo_inverse", 2, 0.3), ("adaptive", 5, 0.5)]]
+    assert {s.control.feedback for s in scenarios} == {feedback}
+    check_against_single_runs(scenarios)
+
+
+def test_autopilot_allocators_have_no_batch_form():
+    mapping = load_yaml_mapping(SPECS / "feedback.yaml", "campaign")["base"]
+    scenario = scenario_from_mapping({**mapping, "controller": {"feedback": "px4_rate"},
+                                      "allocation": {"allocator": "px4"}})
+    with pytest.raises(DesignError, match="member 0: allocator 'px4' has no batch form"):
+        run_batch([scenario])
 
 
 def test_batch_fault_schedule_matches_scalar():
