@@ -87,16 +87,17 @@ def concatenate(tables: Sequence[Table]) -> Table:
 
 
 def summary_rows(table: Table) -> list[dict[str, object]]:
-    """One row per (vehicle, model, allocation form, allocator): counts and error statistics."""
+    """One row per (vehicle, model, allocation form, allocator, feedback law): counts and error statistics."""
     keys = list(zip(table["vehicle"].tolist(), table["model"].tolist(), table["allocation_axes"].tolist(),
-                    table["allocator"].tolist(), strict=True))
+                    table["allocator"].tolist(), table["feedback"].tolist(), strict=True))
     rows = []
     for key in sorted(set(keys)):
         mask = np.array([k == key for k in keys])
         rms = table["rms_error_rad_s"][mask]
         recovery = table["recovery_time_s"][mask]
         rows.append({
-            "vehicle": key[0], "model": key[1], "axes": key[2], "allocator": key[3], "cases": int(mask.sum()),
+            "vehicle": key[0], "model": key[1], "axes": key[2], "allocator": key[3], "feedback": key[4],
+            "cases": int(mask.sum()),
             "rms_median_rad_s": float(np.nanmedian(rms)) if np.isfinite(rms).any() else float("nan"),
             "rms_p95_rad_s": float(np.nanpercentile(rms, 95)) if np.isfinite(rms).any() else float("nan"),
             "within_bounds": float(np.mean(table["within_bounds"][mask])),
@@ -107,13 +108,13 @@ def summary_rows(table: Table) -> list[dict[str, object]]:
 
 
 def format_summary(rows: list[dict[str, object]]) -> str:
-    header = (f"{'vehicle':<17} {'model':<10} {'axes':<18} {'allocator':<14} {'cases':>6} {'rms med':>9} "
-              f"{'rms p95':>9} {'in bounds':>9} {'recovered':>9} {'rec med s':>9}")
+    header = (f"{'vehicle':<17} {'model':<10} {'axes':<18} {'allocator':<14} {'feedback':<15} {'cases':>6} "
+              f"{'rms med':>9} {'rms p95':>9} {'in bounds':>9} {'recovered':>9} {'rec med s':>9}")
     lines = [header, "-" * len(header)]
     for row in rows:
         lines.append(
             f"{row['vehicle']!s:<17} {row['model']!s:<10} {row['axes']!s:<18} {row['allocator']!s:<14} "
-            f"{row['cases']:>6} {row['rms_median_rad_s']:>9.4g} {row['rms_p95_rad_s']:>9.4g} "
+            f"{row['feedback']!s:<15} {row['cases']:>6} {row['rms_median_rad_s']:>9.4g} {row['rms_p95_rad_s']:>9.4g} "
             f"{row['within_bounds']:>9.1%} {row['recovered']:>9.1%} {row['recovery_median_s']:>9.3g}"
         )
     lines.append("(rms: RMS of ||x - x_r|| in rad/s, median and 95th percentile over the cases)")

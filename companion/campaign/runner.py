@@ -1,10 +1,18 @@
 """Running a campaign: fixed chunks of cases, an engine that maps them, resumable output.
 
-The cases are split into chunks once, from the spec alone (cases of one vehicle
-and model, ``chunk_size`` at a time), so a chunk's rows are the same whatever
-engine or worker count computes it. Each finished chunk is written atomically to
-``OUT/chunks/``; a rerun with the same spec skips the chunks already there, and
-the table ``OUT/results.parquet`` (or ``.csv``) is assembled from all chunks at the end.
+The cases are split into chunks once, from the spec alone (cases of one vehicle,
+model, allocation form and feedback law, ``chunk_size`` at a time), so a chunk's rows
+are the same whatever engine or worker count computes it. Each finished chunk is
+written atomically to ``OUT/chunks/``; a rerun with the same spec skips the chunks
+already there, and the table ``OUT/results.parquet`` (or ``.csv``) is assembled from
+all chunks at the end.
+
+Within a chunk the cases whose allocator has a batch form (:data:`mixers.batch.BATCH_ALLOCATORS`)
+run as one batch. The others (the autopilots' allocators ``px4``, ``ardupilot``, ``wls``,
+``wls_lms`` and ``oracle``, which :func:`mixers.batch.run_batch` refuses) fly one at a time
+through :func:`companion.simulation.simulate` without the live chain, as a batch steps the
+controller, and give the same columns by the same definitions (:func:`single_figures`): so a
+campaign can set the product beside an autopilot's rate loop with that autopilot's allocation.
 
 Engines
 -------
@@ -31,11 +39,13 @@ from typing import TextIO
 
 import numpy as np
 
-from mixers.batch import run_batch
+from mixers.batch import BATCH_ALLOCATORS, BatchResult, recovery_times, run_batch
 from mixers.errors import ConfigError
 from mixers.estimation import ESTIMATE_WINDOW_S
+from mixers.scenario import Scenario
 
 from ..atomic import write_atomic
+from ..simulation import simulate
 from .results import Table, concatenate, read_table, table_suffix, write_table
 from .spec import CampaignSpec
 
@@ -51,11 +61,16 @@ class Chunk:
     cases: np.ndarray  # case numbers, ascending
 
 
+#: The table's columns of figures, in order; then ``within_bounds`` and ``EFF_1..EFF_l``.
+FIGURES = ("eta0", "eta0_max", "rms_error_rad_s", "final_error_rad_s", "max_error_rad_s", "peak_rate_rad_s",
+           "recovery_time_s", "saturation_count")
+
+
 def plan_chunks(spec: CampaignSpec) -> list[Chunk]:
-    """Cases grouped by (vehicle, model, allocation form) in order of first appearance, then cut
-    into runs of ``chunk_size``."""
+    """Cases grouped by (vehicle, model, allocation form, feedback law) in order of first appearance,
+    then cut into runs of ``chunk_size``."""
     keys = list(zip(spec.columns["vehicle"].tolist(), spec.columns["model"].tolist(),
-                    spec.columns["allocation_axes"].tolist(), strict=True))
+                    spec.columns["allocation_axes"].tolist(), spec.columns["feedback"].tolist(), strict=True))
     groups: dict[tuple, list[int]] = {}
     for case, key in enumerate(keys):
         groups.setdefault(key, []).append(case)
@@ -71,30 +86,105 @@ def motor_columns(spec: CampaignSpec) -> int:
 
 
 def run_chunk(spec: CampaignSpec, cases: np.ndarray) -> Table:
-    """Simulate the cases (one batch) and return their rows. Pure: no I/O."""
+    """Simulate the cases and return their rows. Pure: no I/O.
+
+    The cases of a batch allocator run as one batch (:func:`mixers.batch.run_batch`), the others one
+    at a time (:func:`single_figures`); the rows are in the order of ``cases`` either way.
+    """
     scenarios = [spec.scenario(int(c)) for c in cases]
-    start = spec.columns["fault_time_s"][cases].astype(float) if spec.has_fault else None
-    result = run_batch(scenarios, eta0_fraction=np.array([spec.eta0_fraction(int(c)) for c in cases]),
-                       recovery_start_s=start, recovery_threshold_rad_s=spec.metrics.recovery_threshold_rad_s,
-                       recovery_hold_s=spec.metrics.recovery_hold_s, estimate_window_s=ESTIMATE_WINDOW_S)
+    count = len(cases)
+    start = spec.columns["fault_time_s"][cases].astype(float) if spec.has_fault else np.full(count, np.nan)
+    batched = np.flatnonzero([scenario.allocator_name in BATCH_ALLOCATORS for scenario in scenarios])
+    motors = motor_columns(spec)
+    figures: dict[str, np.ndarray] = {name: np.full(count, np.nan) for name in FIGURES}
+    figures["saturation_count"] = np.zeros(count, dtype=np.int64)
+    figures["effectiveness"] = np.full((count, motors), np.nan)
+    if len(batched):
+        metrics = spec.metrics
+        result = run_batch([scenarios[i] for i in batched],
+                           eta0_fraction=np.array([spec.eta0_fraction(int(cases[i])) for i in batched]),
+                           recovery_start_s=start[batched], recovery_threshold_rad_s=metrics.recovery_threshold_rad_s,
+                           recovery_hold_s=metrics.recovery_hold_s, estimate_window_s=ESTIMATE_WINDOW_S)
+        _put(figures, batched, batch_figures(result))
+    for i in sorted(set(range(count)) - set(batched.tolist())):
+        _put(figures, np.array([i]), single_figures(scenarios[i], recovery_start_s=float(start[i]),
+                                                     recovery_threshold_rad_s=spec.metrics.recovery_threshold_rad_s,
+                                                     recovery_hold_s=spec.metrics.recovery_hold_s))
     table: Table = {"case": np.asarray(cases, dtype=np.int64)}
     for axis, values in spec.columns.items():
         table[axis] = values[cases]
-    table.update({
-        "eta0": result.eta0,
-        "eta0_max": result.eta0_max,
-        "rms_error_rad_s": result.rms_error_rad_s,
-        "final_error_rad_s": result.final_error_rad_s,
-        "max_error_rad_s": result.max_error_rad_s,
-        "peak_rate_rad_s": result.peak_rate_rad_s,
-        "recovery_time_s": result.recovery_time_s,
-        "saturation_count": result.saturation_count,
-        "within_bounds": result.max_error_rad_s <= spec.metrics.error_bound_rad_s,
-    })
-    estimate = result.effectiveness_estimate
-    for i in range(motor_columns(spec)):
-        table[f"EFF_{i + 1}"] = estimate[:, i] if i < estimate.shape[1] else np.full(len(cases), np.nan)
+    table.update({name: figures[name] for name in FIGURES})
+    table["within_bounds"] = figures["max_error_rad_s"] <= spec.metrics.error_bound_rad_s
+    for i in range(motors):
+        table[f"EFF_{i + 1}"] = figures["effectiveness"][:, i]
     return table
+
+
+def _put(figures: dict[str, np.ndarray], rows: np.ndarray, values: dict[str, np.ndarray]) -> None:
+    """Write ``values`` (each (len(rows), ...)) into ``figures`` at ``rows``; a member with fewer motors than
+    the widest vehicle of the campaign leaves its last ``EFF_i`` NaN."""
+    for name, value in values.items():
+        if name == "effectiveness":
+            figures[name][rows, : value.shape[1]] = value
+        else:
+            figures[name][rows] = value
+
+
+def batch_figures(result: BatchResult) -> dict[str, np.ndarray]:
+    """The table's figures of a batch: :data:`FIGURES` (C,) each and ``effectiveness`` (C, l)."""
+    figures = {name: getattr(result, name) for name in FIGURES}
+    figures["effectiveness"] = result.effectiveness_estimate
+    return figures
+
+
+def single_figures(scenario: Scenario, *, recovery_start_s: float = math.nan, recovery_threshold_rad_s: float = 0.0,
+                   recovery_hold_s: float = 0.0) -> dict[str, np.ndarray]:
+    """The figures :func:`mixers.batch.run_batch` gives a member, for one scenario flown alone.
+
+    Any allocator: the scenario's controller is stepped by :func:`companion.simulation.simulate`
+    without the live chain (no sample gate or monitor, as in a batch). The figures are defined as
+    the batch's (see :class:`mixers.batch.BatchResult`, recovery time :func:`mixers.batch.recovery_times`);
+    ``EFF_i`` is the one ``companion simulate`` reports (:func:`companion.trajectory.run_summary`).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    recovery_start_s : float
+        Time of the fault the scenario recovers from (s); NaN: no recovery time.
+    recovery_threshold_rad_s, recovery_hold_s : float
+        As for :func:`mixers.batch.run_batch`.
+
+    Returns
+    -------
+    dict
+        :data:`FIGURES`, each an ndarray of shape (1,), and ``effectiveness`` (1, l).
+    """
+    design = scenario.design()
+    controller = scenario.controller(design)
+    trajectory = simulate(scenario, design=design, controller=controller, live_chain=False)
+    error = trajectory.error_norm_rad_s
+    squared_sum = float(np.sum(error * error))
+    above = np.flatnonzero((trajectory.t_s >= recovery_start_s) & ~(error <= recovery_threshold_rad_s))
+    last_exceeded = np.array([above[-1] if len(above) else -1])
+    command_map = scenario.command_map()
+    estimate = trajectory.effectiveness_estimate(
+        controller.inputs, mass_kg=scenario.frame.mass_kg,
+        hover_speed_squared=None if command_map is None else command_map.hover_speed_squared)
+    saturated = trajectory.saturated
+    figures = {
+        "eta0": controller.allocator.learning_rate,
+        "eta0_max": controller.inputs.eta0_max,
+        "rms_error_rad_s": math.sqrt(squared_sum / len(error)),
+        "final_error_rad_s": error[-1],
+        "max_error_rad_s": np.fmax.reduce(error) if math.isfinite(squared_sum) else math.inf,
+        "peak_rate_rad_s": np.fmax.reduce(np.linalg.norm(trajectory.x, axis=1)),
+        "recovery_time_s": recovery_times(last_exceeded, np.array([recovery_start_s]), rate_hz=scenario.rate_hz,
+                                          steps=len(error), hold_s=recovery_hold_s)[0],
+        "saturation_count": 0 if saturated is None else int(np.count_nonzero(saturated)),
+    }
+    single = {name: np.array([value]) for name, value in figures.items()}
+    single["effectiveness"] = np.asarray(estimate, dtype=float)[None, :]
+    return single
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -162,9 +252,23 @@ def run_campaign(spec: CampaignSpec, out: Path, *, engine: str = "local", worker
         for chunk, table in runner(spec, todo, workers):
             finished(chunk, table)
     results = out / f"results{suffix}"
-    write_table(concatenate([read_table(_chunk_path(chunk_dir, c, suffix)) for c in chunks]), results)
+    write_table(concatenate([read_chunk(spec, chunk, _chunk_path(chunk_dir, chunk, suffix)) for chunk in chunks]),
+                results)
     return CampaignRun(cases=spec.case_count, computed_cases=sum(len(c.cases) for c in todo),
                        wall_s=time.perf_counter() - started, results=results)
+
+
+def read_chunk(spec: CampaignSpec, chunk: Chunk, path: Path) -> Table:
+    """A chunk file's rows, with any case column it lacks filled in from the spec (the ``feedback`` column
+    is newer than some chunk files a resumed campaign holds; its values are the spec's, so it is not
+    recomputed), in the column order :func:`run_chunk` writes."""
+    table = read_table(path)
+    missing = [axis for axis in spec.columns if axis not in table]
+    if not missing:
+        return table
+    filled = {"case": table["case"], **{axis: table[axis] if axis in table else spec.columns[axis][chunk.cases]
+                                         for axis in spec.columns}}
+    return {**filled, **{name: values for name, values in table.items() if name not in filled}}
 
 
 def _chunk_path(folder: Path, chunk: Chunk, suffix: str) -> Path:

@@ -12,8 +12,9 @@
       {motor: 1, effectiveness: 0.5, time_s: 20.0, ramp_s: 0.0}
     grid:                              # every combination, in the order of AXES, last fastest
       vehicle: [paper_hexacopter, hex_x]
+      feedback: [reference_model, px4_rate, indi]
       fault_motor: [1, 2, 3, 4, 5, 6]
-      allocator: [adaptive, pseudo_inverse]
+      allocator: [adaptive, pseudo_inverse, px4]
     random:                            # seeded draws, ``count`` per grid point
       count: 10
       seed: 1
@@ -23,6 +24,19 @@
         model: {choice: [linear, rigid_body]}
 
 Case i is grid point ``i // count``, draw ``i % count``. The axes are :data:`AXES`.
+
+``feedback`` sets the case's ``controller.feedback`` (a name in :data:`mixers.feedback.FEEDBACK_LAWS`);
+the base's ``controller.parameters`` may name parameters of any swept law (their names are the
+autopilots', so each belongs to one law) and each case gets those of its own law. Unswept, the
+``feedback`` column holds the base's resolved law (a rigid-body base that names none flies
+:data:`mixers.scenario.RIGID_BODY_FEEDBACK`).
+
+``allocator`` takes any registered allocator (:data:`mixers.allocation.ALLOCATORS`): the ones with a
+batch form (:data:`mixers.batch.BATCH_ALLOCATORS`) fly in batches, the autopilots' (``px4``,
+``ardupilot``, ``wls``, ...) one case at a time through :func:`companion.simulation.simulate`
+(:mod:`companion.campaign.runner`), with the same figures. Unswept, it is the base's
+``allocation.allocator``, else ``adaptive`` (``pseudo_inverse`` with ``adaptation.enabled: false``),
+not the feedback law's own.
 """
 
 from __future__ import annotations
@@ -40,8 +54,10 @@ from typing import Any
 import numpy as np
 import yaml
 
+from mixers.allocation import ALLOCATORS
 from mixers.batch import BATCH_ALLOCATORS
 from mixers.errors import ConfigError, DesignError
+from mixers.feedback import FEEDBACK_LAWS
 from mixers.fields import Section, check_number, load_yaml_mapping
 from mixers.references import ConstantReference
 from mixers.scenario import MODELS, Allocation, Fault, Scenario, resolve_scenario_path, scenario_from_mapping
@@ -50,6 +66,8 @@ from mixers.virtual_inputs import AXES_CHOICES
 FAULT_AXES = {"fault_motor": "motor", "fault_effectiveness": "effectiveness", "fault_time_s": "time_s",
               "fault_ramp_s": "ramp_s"}
 DEFAULT_CHUNK_SIZE = 500
+#: Allocators a campaign accepts: those with a batch form first, then the ones flown one case at a time.
+CAMPAIGN_ALLOCATORS = (*BATCH_ALLOCATORS, *(name for name in ALLOCATORS if name not in BATCH_ALLOCATORS))
 
 
 def _text(choices: tuple[str, ...] | None = None) -> Callable[[Any, str], Any]:
@@ -75,7 +93,8 @@ def _number(below: float | None = None, **limits: Any) -> Callable[[Any, str], A
 AXES: dict[str, Callable[[Any, str], Any]] = {
     "vehicle": _text(),
     "model": _text(MODELS),
-    "allocator": _text(BATCH_ALLOCATORS),
+    "feedback": _text(tuple(FEEDBACK_LAWS)),
+    "allocator": _text(CAMPAIGN_ALLOCATORS),
     "allocation_axes": _text(AXES_CHOICES),
     "fault_motor": _number(integer=True, minimum=1),
     "fault_effectiveness": _number(minimum=0.0, maximum=1.0),
@@ -85,8 +104,10 @@ AXES: dict[str, Callable[[Any, str], Any]] = {
     "reference_frequency_hz": _number(minimum=0.0),
     "eta0_fraction": _number(positive=True, below=1.0),
 }
+#: Axes whose values are names (drawn at random only by ``choice``).
+TEXT_AXES = ("vehicle", "model", "feedback", "allocator", "allocation_axes")
 #: Axes that are always table columns (their value comes from the base when not swept).
-IDENTITY_AXES = ("vehicle", "model", "allocator", "allocation_axes")
+IDENTITY_AXES = ("vehicle", "model", "allocator", "allocation_axes", "feedback")
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -106,8 +127,9 @@ class CampaignSpec:
         Swept axes, the identity axes and, with a swept fault, every ``fault_*`` axis.
     swept : tuple of str
         Axes named in ``grid`` or ``random``.
-    bases : dict (vehicle, model) -> Scenario
-        The base scenario loaded through :func:`mixers.scenario.scenario_from_mapping`.
+    bases : dict (vehicle, model, feedback) -> Scenario
+        The base scenario loaded through :func:`mixers.scenario.scenario_from_mapping`, with the
+        feedback law of the key (its resolved name).
     """
 
     name: str
@@ -120,7 +142,7 @@ class CampaignSpec:
     has_fault: bool
     columns: dict[str, np.ndarray]
     swept: tuple[str, ...]
-    bases: dict[tuple[str, str], Scenario]
+    bases: dict[tuple[str, str, str], Scenario]
 
     @property
     def case_count(self) -> int:
@@ -136,7 +158,7 @@ class CampaignSpec:
 
     def scenario(self, case: int) -> Scenario:
         """Case ``case`` as a :class:`Scenario` (eta0 of an ``eta0_fraction`` case: see :meth:`mapping`)."""
-        base = self.bases[(self.value("vehicle", case), self.value("model", case))]
+        base = self.bases[(self.value("vehicle", case), self.value("model", case), self.value("feedback", case))]
         changes: dict[str, Any] = {"name": f"{self.name}_case{case}"}
         reference = base.reference
         if "reference_amplitude_deg_s" in self.columns:
@@ -178,12 +200,14 @@ class CampaignSpec:
         if self.has_fault:
             fault = {key: self.value(axis, case) for axis, key in FAULT_AXES.items()}
             mapping["faults"] = [*mapping.get("faults", []), fault]
+        if "feedback" in self.swept:
+            mapping["controller"] = controller_mapping(mapping.get("controller"), self.value("feedback", case))
         allocator = self.value("allocator", case)
         mapping["allocation"] = {"allocator": allocator, "axes": self.value("allocation_axes", case)}
         adaptation = mapping.setdefault("adaptation", {})
         adaptation["enabled"] = allocator != "pseudo_inverse"
         fraction = self.eta0_fraction(case)
-        if adaptation["enabled"] and not math.isnan(fraction):
+        if allocator == "adaptive" and not math.isnan(fraction):
             scenario = self.scenario(case)
             adaptation["eta0"] = fraction * scenario.virtual_inputs(scenario.design()).eta0_max
             adaptation.pop("eta0_override", None)
@@ -192,6 +216,25 @@ class CampaignSpec:
     def scenario_yaml(self, case: int) -> str:
         header = f"# case {case} of campaign {self.source} (written by companion campaign --scenario-out)\n"
         return header + yaml.safe_dump(self.mapping(case), sort_keys=False, default_flow_style=None)
+
+
+def controller_mapping(base: Any, feedback: str) -> Any:
+    """The base's ``controller:`` mapping with ``feedback`` and only that law's ``parameters``.
+
+    Parameters are named as the autopilots name them (``MC_ROLLRATE_P``, ``ATC_RAT_RLL_P``, ...), so a
+    base swept over several laws may hold the parameters of each; a malformed section is returned
+    as it is, for the scenario loader to report.
+    """
+    if base is None:
+        base = {}
+    if not isinstance(base, dict):
+        return base
+    controller = {**copy.deepcopy(base), "feedback": feedback}
+    parameters = controller.get("parameters")
+    if isinstance(parameters, dict):
+        known = FEEDBACK_LAWS[feedback].defaults
+        controller["parameters"] = {key: value for key, value in parameters.items() if key in known}
+    return controller
 
 
 def load_campaign(path: str | Path) -> CampaignSpec:
@@ -236,14 +279,20 @@ def load_campaign(path: str | Path) -> CampaignSpec:
         "allocation_axes": allocation.get("axes", "moments"),
     }
     for axis in (*IDENTITY_AXES, *(FAULT_AXES if has_fault else ())):
-        if axis in columns:
+        if axis in columns or axis == "feedback":  # the feedback law resolved by the base scenario, below
             continue
         value = defaults[axis] if axis in defaults else base_fault.get(FAULT_AXES[axis])
         if value is None:
             raise ConfigError(f"{where}.fault.{FAULT_AXES[axis]}: missing (needed: the fault is swept, "
                               f"but '{axis}' is in neither grid nor random)")
         columns[axis] = np.repeat(np.array([value]), cases)
+    if "feedback" in columns:
+        _check_parameters(base_mapping, sorted(set(columns["feedback"].tolist())), where)
     bases = _base_scenarios(base_mapping, path.parent, columns, where)
+    if "feedback" not in columns:
+        resolved = {(vehicle, model): feedback for vehicle, model, feedback in bases}
+        columns["feedback"] = np.array([resolved[key] for key in zip(columns["vehicle"].tolist(),
+                                                                     columns["model"].tolist(), strict=True)])
     reference_type = base_mapping.get("reference", {}).get("type")
     if "reference_frequency_hz" in columns and reference_type == "constant":
         raise ConfigError(f"{where}: reference_frequency_hz is swept but the base reference is constant")
@@ -253,8 +302,8 @@ def load_campaign(path: str | Path) -> CampaignSpec:
         chunk_size=chunk_size, metrics=metrics, has_fault=has_fault, columns=columns, swept=swept, bases=bases,
     )
     if has_fault:
-        motors = np.array([bases[(v, m)].frame.motor_count for v, m in zip(columns["vehicle"], columns["model"],
-                                                                             strict=True)])
+        motors = np.array([bases[key].frame.motor_count for key in zip(
+            columns["vehicle"].tolist(), columns["model"].tolist(), columns["feedback"].tolist(), strict=True)])
         bad = np.flatnonzero(columns["fault_motor"] > motors)
         if len(bad):
             spec.scenario(int(bad[0]))  # raises, naming the case
@@ -331,6 +380,8 @@ def _distribution(s: Section, axis: str, seed: int, index: int) -> Callable[[int
     if len(kinds) != 1:
         raise ConfigError(f"{where}: expected exactly one of uniform, integers, choice")
     kind = kinds[0]
+    if axis in TEXT_AXES and kind != "choice":
+        raise ConfigError(f"{where}: {axis} takes names: use choice, not {kind}")
     values = s.sequence(kind)
     if kind == "choice":
         options = [check(v, f"{where}.choice[{i}]") for i, v in enumerate(values)]
@@ -351,14 +402,35 @@ def _distribution(s: Section, axis: str, seed: int, index: int) -> Callable[[int
     return lambda n: np.random.default_rng([seed, index]).uniform(low, high, size=n)
 
 
+def _check_parameters(base_mapping: dict[str, Any], laws: list[str], where: str) -> None:
+    """Refuse a base ``controller.parameters`` entry that belongs to none of the swept feedback ``laws``."""
+    controller = base_mapping.get("controller")
+    parameters = controller.get("parameters") if isinstance(controller, dict) else None
+    if not isinstance(parameters, dict):
+        return
+    for key in parameters:
+        if not any(key in FEEDBACK_LAWS[law].defaults for law in laws):
+            raise ConfigError(f"{where}.base.controller.parameters.{key}: not a parameter of any swept feedback "
+                              f"law ({', '.join(laws)})")
+
+
 def _base_scenarios(base_mapping: dict[str, Any], folder: Path, columns: dict[str, np.ndarray],
-                    where: str) -> dict[tuple[str, str], Scenario]:
+                    where: str) -> dict[tuple[str, str, str], Scenario]:
+    """One scenario per (vehicle, model, feedback) of the cases, keyed by the law it resolved to
+    (the base's own when ``feedback`` is not swept)."""
+    swept = "feedback" in columns
+    laws = columns["feedback"].tolist() if swept else [None] * len(columns["vehicle"])
     bases = {}
-    pairs = sorted(set(zip(columns["vehicle"].tolist(), columns["model"].tolist(), strict=True)))
-    for vehicle, model in pairs:
+    for vehicle, model, feedback in sorted(set(zip(columns["vehicle"].tolist(), columns["model"].tolist(), laws,
+                                                   strict=True))):
         mapping = {**base_mapping, "vehicle": vehicle, "model": model}
+        label = f"vehicle '{vehicle}', model '{model}'"
+        if feedback is not None:
+            mapping["controller"] = controller_mapping(base_mapping.get("controller"), feedback)
+            label += f", feedback '{feedback}'"
         try:
-            bases[(vehicle, model)] = scenario_from_mapping(mapping, name=f"{vehicle}_{model}", base_dir=folder)
+            scenario = scenario_from_mapping(mapping, name=f"{vehicle}_{model}", base_dir=folder)
         except (ConfigError, DesignError) as exc:
-            raise ConfigError(f"{where}: base scenario with vehicle '{vehicle}', model '{model}': {exc}") from exc
+            raise ConfigError(f"{where}: base scenario with {label}: {exc}") from exc
+        bases[(vehicle, model, scenario.control.feedback)] = scenario
     return bases

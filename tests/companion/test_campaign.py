@@ -13,14 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.campaign.results import read_table
+from companion.campaign.plots import heatmap_panels, line_groups
+from companion.campaign.results import read_table, summary_rows, write_table
 from companion.campaign.runner import plan_chunks, run_campaign
 from companion.campaign.spec import load_campaign
 from companion.cli import main
+from companion.simulation import simulate
 from mixers.errors import ConfigError
+from mixers.scenario import scenario_from_mapping
 
 SPEC = Path(__file__).parents[1] / "data" / "campaigns" / "mixed.yaml"
 THRUST_SPEC = SPEC.with_name("thrust.yaml")
+FEEDBACK_SPEC = SPEC.with_name("feedback.yaml")
 METRICS = ("rms_error_rad_s", "final_error_rad_s", "max_error_rad_s", "peak_rate_rad_s", "recovery_time_s",
            "saturation_count", "within_bounds", "EFF_1", "EFF_6")
 
@@ -54,6 +58,9 @@ def test_table_has_a_column_per_swept_input_and_the_metrics(local_run):
     assert table["model"].tolist() == ["linear"] * 8 + ["rigid_body"] * 8
     assert table["allocator"].tolist()[:8] == ["adaptive"] * 4 + ["pseudo_inverse"] * 4
     assert np.all(table["eta0"][table["allocator"] == "pseudo_inverse"] == 0.0)
+    # No feedback axis: each model's base resolves its own (the linear model the paper's, the rigid body the
+    # product default).
+    assert table["feedback"].tolist() == ["reference_model"] * 8 + ["indi"] * 8
     fraction = table["eta0"] / table["eta0_max"]
     adaptive = table["allocator"] == "adaptive"
     np.testing.assert_allclose(fraction[adaptive], table["eta0_fraction"][adaptive], rtol=1e-12)
@@ -125,7 +132,7 @@ def test_resume_refuses_another_spec(tmp_path):
     (("fault_motor: {integers: [1, 6]}", "fault_motor: {integers: [1, 7]}"), "fault_motor 7 does not exist"),
     (("count: 4", "count: 0"), r"random.count: must be >= 1, found 0"),
     (("allocator: [adaptive, pseudo_inverse]", "allocator: [adaptive, magic]"),
-     r"grid.allocator\[1\]: 'magic' is not one of adaptive, pseudo_inverse"),
+     r"grid.allocator\[1\]: 'magic' is not one of adaptive, pseudo_inverse, px4, ardupilot, wls, wls_lms, oracle"),
     (("eta0_fraction: {uniform: [0.05, 0.99]}", "eta0_fraction: {uniform: [0.05, 1.5]}"),
      r"eta0_fraction.uniform\[1\]: must be < 1.0, found 1.5"),
     (("chunk_size: 5", "chunk_size: 5\ncolour: red"), "unknown key 'colour'"),
@@ -213,13 +220,16 @@ def test_summary_and_plots(local_run, tmp_path, capsys):
     assert main(["campaign", str(SPEC), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     header, _rule, *rows = printed.splitlines()
-    assert header.split()[:4] == ["vehicle", "model", "axes", "allocator"]
-    # 2 models x 2 allocators, 4 cases each; the adaptive linear row's median RMS is the table's.
-    assert [row.split()[:5] for row in rows[:4]] == [
-        ["hex_x", "linear", "moments", "adaptive", "4"], ["hex_x", "linear", "moments", "pseudo_inverse", "4"],
-        ["hex_x", "rigid_body", "moments", "adaptive", "4"], ["hex_x", "rigid_body", "moments", "pseudo_inverse", "4"]]
+    assert header.split()[:5] == ["vehicle", "model", "axes", "allocator", "feedback"]
+    # 2 models x 2 allocators, 4 cases each, each model with the law its base resolves to (no feedback axis);
+    # the adaptive linear row's median RMS is the table's.
+    assert [row.split()[:6] for row in rows[:4]] == [
+        ["hex_x", "linear", "moments", "adaptive", "reference_model", "4"],
+        ["hex_x", "linear", "moments", "pseudo_inverse", "reference_model", "4"],
+        ["hex_x", "rigid_body", "moments", "adaptive", "indi", "4"],
+        ["hex_x", "rigid_body", "moments", "pseudo_inverse", "indi", "4"]]
     adaptive_linear = (table["model"] == "linear") & (table["allocator"] == "adaptive")
-    assert float(rows[0].split()[5]) == pytest.approx(np.median(table["rms_error_rad_s"][adaptive_linear]), rel=1e-3)
+    assert float(rows[0].split()[6]) == pytest.approx(np.median(table["rms_error_rad_s"][adaptive_linear]), rel=1e-3)
     assert "16 cases (0 computed now)" in printed
     plots = sorted(p.name for p in (out / "plots").iterdir())
     assert plots == ["failure_boundary.png", "heatmap.png", "recovery.png"]
@@ -279,3 +289,164 @@ def test_killed_campaign_resumes_without_recomputing_finished_chunks(tmp_path):
     assert again.computed_cases == 16 - sum(len(c.cases) for c in plan_chunks(spec)[:finished])
     uninterrupted = run_campaign(spec, tmp_path / "uninterrupted")
     assert_tables_identical(read_table(again.results), read_table(uninterrupted.results))
+
+
+# --- the feedback axis -------------------------------------------------------------------------------
+
+
+def test_feedback_axis_sets_the_law_and_only_its_parameters():
+    spec = load_campaign(FEEDBACK_SPEC)
+    assert spec.columns["feedback"].tolist() == ["reference_model"] * 3 + ["px4_rate"] * 3 + ["indi"] * 3
+    assert spec.columns["allocator"].tolist() == ["adaptive", "pseudo_inverse", "px4"] * 3
+    for case in range(spec.case_count):
+        scenario = spec.scenario(case)
+        law = spec.value("feedback", case)
+        assert scenario.control.feedback == law
+        assert scenario.allocator_name == spec.value("allocator", case)
+        # The base's PX4 gain reaches only PX4's law; the case file says the same.
+        assert dict(scenario.control.parameters) == ({"MC_ROLLRATE_P": 0.18} if law == "px4_rate" else {})
+        case_file = scenario_from_mapping(spec.mapping(case))
+        assert case_file.control == scenario.control
+    # A chunk holds one law (a batch shares it).
+    assert [spec.columns["feedback"][chunk.cases].tolist() for chunk in plan_chunks(spec)] == [
+        ["reference_model"] * 3, ["px4_rate"] * 3, ["indi"] * 3]
+
+
+def test_feedback_column_without_the_axis_is_the_base_law(tmp_path):
+    named = tmp_path / "named.yaml"
+    named.write_text(FEEDBACK_SPEC.read_text().replace("  feedback: [reference_model, px4_rate, indi]\n", "")
+                     .replace("  controller:\n", "  controller:\n    feedback: px4_rate\n"))
+    assert load_campaign(named).columns["feedback"].tolist() == ["px4_rate"] * 3
+    unnamed = tmp_path / "unnamed.yaml"
+    unnamed.write_text(FEEDBACK_SPEC.read_text().replace("  feedback: [reference_model, px4_rate, indi]\n", "")
+                       .replace("    parameters: {MC_ROLLRATE_P: 0.18}\n", "    {}\n"))
+    spec = load_campaign(unnamed)
+    assert spec.columns["feedback"].tolist() == ["indi"] * 3  # the rigid body's product default
+    assert "controller" not in spec.mapping(0) or "feedback" not in spec.mapping(0)["controller"]
+
+
+def test_feedback_drawn_by_choice(tmp_path):
+    drawn = tmp_path / "drawn.yaml"
+    drawn.write_text(FEEDBACK_SPEC.read_text().replace("  feedback: [reference_model, px4_rate, indi]\n", "")
+                     .replace("  count: 1\n", "  count: 8\n")
+                     .replace("    fault_motor:",
+                              "    feedback: {choice: [px4_rate, ardupilot_rate]}\n    fault_motor:"))
+    spec = load_campaign(drawn)
+    laws = spec.columns["feedback"].tolist()
+    assert set(laws) == {"px4_rate", "ardupilot_rate"}
+    assert [spec.scenario(case).control.feedback for case in range(spec.case_count)] == laws
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (("feedback: [reference_model, px4_rate, indi]", "feedback: [reference_model, pid]"),
+     r"grid.feedback\[1\]: 'pid' is not one of reference_model, px4_rate, ardupilot_rate, indi"),
+    (("feedback: [reference_model, px4_rate, indi]", "feedback: []"), r"grid.feedback: expected at least one value"),
+    (("    fault_motor:", "    feedback: {choice: [indi, lqr]}\n    fault_motor:"),
+     r"random.axes.feedback.choice\[1\]: 'lqr' is not one of reference_model"),
+    (("    fault_motor:", "    feedback: {uniform: [indi, px4_rate]}\n    fault_motor:"),
+     r"random.axes.feedback: feedback takes names: use choice, not uniform"),
+    (("MC_ROLLRATE_P: 0.18", "ATC_RAT_RLL_P: 0.1"),
+     r"base.controller.parameters.ATC_RAT_RLL_P: not a parameter of any swept feedback law "
+     r"\(indi, px4_rate, reference_model\)"),
+])
+def test_bad_feedback_axis_exits_2_naming_the_key(tmp_path, capsys, edit, message):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(FEEDBACK_SPEC.read_text().replace(*edit))
+    assert main(["campaign", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err
+    assert re.search(message, err), err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def feedback_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("feedback")
+    run = run_campaign(load_campaign(FEEDBACK_SPEC), out)
+    return run, read_table(run.results)
+
+
+def test_every_feedback_law_row_equals_its_single_run(feedback_run):
+    """Adaptive and pseudo-inverse cases ran as a batch per law, PX4's allocator one case at a time; each row
+    equals companion simulate of its case file (the live chain) to the batch/single tolerance."""
+    _, table = feedback_run
+    spec = load_campaign(FEEDBACK_SPEC)
+    assert table["feedback"].tolist() == spec.columns["feedback"].tolist()
+    assert table["allocator"].tolist() == spec.columns["allocator"].tolist()
+    threshold, hold = spec.metrics.recovery_threshold_rad_s, spec.metrics.recovery_hold_s
+    for case in range(spec.case_count):
+        scenario = scenario_from_mapping(spec.mapping(case))
+        single = simulate(scenario)
+        error = single.error_norm_rad_s
+        where = f"case {case} ({table['feedback'][case]}, {table['allocator'][case]})"
+        assert table["rms_error_rad_s"][case] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12), where
+        assert table["final_error_rad_s"][case] == pytest.approx(error[-1], rel=1e-12), where
+        assert table["max_error_rad_s"][case] == pytest.approx(error.max(), rel=1e-12), where
+        assert table["peak_rate_rad_s"][case] == pytest.approx(np.linalg.norm(single.x, axis=1).max(), rel=1e-12)
+        assert table["saturation_count"][case] == np.count_nonzero(single.saturated), where
+        above = np.flatnonzero((single.t_s >= 0.4) & (error > threshold))
+        if len(above) and above[-1] < len(error) - round(hold * scenario.rate_hz):
+            assert table["recovery_time_s"][case] == pytest.approx(single.t_s[above[-1] + 1] - 0.4, abs=1e-9), where
+        else:
+            assert len(above) == 0 or np.isnan(table["recovery_time_s"][case]), where
+    # The laws differ (so the axis reached the controller): INDI holds the fault, the others do not.
+    rms = {law: np.median(table["rms_error_rad_s"][table["feedback"] == law]) for law in ("indi", "px4_rate")}
+    assert rms["indi"] < 0.5 * rms["px4_rate"]
+
+
+def test_px4_case_file_simulates_to_the_row(feedback_run, tmp_path, capsys):
+    """A case flown one at a time (px4_rate with PX4's allocator): `companion simulate` of its case file."""
+    _, table = feedback_run
+    case = 5
+    assert (table["feedback"][case], table["allocator"][case]) == ("px4_rate", "px4")
+    scenario_file = tmp_path / "case.yaml"
+    assert main(["campaign", str(FEEDBACK_SPEC), "--case", str(case), "--scenario-out", str(scenario_file)]) == 0
+    capsys.readouterr()
+    assert main(["simulate", str(scenario_file), "--json", "--no-baselines"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert (figures["feedback"], figures["allocator"]) == ("px4_rate", "px4")
+    assert figures["eta0"] == table["eta0"][case] == 0.0
+    assert figures["eta0_max"] == pytest.approx(table["eta0_max"][case], rel=1e-12)
+    assert figures["rms_error_rad_s"] == pytest.approx(table["rms_error_rad_s"][case], rel=1e-12)
+    eff = [table[f"EFF_{i + 1}"][case] for i in range(6)]
+    np.testing.assert_allclose(eff, figures["effectiveness_estimate"], rtol=0, atol=1e-9)
+
+
+def test_summary_and_plot_lines_by_feedback(feedback_run, tmp_path, capsys):
+    run, table = feedback_run
+    rows = summary_rows(table)
+    assert [(row["allocator"], row["feedback"], row["cases"]) for row in rows] == [
+        (allocator, law, 1) for allocator in ("adaptive", "pseudo_inverse", "px4")
+        for law in ("indi", "px4_rate", "reference_model")]
+    indi_px4 = (table["feedback"] == "indi") & (table["allocator"] == "px4")
+    assert rows[6]["rms_median_rad_s"] == table["rms_error_rad_s"][indi_px4][0]
+    assert [panel[3] for panel in heatmap_panels(table)] == ["indi", "px4_rate", "reference_model"]
+    lines = line_groups(table, np.ones(len(table["case"]), dtype=bool))
+    assert [label for label, _, _ in lines] == [f"hex_x, {allocator}, {law}" for allocator in
+                                                ("adaptive", "pseudo_inverse", "px4")
+                                                for law in ("indi", "px4_rate", "reference_model")]
+    assert all(mask.sum() == 1 for _, _, mask in lines)
+    # One law in a panel: the labels do not repeat it.
+    one_law = line_groups(table, table["feedback"] == "indi")
+    assert [label for label, _, _ in one_law] == ["hex_x, adaptive", "hex_x, pseudo_inverse", "hex_x, px4"]
+    out = tmp_path / "o"
+    shutil.copytree(run.results.parent, out)
+    assert main(["campaign", str(FEEDBACK_SPEC), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.splitlines()[2].split()[:6] == ["hex_x", "rigid_body", "moments_and_thrust", "adaptive", "indi", "1"]
+    assert sorted(p.name for p in (out / "plots").iterdir()) == ["failure_boundary.png", "heatmap.png", "recovery.png"]
+
+
+def test_resume_fills_the_feedback_column_of_older_chunks(local_run, tmp_path):
+    """Chunk files written before the feedback column: the rerun computes nothing and the table has it."""
+    run, table = local_run
+    out = tmp_path / "old"
+    shutil.copytree(run.results.parent, out)
+    for chunk_file in (out / "chunks").iterdir():
+        old = read_table(chunk_file)
+        del old["feedback"]
+        write_table(old, chunk_file)
+    again = run_campaign(load_campaign(SPEC), out)
+    assert again.computed_cases == 0
+    assert_tables_identical(read_table(again.results), table)
