@@ -1,23 +1,35 @@
 """Service configuration: deployment settings loaded once at start-up.
 
 A scenario alone is enough to fly (vehicle, rates, reference, adaptation); a
-config file adds deployment settings; command-line flags override both. Every
-key, with its unit and default (degrees only in keys ending ``_deg_s``)::
+config file adds deployment settings; command-line flags override both. Keys
+marked ``[output, ...]`` are read only by those outputs (:data:`companion.outputs.OUTPUTS`
+lists them per output): set away from their default with another output they are
+refused (:func:`check_output_keys`), not silently ignored. Every key, with its unit
+and default (degrees only in keys ending ``_deg_s``)::
 
     scenario: paper                  # scenario name or path (relative to this file)
     connect: udpin://0.0.0.0:14540   # link to the autopilot (mavio URL syntax)
-    output: px4-actuator-control     # px4-actuator-control (#139) | ardupilot-lua (Lua bridge)
+    output: px4-actuator-control     # px4-actuator-control (#139) | ardupilot-lua (Lua bridge) | px4-dds
     component_id: 191                # MAV_COMP_ID_ONBOARD_COMPUTER
     system_id: null                  # null: the autopilot's system id once seen
     autopilot:
       system_id: 1                   # MAV_SYS_ID of the autopilot; null (first heartbeat seen) only with signing
       component_id: 1
-    telemetry: attitude              # px4-actuator-control samples: attitude (#30) | highres_imu (#105)
-    reference_source: scenario       # scenario | mavlink (SET_ATTITUDE_TARGET body rates)
-    max_command_rate_deg_s: 30       # envelope of live commands, for the bound (19)
-    actuator_group: 0                # SET_ACTUATOR_CONTROL_TARGET.group_mlx
-    operators: []                    # senders whose SET_ATTITUDE_TARGET counts (with signing required:
-                                     #   any signed sender), e.g. [{system_id: 255, component_id: 190}]
+    telemetry: attitude              # [px4-actuator-control] samples: attitude (#30) | highres_imu (#105)
+    reference_source: scenario       # [px4-actuator-control] scenario | mavlink (SET_ATTITUDE_TARGET body rates)
+    max_command_rate_deg_s: 30       # [px4-actuator-control] envelope of live commands, for the bound (19)
+    actuator_group: 0                # [px4-actuator-control] SET_ACTUATOR_CONTROL_TARGET.group_mlx
+    operators: []                    # [px4-actuator-control, px4-dds] senders whose SET_ATTITUDE_TARGET
+                                     #   counts (with signing required: any signed sender),
+                                     #   e.g. [{system_id: 255, component_id: 190}]
+    px4_dds:                         # [px4-dds] PX4 1.15+ over uXRCE-DDS (docs/px4_dds.md section 10)
+      domain_id: 0                   #   PX4's UXRCE_DDS_DOM_ID (0..232)
+      namespace: null                #   PX4's uxrce_dds_client -n namespace; null: none
+      release: "1.16"                #   message layouts: "1.15" | "1.16" | "1.17" | "1.18"
+      rates_topic: vehicle_odometry  #   body rates from vehicle_odometry (stock, 100 Hz) |
+                                     #     vehicle_angular_velocity (a custom export, up to 400 Hz)
+      engage: false                  #   true: request offboard (176) and arm (400) once the heartbeat ran 1 s
+      record: null                   #   DDS record file of every sample in and out (replayable); null: none
     safety:
       stale_after_periods: 5         # no valid sample for this many periods -> stop, freeze
       max_plausible_rate_deg_s: 2000 # samples beyond this are skipped and counted
@@ -45,6 +57,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,9 +67,16 @@ from mavio.url import parse_url
 from mixers.errors import ConfigError
 from mixers.fields import Section, load_yaml_mapping
 
-from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
+from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES, OUTPUTS
 
 TELEMETRY_SOURCES = ("attitude", "highres_imu")
+#: PX4 releases whose message layouts ddsio knows (ddsio.px4_msgs.RELEASES; not imported from there, which
+#: would load cyclonedds for every output: tests/companion/test_px4_dds.py checks they agree).
+PX4_RELEASES = ("1.15", "1.16", "1.17", "1.18")
+PX4_RATES_TOPICS = ("vehicle_odometry", "vehicle_angular_velocity")
+#: Highest DDS domain id (ddsio.config.MAX_DOMAIN_ID).
+MAX_DOMAIN_ID = 232
+_NAMESPACE = re.compile(r"[A-Za-z0-9_]+(/[A-Za-z0-9_]+)*")
 REFERENCE_SOURCES = ("scenario", "mavlink")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
@@ -91,6 +111,18 @@ class SigningConfig:
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
+class Px4DdsConfig:
+    """``px4_dds:``, read by output px4-dds (module docstring)."""
+
+    domain_id: int = 0
+    namespace: str = ""  # "" for none
+    release: str = "1.16"
+    rates_topic: str = "vehicle_odometry"
+    engage: bool = False
+    record: Path | None = None
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
 class ServiceConfig:
     scenario: str = "paper"
     connect: str = DEFAULT_CONNECT
@@ -111,6 +143,7 @@ class ServiceConfig:
     log_level: str = "INFO"
     reconnect: bool = True
     signing: SigningConfig | None = None
+    px4_dds: Px4DdsConfig = Px4DdsConfig()
 
     def replace(self, **changes: Any) -> ServiceConfig:
         return dataclasses.replace(self, **changes)
@@ -171,6 +204,26 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
             raise ConfigError(f"{where}.signing.key_file: required when signing is configured")
         signing_config = SigningConfig(key_file=key_file, require=signing.boolean("require", True))
         signing.finish()
+    px4 = s.section("px4_dds", {})
+    namespace = px4.raw("namespace", None)
+    if namespace is not None and not (isinstance(namespace, str) and
+                                      (namespace.strip("/") == "" or _NAMESPACE.fullmatch(namespace.strip("/")))):
+        raise ConfigError(f"{where}.px4_dds.namespace: expected letters, digits, '_' and '/' between segments, "
+                          f"found {namespace!r}")
+    release = px4.raw("release", "1.16")
+    if isinstance(release, float) and repr(release) in PX4_RELEASES:
+        release = repr(release)  # an unquoted 1.16 in YAML is a float
+    if release not in PX4_RELEASES:
+        raise ConfigError(f"{where}.px4_dds.release: expected one of {', '.join(PX4_RELEASES)}, found {release!r}")
+    px4_config = Px4DdsConfig(
+        domain_id=px4.number("domain_id", 0, integer=True, minimum=0, maximum=MAX_DOMAIN_ID),
+        namespace="" if namespace is None else namespace.strip("/"),
+        release=release,
+        rates_topic=px4.string("rates_topic", "vehicle_odometry", choices=PX4_RATES_TOPICS),
+        engage=px4.boolean("engage", False),
+        record=_path(px4.raw("record", None), f"{where}.px4_dds.record", base_dir),
+    )
+    px4.finish()
     operators = []
     for i, entry in enumerate(s.sequence("operators", [])):
         operator = Section(entry, f"{where}.operators[{i}]")
@@ -197,9 +250,42 @@ def config_from_mapping(mapping: dict, *, base_dir: Path | None = None, where: s
         log_level=s.string("log_level", "INFO", choices=LOG_LEVELS),
         reconnect=s.boolean("reconnect", True),
         signing=signing_config,
+        px4_dds=px4_config,
     )
     s.finish()
+    check_output_keys(config, where)
     return config
+
+
+#: Output-specific config keys: file key -> (ServiceConfig field, how its value is shown).
+_OUTPUT_KEYS = {
+    "telemetry": ("telemetry", repr),
+    "actuator_group": ("actuator_group", repr),
+    "reference_source": ("reference_source", repr),
+    "max_command_rate_deg_s": ("max_command_rate_rad_s", lambda v: f"{math.degrees(v):g}"),
+    "operators": ("operators", lambda v: repr([{"system_id": s, "component_id": c} for s, c in v])),
+    "px4_dds": ("px4_dds", lambda v: "a section"),
+}
+
+
+def check_output_keys(config: ServiceConfig, where: str = "config") -> None:
+    """Refuse an output-specific key (``[output]`` in the module docstring) set away from its default
+    when the chosen output does not read it.
+
+    Raises
+    ------
+    ConfigError
+        Naming the key, its value, the output and the outputs that read it.
+    """
+    defaults = ServiceConfig()
+    reads = OUTPUTS[config.output].keys
+    for key, (field_name, shown) in _OUTPUT_KEYS.items():
+        value = getattr(config, field_name)
+        if key in reads or value == getattr(defaults, field_name):
+            continue
+        readers = [name for name, entry in OUTPUTS.items() if key in entry.keys]
+        raise ConfigError(f"{where}.{key}: {shown(value)} cannot be used with output {config.output} "
+                          f"(read by {', '.join(readers)} only)")
 
 
 def load_config(path: str | Path) -> ServiceConfig:

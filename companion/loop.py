@@ -30,6 +30,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -169,6 +170,8 @@ class ControlLoop:
                                     f"companion: locked onto autopilot {source[0]}/{source[1]}"))
             return []
         if source != autopilot:
+            if msg_id in self.output.operator_message_ids:
+                return self._to_output(msg, send)
             if msg_id == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET and self._reference is None:
                 self._on_operator_command(msg)
             else:
@@ -179,6 +182,51 @@ class ControlLoop:
             if sample is not None:
                 return self._on_sample(msg, sample, arrival_s, autopilot, send)
         return []
+
+    def handle_input(self, item: Any, arrival_s: float,
+                     send: Callable[[Any], None] | None = None) -> list[Any]:
+        """An input on the output's own link (px4-dds: a DDS sample), handled as :meth:`handle` handles
+        the autopilot's messages: a rate sample is validated and answered while the output owns the
+        actuators, answered by :meth:`AutopilotOutput.standby` while it does not (tracking then
+        restarts when it does); anything else goes to :meth:`AutopilotOutput.observe`."""
+        output = self.output
+        sample = output.read_sample(item)
+        if sample is not None and output.owns_actuators:
+            return self._on_sample(item, sample, arrival_s, self._target(), send)
+        if sample is None:
+            messages = output.observe(item)
+        else:
+            self.restart_tracking()
+            self._last_valid_arrival_s = arrival_s  # the output's link is alive: not stale
+            if self.state is not LoopState.ACTIVE:
+                self.state = LoopState.ACTIVE
+            messages = output.standby(item)
+        if send is not None:
+            for message in messages:
+                send(message)
+        return messages
+
+    def _target(self) -> tuple[int, int]:
+        """The locked autopilot, else the configured one (an output with its own link may have no MAVLink)."""
+        wanted = self.config.autopilot
+        return self.identity.autopilot or (wanted.system_id or 1, wanted.component_id)
+
+    def _to_output(self, msg: mavlink.MAVLink_message,
+                   send: Callable[[Any], None] | None) -> list[mavlink.MAVLink_message]:
+        """An operator's message the output takes itself (e.g. px4-dds's attitude setpoints): addressed
+        and authorised as the loop's own rate commands are."""
+        if (msg.target_system, msg.target_component) != self.identity.own_ids:
+            self.counters.foreign_messages += 1
+            return []
+        if not self.identity.may_command(msg):
+            self.counters.operator_unauthorised += 1
+            return []
+        self.counters.operator_commands += 1
+        messages = self.output.observe(msg)
+        if send is not None:
+            for message in messages:
+                send(message)
+        return messages
 
     def is_sample(self, msg: mavlink.MAVLink_message) -> bool:
         """Whether ``msg`` is a rate-sample message from the locked autopilot (before any check)."""

@@ -44,6 +44,7 @@ from .config import ServiceConfig
 from .identity import Identity, check_can_fly, requires_signature
 from .loop import STREAM_END_TEXT, LoopState, build_loop
 from .notify import SystemdNotifier
+from .outputs import OUTPUTS
 from .outputs.base import TrajectoryRecorder
 from .progress import ProgressWatchdog
 from .trajectory import Trajectory
@@ -103,6 +104,9 @@ class Service:
         self.identity = Identity(config, self.codec.mav, signed=requires_signature(config),
                                  track_address=parse_url(config.connect).scheme == "udpin")
         self.loop, self.design = build_loop(config, scenario, self.codec.mav, self.identity)
+        link = OUTPUTS[config.output].link
+        #: The output's own link to the autopilot (px4-dds: DDS), None when it speaks MAVLink.
+        self.output_link = None if link is None else link(self)
         if record:
             self.loop.recorder = TrajectoryRecorder(max_rows=limits.max_steps or _MAX_RECORDED_STEPS)
         self.notifier = SystemdNotifier()
@@ -123,7 +127,9 @@ class Service:
         self._statustext_window_s = 0.0
         self._statustext_sent = 0
         self._suppressed = 0
-        self._operator_commands = config.reference_source == "mavlink"
+        # Operators' messages the loop takes: its rate commands, and what the output takes itself.
+        self._operator_ids = (({mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET} if config.reference_source == "mavlink"
+                               else set()) | self.loop.output.operator_message_ids)
         self.foreign_packets = 0
         # Rate samples from the locked autopilot handed to the loop, counted outside it: a
         # handler that stops answering them shows as arrivals without answers (watchdog).
@@ -154,6 +160,8 @@ class Service:
                          group.create_task(self._health(), name="health"),
                          group.create_task(self._supervise(), name="supervise"),
                          group.create_task(self._keep_link(), name="link")]
+                if self.output_link is not None:
+                    tasks.append(group.create_task(self.output_link.run(), name="output link"))
                 await self._wait_for_end()
                 for task in tasks:
                     task.cancel()
@@ -253,10 +261,10 @@ class Service:
                     link.lock_peer(source)
                     loop.restart_tracking()
                     loop.events.append((mavlink.MAV_SEVERITY_NOTICE, announcement))
-                elif msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET or not self._operator_commands:
+                elif msg.get_msgId() not in self._operator_ids:
                     self.foreign_packets += 1  # on udpin only the autopilot's address is listened to
                     continue
-                # else: an operator's rate command (reference_source: mavlink); the loop checks it
+                # else: an operator's command; the loop checks it
             if self.tlog is not None:
                 # Recorded after the answer left (by _send, in order) or below: the file write is
                 # no part of the answer time. Stamped now, when it arrived.
@@ -281,6 +289,29 @@ class Service:
                     self.stop()
             if loop.events or loop.state is not self._reported_state:
                 self._report_loop(arrival_s)  # after the commands: they go first
+
+    def on_output_input(self, item: object) -> None:
+        """An input on the output's own link (px4-dds: a DDS sample, in the event loop): handled as
+        :meth:`_on_bytes` handles a MAVLink message, answered through the link at once."""
+        if not self._answering:
+            return
+        assert self.output_link is not None
+        loop = self.loop
+        arrival_s = time.monotonic()
+        if loop.output.read_sample(item) is not None:
+            self.samples_arrived += 1
+        commands = loop.handle_input(item, arrival_s, send=self.output_link.send)
+        if commands and self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
+            self._end_actuator_stream()
+            self.stop()
+        if loop.events or loop.state is not self._reported_state:
+            self._report_loop(arrival_s)
+
+    def output_link_failed(self, text: str) -> None:
+        """The output's own link cannot go on: stop with exit code 1, saying why."""
+        log.error("%s: stopping (exit 1)", text)
+        self.exit_code = 1
+        self.stop()
 
     def _on_locked(self, source: object) -> None:
         assert self.link is not None and self.loop.autopilot is not None
@@ -440,6 +471,9 @@ class Service:
         data = {"state": self.loop.state.name, "unix_s": time.time(), "samples": counters.samples,
                 "commands": counters.commands, "skipped": counters.skipped,
                 "error_norm_rad_s": self.loop.last_error_norm_rad_s}
+        report = self.loop.output.report()
+        if report:
+            data["output_state"] = report
         try:
             write_atomic(self.config.health_file, json.dumps(data))
         except OSError as exc:
@@ -481,6 +515,9 @@ class Service:
         result["bad_packets"] = self.codec.bad_packets
         result["refused_packets"] = {**(self.signing.refused if self.signing is not None else {}),
                                      "setup_signing": self.codec.refused_setup_signing}
+        report = self.loop.output.report()
+        if report:
+            result["output_state"] = report
         result["foreign_packets"] = self.foreign_packets
         result["reconnects"] = self.reconnects
         result["reconnect_times_s"] = self.reconnect_times_s

@@ -9,7 +9,7 @@
 # ground station's too), so the autopilot is named explicitly instead of "first seen".
 scenario: paper                    # installed scenario name, or a path relative to this file
 connect: udpin://0.0.0.0:14541     # 14540 stays free for a direct link
-output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua
+output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua | px4-dds
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null
 autopilot:
@@ -20,6 +20,13 @@ reference_source: scenario
 max_command_rate_deg_s: 30
 actuator_group: 0
 operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
+px4_dds:                           # read by output px4-dds only (PX4 1.15+ over uXRCE-DDS)
+  domain_id: 0                     # PX4's UXRCE_DDS_DOM_ID
+  namespace: null                  # PX4's uxrce_dds_client -n; null: none
+  release: "1.16"                  # "1.15" | "1.16" | "1.17" | "1.18": the message layouts
+  rates_topic: vehicle_odometry    # or vehicle_angular_velocity (a custom export, up to 400 Hz)
+  engage: false                    # true: request offboard and arm once the heartbeat ran 1 s
+  record: null                     # DDS record of every sample in and out (companion replay)
 safety:
   stale_after_periods: 5
   max_plausible_rate_deg_s: 2000

@@ -14,7 +14,7 @@
 # 5 deg/s envelope, is 85 times the bound for a 30 deg/s one.
 scenario: sine
 connect: serial:///dev/ttyAMA0?baud=921600   # the autopilot's TELEM port, MAVLink 2
-output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua
+output: px4-actuator-control     # px4-actuator-control (#139: PX4 <= 1.13, the stub) | ardupilot-lua | px4-dds
 component_id: 191                  # MAV_COMP_ID_ONBOARD_COMPUTER
 system_id: null                    # share the autopilot's system id once seen
 autopilot:
@@ -25,6 +25,13 @@ reference_source: mavlink          # body rates from SET_ATTITUDE_TARGET, not th
 max_command_rate_deg_s: 30         # envelope of live commands: the bound (19) is computed for it
 actuator_group: 0
 operators: []                       # senders whose SET_ATTITUDE_TARGET counts: [{system_id: 255, component_id: 190}]
+px4_dds:                           # read by output px4-dds only (PX4 1.15+ over uXRCE-DDS)
+  domain_id: 0                     # PX4's UXRCE_DDS_DOM_ID
+  namespace: null                  # PX4's uxrce_dds_client -n; null: none
+  release: "1.16"                  # "1.15" | "1.16" | "1.17" | "1.18": the message layouts
+  rates_topic: vehicle_odometry    # or vehicle_angular_velocity (a custom export, up to 400 Hz)
+  engage: false                    # true: request offboard and arm once the heartbeat ran 1 s
+  record: null                     # DDS record of every sample in and out (companion replay)
 safety:
   stale_after_periods: 5           # no valid gyro sample for 5 periods -> stop commanding
   max_plausible_rate_deg_s: 2000   # beyond a typical gyro range: a corrupt sample, skipped

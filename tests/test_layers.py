@@ -111,8 +111,9 @@ def test_the_rules_catch_an_arrow(loaded_by):
 
 
 # Modules that may load cyclonedds on import (the optional `dds` extra): everything else must run
-# on the base install, so the companion imports ddsio only once output px4-dds is chosen.
-DDS_MODULES = ("ddsio", "sitl_stub.px4")
+# on the base install, so the companion imports ddsio only once output px4-dds is chosen (its DDS link,
+# and the benchmark's PX4 peer, are imported by nothing else on import).
+DDS_MODULES = ("ddsio", "sitl_stub.px4", "companion.dds_link", "companion.bench.px4_dds_side")
 
 
 def test_only_the_dds_modules_load_cyclonedds(loaded_by):

@@ -48,7 +48,7 @@ from mixers.factor_adaptation import (
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import Scenario
 
-from .base import TrajectoryRecorder, float32_bits
+from .base import MavlinkOutput, TrajectoryRecorder, float32_bits
 
 if TYPE_CHECKING:
     from ..config import ServiceConfig
@@ -87,7 +87,7 @@ def table_from_payload(data: list[float]) -> np.ndarray:
     return np.asarray(data[1:1 + 4 * l], dtype=float).reshape(4, l).T
 
 
-class ArdupilotLua:
+class ArdupilotLua(MavlinkOutput):
     """The ArduPilot Lua-bridge output (see the module docstring).
 
     Parameters
@@ -257,6 +257,10 @@ class ArdupilotLua:
             return None
         return (msg.time_usec, msg.array_id), float32_bits(msg.data)
 
+    def motor_commands(self, msg: mavlink.MAVLink_message) -> tuple[int, int, np.ndarray] | None:
+        """None: a table is no motor command (ArduPilot's mixer makes those)."""
+        return None
+
     def effectiveness_estimate(self) -> np.ndarray:
         """``EFF_i`` implied by the table in use, ``F_nominal + theta_hat``."""
         return effectiveness_from_allocation(self.plant.M_n, self.plant.F_nominal + self.theta_hat)
@@ -282,9 +286,6 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Ardupilo
     normaliser's P.
     """
     frame = scenario.frame
-    if config.reference_source != "scenario":
-        raise ConfigError(f"reference_source: {config.reference_source!r} cannot be used with output "
-                          f"{ArdupilotLua.name}: ArduPilot's own rate controller takes the commands")
     if frame.motor_count > MAX_MOTORS:
         raise ConfigError(f"output: {ArdupilotLua.name} drives at most {MAX_MOTORS} motors (ArduPilot's "
                           f"AP_MOTORS_MAX_NUM_MOTORS), frame '{frame.name}' has {frame.motor_count}")

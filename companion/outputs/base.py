@@ -1,17 +1,18 @@
-"""The seam between the control loop and an autopilot.
+"""The seam between the control loop and an autopilot (docs/outputs.md has the whole protocol).
 
-An output says which telemetry message carries the rate samples, turns each
-validated sample into the messages the autopilot acts on, and tells replay which
-of the companion's own messages to compare (as float32 wire bits). The loop
-around it (lock-on, sample validation, gaps, stale telemetry, health) is the
-same for every autopilot.
+An output says which message carries the rate samples, turns each validated sample into the
+messages the autopilot acts on, and tells replay which of the companion's own messages to
+compare (as their wire bits). The loop around it (lock-on, sample validation, gaps, stale
+telemetry, health) is the same for every autopilot. Messages are what the output's link
+carries: pymavlink messages for the MAVLink outputs, DDS samples (:mod:`ddsio.px4_msgs`) for
+``px4-dds``, whose link is its own (:data:`companion.outputs.OUTPUTS` says which).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -58,7 +59,11 @@ class AutopilotOutput(Protocol):
     ----------
     name : str                 config ``output:`` value
     fallback_allocation : str  what flies while the monitor has frozen adaptation (for STATUSTEXT)
-    sample_message_id : int    the MAVLink message that carries rate samples
+    sample_message_id : int or None  the MAVLink message that carries rate samples (None: they come
+                               on the output's own link, :meth:`ControlLoop.handle_input`)
+    operator_message_ids : frozenset  MAVLink messages from operators this output takes itself
+                               (:meth:`observe`), e.g. SET_ATTITUDE_TARGET attitude setpoints
+    owns_actuators : bool      its commands drive the actuators now (px4-dds: PX4 armed in offboard)
     motor_count : int
     eta0, eta0_max : float     learning rate in use (0 when not adapting) and its bound (19)
     checkpoint_M : (n, l)      the effectiveness theta_hat (l x n) belongs to (checkpoint fingerprint)
@@ -71,7 +76,8 @@ class AutopilotOutput(Protocol):
 
     name: ClassVar[str]
     fallback_allocation: str  # what flies while adaptation is frozen, for STATUSTEXT
-    sample_message_id: int
+    sample_message_id: int | None
+    operator_message_ids: frozenset[int]
     motor_count: int
     eta0: float
     eta0_max: float
@@ -84,18 +90,33 @@ class AutopilotOutput(Protocol):
     events: deque[tuple[int, str]]  # (MAV_SEVERITY, text) to send as STATUSTEXT; the loop's queue
 
     @property
+    def owns_actuators(self) -> bool:
+        """Its commands drive the actuators now (else :meth:`standby` answers the samples)."""
+        ...
+
+    @property
     def last_error_norm_rad_s(self) -> float:
         """``||x - x_r||`` (rad/s) of the last response."""
         ...
 
-    def read_sample(self, msg: mavlink.MAVLink_message) -> tuple[float, float, float, float] | None:
+    def read_sample(self, msg: Any) -> tuple[float, float, float, float] | None:
         """``(t_s, p, q, r)`` (s on the autopilot clock, rad/s) of a sample message, None if it is none."""
         ...
 
-    def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
-                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
-        """Messages answering one validated sample ``msg`` (rates ``x``, command ``r``); learn from
-        the step that led to it only if ``adapt`` (the sample gate's verdict)."""
+    def respond(self, msg: Any, *, t_s: float, x: np.ndarray, r: np.ndarray,
+                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[Any]:
+        """Messages answering one validated sample ``msg`` (rates ``x``, the loop's rate command ``r``,
+        which an output that flies attitude replaces by its own); learn from the step that led to it
+        only if ``adapt`` (the sample gate's verdict)."""
+        ...
+
+    def standby(self, msg: Any) -> list[Any]:
+        """Messages answering a rate sample while the output does not own the actuators."""
+        ...
+
+    def observe(self, msg: Any) -> list[Any]:
+        """Anything else the output takes: on its own link (status, attitude, setpoints) or an
+        operator's message of :attr:`operator_message_ids`; returns the messages to send."""
         ...
 
     def settle(self) -> None:
@@ -123,10 +144,19 @@ class AutopilotOutput(Protocol):
     def restore(self, theta_hat: np.ndarray) -> None:
         ...
 
-    def compared(self, msg: mavlink.MAVLink_message) -> tuple[tuple[int, ...], np.ndarray] | None:
+    def compared(self, msg: Any) -> tuple[tuple[int, ...], np.ndarray] | None:
         """``(key, float32 bits)`` of a message this output sends, None for any other message.
 
         Replay matches recorded and recomputed messages by key and compares the bits."""
+        ...
+
+    def motor_commands(self, msg: Any) -> tuple[int, int, np.ndarray] | None:
+        """``(sample key, first motor index, normalised commands)`` a message of this output carries,
+        None if it carries none (replay's per-motor statistics)."""
+        ...
+
+    def report(self) -> dict[str, object]:
+        """Output-specific state for the run summary and the health file (JSON values)."""
         ...
 
     def effectiveness_estimate(self) -> np.ndarray:
@@ -136,3 +166,23 @@ class AutopilotOutput(Protocol):
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int) -> list[mavlink.MAVLink_message]:
         """EFF_i (NAMED_VALUE_FLOAT) and THETA_i (DEBUG_VECT, row i) health telemetry."""
         ...
+
+
+class MavlinkOutput:
+    """What the outputs whose samples and commands travel on the MAVLink link share: they own the
+    actuators whenever they answer, take no operator messages themselves and nothing else."""
+
+    sample_message_id: int | None
+    operator_message_ids: frozenset[int] = frozenset()
+    owns_actuators = True
+
+    def standby(self, msg: Any) -> list[Any]:
+        """Nothing: a MAVLink output owns the actuators whenever it answers."""
+        return []
+
+    def observe(self, msg: Any) -> list[Any]:
+        """A MAVLink output learns everything from its sample messages."""
+        return []
+
+    def report(self) -> dict[str, object]:
+        return {}

@@ -34,7 +34,7 @@ from mixers.feedback.base import FeedbackLaw
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
-from .base import TrajectoryRecorder, float32_bits
+from .base import MavlinkOutput, TrajectoryRecorder, float32_bits
 
 if TYPE_CHECKING:
     from ..config import ServiceConfig
@@ -44,7 +44,7 @@ CONTROLS_PER_GROUP = 8
 _MAX_GROUP = 255
 
 
-class Px4ActuatorControl:
+class Px4ActuatorControl(MavlinkOutput):
     """The #139 output (see the module docstring).
 
     Parameters
@@ -94,6 +94,7 @@ class Px4ActuatorControl:
         self._highres = telemetry == "highres_imu"
         self.sample_message_id = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._highres
                                   else mavlink.MAVLINK_MSG_ID_ATTITUDE)
+        self._actuator_group = actuator_group
         self._groups = [(actuator_group + g, [0.0] * CONTROLS_PER_GROUP) for g in range(groups)]
         self._commands = np.zeros(l)
         self._mass_kg = mass_kg
@@ -189,6 +190,14 @@ class Px4ActuatorControl:
         if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
             return None
         return (msg.time_usec, msg.group_mlx), float32_bits(msg.controls)
+
+    def motor_commands(self, msg: mavlink.MAVLink_message) -> tuple[int, int, np.ndarray] | None:
+        """``(time_usec, first motor, controls)`` of one of our groups (the last group's extra controls
+        past motor l included: replay cuts at l)."""
+        if msg.get_msgId() != mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+            return None
+        first = (msg.group_mlx - self._actuator_group) * CONTROLS_PER_GROUP
+        return msg.time_usec, first, np.asarray(msg.controls, dtype=np.float32)
 
     def effectiveness_estimate(self) -> np.ndarray:
         """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""

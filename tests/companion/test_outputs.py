@@ -81,9 +81,10 @@ def make_loop(scenario, **config):
 
 
 def test_outputs_and_default():
-    assert OUTPUT_NAMES == ("px4-actuator-control", "ardupilot-lua")
+    assert OUTPUT_NAMES == ("px4-actuator-control", "ardupilot-lua", "px4-dds")
     assert ServiceConfig().output == "px4-actuator-control"
-    with pytest.raises(ConfigError, match=r"config\.output: 'px4' is not one of px4-actuator-control, ardupilot-lua"):
+    with pytest.raises(ConfigError, match=r"config\.output: 'px4' is not one of px4-actuator-control, ardupilot-lua, "
+                                          r"px4-dds"):
         config_from_mapping({"output": "px4"})
 
 
