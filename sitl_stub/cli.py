@@ -24,6 +24,7 @@ from mixers.fields import number_option
 from mixers.scenario import load_scenario
 from sitl_stub.ardupilot import cli as ardupilot_cli
 from sitl_stub.endpoint import StubEndpoint
+from sitl_stub.px4 import cli as px4_cli
 from sitl_stub.vehicle import FALLBACK_TIMEOUT_RANGE_S, MAX_TELEMETRY_HZ, Vehicle, VehicleConfig
 
 __all__ = ["build_parser", "main"]
@@ -47,11 +48,14 @@ def build_parser() -> argparse.ArgumentParser:
             "ATTITUDE telemetry out, SET_ACTUATOR_CONTROL_TARGET normalised motor commands in, motor "
             "effectiveness set by the scenario's faults, SIM_MOTi_EFF parameters or MAV_CMD_INJECT_FAILURE. "
             "With --autopilot ardupilot: like ArduCopter instead (400 Hz rate PIDs, matrix mixer, Lua scripts "
-            "from --scripts-dir, e.g. the bridge of `companion bridge ardupilot --install DIR`)."
+            "from --scripts-dir, e.g. the bridge of `companion bridge ardupilot --install DIR`). With --autopilot "
+            "px4: like PX4 1.15+ behind its uXRCE-DDS agent (DDS topics of one release, offboard direct_actuator, "
+            "its own controllers and failsafe)."
         ),
     )
-    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
-                        help="personality: px4 (default: PX4 <= 1.13, SET_ACTUATOR_CONTROL_TARGET in) or ardupilot "
+    parser.add_argument("--autopilot", choices=("px4-1.13", "px4", "ardupilot"), default="px4-1.13",
+                        help="personality: px4-1.13 (default: PX4 <= 1.13 over MAVLink, SET_ACTUATOR_CONTROL_TARGET "
+                             "in), px4 (PX4 1.15+ over DDS, ActuatorMotors in, see --release) or ardupilot "
                              "(ArduPilot rate loop and matrix mixer, Lua bridge script, see --scripts-dir)")
     parser.add_argument("--scenario", required=True, metavar="SCENARIO",
                         help="shipped scenario name (e.g. paper) or path to a scenario YAML file")
@@ -84,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--log-level", default="WARNING", type=str.upper, choices=LOG_LEVELS,
                         help="logging level on stderr (default WARNING)")
     ardupilot_cli.add_arguments(parser)
+    px4_cli.add_arguments(parser)
     return parser
 
 
@@ -121,6 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if args.autopilot == "ardupilot":
         return ardupilot_cli.run(args)
+    if args.autopilot == "px4":
+        return px4_cli.run(args)
     try:
         vehicle = _make_vehicle(args)
     except (ConfigError, DesignError) as exc:

@@ -54,9 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             "`companion bridge ardupilot --install DIR`); required with --autopilot ardupilot")
     group.add_argument("--oracle", action="store_true",
                        help="mix with the oracle factor table of the true motor effectiveness, ignoring the "
-                            "tables the scripts load (the best any allocation could do)")
+                            "tables the scripts load (the best any allocation could do); with --autopilot px4: "
+                            "PX4's own controllers allocate with the true effectiveness")
     group.add_argument("--speedup", type=_speedup, default=1.0, metavar="X",
-                       help="simulated seconds per wall second (default 1: real time, as SITL's --speedup); "
+                       help="ardupilot and px4: simulated seconds per wall second (default 1: real time, as "
+                            "SITL's --speedup); "
                             "--duration counts simulated seconds")
     group.add_argument("--param", type=_parameter, action="append", default=[], metavar="NAME=VALUE",
                        help="set an ArduPilot parameter (ATC_RAT_*, MOT_YAW_HEADROOM, SCR_VM_I_COUNT); repeatable")

@@ -1,7 +1,12 @@
-"""``python -m sitl_stub.px4`` runs the PX4 DDS peer (:mod:`sitl_stub.px4.peer`)."""
+"""``python -m sitl_stub.px4``: ``sitl-stub --autopilot px4``, flying ``px4_hover_fault`` unless told otherwise."""
 
 import sys
 
-from .peer import main
+from sitl_stub.cli import main
 
-sys.exit(main())
+from .cli import DEFAULT_SCENARIO
+
+argv = sys.argv[1:]
+if not any(arg == "--scenario" or arg.startswith("--scenario=") for arg in argv):
+    argv = ["--scenario", DEFAULT_SCENARIO, *argv]
+sys.exit(main(["--autopilot", "px4", *argv]))

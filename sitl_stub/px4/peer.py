@@ -1,62 +1,65 @@
-"""A PX4 stand-in on DDS: what a companion sees of PX4 1.15+ through the Micro XRCE-DDS Agent.
+"""The PX4 personality on DDS: what a companion sees of PX4 1.15+ through the Micro XRCE-DDS Agent.
 
-It publishes ``fmu/out/vehicle_odometry``, ``vehicle_attitude``, ``vehicle_status[_vN]`` and, when
-asked, ``vehicle_angular_velocity`` (PX4 exports it only from a custom build) at fixed rates, with
-the agent's QoS (BEST_EFFORT, TRANSIENT_LOCAL); it subscribes to ``fmu/in/actuator_motors``,
-``offboard_control_mode`` and ``vehicle_command`` (BEST_EFFORT, VOLATILE). Topic names follow PX4's
-rule for the configured release's message versions; the companion has to discover them.
+:class:`Px4Peer` flies a :class:`~sitl_stub.px4.vehicle.Px4Vehicle` in real time (or ``speedup``
+times faster) and speaks for it with PX4's topic names, types and QoS for one release, knowing only
+that release's message definitions (:mod:`ddsio.px4_msgs`); the companion has to discover the names.
 
-Commands get what commander would answer, in a ``vehicle_command_ack``:
+Published (BEST_EFFORT, TRANSIENT_LOCAL, as the agent offers ``fmu/out``), each decimated from the
+control rate of the scenario: ``vehicle_odometry`` (100 Hz: NED position, velocity, attitude, the
+gyro as ``angular_velocity``), ``vehicle_attitude`` (50 Hz), ``vehicle_status[_vN]`` (5 Hz, and at
+once on a change), ``vehicle_local_position[_vN]`` (50 Hz) and, when asked,
+``vehicle_angular_velocity`` (PX4 exports it only from a custom build); ``vehicle_command_ack[_vN]``
+answers every command. Times are µs: the host's wall clock when the personality started, plus the
+simulated time (what PX4's time sync gives the agent's host, docs/px4_dds.md section 5).
 
-* ``VEHICLE_CMD_COMPONENT_ARM_DISARM`` (400): arms (``param1 == 1``) or disarms, ACCEPTED;
-* ``VEHICLE_CMD_DO_SET_MODE`` (176) with ``param1 == 1, param2 == 6`` (offboard): ACCEPTED only if an
-  OffboardControlMode with a flag set arrived in the last ``COM_OF_LOSS_T`` (1 s), as PX4's offboard
-  check requires (``offboardCheck.cpp`` @5cda32d); TEMPORARILY_REJECTED otherwise;
-* anything else: UNSUPPORTED.
+Subscribed (BEST_EFFORT, VOLATILE): ``actuator_motors``, ``offboard_control_mode``,
+``vehicle_command``, ``vehicle_thrust_setpoint``; what commander does with them is
+:mod:`sitl_stub.px4.vehicle`'s.
 
-The vehicle does not move yet (odometry of a vehicle at rest, level, at the origin): the stub's
-dynamics join in later. Outgoing timestamps are the agent host's clock in µs, as PX4's time sync
-makes them (docs/px4_dds.md section 5).
+With ``planner_hz`` the personality also runs the user's planner (:class:`~sitl_stub.px4.flight.AltitudePlanner`,
+for the demo and the tests): it publishes ``VehicleAttitudeSetpoint`` on the companion's setpoint topic
+``rt/[<ns>/]companion/attitude_setpoint``, as a ROS 2 node would.
 
-Command line (``python -m sitl_stub.px4``): prints ``ready {json}`` once its endpoints exist and
-``summary {json}`` (counts and the last motor command) when it stops, after ``--duration`` or on
-SIGINT/SIGTERM; exit status 0, or 2 with a one-line message for a bad option.
+Command line (``sitl-stub --autopilot px4``, or ``python -m sitl_stub.px4`` with the scenario
+``px4_hover_fault`` by default; :mod:`sitl_stub.px4.cli`): prints ``ready {json}`` once its endpoints
+exist and ``summary {json}`` (counts, what was answered, events, flight figures) when it stops.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import contextlib
-import json
 import math
-import signal
-import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from ddsio import DdsLink, DdsRecorder, loopback_config
-from ddsio.errors import DdsConfigError, RecordFormatError, RecordPathError
-from ddsio.px4_msgs import ActuatorMotors, OffboardControlMode, VehicleCommand, VehicleCommandAck
+from ddsio import DdsLink
+from ddsio.errors import DdsConfigError, DdsPeerLostError
+from ddsio.px4_msgs import ActuatorMotors, OffboardControlMode, VehicleCommand
 from ddsio.qos import PX4_READER, PX4_WRITER
+from mixers.attitude import yaw_of
 
-__all__ = ["COM_OF_LOSS_T_S", "PeerConfig", "Px4Peer", "main"]
+from .flight import tilt_cosine
+from .vehicle import Px4Vehicle
 
-#: PX4's default offboard-signal timeout (parameter COM_OF_LOSS_T), s.
-COM_OF_LOSS_T_S = 1.0
-_MAX_RATE_HZ = 1000.0
+__all__ = ["DEFAULT_RATES_HZ", "SETPOINT_TOPIC", "PeerConfig", "Px4Peer"]
+
 #: Default rate per fmu/out topic (Hz): PX4's dds_topics.yaml rate limits where it sets one
-#: (odometry 100, attitude 50); status at 5; angular velocity off (PX4 does not export it).
+#: (odometry 100, attitude 50); status 5, local position 50; angular velocity off (not exported).
 DEFAULT_RATES_HZ: Mapping[str, float] = MappingProxyType({
-    "vehicle_odometry": 100.0, "vehicle_attitude": 50.0, "vehicle_status": 5.0, "vehicle_angular_velocity": 0.0})
+    "vehicle_odometry": 100.0, "vehicle_attitude": 50.0, "vehicle_status": 5.0, "vehicle_local_position": 50.0,
+    "vehicle_angular_velocity": 0.0})
+#: The companion's setpoint topic after ``rt/`` and the namespace (companion.outputs.px4_dds).
+SETPOINT_TOPIC = "companion/attitude_setpoint"
+_RATES_TOPICS = ("vehicle_odometry", "vehicle_angular_velocity")
 
 
 @dataclass(frozen=True, slots=True)
 class PeerConfig:
-    """What the peer speaks and how often.
+    """What the personality speaks and how often.
 
     Attributes
     ----------
@@ -67,194 +70,228 @@ class PeerConfig:
     namespace : str
         Topic namespace (PX4's ``uxrce_dds_client -n``), "" for none.
     rates_hz : dict
-        Publication rate per ``fmu/out`` base topic (Hz); 0 leaves a topic out
+        Publication rate per ``fmu/out`` base topic (Hz; at most the control rate); 0 leaves it out
         (default :data:`DEFAULT_RATES_HZ`).
+    speedup : float
+        Simulated seconds per wall second.
+    planner_hz : float
+        Rate of the stand-in planner's setpoints (0: no planner).
     """
 
     release: str
     domain_id: int
     namespace: str = ""
     rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    speedup: float = 1.0
+    planner_hz: float = 0.0
 
-    def __post_init__(self) -> None:
+    def check(self, control_rate_hz: float) -> None:
+        """Raise :class:`DdsConfigError` naming the first rate that does not fit ``control_rate_hz``."""
         for base, rate_hz in self.rates_hz.items():
             if base not in DEFAULT_RATES_HZ:
                 raise DdsConfigError(f"rates_hz key {base!r}: choose from {', '.join(DEFAULT_RATES_HZ)}")
-            if not (isinstance(rate_hz, int | float) and 0 <= rate_hz <= _MAX_RATE_HZ):
-                raise DdsConfigError(f"rates_hz[{base!r}] = {rate_hz!r}: use a number in 0..{_MAX_RATE_HZ:g} Hz")
+            if not (isinstance(rate_hz, int | float) and 0 <= rate_hz <= control_rate_hz):
+                raise DdsConfigError(f"rates_hz[{base!r}] = {rate_hz!r}: use a number in 0..{control_rate_hz:g} Hz "
+                                     f"(the scenario's rate: the vehicle changes once per control period)")
+        if not 0 <= self.planner_hz <= control_rate_hz:
+            raise DdsConfigError(f"planner_hz = {self.planner_hz!r}: use a number in 0..{control_rate_hz:g} Hz")
+        if not 0.0 < self.speedup <= 100.0:
+            raise DdsConfigError(f"speedup = {self.speedup!r}: use a number in (0, 100]")
 
 
-def _now_us() -> int:
-    return time.time_ns() // 1000
+def _write(writer: Any, sample: Any) -> None:
+    """Publish whether or not anyone listens, as PX4's client does (a companion gone is not PX4's error)."""
+    try:
+        writer.write(sample)
+    except DdsPeerLostError:
+        pass
+
+
+def _decimation(rate_hz: float, wanted_hz: float) -> int:
+    return max(1, round(rate_hz / wanted_hz))
 
 
 class Px4Peer:
-    """PX4's DDS face for one release, on an open :class:`~ddsio.DdsLink`.
-
-    Parameters
-    ----------
-    link : DdsLink
-        Open, with the release and namespace to speak.
-    config : PeerConfig
-        Rates.
+    """PX4's DDS face around ``vehicle``, on an open :class:`~ddsio.DdsLink` (module docstring).
 
     Attributes
     ----------
-    counts : dict
-        Samples received per ``fmu/in`` base topic and published per ``fmu/out`` one.
-    armed : bool
-        Arming state commanded over ``vehicle_command``.
-    offboard : bool
-        Whether the navigation state is OFFBOARD.
-    last_motors : ActuatorMotors or None
-        The newest motor command.
+    counts : Counter
+        Samples received per ``fmu/in`` topic and published per ``fmu/out`` one.
+    events : list of (float, float, str)
+        What commander said: wall time (s since the epoch), simulated time (s), text.
     """
 
-    def __init__(self, link: DdsLink, config: PeerConfig) -> None:
+    def __init__(self, link: DdsLink, config: PeerConfig, vehicle: Px4Vehicle) -> None:
+        rate_hz = vehicle.scenario.rate_hz
+        config.check(rate_hz)
         self._link = link
         self._config = config
-        self.armed = False
-        self.offboard = False
+        self.vehicle = vehicle
+        self.boot_us = time.time_ns() // 1000
+        self.counts: Counter[str] = Counter()
+        self.events: list[tuple[float, float, str]] = []
         self.last_motors: ActuatorMotors | None = None
-        self._heartbeat_s = -math.inf
-        self.counts: dict[str, int] = {}
-        self._writers = {base: link.writer(base, qos=PX4_WRITER)
-                         for base, rate_hz in config.rates_hz.items() if rate_hz > 0}
+        self._writers = {base: link.writer(base, qos=PX4_WRITER) for base, hz in config.rates_hz.items() if hz > 0}
+        self._every = {base: _decimation(rate_hz, config.rates_hz[base]) for base in self._writers}
         self._ack = link.writer("vehicle_command_ack", qos=PX4_WRITER)
         self._readers = [
             link.reader("actuator_motors", qos=PX4_READER, on_sample=self._on_motors),
             link.reader("offboard_control_mode", qos=PX4_READER, on_sample=self._on_heartbeat),
             link.reader("vehicle_command", qos=PX4_READER, on_sample=self._on_command),
+            link.reader("vehicle_thrust_setpoint", qos=PX4_READER, on_sample=self._on_thrust_setpoint),
         ]
+        self._planner = None
+        if config.planner_hz > 0:
+            prefix = f"rt/{link.namespace}/" if link.namespace else "rt/"
+            self._setpoints = link.writer("vehicle_attitude_setpoint", topic=prefix + SETPOINT_TOPIC, qos=PX4_WRITER)
+            self._planner_every = _decimation(rate_hz, config.planner_hz)
+            self._planner = vehicle.planner(self._planner_every * vehicle.period_s)
+        # What the companion answered: rate samples published while it flies, and their answers.
+        self._published: dict[str, set[int]] = {base: set() for base in _RATES_TOPICS if base in self._writers}
+        self._answered: set[int] = set()
+        self.heartbeats = 0
+        self.heartbeats_only_direct_actuator = 0
+        self._heartbeat_first_s = self._heartbeat_last_s = math.nan  # wall arrival times
+        self.commands: Counter[tuple[int, int, int]] = Counter()  # (source system, source component, command)
+        self.nan_controls = 0
+        self._status_key: tuple[int, int, bool] | None = None
 
     def topics(self) -> dict[str, str]:
         """DDS topic name per base topic, as published and subscribed."""
         names = {base: writer.topic for base, writer in self._writers.items()}
         names["vehicle_command_ack"] = self._ack.topic
         names.update({reader.base: reader.topic for reader in self._readers})
+        if self._planner is not None:
+            names["setpoints"] = self._setpoints.topic
         return names
 
-    async def run(self, stop: asyncio.Event) -> None:
-        """Publish every stream at its rate until ``stop`` is set."""
-        tasks = [asyncio.create_task(self._stream(base, self._config.rates_hz[base], stop)) for base in self._writers]
-        try:
-            await stop.wait()
-        finally:
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
+    def stamp_us(self) -> int:
+        """The vehicle's present as PX4 stamps it for the agent's host (µs)."""
+        return self.boot_us + round(self.vehicle.time_s * 1e6)
 
-    def summary(self) -> dict[str, Any]:
-        """Counts, state and the last motor command (NaN as None), for the ``summary`` line."""
-        motors = None if self.last_motors is None else [None if math.isnan(c) else c for c in self.last_motors.control]
-        counts = {**{reader.base: reader.received for reader in self._readers},
-                  **{base: writer.sent for base, writer in self._writers.items()},
-                  "vehicle_command_ack": self._ack.sent}
-        return {"release": self._link.release, "counts": counts, "armed": self.armed, "offboard": self.offboard,
-                "last_motors": motors}
+    # ------------------------------------------------------------------ the clock
 
-    async def _stream(self, base: str, rate_hz: float, stop: asyncio.Event) -> None:
-        period_s = 1.0 / rate_hz
-        writer = self._writers[base]
+    async def run(self, stop: asyncio.Event, duration_s: float | None = None) -> None:
+        """Step the vehicle at its control rate (times ``speedup``) until ``stop`` is set or ``duration_s``
+        simulated seconds have passed; publish what is due after each step. A loop that falls more than a
+        period behind restarts its schedule rather than bursting (simulated time then runs slower)."""
+        vehicle = self.vehicle
+        period_wall_s = vehicle.period_s / self._config.speedup
         next_s = time.monotonic()
-        while not stop.is_set():
-            writer.write(self._sample(base))
-            next_s += period_s
-            await asyncio.sleep(max(0.0, next_s - time.monotonic()))
+        while not stop.is_set() and (duration_s is None or vehicle.time_s < duration_s):
+            for text in vehicle.step():
+                self.events.append((time.time(), vehicle.time_s, text))
+            self._publish()
+            next_s += period_wall_s
+            now = time.monotonic()
+            if now - next_s > period_wall_s:
+                next_s = now
+            try:
+                await asyncio.wait_for(stop.wait(), max(0.0, next_s - now))
+            except TimeoutError:
+                pass
 
-    def _sample(self, base: str) -> Any:
+    def _publish(self) -> None:
+        vehicle = self.vehicle
+        step = round(vehicle.time_s / vehicle.period_s)
+        stamp = self.stamp_us()
+        status_key = (vehicle.nav_state, vehicle.armed, vehicle.failsafe)
+        for base, writer in self._writers.items():
+            changed = base == "vehicle_status" and status_key != self._status_key
+            if step % self._every[base] and not changed:
+                continue
+            _write(writer, self._sample(base, stamp))
+            self.counts[base] += 1
+            if base in self._published and vehicle.companion_flies:
+                self._published[base].add(stamp)
+        self._status_key = status_key
+        if self._planner is not None and step % self._planner_every == 0 and not vehicle.frozen:
+            q_d, thrust = self._planner.setpoint(float(vehicle.position_m[2]), float(vehicle.velocity_m_s[2]),
+                                                 tilt_cosine(vehicle.attitude_quaternion))
+            cls: Any = self._link.types["vehicle_attitude_setpoint"][0]
+            _write(self._setpoints, cls(timestamp=stamp, q_d=q_d.tolist(), thrust_body=[0.0, 0.0, -thrust]))
+            self.counts["setpoints"] += 1
+
+    def _sample(self, base: str, stamp: int) -> Any:
         cls: Any = self._link.types[base][0]  # the release's layout; the fields used here are in all
-        now_us = _now_us()
+        vehicle = self.vehicle
+        q = vehicle.attitude_quaternion.tolist()
         if base == "vehicle_status":
-            return cls(timestamp=now_us, arming_state=2 if self.armed else 1,
-                       nav_state=cls.NAVIGATION_STATE_OFFBOARD if self.offboard else 0,
-                       nav_state_user_intention=cls.NAVIGATION_STATE_OFFBOARD if self.offboard else 0,
-                       armed_time=now_us if self.armed else 0)
+            return cls(timestamp=stamp, arming_state=2 if vehicle.armed else 1, nav_state=vehicle.nav_state,
+                       nav_state_user_intention=vehicle.nav_state, failsafe=vehicle.failsafe,
+                       armed_time=self.boot_us if vehicle.armed else 0, nav_state_timestamp=stamp)
         if base == "vehicle_odometry":
-            return cls(timestamp=now_us, timestamp_sample=now_us, position=[0.0, 0.0, 0.0], q=[1.0, 0.0, 0.0, 0.0],
-                       velocity=[0.0, 0.0, 0.0], angular_velocity=[0.0, 0.0, 0.0],
-                       velocity_frame=cls.VELOCITY_FRAME_NED)
-        return cls(timestamp=now_us, timestamp_sample=now_us)  # attitude (level), angular velocity (zero)
+            return cls(timestamp=stamp, timestamp_sample=stamp, pose_frame=cls.POSE_FRAME_NED,
+                       position=vehicle.position_m.tolist(), q=q, velocity_frame=cls.VELOCITY_FRAME_NED,
+                       velocity=vehicle.velocity_m_s.tolist(), angular_velocity=list(vehicle.measured_rates))
+        if base == "vehicle_attitude":
+            return cls(timestamp=stamp, timestamp_sample=stamp, q=q)
+        if base == "vehicle_angular_velocity":
+            return cls(timestamp=stamp, timestamp_sample=stamp, xyz=list(vehicle.measured_rates))
+        x, y, z = vehicle.position_m.tolist()
+        vx, vy, vz = vehicle.velocity_m_s.tolist()
+        ax, ay, az = vehicle.acceleration_m_s2.tolist()
+        return cls(timestamp=stamp, timestamp_sample=stamp, xy_valid=True, z_valid=True, v_xy_valid=True,
+                   v_z_valid=True, x=x, y=y, z=z, vx=vx, vy=vy, vz=vz, ax=ax, ay=ay, az=az,
+                   heading=yaw_of(vehicle.attitude_quaternion), heading_good_for_control=True, dist_bottom=-z,
+                   dist_bottom_valid=True)
 
-    # ------------------------------------------------------------------ fmu/in, from inside the event loop
+    # ------------------------------------------------------------------ fmu/in, inside the event loop
 
     def _on_motors(self, sample: ActuatorMotors) -> None:
         self.last_motors = sample
+        self._answered.add(sample.timestamp_sample)
+        self.nan_controls += sum(1 for c in sample.control[:self.vehicle.motor_count] if math.isnan(c))
+        self.vehicle.motors(sample.control)
 
     def _on_heartbeat(self, sample: OffboardControlMode) -> None:
         flags = (sample.position, sample.velocity, sample.acceleration, sample.attitude, sample.body_rate,
                  sample.thrust_and_torque, sample.direct_actuator)
-        if any(flags):
-            self._heartbeat_s = time.monotonic()
+        self.heartbeats += 1
+        self.heartbeats_only_direct_actuator += flags == (False,) * 6 + (True,)
+        self._heartbeat_last_s = time.time()
+        if self.heartbeats == 1:
+            self._heartbeat_first_s = self._heartbeat_last_s
+        self.vehicle.heartbeat(any(flags))
+
+    def _on_thrust_setpoint(self, sample: Any) -> None:
+        self.vehicle.thrust_setpoint(sample.xyz)
 
     def _on_command(self, command: VehicleCommand) -> None:
-        result = VehicleCommandAck.VEHICLE_CMD_RESULT_UNSUPPORTED
-        if command.command == VehicleCommand.VEHICLE_CMD_COMPONENT_ARM_DISARM:
-            self.armed = command.param1 == VehicleCommand.ARMING_ACTION_ARM
-            result = VehicleCommandAck.VEHICLE_CMD_RESULT_ACCEPTED
-        elif command.command == VehicleCommand.VEHICLE_CMD_DO_SET_MODE:
-            wants_offboard = command.param1 == 1 and command.param2 == VehicleCommand.PX4_CUSTOM_MAIN_MODE_OFFBOARD
-            fresh = time.monotonic() - self._heartbeat_s < COM_OF_LOSS_T_S
-            if wants_offboard and fresh:
-                self.offboard = True
-                result = VehicleCommandAck.VEHICLE_CMD_RESULT_ACCEPTED
-            else:
-                result = VehicleCommandAck.VEHICLE_CMD_RESULT_TEMPORARILY_REJECTED
-        self._ack.write(VehicleCommandAck(timestamp=_now_us(), command=command.command, result=result,
-                                          target_system=command.source_system,
-                                          target_component=command.source_component, from_external=False))
+        self.commands[(command.source_system, command.source_component, command.command)] += 1
+        result = self.vehicle.command(command.command, command.param1, command.param2)
+        cls: Any = self._link.types["vehicle_command_ack"][0]
+        _write(self._ack, cls(timestamp=self.stamp_us(), command=command.command, result=result,
+                              target_system=command.source_system, target_component=command.source_component,
+                              from_external=False))
 
+    # ------------------------------------------------------------------ report
 
-# --------------------------------------------------------------------------- command line
+    def summary(self) -> dict[str, Any]:
+        """Counts, state, what the companion answered, events and flight figures (JSON values)."""
+        vehicle = self.vehicle
+        motors = None if self.last_motors is None else [None if math.isnan(c) else c for c in self.last_motors.control]
+        counts = {**{reader.base: reader.received for reader in self._readers}, **self.counts,
+                  "vehicle_command_ack": self._ack.sent}
+        answered = {base: {"published": len(stamps), "answered": len(stamps & self._answered),
+                           "share": len(stamps & self._answered) / len(stamps) if stamps else None}
+                    for base, stamps in self._published.items()}
+        first, last = self._heartbeat_first_s, self._heartbeat_last_s
+        heartbeat_rate = (self.heartbeats - 1) / (last - first) if self.heartbeats > 1 and last > first else None
+        return {
+            "release": self._link.release, "counts": counts, "time_s": vehicle.time_s, "armed": vehicle.armed,
+            "offboard": vehicle.offboard, "nav_state": vehicle.nav_state, "failsafe": vehicle.failsafe,
+            "last_motors": motors, "answered": answered,
+            "heartbeat": {"count": self.heartbeats, "only_direct_actuator": self.heartbeats_only_direct_actuator,
+                          "rate_hz": heartbeat_rate, "first_unix_s": first if self.heartbeats else None,
+                          "last_unix_s": last if self.heartbeats else None},
+            "vehicle_commands": [{"source_system": s, "source_component": c, "command": cmd, "count": n}
+                                 for (s, c, cmd), n in sorted(self.commands.items())],
+            "out_of_range_controls": vehicle.out_of_range_controls, "nan_controls": self.nan_controls,
+            "events": [{"unix_s": wall, "time_s": sim, "text": text} for wall, sim, text in self.events],
+            "flight": vehicle.statistics.as_dict(), "position_m": vehicle.position_m.tolist(),
+            "offboard_at_s": vehicle.events.offboard_s, "failsafe_at_s": vehicle.events.failsafe_s,
+            "false_landing_at_s": vehicle.events.false_landing_s, "disarmed_at_s": vehicle.events.disarmed_s,
+        }
 
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sitl_stub.px4",
-                                     description="PX4 stand-in on DDS: the topics, names and QoS of PX4's "
-                                                 "uXRCE-DDS bridge for one release.")
-    parser.add_argument("--release", required=True, help="PX4 release whose messages to speak (1.15 .. 1.18)")
-    parser.add_argument("--domain-id", type=int, default=0, help="DDS domain (PX4's UXRCE_DDS_DOM_ID), default 0")
-    parser.add_argument("--namespace", default="", help="topic namespace (PX4's uxrce_dds_client -n), default none")
-    parser.add_argument("--loopback", action="store_true", help="keep DDS traffic on lo (tests, local runs)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    parser.add_argument("--record", default=None, metavar="PATH", help="record every sample to PATH")
-    for base, default_hz in DEFAULT_RATES_HZ.items():
-        option = "--" + base.removeprefix("vehicle_").replace("_", "-") + "-hz"
-        parser.add_argument(option, dest=base, type=float, default=default_hz, metavar="HZ",
-                            help=f"fmu/out/{base} rate, 0 leaves it out (default {default_hz:g})")
-    return parser
-
-
-async def _serve(args: argparse.Namespace, config: PeerConfig, recorder: DdsRecorder | None) -> dict[str, Any]:
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    if args.duration is not None:
-        loop.call_later(args.duration, stop.set)
-    async with DdsLink(domain_id=config.domain_id, namespace=config.namespace, release=config.release,
-                       config=loopback_config() if args.loopback else None, recorder=recorder) as link:
-        peer = Px4Peer(link, config)
-        print("ready", json.dumps({"topics": peer.topics()}), flush=True)
-        await peer.run(stop)
-        return peer.summary()
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    recorder = None
-    try:
-        config = PeerConfig(release=args.release, domain_id=args.domain_id, namespace=args.namespace,
-                            rates_hz={base: getattr(args, base) for base in DEFAULT_RATES_HZ})
-        DdsLink(domain_id=config.domain_id, namespace=config.namespace, release=config.release)  # checks only
-        if args.duration is not None and not args.duration > 0:
-            raise DdsConfigError(f"--duration {args.duration!r}: use a positive number of seconds")
-        if args.record:
-            recorder = DdsRecorder(args.record)
-    except (DdsConfigError, RecordPathError, RecordFormatError) as exc:
-        print(f"python -m sitl_stub.px4: error: {exc}", file=sys.stderr)
-        return 2
-    with recorder if recorder is not None else contextlib.nullcontext():
-        summary = asyncio.run(_serve(args, config, recorder))
-    print("summary", json.dumps(summary), flush=True)
-    return 0

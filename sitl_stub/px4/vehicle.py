@@ -50,6 +50,7 @@ Commander, as the companion meets it (docs/px4_dds.md section 5 for the sources)
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -138,11 +139,13 @@ class FlightStatistics:
     """Figures of the flight around the scenario's first fault (none: the whole flight is "before").
 
     ``rms_*_rad_s``: RMS of the true body-rate norm (the hover's desired rates are zero);
-    ``*_altitude_error_m``: distance from the start altitude; tilt of the body z axis from vertical.
+    ``*_altitude_error_m``: distance from the start altitude; tilt of the body z axis from vertical;
+    ``rms_last_second_rad_s``: the rate norm's RMS over the last second flown (a vehicle at rest: small).
     """
 
     first_fault_s: float | None
     before_from_s: float
+    recent: deque[float]
     sum_sq_before: float = 0.0
     count_before: int = 0
     sum_sq_after: float = 0.0
@@ -153,6 +156,7 @@ class FlightStatistics:
 
     def add(self, t_s: float, rates_rad_s: np.ndarray, tilt_rad: float, altitude_error_m: float) -> None:
         value = float(rates_rad_s @ rates_rad_s)
+        self.recent.append(value)
         if self.first_fault_s is None or t_s < self.first_fault_s:
             if t_s >= self.before_from_s:
                 self.sum_sq_before += value
@@ -173,7 +177,8 @@ class FlightStatistics:
                 "rms_after_fault_rad_s": rms(self.sum_sq_after, self.count_after),
                 "max_tilt_after_fault_deg": self.max_tilt_after_deg if self.count_after else None,
                 "max_altitude_error_after_fault_m": self.max_altitude_error_after_m if self.count_after else None,
-                "rms_altitude_error_after_fault_m": rms(self.sum_sq_altitude_after, self.count_after)}
+                "rms_altitude_error_after_fault_m": rms(self.sum_sq_altitude_after, self.count_after),
+                "rms_last_second_rad_s": rms(sum(self.recent), len(self.recent))}
 
 
 @dataclass(slots=True)
@@ -266,7 +271,8 @@ class Px4Vehicle:
         first_fault = min(faults) if faults else None
         self.statistics = FlightStatistics(
             first_fault_s=first_fault,
-            before_from_s=0.0 if first_fault is None else max(0.0, first_fault - BEFORE_FAULT_WINDOW_S))
+            before_from_s=0.0 if first_fault is None else max(0.0, first_fault - BEFORE_FAULT_WINDOW_S),
+            recent=deque(maxlen=max(1, round(scenario.rate_hz))))
 
     def _own_controller(self, scenario: Scenario) -> RateController:
         """PX4's rate controller and allocator (oracle: the true effectiveness's) on moments and thrust."""

@@ -28,7 +28,7 @@ MOTORS = [0.25, 0.5, 0.75, 0.125] + [math.nan] * 8
 
 def _start_peer(release: str, domain_id: int, namespace: str, record) -> subprocess.Popen:
     args = [sys.executable, "-m", "sitl_stub.px4", "--release", release, "--domain-id", str(domain_id),
-            "--loopback", "--angular-velocity-hz", "250", "--record", str(record)]
+            "--loopback", "--angular-velocity-hz", "100", "--record", str(record)]
     if namespace:
         args += ["--namespace", namespace]
     return subprocess.Popen(args, stdout=subprocess.PIPE, text=True)  # stderr: pytest's capture
@@ -57,7 +57,7 @@ async def _fly(release: str, domain_id: int, namespace: str, loopback: str, reco
                 await asyncio.sleep(1.0 / RATE_HZ)
             answers = [await acks.receive(timeout_s=5.0) for _ in range(2)]
             latest = await status.receive(timeout_s=5.0)
-            while status.received < 3 or latest.arming_state != 2:  # until the arming shows, bounded
+            while latest.nav_state != 14:  # until offboard shows (the vehicle starts armed), bounded
                 latest = await status.receive(timeout_s=5.0)
             return {"topics": (status.topic, acks.topic, motors.topic), "answers": answers, "status": latest,
                     "odometry": odometry.received, "rates": rates.received, "sent": motors.sent}
