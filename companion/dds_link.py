@@ -110,13 +110,13 @@ class Px4DdsLink:
                         "the network can command the motors; see docs/px4_dds.md section 10", px4.domain_id)
         deadline = time.monotonic() + DISCOVERY_TIMEOUT_S
         on_input = self._service.on_output_input
+        for base in _WRITE:  # first: a sample read is answered at once
+            writer = await link.open_writer(base, timeout_s=max(0.0, deadline - time.monotonic()))
+            self._writers[writer.message_type] = writer
         readers = {}
         for base in dict.fromkeys((px4.rates_topic, *_READ)):
             readers[base] = await link.open_reader(base, timeout_s=max(0.0, deadline - time.monotonic()),
                                                    on_sample=on_input)
-        for base in _WRITE:
-            writer = await link.open_writer(base, timeout_s=max(0.0, deadline - time.monotonic()))
-            self._writers[writer.message_type] = writer
         setpoints = link.reader("vehicle_attitude_setpoint", topic=setpoint_topic(px4.namespace), on_sample=on_input)
         self.topics = {**{base: r.topic for base, r in readers.items()},
                        **{w.base: w.topic for w in self._writers.values()}, "setpoints": setpoints.topic}
