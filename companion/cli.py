@@ -37,8 +37,8 @@ from mixers.virtual_inputs import thrust_inputs
 
 from .atomic import write_atomic
 from .bridge.command import add_bridge_parser
-from .config import ServiceConfig, SigningConfig, check_connect, load_config
-from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
+from .config import ServiceConfig, SigningConfig, check_connect, check_output_keys, load_config
+from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES, outputs_help
 from .simulation import simulate
 from .trajectory import PlottingUnavailableError, plot_trajectory, require_plotting, run_summary
 
@@ -197,7 +197,10 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
     if getattr(args, "signing_key", None):
         require = config.signing.require if config.signing is not None else True
         changes["signing"] = SigningConfig(key_file=Path(args.signing_key), require=require)
-    return config.replace(**changes)
+    config = config.replace(**changes)
+    if "output" in changes:  # the file's keys against the output the flag chose
+        check_output_keys(config, f"config '{args.config}'" if args.config else "config")
+    return config
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -237,10 +240,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .replay import replay_tlog
+    from .replay import replay_log
 
     config = _service_config(args)
-    report = replay_tlog(args.log, config, load_scenario(config.scenario))
+    report = replay_log(args.log, config, load_scenario(config.scenario))
     if args.json:
         _print_json(report.as_dict())
     else:
@@ -256,6 +259,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.autopilot == "ardupilot":
         return _demo_ardupilot(args)
+    if args.autopilot == "px4":
+        return _demo_px4(args)
     from .demo import DemoError, run_demo
 
     try:
@@ -318,7 +323,7 @@ def _demo_ardupilot(args: argparse.Namespace) -> int:
         raise ConfigError("--trajectory and --plot are for --autopilot px4; the ArduPilot demo writes tlogs")
     try:
         result = run_ardupilot_demo(args.scenario or DEFAULT_ARDUPILOT_SCENARIO,
-                                    tlog=Path(args.tlog) if args.tlog else None, speedup=args.speedup)
+                                    tlog=Path(args.tlog) if args.tlog else None, speedup=args.speedup or 4.0)
     except DemoError as exc:
         print(f"companion: demo failed: {exc}", file=sys.stderr)
         return 1
@@ -333,6 +338,32 @@ def _demo_ardupilot(args: argparse.Namespace) -> int:
               f"{run['rms_after_fault_rad_s']:.5f} rad/s, {run['tables_sent']} tables sent  tlog: {run['tlog']}")
     if result["gap_closed"] is not None:
         print(f"adapted closes {100.0 * result['gap_closed']:.1f} % of the nominal-oracle gap after the fault")
+    return 0
+
+
+def _demo_px4(args: argparse.Namespace) -> int:
+    from .demo import DemoError
+    from .px4_demo import DEFAULT_PX4_SCENARIO, PX4_DEMO_SPEEDUP, PX4_RUNS, run_px4_demo
+
+    if args.trajectory or args.plot or args.tlog:
+        raise ConfigError("--trajectory, --plot and --tlog are for --autopilot px4-1.13; the PX4 demo writes DDS "
+                          "records (--record)")
+    try:
+        result = run_px4_demo(args.scenario or DEFAULT_PX4_SCENARIO, record=Path(args.record) if args.record else None,
+                              speedup=args.speedup or PX4_DEMO_SPEEDUP)
+    except DemoError as exc:
+        print(f"companion: demo failed: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        _print_json(result)
+        return 0
+    print(f"demo: scenario {result['scenario']}, the stub's PX4 {result['release']} personality over DDS, "
+          f"first fault at {result['first_fault_s']:g} s")
+    for name, _, _ in PX4_RUNS:
+        run = result[name]
+        print(f"  {name:8s} rms rate before {run['rms_before_fault_rad_s']:.4f} rad/s, after "
+              f"{run['rms_after_fault_rad_s']:.4f} rad/s, max tilt after {run['max_tilt_after_fault_deg']:.2f} deg, "
+              f"max altitude error after {run['max_altitude_error_after_fault_m']:.3f} m  record: {run['record']}")
     return 0
 
 
@@ -388,9 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
     run.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
                      help=f"what the autopilot is sent (overrides the config key output; default {DEFAULT_OUTPUT}): "
-                          "px4-actuator-control = SET_ACTUATOR_CONTROL_TARGET #139 (PX4 <= 1.13 with a pass-through "
-                          "mixer, the SITL stub), ardupilot-lua = AAC_MIX factor tables for the ArduPilot Lua "
-                          "bridge (companion bridge ardupilot)")
+                          f"{outputs_help()}")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
     run.add_argument("--signing-key", metavar="PATH",
@@ -405,8 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--summary-json", metavar="OUT.json", help="write the run's metrics at exit")
     run.set_defaults(func=cmd_run)
 
-    replay = sub.add_parser("replay", help="feed a .tlog through the controller; exit 1 on any mismatch")
-    replay.add_argument("log", metavar="LOG.tlog")
+    replay = sub.add_parser("replay", help="feed a .tlog or a DDS record (px4-dds) through the controller; exit 1 "
+                                           "on any mismatch")
+    replay.add_argument("log", metavar="LOG", help="a .tlog (the outputs on MAVLink) or a DDS record file (px4-dds)")
     replay.add_argument("--config", metavar="CONFIG.yaml")
     replay.add_argument("--scenario", metavar="SCENARIO", help="scenario the log was flown with (default: config's)")
     replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
@@ -416,19 +446,25 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(func=cmd_replay)
 
     demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback")
-    demo.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
-                      help="px4 (default): the #139 stub in lockstep; ardupilot: the stub's ArduPilot personality "
-                           "running the Lua bridge, three runs (adapted, nominal, oracle)")
+    demo.add_argument("--autopilot", choices=("px4-1.13", "px4", "ardupilot"), default="px4-1.13",
+                      help="px4-1.13 (default): the #139 stub in lockstep; px4: the stub's PX4 1.16 personality "
+                           "over DDS, three runs (adapted: the companion flies it, px4: PX4's own controllers, "
+                           "oracle); ardupilot: the stub's ArduPilot personality running the Lua bridge, three "
+                           "runs (adapted, nominal, oracle)")
     demo.add_argument("--scenario", metavar="SCENARIO",
-                      help="default: paper (px4), ardupilot_hex_fault (ardupilot)")
-    demo.add_argument("--speedup", type=_positive(float), default=4.0, metavar="X",
-                      help="ardupilot: simulated seconds per wall second of the personality (default 4)")
+                      help="default: paper (px4-1.13), px4_hover_fault (px4), ardupilot_hex_fault (ardupilot)")
+    demo.add_argument("--speedup", type=_positive(float), metavar="X",
+                      help="px4, ardupilot: simulated seconds per wall second of the personality (default: 2 for "
+                           "px4, whose answers must come within the period; 4 for ardupilot)")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
     demo.add_argument("--trajectory", metavar="OUT.csv", help="t, x_i, xr_i, u_i per step")
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
     demo.add_argument("--tlog", metavar="OUT.tlog",
                       help="default: companion-demo/demo.tlog (ardupilot: companion-demo/ardupilot.tlog for the "
                            "adapted run, beside it -nominal and -oracle)")
+    demo.add_argument("--record", metavar="OUT.ddsrec",
+                      help="px4: the companion's DDS record of the adapted run (default companion-demo/px4.ddsrec), "
+                           "beside it the personality's of -px4 and -oracle")
     demo.set_defaults(func=cmd_demo)
 
     add_bridge_parser(sub)

@@ -1,19 +1,24 @@
 """``companion replay``: feed recorded telemetry through the controller offline.
 
-On a log the companion recorded, every message its output sends (the output is
-named in the log's first STATUSTEXT: SET_ACTUATOR_CONTROL_TARGET for
-``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``) must equal
-the recorded one bit for bit (the float32 wire values), matched by key (the
-sample time each answers, plus the group or the table's sequence number). On a foreign log (e.g. a
-real ArduCopter flight) there is nothing to compare: the report gives counts,
+What a log is read as comes from the output registry (:data:`companion.outputs.OUTPUTS`, each entry's
+``log``): a MAVLink .tlog for the MAVLink outputs, a DDS record file (:mod:`ddsio.record`, told apart
+by its magic) for ``px4-dds``. On a log the companion recorded, every message its output sends and
+names in :meth:`~companion.outputs.base.AutopilotOutput.compared` (SET_ACTUATOR_CONTROL_TARGET for
+``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``, ActuatorMotors and
+VehicleThrustSetpoint for ``px4-dds``) must equal the recorded one bit for bit (the float32 wire
+values), matched by key (the sample time each answers, plus the group, the table's sequence number
+or the topic). A .tlog names its output in its first STATUSTEXT; a DDS record is px4-dds's. On a
+foreign log (e.g. a real ArduCopter flight) there is nothing to compare: the report gives counts,
 gaps in the rate samples and what the companion would have commanded.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -24,12 +29,13 @@ from mixers.errors import ConfigError
 from mixers.scenario import Scenario
 
 from .config import ServiceConfig
-from .loop import STREAM_END_TEXT, build_loop
-from .outputs import OUTPUT_NAMES
-from .outputs.base import OUTPUT_TEXT_PREFIX
-from .outputs.px4_actuator_control import Px4ActuatorControl
+from .loop import STREAM_END_TEXT, ControlLoop, build_loop
+from .outputs import LOG_DDS_RECORD, LOG_TLOG, OUTPUT_NAMES, OUTPUTS
+from .outputs.base import OUTPUT_TEXT_PREFIX, AutopilotOutput
 
 _STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT
+#: First bytes of a DDS record file (ddsio.record.MAGIC; not imported: the base install has no ddsio).
+_DDS_RECORD_MAGIC = b"DDSREC\x00\x01"
 
 
 @dataclass(slots=True)
@@ -54,8 +60,18 @@ class ReplayReport:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
 
+#: One log record: (time in s, the message, sent by the companion, its name for the counts).
+Record = tuple[float, Any, bool, str]
+
+
+def log_kind(path: str | Path) -> str:
+    """:data:`~companion.outputs.LOG_DDS_RECORD` for a DDS record file, else :data:`~companion.outputs.LOG_TLOG`."""
+    with open(path, "rb") as file:
+        return LOG_DDS_RECORD if file.read(len(_DDS_RECORD_MAGIC)) == _DDS_RECORD_MAGIC else LOG_TLOG
+
+
 def recorded_output(path: str | Path, component_id: int) -> str | None:
-    """The output the companion named at the start of the log (STATUSTEXT), if any."""
+    """The output the companion named at the start of a .tlog (STATUSTEXT), if any."""
     for _, msg in read_tlog(path):
         if (msg.get_srcComponent() == component_id and msg.get_msgId() == _STATUSTEXT_ID
                 and msg.text.startswith(OUTPUT_TEXT_PREFIX)):
@@ -63,53 +79,114 @@ def recorded_output(path: str | Path, component_id: int) -> str | None:
     return None
 
 
-def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> ReplayReport:
-    """Replay ``path`` through a fresh controller built from ``config`` and ``scenario``.
+def _output_of(path: str | Path, kind: str, config: ServiceConfig) -> str:
+    """The output a log was recorded with: named in a .tlog, else the only one (or the configured one)
+    whose registry entry reads this kind of log."""
+    if kind == LOG_TLOG:
+        named = recorded_output(path, config.component_id)
+        if named is not None and named not in OUTPUT_NAMES:
+            raise ConfigError(f"{path}: recorded with output '{named}', not one of {', '.join(OUTPUT_NAMES)}")
+        if named is not None:
+            return named
+    readers = [name for name, entry in OUTPUTS.items() if entry.log == kind]
+    if config.output in readers:
+        return config.output
+    if len(readers) == 1:
+        return readers[0]
+    raise ConfigError(f"{path}: a {kind} log, which output {config.output} does not write; --output one of "
+                      f"{', '.join(readers)}")
 
-    The output is the one the log names (else ``config.output``); every message that output
-    sends is compared with the recorded one by its key (sample time, group or sequence number).
+
+def _tlog_records(path: str | Path, component_id: int) -> Iterator[Record]:
+    """A .tlog's messages; what arrived after the companion's stream-end STATUSTEXT is left out (never answered)."""
+    stream_ended = False
+    for time_us, msg in read_tlog(path):
+        ours = msg.get_srcComponent() == component_id
+        if ours and msg.get_msgId() == _STATUSTEXT_ID and msg.id == 0 and msg.text == STREAM_END_TEXT:
+            stream_ended = True
+        if ours or not stream_ended:
+            yield time_us * 1e-6, msg, ours, msg.get_type()
+
+
+def _dds_records(path: str | Path, release: str) -> Iterator[Record]:
+    """A DDS record's samples decoded with ``release``'s layouts (the companion's setpoint topic too). What
+    arrived after the last sample the companion sent is left out: the stream had ended (``--max-steps``),
+    and the link took samples it did not answer before it closed."""
+    from ddsio import decode_record, message_types, read_records  # the optional extra dds
+
+    from .outputs.px4_dds import SETPOINT_TOPIC
+
+    setpoint_type = message_types(release)["vehicle_attitude_setpoint"][0]
+    last_sent = max((i for i, record in enumerate(read_records(path)) if record.direction == "out"), default=-1)
+    for i, record in enumerate(read_records(path)):
+        if i > last_sent:
+            return
+        if record.topic.endswith("/" + SETPOINT_TOPIC):
+            sample = setpoint_type.deserialize(record.payload)
+        else:
+            sample = decode_record(record, release)
+        yield record.time_us * 1e-6, sample, record.direction == "out", record.topic
+
+
+def replay_log(path: str | Path, config: ServiceConfig, scenario: Scenario) -> ReplayReport:
+    """Replay ``path`` (a .tlog or a DDS record) through a fresh controller built from ``config`` and
+    ``scenario``; the output is the one the log was recorded with (:func:`_output_of`).
 
     Raises
     ------
     ConfigError
-        The log names an output this version does not know.
+        The log names an output this version does not know, or is of a kind the configured output
+        does not write while several others do.
     """
-    named = recorded_output(path, config.component_id)
-    if named is not None:
-        if named not in OUTPUT_NAMES:
-            raise ConfigError(f"{path}: recorded with output '{named}', not one of {', '.join(OUTPUT_NAMES)}")
-        config = config.replace(output=named)
+    kind = log_kind(path)
+    config = config.replace(output=_output_of(path, kind, config))
     codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega")
     loop, _ = build_loop(config, scenario, codec.mav)
+    if kind == LOG_DDS_RECORD:
+        records = _dds_records(path, config.px4_dds.release)
+        return _replay(records, loop, scenario, config, loop.handle_input, _own_sample_time(loop.output))
+    return _replay(_tlog_records(path, config.component_id), loop, scenario, config, loop.handle,
+                   loop.sample_time_s)
+
+
+
+def _own_sample_time(output: AutopilotOutput) -> Callable[[Any], float | None]:
+    def sample_time_s(item: Any) -> float | None:
+        sample = output.read_sample(item)
+        return None if sample is None else sample[0]
+
+    return sample_time_s
+
+
+def _replay(records: Iterator[Record], loop: ControlLoop, scenario: Scenario, config: ServiceConfig,
+            feed: Callable[[Any, float], list[Any]], sample_time: Callable[[Any], float | None]) -> ReplayReport:
     output = loop.output
     report = ReplayReport(output=output.name)
     recorded: dict[tuple[int, ...], np.ndarray] = {}
     recomputed: list[tuple[tuple[int, ...], np.ndarray]] = []
+    motor_commands: list[tuple[int, int, np.ndarray]] = []
     sample_times: list[float] = []
     types: Counter[str] = Counter()
-    stream_ended = False
-    for time_us, msg in read_tlog(path):
+    for arrival_s, item, ours, name in records:
         report.records += 1
-        types[msg.get_type()] += 1
-        if msg.get_srcComponent() == config.component_id:
-            sent = output.compared(msg)
+        types[name] += 1
+        if ours:
+            sent = output.compared(item)
             if sent is not None:
                 recorded[sent[0]] = sent[1]
-            elif msg.get_msgId() == _STATUSTEXT_ID and msg.id == 0 and msg.text == STREAM_END_TEXT:
-                stream_ended = True  # what arrived after this was recorded but never answered
             continue  # our own packets are outputs, not inputs
-        if stream_ended:
-            continue
-        arrival_s = time_us * 1e-6
-        commands = loop.handle(msg, arrival_s)
+        commands = feed(item, arrival_s)
         loop.check_stale(arrival_s)
-        sample_time_s = loop.sample_time_s(msg)
+        sample_time_s = sample_time(item)
         if sample_time_s is not None:
             sample_times.append(sample_time_s)
         for command in commands:
             compared = output.compared(command)
             if compared is not None:
                 recomputed.append(compared)
+            carried = output.motor_commands(command)
+            if carried is not None:
+                motor_commands.append(carried)
     counters = loop.counters
     report.samples = counters.samples
     report.commands_recomputed = len(recomputed)
@@ -133,20 +210,20 @@ def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> 
         for key in sorted(recorded.keys() - seen):
             _mismatch(report, key, "recorded command not reproduced", None, recorded[key])
     _sample_statistics(report, sample_times, scenario.period_s * config.safety.stale_after_periods)
-    if recomputed and isinstance(output, Px4ActuatorControl):
-        report.would_command = _motor_command_statistics(recomputed, output.motor_count)
+    if motor_commands:
+        report.would_command = _motor_command_statistics(motor_commands, output.motor_count)
     return report
 
 
-def _motor_command_statistics(recomputed: list[tuple[tuple[int, ...], np.ndarray]],
-                              motor_count: int) -> dict[str, list[float]]:
-    """min/mean/max per motor of #139 commands (groups of one sample joined in order)."""
-    per_sample: dict[int, list[np.ndarray]] = {}
-    for (time_usec, _group), bits in recomputed:
-        per_sample.setdefault(time_usec, []).append(bits.view(np.float32))
-    commands = np.array([np.concatenate(groups)[:motor_count] for groups in per_sample.values()])
-    return {"min": commands.min(axis=0).tolist(), "mean": commands.mean(axis=0).tolist(),
-            "max": commands.max(axis=0).tolist()}
+def _motor_command_statistics(carried: list[tuple[int, int, np.ndarray]], motor_count: int) -> dict[str, list[float]]:
+    """min/mean/max per motor of the commands the output's messages carry (each sample's pieces in order)."""
+    per_sample: dict[int, np.ndarray] = {}
+    for key, first, values in carried:
+        commands = per_sample.setdefault(key, np.full(motor_count, np.nan, dtype=np.float32))
+        piece = values[:max(0, motor_count - first)]
+        commands[first:first + piece.size] = piece
+    table = np.array(list(per_sample.values()))
+    return {"min": table.min(axis=0).tolist(), "mean": table.mean(axis=0).tolist(), "max": table.max(axis=0).tolist()}
 
 
 def _as_floats(bits: np.ndarray | None) -> list[float] | None:

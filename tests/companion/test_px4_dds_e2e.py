@@ -137,3 +137,32 @@ def test_engage_on_1_18_and_the_failsafe_after_a_kill(tmp_path, domain_id, proce
     assert 0.9 < failsafe[0]["unix_s"] - killed_unix_s < 1.5
     assert summary["nav_state"] == 18 and summary["failsafe"]  # AUTO_LAND, PX4's own controllers
     assert summary["answered"]["vehicle_odometry"]["share"] < 1.0  # not answered after the kill
+
+
+@pytest.mark.timeout(300)
+def test_demo_holds_altitude_and_level_after_the_fault_and_replays_bit_for_bit(tmp_path):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    demo = subprocess.run([PYTHON, "-m", "companion", "demo", "--autopilot", "px4", "--json"], capture_output=True,
+                          text=True, timeout=240, cwd=tmp_path, env=env, check=False)
+    assert demo.returncode == 0, demo.stderr
+    result = json.loads(demo.stdout)
+    assert result["scenario"] == "px4_hover_fault" and result["first_fault_s"] == 5.0
+    adapted, px4, oracle = result["adapted"], result["px4"], result["oracle"]
+    for run in (adapted, px4, oracle):
+        assert set(run) >= {"rms_before_fault_rad_s", "rms_after_fault_rad_s", "max_tilt_after_fault_deg",
+                            "max_altitude_error_after_fault_m"}
+    # outdoor_hover, motor 1 at 65 % from 5 s, speedup 2. Measured: the companion 0.93 deg and 0.113 m
+    # (3 runs: 0.926-0.929 deg, 0.1127-0.1128 m); PX4's own controllers 5.69 deg, 0.109 m; the oracle
+    # behind PX4's loops 2.63 deg, 0.002 m. The contract: under 2 deg and within 0.3 m with the companion.
+    assert adapted["max_tilt_after_fault_deg"] < 2.0 and adapted["max_altitude_error_after_fault_m"] < 0.3
+    assert adapted["max_tilt_after_fault_deg"] < px4["max_tilt_after_fault_deg"]
+    assert adapted["offboard_at_s"] < result["first_fault_s"] and adapted["answered_share"] >= 0.95
+    assert px4["offboard_at_s"] is None and oracle["offboard_at_s"] is None
+
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", adapted["record"], "--scenario", "px4_hover_fault",
+                             "--json"], capture_output=True, text=True, timeout=120, cwd=tmp_path, env=env, check=False)
+    assert replay.returncode == 0, replay.stderr
+    report = json.loads(replay.stdout)
+    assert report["output"] == "px4-dds" and report["mismatches"] == 0
+    # Every ActuatorMotors and VehicleThrustSetpoint the companion sent, recomputed to the bit.
+    assert report["commands_compared"] == report["commands_recorded"] > 2 * 1000

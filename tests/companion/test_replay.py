@@ -7,7 +7,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import ServiceConfig
 from companion.loop import STREAM_END_TEXT, build_loop
-from companion.replay import replay_tlog
+from companion.replay import replay_log
 from mavio.statustext import CHUNK_BYTES, StatustextEncoder
 from mavio.tlog import TlogWriter
 from mixers.scenario import load_scenario
@@ -53,14 +53,14 @@ def test_replay_compares_past_a_statustext_ending_in_an_empty_chunk(tmp_path, le
     # string, so a prefix test took it for the end-of-stream marker and stopped comparing.
     path = tmp_path / "faithful.tlog"
     commands = write_faithful_log(path, "x" * length)
-    report = replay_tlog(path, ServiceConfig(), load_scenario("paper"))
+    report = replay_log(path, ServiceConfig(), load_scenario("paper"))
     assert (report.commands_compared, report.mismatches) == (commands, 0), report.first_mismatches
 
 
 def test_replay_ignores_what_was_recorded_after_the_stream_end(tmp_path):
     path = tmp_path / "ended.tlog"
     commands = write_faithful_log(path, STREAM_END_TEXT, at_sample=30)
-    report = replay_tlog(path, ServiceConfig(), load_scenario("paper"))
+    report = replay_log(path, ServiceConfig(), load_scenario("paper"))
     # Samples after the marker were recorded, answered here (the writer does not stop), but
     # replay must not feed them: the 30 commands before it are compared, the rest reported.
     assert report.commands_compared == 30
