@@ -373,8 +373,10 @@ class Px4Dds(Px4ActuatorControl):
 
 def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Dds:
     """The px4-dds output for ``scenario``'s controller, which must allocate the collective thrust."""
-    from ddsio.px4_msgs import message_types  # the optional extra dds, only for this output
-
+    try:
+        from ddsio.px4_msgs import message_types  # the optional extra dds, only for this output
+    except ImportError as exc:
+        raise ConfigError(f"output: {Px4Dds.name}: {exc}") from None
     px4 = config.px4_dds
     if scenario.allocation.axes != "moments_and_thrust":
         raise ConfigError(f"scenario '{scenario.name}'.allocation.axes: {scenario.allocation.axes!r} cannot be used "
