@@ -23,7 +23,9 @@ Sent:
   ``time_usec`` = simulated time in us).
 - ``ACTUATOR_OUTPUT_STATUS``: ``actuator[i]`` = normalised command applied to motor
   ``i + 1`` over the step that starts at ``time_usec``; ``active`` = motor bitmask;
-  at the telemetry rate, at most 50 Hz of simulated time.
+  at the telemetry rate, at most 50 Hz of simulated time. With it, on the rigid-body plant,
+  ``LOCAL_POSITION_NED`` (position and velocity, m and m/s NED from the start point, at the end of
+  that step) and ``ATTITUDE_QUATERNION`` (the attitude and body rates then).
 - ``COMMAND_ACK`` for every ``COMMAND_LONG``/``COMMAND_INT`` addressed to us
   (target system ours or 0, target component ours or 0).
 - ``PARAM_VALUE``, ``STATUSTEXT`` (MAVLink 2 chunked when longer than 50 characters),
@@ -67,8 +69,11 @@ Arming and fallback
 -------------------
 The stub starts armed unless told otherwise, so a lockstep run flies at once. While
 disarmed, actuator commands are ignored (``counters.ignored_disarmed``) and the plant
-is held at hover trim (``u = 0``); the stub simulates neither ground contact nor
-translation, so disarmed simply means "the companion has no authority". In lockstep
+is held at hover trim (``u = 0``); the stub simulates no ground contact, so disarmed
+simply means "the companion has no authority". On the rigid-body plant the translation
+(:class:`mixers.plants.translation.Translation`: thrust along body -z, gravity, a linear drag of
+:data:`DRAG_N_PER_M_S_PER_KG` per kg, no ground) follows the attitude and thrust for the reports;
+nothing acts back on the rotation. In lockstep
 a command received while disarmed still advances the clock by one step, so the loop
 never stalls.
 
@@ -92,13 +97,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavio.statustext import StatustextEncoder
 from mixers.actuation import MotorCommandMap, SquaredSpeeds
+from mixers.attitude import thrust_axis
 from mixers.controller import RateController, make_controller
 from mixers.errors import ConfigError
 from mixers.feedback import FeedbackRequest, build_feedback
-from mixers.plants import RatePlant, make_plant
+from mixers.plants import RatePlant, RigidBodyPlant, make_plant
+from mixers.plants.translation import Translation
 from mixers.scenario import Scenario
 
 __all__ = [
+    "DRAG_N_PER_M_S_PER_KG",
     "FALLBACK_TIMEOUT_RANGE_S",
     "MAX_TELEMETRY_HZ",
     "Vehicle",
@@ -113,6 +121,8 @@ Message: TypeAlias = mavlink.MAVLink_message
 
 MAX_TELEMETRY_HZ = 1000.0
 MAX_ACTUATOR_STATUS_HZ = 50.0
+#: Linear drag of the stub's bodies, N per m/s per kg of mass (a time constant of 5 s on the speed).
+DRAG_N_PER_M_S_PER_KG = 0.2
 FALLBACK_TIMEOUT_RANGE_S = (0.01, 60.0)
 
 _MAV_TYPES = {4: mavlink.MAV_TYPE_QUADROTOR, 6: mavlink.MAV_TYPE_HEXAROTOR, 8: mavlink.MAV_TYPE_OCTOROTOR}
@@ -253,6 +263,10 @@ class Vehicle:
         self._hover_list = self.command_map.hover_speed_squared.tolist()
         self.plant: RatePlant = plant if plant is not None else make_plant(scenario)
         self._has_attitude = hasattr(self.plant, "euler_angles")  # the linear model has none
+        mass_kg = scenario.frame.mass_kg
+        self._body = self.plant if isinstance(self.plant, RigidBodyPlant) else None
+        self.translation = None if self._body is None or mass_kg is None else \
+            Translation(mass_kg, drag_N_per_m_s=DRAG_N_PER_M_S_PER_KG * mass_kg, ground_z_m=None)
         self.counters = VehicleCounters()
         self.rate_hz = scenario.rate_hz
         self.period_s = scenario.period_s
@@ -275,7 +289,8 @@ class Vehicle:
         self._commanded_u = np.zeros(motor_count)  # hover trim until the first command
         self._hover_u = np.zeros(motor_count)
         self._applied_u = np.zeros(motor_count)  # replaced each step, never changed in place
-        self._deferred_status: tuple[float, np.ndarray] | None = None  # (t_k, u applied from t_k)
+        # (t_k, u applied from t_k, and at t_{k+1} the translation's and attitude's report or None)
+        self._deferred_status: tuple[float, np.ndarray, list[Message]] | None = None
         self._fallback_active = False
         # Built up front so that a design problem fails at start, not mid-flight; lockstep
         # never falls back.
@@ -354,24 +369,40 @@ class Vehicle:
             self._check_fallback(t_s, out)
         self._applied_u = self._command_in_force()
         self.plant.step(self._applied_u, self._effectiveness)
+        if self.translation is not None and self._body is not None:
+            self.translation.step(self.period_s, self._body.thrust_N, thrust_axis(self._body.attitude_quaternion))
         self._step_index += 1
         self.counters.steps += 1
         k = self._step_index
         if self.telemetry_enabled and k % self.telemetry_decimation == 0:
             out.extend(self.sample_messages())
         if k % self.actuator_status_decimation == 0:
-            self._deferred_status = (t_s, self._applied_u)
+            self._deferred_status = (t_s, self._applied_u, self._motion_messages())
         return out
+
+    def _motion_messages(self) -> list[Message]:
+        """LOCAL_POSITION_NED and ATTITUDE_QUATERNION of now, on the rigid-body plant (else none)."""
+        if self.translation is None or self._body is None:
+            return []
+        time_boot_ms = round(self.time_s * 1e3)
+        x, y, z = self.translation.position_m.tolist()
+        vx, vy, vz = self.translation.velocity_m_s.tolist()
+        q = self._body.attitude_quaternion.tolist()
+        p, q_rate, r = self._body.true_rates_rad_s.tolist()
+        return [mavlink.MAVLink_local_position_ned_message(time_boot_ms, x, y, z, vx, vy, vz),
+                mavlink.MAVLink_attitude_quaternion_message(time_boot_ms, *q, p, q_rate, r, [0.0] * 4)]
 
     def deferred_messages(self) -> list[Message]:
         """What the last step reports after its sample: ACTUATOR_OUTPUT_STATUS (at most
-        50 Hz), built now from what that step applied; empty when none is due or once taken.
-        Only the last step's is kept: a caller that steps on without taking it loses it."""
+        50 Hz), built now from what that step applied, and on the rigid body LOCAL_POSITION_NED and
+        ATTITUDE_QUATERNION; empty when none is due or once taken. Only the last step's is kept: a
+        caller that steps on without taking it loses it."""
         due = self._deferred_status
         if due is None:
             return []
         self._deferred_status = None
-        return [self._actuator_output_status(*due)]
+        t_s, applied_u, motion = due
+        return [self._actuator_output_status(t_s, applied_u), *motion]
 
     def _command_in_force(self) -> np.ndarray:
         if not self.armed:
@@ -614,6 +645,8 @@ class Vehicle:
             mavlink.MAVLINK_MSG_ID_ATTITUDE,
             mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
         }
+        if self.translation is not None:
+            ids |= {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION}
         if self.config.highres_imu:
             ids.add(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
         return ids

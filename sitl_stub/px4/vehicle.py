@@ -7,7 +7,7 @@ The body
 --------
 Rotation: the scenario's :class:`mixers.plants.RigidBodyPlant` (its environment, noise, motor lag).
 Translation: :class:`mixers.plants.translation.Translation` under the plant's thrust along body -z,
-gravity and a linear drag of :data:`DRAG_N_PER_M_S_PER_KG` per kg, a flat ground at ``z = 0``. The
+gravity and a linear drag of :data:`sitl_stub.vehicle.DRAG_N_PER_M_S_PER_KG` per kg, a flat ground at ``z = 0``. The
 vehicle starts at ``altitude_m``, level, at hover trim, armed, holding that altitude under PX4's own
 controllers (``AUTO_LOITER``, as after a take-off flown by the pilot). Effectiveness follows the
 scenario's faults. Once it is on the ground and disarmed nothing moves any more (the rotational
@@ -68,6 +68,7 @@ from mixers.plants.translation import Translation
 from mixers.scenario import Scenario
 from mixers.virtual_inputs import virtual_inputs
 
+from ..vehicle import DRAG_N_PER_M_S_PER_KG
 from .flight import PX4_VERTICAL_DEFAULTS, AltitudePlanner, VerticalController, tilt_cosine
 
 __all__ = [
@@ -106,8 +107,6 @@ FALSE_LANDING_S = 3.0
 THRUST_SETPOINT_FRESH_S = 0.5
 LOW_THROTTLE = 0.1
 LNDMC_Z_VEL_MAX_M_S = 0.5
-#: Linear drag of the stub's body, N per m/s per kg of mass (a time constant of 5 s on the speed).
-DRAG_N_PER_M_S_PER_KG = 0.2
 #: The statistics' "before the fault" window: this long before the first fault, s.
 BEFORE_FAULT_WINDOW_S = 2.0
 

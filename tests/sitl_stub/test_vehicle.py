@@ -499,3 +499,25 @@ def test_fallback_uses_the_scenarios_axes() -> None:
     thrust_N = k_l * 1200.0**2 * float(np.sum(vehicle.applied_commands_norm))
     assert thrust_N == pytest.approx(mass_kg * 9.80665, rel=1e-9)
     assert not np.allclose(vehicle.applied_commands_norm, vehicle.applied_commands_norm[0])  # moments too
+
+
+def test_rigid_body_reports_position_and_attitude_quaternion_with_the_status() -> None:
+    """Translation beside the rigid body: hover trim holds the start point, no thrust falls (NED z grows)."""
+    vehicle = make_vehicle(model="rigid_body", rate_hz=100, effectiveness=[1.0] * 6)
+    hover = (vehicle.command_map.hover_speed_squared / vehicle.command_map.max_speed_squared).tolist()
+    reports = []
+    for _ in range(50):
+        vehicle.receive(actuator(hover))
+        reports += vehicle.deferred_messages()
+    position, quaternion = of_type(reports, "LOCAL_POSITION_NED"), of_type(reports, "ATTITUDE_QUATERNION")
+    assert len(position) == len(quaternion) == 25  # with every ACTUATOR_OUTPUT_STATUS: 50 Hz of 100
+    # Hover trim is m g but for the float32 controls' rounding: measured 1.5e-8 m from the start point.
+    assert max(abs(m.z) for m in position) < 1e-6 and position[-1].time_boot_ms == 500
+    assert quaternion[-1].q1 == pytest.approx(1.0) and quaternion[-1].time_boot_ms == 500
+    for _ in range(50):
+        vehicle.receive(actuator([0.0] * 6))
+        reports += vehicle.deferred_messages()
+    falling = of_type(reports, "LOCAL_POSITION_NED")[25:]
+    # Rotors spinning down (25 ms lag) and the drag take little off free fall: 0.5 s of it gives
+    # g t^2 / 2 = 1.23 m; measured 1.096 m, 4.48 m/s.
+    assert 0.9 < falling[-1].z < 1.23 and falling[-1].vz > 4.0
