@@ -48,11 +48,16 @@ def test_run_loop_flies_the_stub(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_custom_output_writes_one_json_line_per_step(tmp_path):
+def test_custom_output_implements_the_protocol_and_flies(tmp_path):
+    """examples/custom_output.py: an output of its own (pulse widths in SERVO_OUTPUT_RAW), registered in
+    OUTPUTS and flown by the service's loop (mypy checks it against the protocol: examples/ is typed)."""
     path = tmp_path / "commands.jsonl"
     run_example("custom_output.py", str(path), cwd=tmp_path)
     rows = [json.loads(line) for line in path.read_text().splitlines()]
-    assert len(rows) == 2000  # square_fault: 200 s at 10 Hz
+    assert len(rows) == 2000  # square_fault: 200 s at 10 Hz, every sample answered
     assert [row["t_s"] for row in rows[:3]] == [0.0, 0.1, 0.2]
     assert all(len(row["motors"]) == 6 and all(0.0 <= c <= 1.0 for c in row["motors"]) for row in rows)
-    assert rows[0]["error_rad_s"] == 0.0  # x(0) = x_r(0) = 0
+    assert all(row["pwm_us"] == [round(1000 + 1000 * c) for c in row["motors"]] for row in rows)
+    assert rows[0]["error_rad_s"] == 0.0  # the first sample starts the reference model at x
+    # The adaptive allocation behind whole-microsecond pulses: measured 0.0089 rad/s at the end.
+    assert rows[-1]["error_rad_s"] < 0.02
