@@ -24,12 +24,22 @@ p50 by 2x on these hosts) falls on all three alike. The other rows come one afte
   ``mavsdk_set_actuator_control_on_wire_percent``, the share of samples that put a
   #139 on the wire.
 
+At :data:`PX4_DDS_RATES_HZ` (100 and 400 Hz, also the key ``loop.400``) the px4-dds rows, one
+after the other: ``companion run --output px4-dds`` (the ``px4_hover_fault`` scenario at that rate,
+rates from ``vehicle_odometry`` at 100 Hz and ``vehicle_angular_velocity`` at 400 Hz) against a PX4
+1.16 stand-in on loopback DDS (:mod:`.px4_dds_side`), timing each ActuatorMotors against the sample
+whose ``timestamp_sample`` it carries: ``px4_dds_*``; and the #139 path with the same scenario and
+controller (``companion run`` against the fake autopilot's ATTITUDE): ``px4_139_*``.
+``px4_dds_added_*`` are the differences (the DDS transport both ways, the attitude controller, three
+samples written per answer instead of one datagram).
+
 CPU is that of the answering process only, over its measured windows.
 """
 
 from __future__ import annotations
 
 import contextlib
+import random
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,9 +49,10 @@ import yaml
 
 from mixers.scenario import resolve_scenario_path
 
-from .processes import BenchError, free_udp_port, listening_port, python_module, run_json, started
+from .processes import BenchError, free_udp_port, listening_port, python_module, run_json, started, wait_for_line
 
 RATES_HZ = (100, 250, 1000)
+PX4_DDS_RATES_HZ = (100, 400)
 _PEERS = "companion.bench.peers"
 _QUICK_SECONDS = 1.5
 _FULL_SECONDS = 60.0
@@ -65,6 +76,11 @@ def bench_scenario(folder: Path, rate_hz: float) -> Path:
 def thrust_scenario(folder: Path, rate_hz: float) -> Path:
     """``hover_motor_fault`` (paper hexacopter, ``axes: moments_and_thrust``) at ``rate_hz``."""
     return _written(folder, "hover_motor_fault", rate_hz, _shipped_at("hover_motor_fault", rate_hz))
+
+
+def px4_scenario(folder: Path, rate_hz: float) -> Path:
+    """``px4_hover_fault`` at ``rate_hz`` (the stand-ins send rates at rest: the environment never shows)."""
+    return _written(folder, "px4_hover_fault", rate_hz, _shipped_at("px4_hover_fault", rate_hz))
 
 
 def ardupilot_scenario(folder: Path, rate_hz: float) -> Path:
@@ -204,7 +220,50 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path, rounds: int) -> dic
     }
 
 
+def measure_px4_dds(rate_hz: float, samples: int, folder: Path, duration_s: str) -> dict[str, Any]:
+    """``companion run --output px4-dds`` against :mod:`.px4_dds_side`, on a DDS domain of its own."""
+    from ddsio.config import loopback_config  # the optional extra dds, only for these rows
+
+    domain_id = random.SystemRandom().randint(100, 230)
+    rates_topic = "vehicle_odometry" if rate_hz <= 100 else "vehicle_angular_velocity"
+    config = folder / f"bench_px4_dds_{rate_hz:g}hz.yaml"
+    config.write_text(yaml.safe_dump({"scenario": str(px4_scenario(folder, rate_hz)), "connect": "udpin://127.0.0.1:0",
+                                      "output": "px4-dds",
+                                      "px4_dds": {"domain_id": domain_id, "rates_topic": rates_topic}}))
+    env = {"CYCLONEDDS_URI": loopback_config()}
+    warmup = max(50, round(_WARMUP_S * rate_hz))
+    with contextlib.ExitStack() as stack:
+        process, stderr = stack.enter_context(started(
+            python_module("companion", "run", "--config", str(config), "--duration", duration_s), env))
+        wait_for_line(process, "listening on ", "companion run --output px4-dds", stderr)
+        command = python_module("companion.bench.px4_dds_side", "--domain-id", str(domain_id), "--rates-topic",
+                                rates_topic, "--rate-hz", str(rate_hz), "--samples", str(samples), "--warmup",
+                                str(warmup), "--watch-pid", str(process.pid))
+        return run_json(command, "PX4 DDS stand-in against companion run --output px4-dds",
+                        timeout_s=60.0 + 3.0 * (samples + warmup) / rate_hz, env=env)
+
+
+def bench_px4_dds(rate_hz: float, seconds: float, folder: Path) -> dict[str, Any]:
+    """The px4-dds rows and the #139 path with the same scenario (module docstring)."""
+    samples = round(seconds * rate_hz)
+    duration_s = str(120.0 + 3.0 * seconds)
+    mavlink = measure_listening(
+        python_module("companion", "run", "--scenario", str(px4_scenario(folder, rate_hz)), "--connect",
+                      "udpin://127.0.0.1:0", "--duration", duration_s), "companion run, px4 scenario (#139)",
+        rate_hz, samples)
+    dds = measure_px4_dds(rate_hz, samples, folder, duration_s)
+    row: dict[str, Any] = {"px4_dds_samples": samples}
+    for prefix, result in (("px4_139_", mavlink), ("px4_dds_", dds)):
+        row.update({f"{prefix}{key}": result[key] for key in ("p50_us", "p99_us", "max_us", "missed", "cpu_percent")})
+    for key in ("p50_us", "p99_us", "cpu_percent"):
+        row[f"px4_dds_added_{key}"] = row[f"px4_dds_{key}"] - row[f"px4_139_{key}"]
+    return row
+
+
 def run(quick: bool) -> dict[str, dict[str, Any]]:
     seconds, rounds = (_QUICK_SECONDS, 1) if quick else (_FULL_SECONDS, ROUNDS)
     with tempfile.TemporaryDirectory(prefix="companion-bench-") as folder:
-        return {str(rate): bench_rate(rate, seconds, Path(folder), rounds) for rate in RATES_HZ}
+        rows = {str(rate): bench_rate(rate, seconds, Path(folder), rounds) for rate in RATES_HZ}
+        for rate in PX4_DDS_RATES_HZ:
+            rows.setdefault(str(rate), {}).update(bench_px4_dds(rate, seconds, Path(folder)))
+        return rows

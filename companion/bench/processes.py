@@ -45,10 +45,12 @@ def stop(process: subprocess.Popen, timeout_s: float = 10.0) -> None:
 
 
 @contextmanager
-def started(command: Sequence[str]) -> Iterator[tuple[subprocess.Popen, IO[str]]]:
-    """A process with stdout piped (text) and stderr kept in a temporary file (for errors)."""
+def started(command: Sequence[str], env: dict[str, str] | None = None) -> Iterator[tuple[subprocess.Popen, IO[str]]]:
+    """A process with stdout piped (text) and stderr kept in a temporary file (for errors); ``env``
+    adds to the environment."""
     with tempfile.TemporaryFile("w+") as stderr:
-        process = subprocess.Popen(list(command), stdout=subprocess.PIPE, stderr=stderr, text=True, env=_ENV)
+        process = subprocess.Popen(list(command), stdout=subprocess.PIPE, stderr=stderr, text=True,
+                                   env={**_ENV, **(env or {})})
         try:
             yield process, stderr
         finally:
@@ -83,10 +85,11 @@ def listening_port(process: subprocess.Popen, what: str, stderr: IO[str]) -> int
     return int(line.rsplit(":", 1)[1])
 
 
-def run_json(command: Sequence[str], what: str, timeout_s: float) -> dict[str, Any]:
-    """Run a reporting process to its end; its last stdout line is a JSON object."""
+def run_json(command: Sequence[str], what: str, timeout_s: float, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """Run a reporting process to its end; its last stdout line is a JSON object (``env`` adds to the environment)."""
     try:
-        done = subprocess.run(list(command), check=False, capture_output=True, text=True, env=_ENV, timeout=timeout_s)
+        done = subprocess.run(list(command), check=False, capture_output=True, text=True, env={**_ENV, **(env or {})},
+                              timeout=timeout_s)
     except subprocess.TimeoutExpired as exc:
         raise BenchError(f"{what} did not finish within {timeout_s:.0f} s") from exc
     if done.returncode != 0 or not done.stdout.strip():

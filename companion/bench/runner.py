@@ -9,6 +9,9 @@ JSON keys (times in microseconds)::
                     thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_missed, thrust_cpu_percent,
                     ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us,
                     ardupilot_lua_missed, ardupilot_lua_cpu_percent, ardupilot_lua_answered, ...}
+    loop.<100|400>.{px4_139_p50_us, px4_139_p99_us, px4_139_max_us, px4_139_missed, px4_139_cpu_percent,
+                    px4_dds_p50_us, px4_dds_p99_us, px4_dds_max_us, px4_dds_missed, px4_dds_cpu_percent,
+                    px4_dds_added_p50_us, px4_dds_added_p99_us, px4_dds_added_cpu_percent, px4_dds_samples}
     sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime,
          rigid_body_lockstep_echo_x_realtime}
     machine.{...}  (versions, cores, load average, duration of the run)
@@ -16,7 +19,10 @@ JSON keys (times in microseconds)::
 ``compared_windows``: the turns the first row, the echo and MAVSDK's callback thread took
 (:mod:`.latency`); ``thrust_*``: ``companion run`` with ``allocation: {axes: moments_and_thrust}``;
 ``ardupilot_lua_*``: ``companion run --output ardupilot-lua`` against a fake ArduPilot with
-the Lua bridge, one AAC_MIX per 4 AAC_SAMP (``missed`` of the samples due one).
+the Lua bridge, one AAC_MIX per 4 AAC_SAMP (``missed`` of the samples due one); ``px4_dds_*``:
+``companion run --output px4-dds`` against a PX4 stand-in on loopback DDS, ``px4_139_*`` the #139
+path with the same scenario, ``px4_dds_added_*`` the difference (:mod:`.latency`). ``loop.400``
+holds only these.
 
 ``--quick`` runs 1.5 s per latency figure and 20 simulated seconds per throughput figure
 (about a minute in all); the full run 60 s and 120 s.
@@ -129,6 +135,34 @@ def _added_over_the_echo(row: dict[str, Any]) -> list[str]:
             f"added CPU {_ratio(added_cpu, mavsdk_added_cpu)}"]
 
 
+def _mavlink_rows(rate: str, row: dict[str, Any]) -> list[str]:
+    lines = [f"  {rate} Hz, {row['samples']} samples (the first row, the echo and MAVSDK's callback thread "
+             f"in {row['compared_windows']} turns)"]
+    for label, prefix in _LOOP_ROWS:
+        lines.append(f"    {label:<28s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
+                     f"{row[f'{prefix}max_us']:8.0f} {row[f'{prefix}missed']:7d} "
+                     f"{row[f'{prefix}cpu_percent']:5.1f}")
+    lines.extend(_added_over_the_echo(row))
+    lines.append(f"    MAVSDK set_actuator_control: {row['mavsdk_set_actuator_control_on_wire_percent']:.2f} % "
+                 f"of samples reached the wire")
+    lines.append(f"    ardupilot-lua: {row['ardupilot_lua_answered']} of {row['ardupilot_lua_due']} tables due "
+                 f"answered; the script took {row['ardupilot_lua_tables_accepted']}, refused "
+                 f"{row['ardupilot_lua_tables_refused']} (stale); largest factor change "
+                 f"{row['ardupilot_lua_flown_change_from_nominal_max']:.3f} from nominal")
+    return lines
+
+
+def _px4_dds_rows(rate: str, row: dict[str, Any]) -> list[str]:
+    """px4-dds against the #139 path with the same scenario, and what DDS adds."""
+    lines = [f"  {rate} Hz, px4_hover_fault, {row['px4_dds_samples']} samples"]
+    for label, prefix in (("companion run, #139", "px4_139_"), ("companion run, px4-dds", "px4_dds_")):
+        lines.append(f"    {label:<28s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
+                     f"{row[f'{prefix}max_us']:8.0f} {row[f'{prefix}missed']:7d} {row[f'{prefix}cpu_percent']:5.1f}")
+    lines.append(f"    px4-dds added over #139: p50 {row['px4_dds_added_p50_us']:.1f} us, p99 "
+                 f"{row['px4_dds_added_p99_us']:.1f} us, CPU {row['px4_dds_added_cpu_percent']:.1f} %")
+    return lines
+
+
 def format_table(results: dict[str, Any]) -> str:
     """The figures as plain-text tables (what ``companion bench`` prints)."""
     lines = ["allocator step (us, median)      adaptive      pinv     floor  adaptive/pinv"]
@@ -143,19 +177,10 @@ def format_table(results: dict[str, Any]) -> str:
     lines.append("")
     lines.append("loop round trip (us), CPU (%)       p50      p99      max  missed   CPU")
     for rate, row in results["loop"].items():
-        lines.append(f"  {rate} Hz, {row['samples']} samples (the first row, the echo and MAVSDK's callback thread "
-                     f"in {row['compared_windows']} turns)")
-        for label, prefix in _LOOP_ROWS:
-            lines.append(f"    {label:<28s} {row[f'{prefix}p50_us']:8.0f} {row[f'{prefix}p99_us']:8.0f} "
-                         f"{row[f'{prefix}max_us']:8.0f} {row[f'{prefix}missed']:7d} "
-                         f"{row[f'{prefix}cpu_percent']:5.1f}")
-        lines.extend(_added_over_the_echo(row))
-        lines.append(f"    MAVSDK set_actuator_control: {row['mavsdk_set_actuator_control_on_wire_percent']:.2f} % "
-                     f"of samples reached the wire")
-        lines.append(f"    ardupilot-lua: {row['ardupilot_lua_answered']} of {row['ardupilot_lua_due']} tables due "
-                     f"answered; the script took {row['ardupilot_lua_tables_accepted']}, refused "
-                     f"{row['ardupilot_lua_tables_refused']} (stale); largest factor change "
-                     f"{row['ardupilot_lua_flown_change_from_nominal_max']:.3f} from nominal")
+        if "p50_us" in row:
+            lines.extend(_mavlink_rows(rate, row))
+        if "px4_dds_p50_us" in row:
+            lines.extend(_px4_dds_rows(rate, row))
     lines.append("")
     sim = results["sim"]
     lines.append("simulation (simulated s per wall s)")

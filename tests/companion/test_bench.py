@@ -44,6 +44,9 @@ LOOP_KEYS = ("p50_us", "p99_us", "max_us", "missed", "cpu_percent", "echo_p50_us
 THRUST_KEYS = ("thrust_p50_us", "thrust_p99_us", "thrust_max_us", "thrust_missed", "thrust_cpu_percent")
 ARDUPILOT_LUA_KEYS = ("ardupilot_lua_p50_us", "ardupilot_lua_p99_us", "ardupilot_lua_max_us", "ardupilot_lua_missed",
                       "ardupilot_lua_cpu_percent", "ardupilot_lua_answered")
+PX4_DDS_RATES = ("100", "400")
+PX4_DDS_KEYS = tuple(f"{prefix}{key}" for prefix in ("px4_139_", "px4_dds_")
+                     for key in ("p50_us", "p99_us", "max_us", "missed", "cpu_percent"))
 SIM_KEYS = ("linear_x_realtime", "rigid_body_x_realtime", "rigid_body_lockstep_x_realtime")
 
 
@@ -415,6 +418,19 @@ def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> 
     assert "added p50 n/a (MAVSDK added none), added CPU n/a (MAVSDK added none)" in table
 
 
+def test_table_prints_the_px4_dds_rows_of_a_rate_that_has_only_them() -> None:
+    results = results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87))
+    results["loop"]["400"] = {"px4_dds_samples": 24000, "px4_139_p50_us": 90.0, "px4_139_p99_us": 200.0,
+                              "px4_139_max_us": 900.0, "px4_139_missed": 0, "px4_139_cpu_percent": 20.0,
+                              "px4_dds_p50_us": 240.5, "px4_dds_p99_us": 610.0, "px4_dds_max_us": 2000.0,
+                              "px4_dds_missed": 3, "px4_dds_cpu_percent": 26.5, "px4_dds_added_p50_us": 150.5,
+                              "px4_dds_added_p99_us": 410.0, "px4_dds_added_cpu_percent": 6.5}
+    table = format_table(results)
+    assert "  400 Hz, px4_hover_fault, 24000 samples" in table
+    assert "    companion run, px4-dds            240      610     2000       3  26.5" in table
+    assert "px4-dds added over #139: p50 150.5 us, p99 410.0 us, CPU 6.5 %" in table
+
+
 @pytest.mark.parametrize("name", list(FEEDBACK_LAWS))
 def test_controller_step_of_every_feedback_law_has_its_figures(name: str) -> None:
     row = bench_controller(name, calls=20)
@@ -454,7 +470,14 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
             value = results["controller"][name][key]
             assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (name, key, value)
 
-    assert set(results["loop"]) == set(RATES)
+    assert set(results["loop"]) == set(RATES) | set(PX4_DDS_RATES)
+    for rate in PX4_DDS_RATES:
+        row = results["loop"][rate]
+        for key in PX4_DDS_KEYS:
+            assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (rate, key, row[key])
+        assert row["px4_dds_samples"] == round(1.5 * int(rate))
+        assert row["px4_dds_missed"] < row["px4_dds_samples"]
+        assert row["px4_dds_added_p99_us"] == row["px4_dds_p99_us"] - row["px4_139_p99_us"]
     for rate in RATES:
         row = results["loop"][rate]
         for key in LOOP_KEYS:
@@ -486,3 +509,16 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         assert math.isfinite(results["sim"][key]) and results["sim"][key] > 0.0
 
     assert results["machine"]["fastcrc_used_by_pymavlink"] is True
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_px4_dds_rows_time_actuator_motors_against_their_samples(tmp_path: Path) -> None:
+    """The px4-dds rows alone, 1 s at each rate: every figure finite, the samples answered (no timing assert)."""
+    for rate in (100, 400):
+        row = latency.bench_px4_dds(rate, 1.0, tmp_path)
+        assert row["px4_dds_samples"] == rate
+        for key in PX4_DDS_KEYS:
+            assert math.isfinite(row[key]), (rate, key, row[key])
+        assert row["px4_dds_missed"] < rate // 10 and row["px4_139_missed"] < rate // 10
+        assert row["px4_dds_p50_us"] <= row["px4_dds_p99_us"] <= row["px4_dds_max_us"]
