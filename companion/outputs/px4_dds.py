@@ -75,6 +75,8 @@ COM_OF_LOSS_T_S = 1.0
 ENGAGE_AFTER_S = 1.2
 ENGAGE_RETRY_S = 1.0
 ENGAGE_TRIES = 5
+#: ActuatorMotors.NUM_CONTROLS.
+MAX_MOTORS = 12
 #: vehicle_odometry comes at most this often from stock PX4 (dds_topics.yaml rate_limit).
 ODOMETRY_MAX_HZ = 100.0
 NAVIGATION_STATE_OFFBOARD = 14
@@ -387,6 +389,9 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Dds:
                           f"by a custom dds_topics.yaml) or a {ODOMETRY_MAX_HZ:g} Hz scenario")
     command_map = scenario.command_map()
     frame = scenario.frame
+    if frame.motor_count > MAX_MOTORS:
+        raise ConfigError(f"output: {Px4Dds.name} drives at most {MAX_MOTORS} motors (ActuatorMotors' controls), "
+                          f"frame '{frame.name}' has {frame.motor_count}")
     if command_map is None or frame.mass_kg is None:
         raise ConfigError(f"frame '{frame.name}': mass_kg is needed to map commands to rotor speeds")
     controller = scenario.controller(design)

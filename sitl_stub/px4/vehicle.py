@@ -81,6 +81,8 @@ __all__ = [
     "Px4VehicleConfig",
 ]
 
+#: ActuatorMotors.NUM_CONTROLS.
+MAX_MOTORS = 12
 NAV_STATE_AUTO_LOITER = 4
 NAV_STATE_OFFBOARD = 14
 NAV_STATE_AUTO_LAND = 18
@@ -221,7 +223,8 @@ class Px4Vehicle:
     Raises
     ------
     ConfigError
-        For a linear-model scenario, a frame without mass, or an altitude that is not positive.
+        For a linear-model scenario, a frame without mass or of more than 12 motors, or an altitude that
+        is not positive.
     """
 
     def __init__(self, scenario: Scenario, config: Px4VehicleConfig) -> None:
@@ -231,6 +234,9 @@ class Px4Vehicle:
         if not (math.isfinite(config.altitude_m) and config.altitude_m > 0.0):
             raise ConfigError(f"altitude_m: expected a number > 0, found {config.altitude_m!r}")
         frame = scenario.frame
+        if frame.motor_count > MAX_MOTORS:
+            raise ConfigError(f"vehicle '{scenario.vehicle}': ActuatorMotors carries {MAX_MOTORS} motors, the frame "
+                              f"has {frame.motor_count}")
         self.scenario = scenario
         self.config = config
         self.command_map = MotorCommandMap.for_frame(frame)  # ConfigError without mass
