@@ -298,8 +298,8 @@ class Service:
         assert self.output_link is not None
         loop = self.loop
         arrival_s = time.monotonic()
-        if loop.output.read_sample(item) is not None:
-            self.samples_arrived += 1
+        if loop.output.owns_actuators and loop.output.read_sample(item) is not None:
+            self.samples_arrived += 1  # the watchdog's due answers (standby ones are no commands)
         commands = loop.handle_input(item, arrival_s, send=self.output_link.send)
         if commands and self.limits.max_steps is not None and loop.counters.commands >= self.limits.max_steps:
             self._end_actuator_stream()

@@ -112,18 +112,20 @@ def test_pilot_switches_and_the_companion_flies_px4_1_16(tmp_path, domain_id, pr
 
 
 @pytest.mark.timeout(180)
-def test_engage_on_1_18_and_the_failsafe_after_a_kill(tmp_path, domain_id, processes):
+@pytest.mark.parametrize("stop", [signal.SIGKILL, signal.SIGTERM], ids=["kill", "term"])
+def test_engage_on_1_18_and_the_failsafe_after_the_companion_stops(tmp_path, domain_id, processes, stop):
     scenario = _scenario(tmp_path, "calm")
     companion, stub = _start(tmp_path, scenario, domain_id, "1.18", "uav3", engage=True)
     try:
         ready = json.loads(processes.wait_for_line(companion, "companion: px4-dds ready", timeout_s=START_S))
         time.sleep(7.0)  # the companion engages and flies through the fault at 5 s
         killed_unix_s = time.time()
-        companion.send_signal(signal.SIGKILL)
+        companion.send_signal(stop)
         summary = _summary(stub)
     finally:
         processes.stop(stub)
-        processes.stop(companion)
+        code = processes.stop(companion)
+    assert code == (-signal.SIGKILL if stop == signal.SIGKILL else 0)
     assert ready["topics"]["vehicle_status"] == "rt/uav3/fmu/out/vehicle_status_v4"
     assert ready["topics"]["setpoints"] == "rt/uav3/companion/attitude_setpoint"
     commands = [(c["source_system"], c["source_component"], c["command"], c["count"])
@@ -132,8 +134,9 @@ def test_engage_on_1_18_and_the_failsafe_after_a_kill(tmp_path, domain_id, proce
     assert summary["heartbeat"]["last_unix_s"] < killed_unix_s + 0.05  # nothing after the kill
     failsafe = [e for e in summary["events"] if e["text"].startswith("failsafe")]
     assert len(failsafe) == 1
-    # COM_OF_LOSS_T is 1 s: measured 1.004-1.013 s from the kill to the failsafe (3 runs); the
-    # contract asks 1.5 s at most.
+    # COM_OF_LOSS_T is 1 s: measured 1.004-1.013 s from SIGKILL to the failsafe (3 runs), 1.015-1.017 s
+    # from SIGTERM (2 runs: the heartbeat ends with the last answer before the shutdown); the contract
+    # asks 1.5 s at most.
     assert 0.9 < failsafe[0]["unix_s"] - killed_unix_s < 1.5
     assert summary["nav_state"] == 18 and summary["failsafe"]  # AUTO_LAND, PX4's own controllers
     assert summary["answered"]["vehicle_odometry"]["share"] < 1.0  # not answered after the kill
