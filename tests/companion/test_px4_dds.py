@@ -8,6 +8,7 @@ two-process flights are test_px4_dds_e2e.py).
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -239,3 +240,27 @@ def test_replay_keys_and_carried_commands():
     assert output.compared(TYPES["offboard_control_mode"](direct_actuator=True)) is None
     sample, first, values = output.motor_commands(motors)
     assert (sample, first) == (123, 0) and values.tolist()[:6] == [0.25] * 6
+
+
+def test_the_service_counts_only_owned_samples_for_its_watchdog():
+    from companion.service import Service
+
+    config = config_from_mapping({"output": "px4-dds", "connect": "udpin://127.0.0.1:0"})
+    service = Service(config, load_scenario("px4_hover_fault"))
+    sent: list[object] = []
+    service.output_link.send = sent.append  # the DDS link's writers are not opened here
+    service.link = SimpleNamespace(send=lambda packet: None, closed=False)  # nor the MAVLink link (STATUSTEXT)
+
+    def odometry(k):
+        stamp = BOOT_US + 10_000 * k
+        return TYPES["vehicle_odometry"](timestamp=stamp, timestamp_sample=stamp, q=[1.0, 0.0, 0.0, 0.0],
+                                         angular_velocity=[0.0, 0.0, 0.0])  # NaN by default: skipped
+
+    for k in range(5):
+        service.on_output_input(odometry(k))
+    assert service.samples_arrived == 0 and len(sent) == 5  # heartbeats, not answers the watchdog waits for
+    service.on_output_input(TYPES["vehicle_status"](arming_state=2, nav_state=14))
+    for k in range(5, 10):
+        service.on_output_input(odometry(k))
+    assert service.samples_arrived == 5 == service.loop.counters.commands
+    assert [type(m).__name__ for m in sent[-3:]] == ["ActuatorMotors", "OffboardControlMode", "VehicleThrustSetpoint"]
