@@ -59,8 +59,12 @@ from .base import float32_bits
 from .px4_actuator_control import Px4ActuatorControl
 
 if TYPE_CHECKING:
+    from ddsio.px4_msgs import MessageTypes
+    from mixers.actuation import MotorCommandMap
+    from mixers.allocation import Allocator
     from mixers.controller import RateController
     from mixers.design import Design
+    from mixers.feedback.base import FeedbackLaw
 
     from ..config import Px4DdsConfig, ServiceConfig
 
@@ -115,14 +119,14 @@ class Px4Dds(Px4ActuatorControl):
     name: ClassVar[str] = "px4-dds"
     operator_message_ids = frozenset({mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET})
 
-    def __init__(self, *, controller: RateController, command_map: Any, mass_kg: float, rate_hz: float,
-                 fallback: Any, types: Any, px4: Px4DdsConfig, max_thrust_N: float,
-                 own_ids: tuple[int, int], px4_ids: tuple[int, int]) -> None:
+    def __init__(self, *, controller: RateController, command_map: MotorCommandMap, mass_kg: float, rate_hz: float,
+                 fallback: tuple[Allocator, FeedbackLaw | None], types: MessageTypes, px4: Px4DdsConfig,
+                 max_thrust_N: float, own_ids: tuple[int, int], px4_ids: tuple[int, int]) -> None:
         super().__init__(controller=controller, command_map=command_map, telemetry="attitude", actuator_group=0,
                          mass_kg=mass_kg, rate_hz=rate_hz, fallback=fallback)
         self.sample_message_id = None  # samples come on the DDS link
         self.px4 = px4
-        self._type = {base: cls for base, (cls, _version) in types.items()}
+        self._type: dict[str, Any] = {base: cls for base, (cls, _version) in types.items()}
         self._rates_type = self._type[px4.rates_topic]
         self._max_thrust_N = max_thrust_N
         self._own_ids, self._px4_ids = own_ids, px4_ids
