@@ -243,7 +243,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from .replay import replay_log
 
     config = _service_config(args)
-    report = replay_log(args.log, config, load_scenario(config.scenario))
+    report = replay_log(args.log, config, load_scenario(config.scenario), tlog=args.tlog)
     if args.json:
         _print_json(report.as_dict())
     else:
@@ -442,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
                         help="output to recompute when the log does not name one (a log the companion wrote "
                              "names its output at the start)")
+    replay.add_argument("--tlog", metavar="RUN.tlog",
+                        help="with a DDS record: the same run's .tlog, for the setpoints that came over MAVLink")
     replay.add_argument("--json", action="store_true", help="print the report as JSON")
     replay.set_defaults(func=cmd_replay)
 

@@ -7,15 +7,17 @@ names in :meth:`~companion.outputs.base.AutopilotOutput.compared` (SET_ACTUATOR_
 ``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``, ActuatorMotors and
 VehicleThrustSetpoint for ``px4-dds``) must equal the recorded one bit for bit (the float32 wire
 values), matched by key (the sample time each answers, plus the group, the table's sequence number
-or the topic). A .tlog names its output in its first STATUSTEXT; a DDS record is px4-dds's. On a
+or the topic). A .tlog names its output in its first STATUSTEXT; a DDS record is px4-dds's, and the
+same run's .tlog beside it brings what came over MAVLink (operators' setpoints). On a
 foreign log (e.g. a real ArduCopter flight) there is nothing to compare: the report gives counts,
 gaps in the rate samples and what the companion would have commanded.
 """
 
 from __future__ import annotations
 
+import heapq
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +33,7 @@ from mixers.scenario import Scenario
 from .config import ServiceConfig
 from .loop import STREAM_END_TEXT, ControlLoop, build_loop
 from .outputs import LOG_DDS_RECORD, LOG_TLOG, OUTPUT_NAMES, OUTPUTS
-from .outputs.base import OUTPUT_TEXT_PREFIX, AutopilotOutput
+from .outputs.base import OUTPUT_TEXT_PREFIX
 
 _STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 #: First bytes of a DDS record file (ddsio.record.MAGIC; not imported: the base install has no ddsio).
@@ -128,37 +130,56 @@ def _dds_records(path: str | Path, release: str) -> Iterator[Record]:
         yield record.time_us * 1e-6, sample, record.direction == "out", record.topic
 
 
-def replay_log(path: str | Path, config: ServiceConfig, scenario: Scenario) -> ReplayReport:
+def replay_log(path: str | Path, config: ServiceConfig, scenario: Scenario,
+               tlog: str | Path | None = None) -> ReplayReport:
     """Replay ``path`` (a .tlog or a DDS record) through a fresh controller built from ``config`` and
-    ``scenario``; the output is the one the log was recorded with (:func:`_output_of`).
+    ``scenario``; the output is the one the log was recorded with (:func:`_output_of`). With a DDS
+    record, ``tlog`` is the same run's .tlog: what came over MAVLink (operators' attitude setpoints)
+    joins the DDS samples in the order the two files' stamps give (one clock, stamped on arrival in
+    one thread, before each was handled).
 
     Raises
     ------
     ConfigError
         The log names an output this version does not know, or is of a kind the configured output
-        does not write while several others do.
+        does not write while several others do; a ``tlog`` beside a .tlog.
     """
     kind = log_kind(path)
+    if tlog is not None and kind != LOG_DDS_RECORD:
+        raise ConfigError(f"--tlog {tlog}: only beside a DDS record; {path} is a .tlog itself")
     config = config.replace(output=_output_of(path, kind, config))
     codec = MavlinkCodec(config.system_id or 1, config.component_id, dialect="ardupilotmega")
     loop, _ = build_loop(config, scenario, codec.mav)
-    if kind == LOG_DDS_RECORD:
-        records = _dds_records(path, config.px4_dds.release)
-        return _replay(records, loop, scenario, config, loop.handle_input, _own_sample_time(loop.output))
-    return _replay(_tlog_records(path, config.component_id), loop, scenario, config, loop.handle,
-                   loop.sample_time_s)
+    if kind == LOG_TLOG:
+        return _replay(_tlog_records(path, config.component_id), loop, scenario, config, loop.handle,
+                       loop.sample_time_s)
+    records = _dds_records(path, config.px4_dds.release)
+    if tlog is not None:
+        records = heapq.merge(records, _tlog_records(tlog, config.component_id), key=lambda record: record[0])
+    return _replay(records, loop, scenario, config, _feed_either(loop), _either_sample_time(loop))
 
 
+def _feed_either(loop: ControlLoop) -> Callable[[Any, float], list[Any]]:
+    """MAVLink messages to :meth:`ControlLoop.handle`, the output's own link's to :meth:`ControlLoop.handle_input`."""
+    def feed(item: Any, arrival_s: float) -> list[Any]:
+        if isinstance(item, mavlink.MAVLink_message):
+            return loop.handle(item, arrival_s)
+        return loop.handle_input(item, arrival_s)
 
-def _own_sample_time(output: AutopilotOutput) -> Callable[[Any], float | None]:
+    return feed
+
+
+def _either_sample_time(loop: ControlLoop) -> Callable[[Any], float | None]:
     def sample_time_s(item: Any) -> float | None:
-        sample = output.read_sample(item)
+        if isinstance(item, mavlink.MAVLink_message):
+            return loop.sample_time_s(item)
+        sample = loop.output.read_sample(item)
         return None if sample is None else sample[0]
 
     return sample_time_s
 
 
-def _replay(records: Iterator[Record], loop: ControlLoop, scenario: Scenario, config: ServiceConfig,
+def _replay(records: Iterable[Record], loop: ControlLoop, scenario: Scenario, config: ServiceConfig,
             feed: Callable[[Any, float], list[Any]], sample_time: Callable[[Any], float | None]) -> ReplayReport:
     output = loop.output
     report = ReplayReport(output=output.name)

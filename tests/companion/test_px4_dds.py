@@ -264,3 +264,59 @@ def test_the_service_counts_only_owned_samples_for_its_watchdog():
         service.on_output_input(odometry(k))
     assert service.samples_arrived == 5 == service.loop.counters.commands
     assert [type(m).__name__ for m in sent[-3:]] == ["ActuatorMotors", "OffboardControlMode", "VehicleThrustSetpoint"]
+
+
+def test_replay_of_a_record_with_its_tlog_reproduces_a_run_flown_from_mavlink_setpoints(tmp_path):
+    """What the service writes: DDS samples to the record, MAVLink to the .tlog, one clock; the record
+    alone lacks the operator's setpoints, with the .tlog merged in every command comes back bit for bit."""
+    from companion.replay import replay_log
+    from ddsio import DdsRecorder
+    from ddsio.px4_msgs import dds_type_name
+    from ddsio.topics import topic_name
+    from mavio.tlog import TlogWriter
+
+    bench = Bench(planner=False)
+    px4 = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    clock = [1_800_000_000_000_000]
+
+    def stamp() -> int:
+        clock[0] += 37
+        return clock[0]
+
+    versions = {base: version for base, (_, version) in message_types(RELEASE).items()}
+    with DdsRecorder(tmp_path / "run.ddsrec") as record, TlogWriter(tmp_path / "run.tlog") as tlog:
+
+        def dds(direction: str, sample: object) -> None:
+            base = next(base for base, cls in TYPES.items() if type(sample) is cls and base != "vehicle_attitude")
+            record.write(direction, topic_name(base, versions[base]), dds_type_name(type(sample)),
+                         sample.serialize(), stamp())
+
+        def mav(sender: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> None:
+            packet = msg.pack(sender)
+            tlog.write(packet, stamp())
+            bench.loop.handle(sender.decode(bytearray(packet)), clock[0] * 1e-6)
+
+        mav(px4, px4.heartbeat_encode(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 4))
+        original_feed = bench.feed
+
+        def recorded_feed(sample: object) -> list[object]:
+            dds("in", sample)
+            answers = original_feed(type(sample).deserialize(sample.serialize()))  # float32, as DDS hands it over
+            for answer in answers:
+                dds("out", answer)
+            return answers
+
+        bench.feed = recorded_feed
+        for second in range(4):
+            bench.fly(0.5)
+            thrust = 0.44 + 0.01 * second  # the operator's setpoints, over MAVLink only
+            mav(gcs, gcs.set_attitude_target_encode(0, 1, 191, 0, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust))
+            bench.fly(0.5)
+    config = bench.config
+    alone = replay_log(tmp_path / "run.ddsrec", config, bench.scenario)
+    merged = replay_log(tmp_path / "run.ddsrec", config, bench.scenario, tlog=tmp_path / "run.tlog")
+    assert merged.mismatches == 0 and merged.commands_compared == merged.commands_recorded > 400
+    assert alone.mismatches > 0  # the record alone flies the hover thrust where the operator asked for more
+    with pytest.raises(ConfigError, match=r"--tlog .*: only beside a DDS record"):
+        replay_log(tmp_path / "run.tlog", config, bench.scenario, tlog=tmp_path / "run.tlog")
