@@ -10,7 +10,9 @@ wake ~0.6 ms late). Periodic tasks in one TaskGroup:
 - ``supervise``  STATUSTEXT for loop events, theta_hat checkpoints, the health file and
   the systemd watchdog; it sleeps until the next of those is due (at most
   :data:`SUPERVISE_MAX_SLEEP_S`), not every control period: at 1 kHz a wake per period
-  cost as much as the control step.
+  cost as much as the control step;
+- ``output link``  the output's own link to the autopilot when it has one (px4-dds: DDS,
+  :mod:`companion.dds_link`), whose inputs come to :meth:`Service.on_output_input`.
 
 Stale telemetry is caught by a timer armed for the moment the loop would go stale
 (:attr:`companion.loop.ControlLoop.stale_deadline_s`) and moved on when it fires early;
