@@ -140,25 +140,72 @@ class AttitudeController:
         self._gain = gains.proportional.astype(float).copy()
         if self._yaw_weight > 1e-4:
             self._gain[2] /= self._yaw_weight
+        self._gain_list = self._gain.tolist()
+        self._limit_list = gains.rate_limit_rad_s.astype(float).tolist()
 
     def rate_setpoint(self, q: np.ndarray, q_d: np.ndarray, yaw_rate_rad_s: float = 0.0) -> np.ndarray:
         """Body-rate setpoint (rad/s, (3,)) steering attitude ``q`` to ``q_d`` (unit, scalar first, body -> NED),
-        with the yaw-rate feed-forward ``yaw_rate_rad_s`` (NED down axis)."""
-        q = np.asarray(q, dtype=float)
-        q_d = np.asarray(q_d, dtype=float) / np.linalg.norm(q_d)
-        e_z, e_z_d = thrust_axis(q), thrust_axis(q_d)
-        q_red = rotation_between(e_z, e_z_d)
+        with the yaw-rate feed-forward ``yaw_rate_rad_s`` (NED down axis).
+
+        The law of the module docstring on Python floats: a companion runs it once per rate sample
+        before its motor command leaves, and numpy's per-call cost on 3- and 4-vectors was most of it.
+        """
+        a, b, c, d = (float(v) for v in q)
+        w, x, y, z = (float(v) for v in q_d)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        qd = (w / n, x / n, y / n, z / n)
+        e_z, e_z_d = _axis((a, b, c, d)), _axis(qd)
+        q_red = _rotation_between(e_z, e_z_d)
         if abs(q_red[1]) > 1.0 - 1e-5 or abs(q_red[2]) > 1.0 - 1e-5:
-            q_red = q_d  # thrust axes opposite: full attitude control generates no yaw input anyway
+            q_red = qd  # thrust axes opposite: full attitude control generates no yaw input anyway
         else:
-            q_red = quaternion_multiply(q_red, q)
-        q_mix = canonical(quaternion_multiply(quaternion_inverse(q_red), q_d))
+            q_red = _mul(q_red, (a, b, c, d))
+        q_mix = _canonical(_mul(_inverse(q_red), qd))
         w0, w3 = min(max(q_mix[0], -1.0), 1.0), min(max(q_mix[3], -1.0), 1.0)
         weight = self._yaw_weight
-        q_d = quaternion_multiply(q_red, np.array([math.cos(weight * math.acos(w0)), 0.0, 0.0,
-                                                   math.sin(weight * math.asin(w3))]))
-        q_e = canonical(quaternion_multiply(quaternion_inverse(q), q_d))
-        rates = 2.0 * q_e[1:] * self._gain
+        q_d_weighted = _mul(q_red, (math.cos(weight * math.acos(w0)), 0.0, 0.0, math.sin(weight * math.asin(w3))))
+        q_e = _canonical(_mul((a, -b, -c, -d), q_d_weighted))
+        gain, limit = self._gain_list, self._limit_list
+        rates = [2.0 * q_e[i + 1] * gain[i] for i in range(3)]
         if math.isfinite(yaw_rate_rad_s):
-            rates += thrust_axis(quaternion_inverse(q)) * yaw_rate_rad_s
-        return np.clip(rates, -self.gains.rate_limit_rad_s, self.gains.rate_limit_rad_s)
+            feed = _axis((a, -b, -c, -d))
+            rates = [rates[i] + feed[i] * yaw_rate_rad_s for i in range(3)]
+        return np.array([min(max(rates[i], -limit[i]), limit[i]) for i in range(3)])
+
+
+Quaternion = tuple[float, float, float, float]
+
+
+def _mul(p: tuple[float, ...], r: tuple[float, ...]) -> Quaternion:
+    """:func:`quaternion_multiply` on floats."""
+    a0, a1, a2, a3 = p
+    b0, b1, b2, b3 = r
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+def _inverse(q: tuple[float, ...]) -> Quaternion:
+    return q[0], -q[1], -q[2], -q[3]
+
+
+def _canonical(q: Quaternion) -> Quaternion:
+    return (-q[0], -q[1], -q[2], -q[3]) if q[0] < 0.0 else q
+
+
+def _axis(q: tuple[float, ...]) -> tuple[float, float, float]:
+    """:func:`thrust_axis` on floats."""
+    a, b, c, d = q
+    return 2.0 * (a * c + b * d), 2.0 * (c * d - a * b), a * a - b * b - c * c + d * d
+
+
+def _rotation_between(u: tuple[float, float, float], v: tuple[float, float, float],
+                      eps: float = 1e-5) -> Quaternion:
+    """:func:`rotation_between` on floats."""
+    cross = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+    dot = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    if math.sqrt(cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2) < eps and dot < 0.0:
+        q = rotation_between(np.array(u), np.array(v), eps)  # opposite vectors: rare, the general form
+        return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    w = dot + math.sqrt((u[0] ** 2 + u[1] ** 2 + u[2] ** 2) * (v[0] ** 2 + v[1] ** 2 + v[2] ** 2))
+    norm = math.sqrt(w * w + cross[0] ** 2 + cross[1] ** 2 + cross[2] ** 2)
+    return w / norm, cross[0] / norm, cross[1] / norm, cross[2] / norm
