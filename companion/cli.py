@@ -323,7 +323,7 @@ def _demo_ardupilot(args: argparse.Namespace) -> int:
         raise ConfigError("--trajectory and --plot are for --autopilot px4; the ArduPilot demo writes tlogs")
     try:
         result = run_ardupilot_demo(args.scenario or DEFAULT_ARDUPILOT_SCENARIO,
-                                    tlog=Path(args.tlog) if args.tlog else None, speedup=args.speedup or 4.0)
+                                    tlog=Path(args.tlog) if args.tlog else None, speedup=args.speedup)
     except DemoError as exc:
         print(f"companion: demo failed: {exc}", file=sys.stderr)
         return 1
@@ -343,14 +343,14 @@ def _demo_ardupilot(args: argparse.Namespace) -> int:
 
 def _demo_px4(args: argparse.Namespace) -> int:
     from .demo import DemoError
-    from .px4_demo import DEFAULT_PX4_SCENARIO, PX4_DEMO_SPEEDUP, PX4_RUNS, run_px4_demo
+    from .px4_demo import DEFAULT_PX4_SCENARIO, PX4_RUNS, run_px4_demo
 
     if args.trajectory or args.plot or args.tlog:
         raise ConfigError("--trajectory, --plot and --tlog are for --autopilot px4-1.13; the PX4 demo writes DDS "
                           "records (--record)")
     try:
         result = run_px4_demo(args.scenario or DEFAULT_PX4_SCENARIO, record=Path(args.record) if args.record else None,
-                              speedup=args.speedup or PX4_DEMO_SPEEDUP)
+                              speedup=args.speedup)
     except DemoError as exc:
         print(f"companion: demo failed: {exc}", file=sys.stderr)
         return 1
@@ -455,9 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
                            "runs (adapted, nominal, oracle)")
     demo.add_argument("--scenario", metavar="SCENARIO",
                       help="default: paper (px4-1.13), px4_hover_fault (px4), ardupilot_hex_fault (ardupilot)")
-    demo.add_argument("--speedup", type=_positive(float), metavar="X",
-                      help="px4, ardupilot: simulated seconds per wall second of the personality (default: 2 for "
-                           "px4, whose answers must come within the period; 4 for ardupilot)")
+    demo.add_argument("--speedup", type=_positive(float), default=4.0, metavar="X",
+                      help="px4, ardupilot: simulated seconds per wall second of the personality (default 4; px4: "
+                           "at most, its adapted run in lockstep)")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
     demo.add_argument("--trajectory", metavar="OUT.csv", help="t, x_i, xr_i, u_i per step")
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")

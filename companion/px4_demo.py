@@ -4,10 +4,16 @@ Three runs of ``sitl-stub --autopilot px4`` (hovering at 10 m, the user's planne
 personality's altitude hold, ``--planner-hz``) on a DDS domain of their own, on loopback:
 
 - ``adapted``: ``companion run --output px4-dds`` flies attitude and thrust; the personality's pilot
-  switches to offboard once the heartbeat has run (``--pilot-offboard``), before the fault;
+  switches to offboard once the heartbeat has run (``--pilot-offboard``), before the fault; in
+  lockstep (``--lockstep``: each step waits for the answer to the last sample, so the machine's load
+  does not add delay to the loop);
 - ``px4``: no companion, PX4's own controllers fly it (what the pilot would get without it);
 - ``oracle``: no companion, PX4's own controllers allocating with the true effectiveness
   (``--oracle``: the best any allocation could do behind PX4's loops).
+
+Without the lockstep an answer later than the period adds a period of delay to the loop: at speedup
+4 the adapted run's RMS rate before the fault was 0.570 rad/s against 0.124 at 1 and 2, and on a
+machine at load 6 a speedup of 2 tipped the vehicle 58 deg (docs/px4_dds.md section 10).
 
 Each reports the personality's figures around the scenario's first fault (RMS of the body-rate norm
 before and after it, the largest tilt and altitude error after it) and a DDS record of its samples
@@ -37,10 +43,6 @@ DEFAULT_PX4_SCENARIO = "px4_hover_fault"
 #: The runs: (name, companion flies, the personality allocates with the true effectiveness).
 PX4_RUNS = (("adapted", True, False), ("px4", False, False), ("oracle", False, True))
 PX4_RELEASE = "1.16"
-#: Default speedup: at 4 the companion's answers came more than a control period (2.5 ms) late often
-#: enough to double the delay in the loop (the adapted run's RMS rate before the fault 0.570 rad/s,
-#: against 0.124 at 1 and 2; docs/px4_dds.md section 10).
-PX4_DEMO_SPEEDUP = 2.0
 PLANNER_HZ = 50.0
 _START_TIMEOUT_S = 30.0
 _FIGURES = ("rms_before_fault_rad_s", "rms_after_fault_rad_s", "max_tilt_after_fault_deg",
@@ -71,7 +73,7 @@ def _run(*, scenario_path: Path, companion: bool, oracle: bool, record: Path, fo
                 str(scenario_path), "--release", PX4_RELEASE, "--domain-id", str(domain_id), "--loopback",
                 "--planner-hz", repr(PLANNER_HZ), "--speedup", repr(speedup), "--duration", repr(duration_s)]
     if companion:
-        stub_cmd.append("--pilot-offboard")
+        stub_cmd += ["--pilot-offboard", "--lockstep"]
     else:
         stub_cmd += ["--record", str(record)]
     if oracle:

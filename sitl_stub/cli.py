@@ -65,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
                              f"(default {DEFAULT_CONNECT})")
     parser.add_argument("--lockstep", action="store_true", default=None,
                         help="advance one control period per actuator command and answer with the new "
-                             "ATTITUDE at once (default: real time, one period per period of wall clock)")
+                             "ATTITUDE at once (default: real time, one period per period of wall clock); "
+                             "px4: while the companion flies, wait up to 0.1 s for the ActuatorMotors answering "
+                             "each rate sample before the next step")
     parser.add_argument("--duration", type=_duration, metavar="S",
                         help="stop after S seconds: simulated seconds with --lockstep, wall seconds in "
                              "real time (default: run until SIGINT/SIGTERM)")

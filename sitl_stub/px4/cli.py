@@ -31,14 +31,15 @@ __all__ = ["DEFAULT_SCENARIO", "add_arguments", "run"]
 #: ``python -m sitl_stub.px4`` flies this when given no scenario.
 DEFAULT_SCENARIO = "px4_hover_fault"
 #: Options of the default (#139) vehicle that mean nothing to this personality (it speaks DDS, not MAVLink).
-_FOREIGN_OPTIONS = ("lockstep", "telemetry_hz", "highres_imu", "start_disarmed", "signing_key", "scripts_dir",
+_FOREIGN_OPTIONS = ("telemetry_hz", "highres_imu", "start_disarmed", "signing_key", "scripts_dir",
                     "param")
 _RATE_OPTIONS = {"vehicle_odometry": 100.0, "vehicle_attitude": 50.0, "vehicle_status": 5.0,
                  "vehicle_local_position": 50.0, "vehicle_angular_velocity": 0.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options only ``--autopilot px4`` reads (``--speedup``, ``--oracle`` and ``--duration`` are shared)."""
+    """The options only ``--autopilot px4`` reads (``--speedup``, ``--oracle``, ``--lockstep`` and ``--duration``
+    are shared)."""
     group = parser.add_argument_group("PX4 personality over uXRCE-DDS (--autopilot px4)")
     group.add_argument("--release", default="1.16", help="PX4 release whose messages to speak: 1.15, 1.16 "
                                                          "(default), 1.17 or 1.18")
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                                                         oracle=args.oracle, pilot_offboard=args.pilot_offboard))
         config = PeerConfig(release=args.release, domain_id=args.domain_id, namespace=args.namespace,
                             rates_hz={base: getattr(args, base) for base in _RATE_OPTIONS}, speedup=args.speedup,
-                            planner_hz=args.planner_hz)
+                            planner_hz=args.planner_hz, lockstep=bool(args.lockstep))
         config.check(scenario.rate_hz)
         DdsLink(domain_id=config.domain_id, namespace=config.namespace, release=config.release)  # checks only
         if args.record:

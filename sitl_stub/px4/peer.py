@@ -55,6 +55,8 @@ DEFAULT_RATES_HZ: Mapping[str, float] = MappingProxyType({
 #: The companion's setpoint topic after ``rt/`` and the namespace (companion.outputs.px4_dds).
 SETPOINT_TOPIC = "companion/attitude_setpoint"
 _RATES_TOPICS = ("vehicle_odometry", "vehicle_angular_velocity")
+#: With ``lockstep``, the longest wait for an answer (wall s); then the vehicle steps on without it.
+LOCKSTEP_TIMEOUT_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,9 +75,13 @@ class PeerConfig:
         Publication rate per ``fmu/out`` base topic (Hz; at most the control rate); 0 leaves it out
         (default :data:`DEFAULT_RATES_HZ`).
     speedup : float
-        Simulated seconds per wall second.
+        Simulated seconds per wall second (at most, with ``lockstep``).
     planner_hz : float
         Rate of the stand-in planner's setpoints (0: no planner).
+    lockstep : bool
+        While the companion flies, wait (at most :data:`LOCKSTEP_TIMEOUT_S`) for the ActuatorMotors that
+        answers each rate sample before the next step: the loop's timing of a machine with time to spare
+        whatever the load (PX4 itself never waits).
     """
 
     release: str
@@ -84,6 +90,7 @@ class PeerConfig:
     rates_hz: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
     speedup: float = 1.0
     planner_hz: float = 0.0
+    lockstep: bool = False
 
     def check(self, control_rate_hz: float) -> None:
         """Raise :class:`DdsConfigError` naming the first rate that does not fit ``control_rate_hz``."""
@@ -156,6 +163,9 @@ class Px4Peer:
         self.commands: Counter[tuple[int, int, int]] = Counter()  # (source system, source component, command)
         self.nan_controls = 0
         self._status_key: tuple[int, int, bool] | None = None
+        self._awaiting: int | None = None  # lockstep: the stamp of the sample whose answer the next step waits for
+        self._answer = asyncio.Event()
+        self.lockstep_timeouts = 0
 
     def topics(self) -> dict[str, str]:
         """DDS topic name per base topic, as published and subscribed."""
@@ -183,6 +193,8 @@ class Px4Peer:
             for text in vehicle.step():
                 self.events.append((time.time(), vehicle.time_s, text))
             self._publish()
+            if self._awaiting is not None:
+                await self._wait_for_answer(stop)
             next_s += period_wall_s
             now = time.monotonic()
             if now - next_s > period_wall_s:
@@ -191,6 +203,15 @@ class Px4Peer:
                 await asyncio.wait_for(stop.wait(), max(0.0, next_s - now))
             except TimeoutError:
                 pass
+
+    async def _wait_for_answer(self, stop: asyncio.Event) -> None:
+        waits = [asyncio.ensure_future(self._answer.wait()), asyncio.ensure_future(stop.wait())]
+        done, pending = await asyncio.wait(waits, timeout=LOCKSTEP_TIMEOUT_S, return_when=asyncio.FIRST_COMPLETED)
+        for task in pending:
+            task.cancel()
+        if not done:
+            self.lockstep_timeouts += 1
+        self._awaiting = None
 
     def _publish(self) -> None:
         vehicle = self.vehicle
@@ -205,6 +226,9 @@ class Px4Peer:
             self.counts[base] += 1
             if base in self._published and vehicle.companion_flies:
                 self._published[base].add(stamp)
+                if self._config.lockstep:
+                    self._awaiting = stamp
+                    self._answer.clear()
         self._status_key = status_key
         if self._planner is not None and step % self._planner_every == 0 and not vehicle.frozen:
             q_d, thrust = self._planner.setpoint(float(vehicle.position_m[2]), float(vehicle.velocity_m_s[2]),
@@ -242,6 +266,8 @@ class Px4Peer:
     def _on_motors(self, sample: ActuatorMotors) -> None:
         self.last_motors = sample
         self._answered.add(sample.timestamp_sample)
+        if sample.timestamp_sample == self._awaiting:
+            self._answer.set()
         self.nan_controls += sum(1 for c in sample.control[:self.vehicle.motor_count] if math.isnan(c))
         self.vehicle.motors(sample.control)
 
@@ -289,6 +315,7 @@ class Px4Peer:
             "vehicle_commands": [{"source_system": s, "source_component": c, "command": cmd, "count": n}
                                  for (s, c, cmd), n in sorted(self.commands.items())],
             "out_of_range_controls": vehicle.out_of_range_controls, "nan_controls": self.nan_controls,
+            "lockstep_timeouts": self.lockstep_timeouts,
             "events": [{"unix_s": wall, "time_s": sim, "text": text} for wall, sim, text in self.events],
             "flight": vehicle.statistics.as_dict(), "position_m": vehicle.position_m.tolist(),
             "offboard_at_s": vehicle.events.offboard_s, "failsafe_at_s": vehicle.events.failsafe_s,

@@ -154,8 +154,8 @@ def test_demo_holds_altitude_and_level_after_the_fault_and_replays_bit_for_bit(t
     for run in (adapted, px4, oracle):
         assert set(run) >= {"rms_before_fault_rad_s", "rms_after_fault_rad_s", "max_tilt_after_fault_deg",
                             "max_altitude_error_after_fault_m"}
-    # outdoor_hover, motor 1 at 65 % from 5 s, speedup 2. Measured: the companion 0.93 deg and 0.113 m
-    # (3 runs: 0.926-0.929 deg, 0.1127-0.1128 m); PX4's own controllers 5.69 deg, 0.109 m; the oracle
+    # outdoor_hover, motor 1 at 65 % from 5 s, the adapted run in lockstep. Measured (3 runs at load 7-8):
+    # the companion 0.92-0.94 deg and 0.110-0.113 m; PX4's own controllers 5.69 deg, 0.109 m; the oracle
     # behind PX4's loops 2.63 deg, 0.002 m. The contract: under 2 deg and within 0.3 m with the companion.
     assert adapted["max_tilt_after_fault_deg"] < 2.0 and adapted["max_altitude_error_after_fault_m"] < 0.3
     assert adapted["max_tilt_after_fault_deg"] < px4["max_tilt_after_fault_deg"]

@@ -83,7 +83,7 @@ def test_bad_rates_are_named():
     (["--release", "1.16", "--domain-id", "300"], "domain_id 300"),
     (["--release", "1.16", "--odometry-hz", "-1"], "rates_hz['vehicle_odometry'] = -1.0"),
     (["--altitude-m", "0"], "altitude_m: expected a number > 0, found 0.0"),
-    (["--lockstep"], "--lockstep is not supported with --autopilot px4"),
+    (["--highres-imu"], "--highres-imu is not supported with --autopilot px4"),
     (["--scenario", "paper"], "the PX4 personality flies the rigid body, found model linear"),
 ])
 def test_command_line_errors_exit_2_with_one_line(argv, message, capsys):
