@@ -45,10 +45,11 @@ wrong by a factor of ten on any change of command.
    the trim moves into the allocation within 4 s and ``EFF_1`` reads the true 0.650).
 4. *Dead zone from the noise measured online*: ``y'_i = sign(y_i) max(|y_i| - d_i, 0)`` with
    ``d_i = kappa sigma_i g_F / B_ii``, where ``sigma_i`` is estimated from the second differences of
-   ``eps`` (white noise gives ``E[(Delta eps)^2] = 6 sigma^2``; smooth motion adds little), and
+   ``eps`` (white noise gives ``E[(Delta eps)^2] = 6 sigma^2``; smooth motion adds little; their mean over the
+   first ``noise_time_s``, an EWMA over ``noise_time_s`` after that), and
    ``g_F = ||Delta f||_2`` is the gain of F on differenced white noise (computed from F's impulse
    response). Noise alone moves theta_hat only on the ``2 Phi(-kappa)`` of steps where it exceeds
-   kappa sigma (0.27 % at kappa = 3), and then by at most its excess.
+   kappa sigma on an axis (0.27 % at kappa = 3), and then by at most its excess.
    The moment columns also leak towards 0 (``(1 - l)`` per step, time constant ``leak_time_s``).
 5. *Instrument for the moment columns*: ``zeta = F z_a`` with ``z(k) = [D B^-1 (x_d(k+1) - x_d(k)); s T]``,
    the virtual input the desired response alone asks for (the controller supplies it,
@@ -57,8 +58,11 @@ wrong by a factor of ten on any change of command.
    thrust entry is the regressor's. In hover the moment instrument is 0 and the moment columns only leak:
    learning them from the noise-driven commands diverged (INDI at 1 deg/s: theta_hat 1e6 within 7 s,
    attitude lost).
-6. *Settling*: after a (re)start (the first sample, a gap, a saturated step), no update for three filter
-   delays, while the filters' start transient lasts.
+6. *Settling*: after a (re)start (the first sample, a gap, a saturated step), no update while the filters'
+   start transient lasts: three filter delays, and until the noise of the first sample (``sqrt(2) sigma`` in
+   ``eps``, which the steady-state start holds and which fades as ``1 - s(k)``, s F's step response) is below
+   the filtered noise ``g_F sigma`` (at 4 Hz: 110 steps at 400 Hz, 4.9 delays; 375 at 1 kHz; the three
+   delays below 100 Hz).
 
 Guarantees (noise-free, constant theta_hat over the filter's memory, ``0 < Lambda <= I``, the
 instrument equal to the regressor — always true of the thrust column, true of the moment columns when the
@@ -322,6 +326,14 @@ class ButterworthFilter:
         """The filter's state arrays (for a caller that must undo a step for some members)."""
         return self._z0, self._z1, self._started
 
+    def start_transient_steps(self, tolerance: float, steps: int = 1 << 16) -> int:
+        """Steps after a start until what the start holds of its first sample stays within ``tolerance`` of it: the
+        first k with ``|1 - s(j)| <= tolerance`` for every j >= k, s the step response (the start at steady state on
+        x(0) gives ``x(0) + F(x - x(0))``, so an error in x(0) fades as ``1 - s(k)``)."""
+        step = scipy.signal.lfilter(self._b, self._a, np.ones(steps))
+        outside = np.flatnonzero(np.abs(1.0 - step) > tolerance)
+        return 0 if outside.size == 0 else int(outside[-1]) + 1
+
     def noise_gain_of_differences(self, steps: int = 4096) -> float:
         """``||Delta f||_2``: the RMS output for white unit input differenced once (``n(k+1) - n(k)``)."""
         impulse = scipy.signal.lfilter(self._b, self._a, np.r_[1.0, np.zeros(steps)])
@@ -361,8 +373,8 @@ class Filtered:
         self._eps_filter = ButterworthFilter(options.cutoff_hz, rate_hz, (*shape, n))
         self._v_filter = ButterworthFilter(options.cutoff_hz, rate_hz, (*shape, n_v))
         # Dead zone per axis in moment units, per unit of noise sigma (rad/s): kappa g_F / B_ii.
-        self._dead_per_sigma = (options.dead_zone_sigmas * self._eps_filter.noise_gain_of_differences()
-                                / np.abs(np.diag(B)))
+        noise_gain = self._eps_filter.noise_gain_of_differences()
+        self._dead_per_sigma = options.dead_zone_sigmas * noise_gain / np.abs(np.diag(B))
         self._noise_alpha = 1.0 - math.exp(-options.period_s / options.noise_time_s)
         self._v_lagged = np.zeros((*shape, n_v))
         self._v_average = np.zeros((*shape, n_v))
@@ -372,14 +384,18 @@ class Filtered:
         self._eps_lagged = np.zeros((*shape, n))
         self._eps_last = np.zeros((*shape, n))
         self._noise_var = np.zeros((*shape, n))
+        self._noise_samples = np.zeros(shape, dtype=np.int64)
         self._have_last = np.zeros(shape, dtype=bool)
         self._lag_started = np.zeros(shape, dtype=bool)
         self._y = np.zeros((*shape, n))
         self._power = np.zeros((*shape, n_v))
         self._scale = np.zeros((*shape, n_v))
         self._power_started = np.zeros(shape, dtype=bool)
-        # Steps after a (re)start without an update: the filters' start transient (3 group delays).
-        self._settle_steps = max(1, round(3.0 * butterworth_delay_s(options.cutoff_hz) / options.period_s))
+        # Steps after a (re)start without an update: the filters' start transient, 3 group delays, and until the
+        # noise of the first sample (sqrt(2) sigma in eps, held by the steady-state start) has faded below the
+        # filtered noise g_F sigma that the dead zone is set against (item 6).
+        self._settle_steps = max(1, round(3.0 * butterworth_delay_s(options.cutoff_hz) / options.period_s),
+                                 self._eps_filter.start_transient_steps(noise_gain / math.sqrt(2.0)))
         self._settling = np.full(shape, self._settle_steps, dtype=np.int64)
         self._row = np.empty((*shape, l))
         self._rank1 = np.empty((*shape, l, n_v))
@@ -409,7 +425,8 @@ class Filtered:
         """Every per-member state of the law (not theta_hat)."""
         filters = (self._eps_filter, self._v_filter, self._z_filter)
         return [*(array for f in filters for array in f.states()), self._v_lagged, self._z_lagged, self._eps_last,
-                self._noise_var, self._have_last, self._lag_started, self._power, self._power_started, self._settling]
+                self._noise_var, self._noise_samples, self._have_last, self._lag_started, self._power,
+                self._power_started, self._settling]
 
     def _update(self, theta: np.ndarray, eps: np.ndarray, v: np.ndarray, where: np.ndarray | None,
                 instrument: np.ndarray | None) -> None:
@@ -480,10 +497,14 @@ class Filtered:
         return average
 
     def _estimate_noise(self, eps: np.ndarray, where: np.ndarray | None) -> None:
-        """EWMA of ``(Delta eps)^2 / 6``: the white-noise variance per axis (module docstring, item 4)."""
+        """EWMA of ``(Delta eps)^2 / 6``: the white-noise variance per axis (module docstring, item 4), the plain
+        mean of the samples until there are ``1 / alpha`` of them (an EWMA from 0 would leave the dead zone too
+        narrow for the first ``noise_time_s``)."""
         difference = eps - self._eps_last
         valid = self._have_last if where is None else self._have_last & where
-        step = self._noise_alpha * (difference * difference / 6.0 - self._noise_var)
+        self._noise_samples += valid
+        weight = np.maximum(self._noise_alpha, 1.0 / np.maximum(self._noise_samples, 1))
+        step = weight[..., None] * (difference * difference / 6.0 - self._noise_var)
         self._noise_var += np.where(valid[..., None], step, 0.0)
         self._have_last[...] = True
         self._eps_last[...] = eps
