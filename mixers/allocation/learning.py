@@ -66,20 +66,22 @@ wrong by a factor of ten on any change of command.
 
 Guarantees (noise-free, constant theta_hat over the filter's memory, ``0 < Lambda <= I``, the
 instrument equal to the regressor — always true of the thrust column, true of the moment columns when the
-vehicle follows its desired response): with ``a = M Lambda theta_tilde phi``, ``W = tr(theta_tilde^T
-Lambda theta_tilde)`` (the parameter part of (15)), ``Gamma <= I``, ``lambda_max(M Lambda M^T) <=
-lambda_max(M M^T)`` and ``q = phi^T N^-1 phi``:
+vehicle follows its desired response): with ``a = M Lambda theta_tilde phi``, the parameter part of (15) in
+the preconditioned coordinates ``theta N^{1/2}``, ``W = tr(theta_tilde^T Lambda theta_tilde N)`` with the
+step's N, ``Gamma <= I``, ``lambda_max(M Lambda M^T) <= lambda_max(M M^T)`` and ``q = phi^T N^-1 phi``:
 
     W+ - W = -2 m a^T Gamma y' + m^2 q y'^T Gamma M Lambda M^T Gamma y'
            <= -m y'^T Gamma y' (2 - mu q / (1 + q))          (m = mu / (lambda_max (1 + q)))
 
 using ``a^T Gamma y' >= y'^T Gamma y'`` (the dead zone only shrinks |y| towards 0 without changing its
-sign; the preconditioner enters as a change of coordinates ``theta N^{1/2}``, in which the same argument
-holds). So for ``0 < mu < 2`` W never increases, whatever the regressor's size; with bounded noise
+sign). So for ``0 < mu < 2`` W never increases in a step, whatever the regressor's size; with bounded noise
 ``|n| <= n_bar`` and a dead zone above the noise's contribution to y, W never increases with noise
-either. The leak bounds the moment columns as in (10l). The assumption "theta_hat constant over the
-filter's memory" is why ``mu`` must be small: an update changes the allocation that the next samples'
-filtered signals still mix with the old one, a delay of about the filter's group delay. ``mu`` is
+either. The metric is the step's: N follows the regressor's mean square (over ``noise_time_s``), and the
+unweighted ``tr(theta_tilde^T Lambda theta_tilde)`` is no Lyapunov function of (10f) where N weighs the columns
+unequally (it grows on most of the steps with roll, pitch and yaw commands of 1, 0.01 and 0.1;
+``tests/mixers/allocation/test_learning.py``). The leak bounds the moment columns as in (10l). The assumption
+"theta_hat constant over the filter's memory" is why ``mu`` must be small: an update changes the allocation that
+the next samples' filtered signals still mix with the old one, a delay of about the filter's group delay. ``mu`` is
 therefore set from an adaptation time ``T_a = dt / mu`` well above the filter's delay and the feedback
 law's own response (:func:`auto_filtered_learning`: 1 s); measured on the rigid body at 400 Hz with a
 4 Hz filter, ``mu = 0.5`` (T_a = 5 ms) oscillates and diverges.
