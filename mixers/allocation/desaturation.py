@@ -11,6 +11,10 @@ the desaturated command departs from ``G v`` only where the limits force it to.
 
 Units: the WLS works on normalised commands ``c = w^2 / w_max^2`` and on ``v`` in physical accelerations
 (``J^-1 tau``, rad/s^2; ``T / m``, m/s^2), so that its priorities weigh the axes as Paparazzi's do.
+
+The active set gets up to :data:`DESATURATION_MAX_ITERATIONS` iterations, not Paparazzi's 10 (which the
+``wls`` baseline keeps): 10 stopped short of the optimum on 13 of 200 random saturated demands on hex_x (one
+gave 0.07 of a pitch demand of 0.66 that the optimum gives in full), 11-16 reach it.
 """
 
 from __future__ import annotations
@@ -22,6 +26,9 @@ from ..errors import DesignError
 from ..geometry import Frame, hover_speed_squared
 from ..virtual_inputs import VirtualInputs
 from .wls import WLS_PRIORITIES, wls_alloc
+
+#: Iterations of the active-set solver (module docstring: Paparazzi's 10 are too few).
+DESATURATION_MAX_ITERATIONS = 100
 
 
 class PriorityDesaturation:
@@ -72,7 +79,7 @@ class PriorityDesaturation:
         part of ``v`` that ``u`` does not give under ``G^+`` goes to ``unallocated`` (n,), in ``v``'s units."""
         effectiveness = np.linalg.pinv(G)  # (n_v, l): what the allocation takes the motors to do
         solution = wls_alloc(self._scale @ effectiveness * self._w2_max, self._scale @ v, self._c_min, self._c_max,
-                             priorities=self._priorities)
+                             priorities=self._priorities, max_iterations=DESATURATION_MAX_ITERATIONS)
         np.multiply(solution.u, self._w2_max, out=out)
         out -= self._offset
         np.subtract(v[: self._n], effectiveness[: self._n] @ out, out=unallocated)
