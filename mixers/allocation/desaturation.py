@@ -10,7 +10,13 @@ Paparazzi's weights 1000, 1000, 1, 100) on the effectiveness the allocation itse
 the desaturated command departs from ``G v`` only where the limits force it to.
 
 Units: the WLS works on normalised commands ``c = w^2 / w_max^2`` and on ``v`` in physical accelerations
-(``J^-1 tau``, rad/s^2; ``T / m``, m/s^2), so that its priorities weigh the axes as Paparazzi's do.
+(``J^-1 tau``, rad/s^2; ``T / m``, m/s^2), so that its priorities weigh the axes as Paparazzi's do. Its
+regulariser ``||u / w_max^2||`` pulls towards ``u = 0``: motors off for absolute squared speeds
+(``moments_and_thrust``, Paparazzi's ``act_pref``), hover for squared speeds about hover (``moments``, where
+``G^+ u = v`` reads ``G^+ (c w_max^2 - w_h^2) = v``). With ``moments`` the thrust is not in ``v``: the thrust
+``G v`` gives, ``k^T (G v + w_h^2)``, is the WLS's thrust row, so the priorities are the same in both forms. (With
+neither, the thrust went as low as the moments let it: 1.5 % of hover for a command within the limits, down to
+28 % of ``m g`` in a saturated square-wave flight where ``moments_and_thrust`` held 53 %.)
 
 The active set gets up to :data:`DESATURATION_MAX_ITERATIONS` iterations, not Paparazzi's 10 (which the
 ``wls`` baseline keeps): 10 stopped short of the optimum on 13 of 200 random saturated demands on hex_x (one
@@ -23,7 +29,7 @@ import numpy as np
 
 from ..actuation import SquaredSpeeds
 from ..errors import DesignError
-from ..geometry import Frame, hover_speed_squared
+from ..geometry import Frame, hover_speed_squared, thrust_vector
 from ..virtual_inputs import VirtualInputs
 from .wls import WLS_PRIORITIES, wls_alloc
 
@@ -63,7 +69,10 @@ class PriorityDesaturation:
         self._c_min = (np.asarray(u_min, dtype=float) + self._offset) / self._w2_max
         self._c_max = (np.asarray(u_max, dtype=float) + self._offset) / self._w2_max
         self._u_min, self._u_max = np.asarray(u_min, dtype=float), np.asarray(u_max, dtype=float)
-        self._priorities = np.array(WLS_PRIORITIES[:n_v] if n_v > n else WLS_PRIORITIES[:n])
+        self._preferred = self._offset / self._w2_max  # u = 0 as a normalised command
+        # Without thrust in v: the thrust row k / m (m/s^2 per (rad/s)^2) holds the thrust G v gives.
+        self._thrust_row = None if n_v > n else thrust_vector(frame) / frame.mass_kg
+        self._priorities = np.array(WLS_PRIORITIES[: n + 1])
         self.count = 0  # desaturated steps
 
     def within(self, u: np.ndarray) -> bool:
@@ -78,8 +87,15 @@ class PriorityDesaturation:
         """``u`` (l,) into ``out`` by priority for ``v`` (n_v,) under the allocation ``G`` (l, n_v); the moment
         part of ``v`` that ``u`` does not give under ``G^+`` goes to ``unallocated`` (n,), in ``v``'s units."""
         effectiveness = np.linalg.pinv(G)  # (n_v, l): what the allocation takes the motors to do
-        solution = wls_alloc(self._scale @ effectiveness * self._w2_max, self._scale @ v, self._c_min, self._c_max,
-                             priorities=self._priorities, max_iterations=DESATURATION_MAX_ITERATIONS)
+        if self._thrust_row is None:
+            matrix = self._scale @ effectiveness * self._w2_max
+            objective = self._scale @ v
+        else:  # u about hover: G^+ w_max^2 c = v + G^+ w_h^2, and the thrust of G v held
+            matrix = np.vstack([self._scale @ effectiveness, self._thrust_row]) * self._w2_max
+            objective = np.append(self._scale @ (v + effectiveness @ self._offset),
+                                  self._thrust_row @ (G @ v + self._offset))
+        solution = wls_alloc(matrix, objective, self._c_min, self._c_max, priorities=self._priorities,
+                             u_preferred=self._preferred, max_iterations=DESATURATION_MAX_ITERATIONS)
         np.multiply(solution.u, self._w2_max, out=out)
         out -= self._offset
         np.subtract(v[: self._n], effectiveness[: self._n] @ out, out=unallocated)
