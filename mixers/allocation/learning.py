@@ -62,7 +62,7 @@ wrong by a factor of ten on any change of command.
    start transient lasts: three filter delays, and until the noise of the first sample (``sqrt(2) sigma`` in
    ``eps``, which the steady-state start holds and which fades as ``1 - s(k)``, s F's step response) is below
    the filtered noise ``g_F sigma`` (at 4 Hz: 110 steps at 400 Hz, 4.9 delays; 375 at 1 kHz; the three
-   delays below 100 Hz).
+   delays up to about 110 Hz).
 
 Guarantees (noise-free, constant theta_hat over the filter's memory, ``0 < Lambda <= I``, the
 instrument equal to the regressor — always true of the thrust column, true of the moment columns when the
@@ -276,7 +276,7 @@ def butterworth_delay_s(cutoff_hz: float) -> float:
 
 def auto_filtered_learning(period_s: float, motor_time_constant_s: float, *,
                            axis_gain: np.ndarray | None = None) -> FilteredLearning:
-    """``adaptation.law: auto`` for a rigid body: a 4 Hz filter (capped below Nyquist/4 for slow loops),
+    """``adaptation.law: auto`` for a rigid body: a 4 Hz filter (at most Nyquist/4, rate / 8, for slow loops),
     ``T_a`` = :data:`AUTO_ADAPTATION_TIME_S` (at least 4 x the filter's delay), kappa = 3, noise estimate
     over 1 s, moment-column leak over 2 s, ``axis_gain`` (ones by default; the scenario gives
     :func:`~mixers.allocation.noise_robust.auto_axis_gain`, which slows the weak yaw axis: measured on hex_x at
