@@ -14,8 +14,8 @@ Units: the WLS works on normalised commands ``c = w^2 / w_max^2`` and on ``v`` i
 regulariser ``||u / w_max^2||`` pulls towards ``u = 0``: motors off for absolute squared speeds
 (``moments_and_thrust``, Paparazzi's ``act_pref``), hover for squared speeds about hover (``moments``, where
 ``G^+ u = v`` reads ``G^+ (c w_max^2 - w_h^2) = v``). With ``moments`` the thrust is not in ``v``: the thrust
-``G v`` gives, ``k^T (G v + w_h^2)``, is the WLS's thrust row, so the priorities are the same in both forms. (With
-neither, the thrust went as low as the moments let it: 1.5 % of hover for a command within the limits, down to
+``G v`` gives, ``k^T (G v + w_h^2)``, is the WLS's thrust row, so the priorities are the same in both forms. (Without
+them, the thrust went as low as the moments let it: 1.5 % of hover for a command within the limits, down to
 28 % of ``m g`` in a saturated square-wave flight where ``moments_and_thrust`` held 53 %.)
 
 The active set gets up to :data:`DESATURATION_MAX_ITERATIONS` iterations, not Paparazzi's 10 (which the
