@@ -53,6 +53,7 @@ command the autopilot can give.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,6 +100,7 @@ class NormalisedPlant:
     M_n : (4, l)        ``D^-1 G`` (so ``M_n F_nominal = I``)
     A, B : (4, 4)       ``diag(1, 1, 1, 0)`` and ``S D``
     eta0_max : float    bound (19) with ``m* = 4`` (the command box)
+    period_s : float    the sample period dt (s)
     """
 
     F_nominal: np.ndarray
@@ -108,6 +110,7 @@ class NormalisedPlant:
     A: np.ndarray
     B: np.ndarray
     eta0_max: float
+    period_s: float
 
 
 def normalised_plant(frame: Frame, F_nominal: np.ndarray, period_s: float) -> NormalisedPlant:
@@ -128,7 +131,8 @@ def normalised_plant(frame: Frame, F_nominal: np.ndarray, period_s: float) -> No
     S[:3, :3] = period_s * np.linalg.inv(frame.inertia_kg_m2)
     A = np.diag([1.0, 1.0, 1.0, 0.0])
     eta0_max = 2.0 / (4.0 * float(np.linalg.eigvalsh(M_n @ M_n.T).max()))
-    return NormalisedPlant(F_nominal=F.copy(), G=G, D=D, M_n=M_n, A=A, B=S @ D, eta0_max=eta0_max)
+    return NormalisedPlant(F_nominal=F.copy(), G=G, D=D, M_n=M_n, A=A, B=S @ D, eta0_max=eta0_max,
+                           period_s=float(period_s))
 
 
 class FactorTableAdapter:
@@ -141,6 +145,9 @@ class FactorTableAdapter:
         Lyapunov matrix of the reference model (normaliser ``1 + e^T P e``, e in rad/s).
     eta0 : float
         Learning rate, ``0 < eta0 < plant.eta0_max``.
+    table_time_s : float
+        Time constant (s) of the first-order low-pass between the estimate and :meth:`table`
+        (0: the table is the estimate itself). See "Gyro noise" below.
 
     Notes
     -----
@@ -158,18 +165,37 @@ class FactorTableAdapter:
     prediction error is re-based to the estimate with
     ``eps + B M_n (theta_hat - theta_loaded) v`` (exact for ``Lambda = I``, first order
     in ``1 - lambda`` otherwise).
+
+    *Gyro noise.* With measured rates ``x_m = x + n`` the prediction error carries
+    ``n(k+1) - n(k)``, so every step moves the estimate by ``-g (n(k+1) - n(k)) v(k)^T``
+    (``g = eta0 M_n^T B^-1 / nu``). Along a slowly varying command (the throttle column's
+    regressor is the hover throttle) these steps telescope: the estimate carries a term
+    ``-g n(k) v^T`` that follows the current noise sample, a bounded jitter rather than a
+    drift, which a table sent from it feeds to the motors as a thrust disturbance at the table
+    rate. :meth:`table` is therefore built from the estimate passed through a first-order
+    low-pass of time constant ``table_time_s`` (``theta_table <- theta_table + a (theta_hat -
+    theta_table)``, ``a = 1 - exp(-dt / table_time_s)``, once per :meth:`adapt`): white jitter
+    is cut to ``sqrt(a / (2 - a))`` of itself (0.22 at 0.1 s and 100 Hz) while the estimate's
+    own motion, seconds at the bound (19), is delayed by ``table_time_s``. The law itself (the
+    estimate, the prediction error's re-basing to it, the bound) is unchanged.
     """
 
-    def __init__(self, plant: NormalisedPlant, *, P: np.ndarray, eta0: float) -> None:
+    def __init__(self, plant: NormalisedPlant, *, P: np.ndarray, eta0: float, table_time_s: float = 0.0) -> None:
         self.plant = plant
         self._P = check_square(P, "P", 3)
         if not np.isfinite(eta0) or not 0.0 < eta0 < plant.eta0_max:
             raise DesignError(f"eta0: {eta0!r} must be > 0 and below the learning-rate bound (19) "
                               f"eta0_max = {plant.eta0_max:.6g} of the normalised design")
+        if not (math.isfinite(table_time_s) and table_time_s >= 0.0):
+            raise DesignError(f"table_time_s: must be a finite number >= 0, found {table_time_s!r}")
         self.eta0 = float(eta0)
+        self.table_time_s = float(table_time_s)
+        #: Per-step weight of the estimate in the table's low-pass (1: the table is the estimate).
+        self._table_weight = 1.0 - math.exp(-plant.period_s / table_time_s) if table_time_s > 0.0 else 1.0
         self._gain = update_law.learning_gain(self.eta0, plant.M_n, np.linalg.inv(plant.B))  # (l, 4)
         self._BM = plant.B @ plant.M_n
         self._theta = np.zeros_like(plant.F_nominal)
+        self._theta_table = np.zeros_like(plant.F_nominal)  # the estimate through the table's low-pass
         self._row = np.zeros(plant.F_nominal.shape[0])
         self._rank1 = np.zeros_like(plant.F_nominal)
         self._theta_min = FACTOR_MIN - plant.F_nominal
@@ -180,9 +206,15 @@ class FactorTableAdapter:
         """Current estimate, shape (l, 4); a copy."""
         return self._theta.copy()
 
+    @property
+    def theta_table(self) -> np.ndarray:
+        """The estimate through the table's low-pass (class notes, "Gyro noise"), shape (l, 4); a copy."""
+        return self._theta_table.copy()
+
     def table(self) -> np.ndarray:
-        """``F_nominal + theta_hat`` (l x 4), throttle column scaled into 0..1 (class notes)."""
-        table = self.plant.F_nominal + self._theta
+        """``F_nominal + theta_table`` (l x 4), throttle column scaled into 0..1 (class notes); with
+        ``table_time_s = 0`` the estimate itself."""
+        table = self.plant.F_nominal + self._theta_table
         largest = table[:, 3].max()
         if largest > 1.0:
             table[:, 3] /= largest
@@ -206,6 +238,10 @@ class FactorTableAdapter:
         row = update_law.direction(self._gain, eps, update_law.normaliser(self._P, e_prev), self._row)
         update_law.rank_one_step(self._theta, row, np.asarray(v_prev, dtype=float), self._rank1)
         np.clip(self._theta, self._theta_min, self._theta_max, out=self._theta)
+        if self._table_weight == 1.0:
+            self._theta_table[...] = self._theta
+        else:  # inside the box too: a convex combination of points in it
+            self._theta_table += self._table_weight * (self._theta - self._theta_table)
 
     def restore(self, theta_hat: np.ndarray) -> None:
         theta = np.asarray(theta_hat, dtype=float)
@@ -213,6 +249,7 @@ class FactorTableAdapter:
             raise DesignError(f"theta_hat: expected a finite {self._theta.shape[0]} x 4 array, found shape "
                               f"{theta.shape}")
         self._theta[...] = np.clip(theta, self._theta_min, self._theta_max)
+        self._theta_table[...] = self._theta  # the low-pass starts afresh at the restored estimate
 
 
 def slew_limited(previous: np.ndarray, target: np.ndarray, max_step: float) -> np.ndarray:

@@ -66,8 +66,8 @@ import numpy as np
 
 __all__ = [
     "CAUSE_IMPLAUSIBLE", "CAUSE_SAFE_SET", "FROZEN_MOTION_RAD_S", "HYSTERESIS_FRACTION", "MAX_HOLD_DOUBLINGS",
-    "NOISE_SIGMAS", "NOISE_TIME_S",
-    "MIN_INTERVAL_PERIODS", "REANCHOR_AFTER", "TRIP_REJECTIONS", "TRIP_WINDOW", "AdaptState", "AdaptationMonitor",
+    "MIN_INTERVAL_PERIODS", "NOISE_SIGMAS", "NOISE_TIME_S", "REANCHOR_AFTER", "TRIP_REJECTIONS", "TRIP_WINDOW",
+    "AdaptState", "AdaptationMonitor",
     "GateVerdict", "SampleGate", "StateShares", "default_theta_radius", "max_angular_acceleration",
     "typical_interval_s",
 ]

@@ -14,8 +14,10 @@ output only learns how the motors respond to it:
   0 = nominal, else one this output sent; data[13] the residual of its slew);
   no learning across a gap, while the script ramps back to nominal (state 2),
   slews or flies a table this output does not know;
-- every :data:`TABLE_EVERY_SAMPLES`-th sample: AAC_MIX with ``F_nominal + theta_hat``
-  (inside the script's acceptance box), moved from the table the script flies by
+- every :data:`TABLE_EVERY_SAMPLES`-th sample: AAC_MIX with ``F_nominal + theta_hat``, the
+  estimate through a low-pass of :data:`TABLE_TIME_CONSTANT_S` (gyro noise, see
+  :class:`~mixers.factor_adaptation.FactorTableAdapter`), inside the script's acceptance box,
+  moved from the table the script flies by
   at most :data:`MAX_FACTOR_STEP` per factor, ``time_usec`` = the sample's, the
   next sequence number (1..65535, wrapping to 1).
 
@@ -64,6 +66,14 @@ TABLE_EVERY_SAMPLES = 4
 #: tick (SLEW_PER_S 2.5 /s at 100 Hz = 0.025), so the script flies the table sent from the tick it
 #: accepts it (its data[13] residual is then 0).
 MAX_FACTOR_STEP = 0.02
+#: Time constant (s) of the low-pass between the estimate and the tables sent
+#: (:class:`~mixers.factor_adaptation.FactorTableAdapter`, "Gyro noise"): the estimate follows each
+#: gyro-noise sample, and a table sent from it fed that to the motors at 25 Hz. Measured with the
+#: stub's ArduPilot personality (in process, docs/ardupilot_lua_output.md): on quad_x at 2 deg/s of
+#: white gyro noise the RMS before the fault went from 1.03-1.14 times nominal's (seeds 0-6) to
+#: 0.98-1.00 (seeds 4, 5); noise-free the gap closed went 0.882 -> 0.878 (hex_x), 0.857 -> 0.852 (quad_x)
+#: (0.2 s: 0.869, 0.842).
+TABLE_TIME_CONSTANT_S = 0.1
 #: Most motors: the script's MAX_MOTORS (ArduPilot's AP_MOTORS_MAX_NUM_MOTORS = 12); one AAC_MIX
 #: would carry 14 (1 + 4 l <= 58 floats).
 MAX_MOTORS = 12
@@ -309,5 +319,5 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Ardupilo
         chosen = scenario.adaptation.eta0
         # No dead-beat rule is derived for the factor-table law yet: "auto" means "max" here.
         eta0 = ETA0_MAX_FRACTION * plant.eta0_max if chosen is None or chosen == "auto" else float(chosen)
-        adapter = FactorTableAdapter(plant, P=design.P, eta0=eta0)
+        adapter = FactorTableAdapter(plant, P=design.P, eta0=eta0, table_time_s=TABLE_TIME_CONSTANT_S)
     return ArdupilotLua(plant=plant, adapter=adapter, command_map=command_map, eta0_max=plant.eta0_max)
