@@ -12,7 +12,7 @@ Two forms drive the same code:
   :class:`~companion.loop.ControlLoop` exchange the encoded MAVLink bytes batch by batch as the
   stub's endpoint does (4 steps of 400 Hz, then what they produced; the companion's tables reach
   the script before its next tick). Measured against the demo over UDP at 2 deg/s, seed 0: the
-  same figures to 4 digits (adapted 0.1630 / 0.1713 rad/s in both);
+  same figures to 4 digits (adapted 0.1605 / 0.1695 rad/s before / after the fault in both);
 - end to end: ``companion demo --autopilot ardupilot`` itself, the personality and the companion
   as separate processes over loopback UDP.
 
@@ -65,17 +65,20 @@ def noisy_mapping(scenario: str, noise_deg_s: float, seed: int) -> dict:
 
 
 def fly(scenario: str, noise_deg_s: float, seed: int, run: str) -> dict[str, float]:
-    """One of the demo's runs in process; the personality's RMS before and after the fault (rad/s)."""
+    """One of the demo's runs in process; the personality's RMS before and after the fault (rad/s).
+
+    Only the adapted run needs the companion: in the nominal one it sends nothing (adaptation
+    disabled), and the oracle table ignores the script's tables (the oracle flight needs no script:
+    the personality mixes with the oracle table from the start, the same physics).
+    """
     _, adapts, oracle = next(r for r in RUNS if r[0] == run)
     loaded = load_scenario(scenario)
     flown = dataclasses.replace(loaded, simulation=dataclasses.replace(
         loaded.simulation, gyro_noise_rad_s=float(np.deg2rad(noise_deg_s)), seed=seed))
-    vehicle = ArduPilotVehicle(flown, ArduPilotConfig(
-        scripts=(("aac_bridge.lua", render_script(flown.frame)),), oracle=oracle))
-    companion_scenario = flown if adapts else dataclasses.replace(
-        flown, adaptation=dataclasses.replace(flown.adaptation, enabled=False))
+    scripts = () if oracle else (("aac_bridge.lua", render_script(flown.frame)),)
+    vehicle = ArduPilotVehicle(flown, ArduPilotConfig(scripts=scripts, oracle=oracle))
     companion_mav = apm.MAVLink(None, srcSystem=1, srcComponent=191)
-    loop, _ = build_loop(config_from_mapping({"output": "ardupilot-lua"}), companion_scenario, companion_mav)
+    loop = build_loop(config_from_mapping({"output": "ardupilot-lua"}), flown, companion_mav)[0] if adapts else None
     to_companion, to_vehicle = apm.MAVLink(None), apm.MAVLink(None)
     to_companion.robust_parsing = to_vehicle.robust_parsing = True
     steps = round(flown.duration_s * LOOP_RATE_HZ)
@@ -86,6 +89,8 @@ def fly(scenario: str, noise_deg_s: float, seed: int, run: str) -> dict[str, flo
             if vehicle.step_index % round(LOOP_RATE_HZ) == 0:
                 batch.append(vehicle.heartbeat())
             batch.extend(vehicle.step())
+        if loop is None:
+            continue
         for msg in batch:
             for received in to_companion.parse_buffer(vehicle.encode(msg)) or []:
                 for reply in loop.handle(received, vehicle.time_s):
@@ -135,9 +140,9 @@ def test_in_process_hex_at_2_deg_s_keeps_nominal_before_and_closes_the_gap_after
     _print("hex_x, 2 deg/s, seed 1", runs)
     # The fault matters: measured nominal 0.2914, oracle 0.1650 rad/s after it.
     assert runs["nominal"]["after"] > 1.3 * runs["oracle"]["after"], runs
-    assert runs["before_ratio"] <= 1.1, runs  # the issue's bound; measured 0.979 (0.977 before the low-pass)
-    assert runs["gap_closed"] >= 0.7, runs  # the issue's bound; measured 1.029 (1.035 before the low-pass)
-    assert runs["adapted"]["tables"] == 1000 and runs["nominal"]["tables"] == runs["oracle"]["tables"] == 0
+    assert runs["before_ratio"] <= 1.1, runs  # the issue's bound; measured 0.947 (0.977 before the low-pass)
+    assert runs["gap_closed"] >= 0.7, runs  # the issue's bound; measured 1.017 (1.035 before the low-pass)
+    assert runs["adapted"]["tables"] == 1000
     assert runs["adapted"]["loads"] >= 950  # the script loads nearly every table (measured 1000)
 
 
@@ -151,8 +156,8 @@ def test_in_process_quad_at_2_deg_s_keeps_nominal_before_and_closes_the_gap_afte
     assert runs["nominal"]["after"] > 1.5 * runs["oracle"]["after"], runs
     assert runs["before_ratio"] <= 1.1, runs  # the issue's bound; measured 1.000 (1.139 before the low-pass)
     assert runs["gap_closed"] >= 0.7, runs  # the issue's bound; measured 0.950 (0.930 before the low-pass)
-    assert runs["adapted"]["tables"] == 1000 and runs["nominal"]["tables"] == runs["oracle"]["tables"] == 0
-    assert runs["adapted"]["loads"] >= 950
+    assert runs["adapted"]["tables"] == 1000
+    assert runs["adapted"]["loads"] >= 950  # measured 1000
 
 
 @pytest.mark.slow
@@ -174,8 +179,8 @@ def test_demo_at_2_deg_s_over_udp_keeps_nominal_before_and_closes_the_gap_after(
     # The fault matters: measured nominal 0.2915, oracle 0.1647 rad/s after it.
     assert nominal["rms_after_fault_rad_s"] > 1.3 * oracle["rms_after_fault_rad_s"], report
     ratio = adapted["rms_before_fault_rad_s"] / nominal["rms_before_fault_rad_s"]
-    assert ratio <= 1.1, report  # the issue's bound; measured 0.997 (0.997 before the low-pass)
-    assert report["gap_closed"] >= 0.7, report  # the issue's bound; measured 0.95 (0.948 before the low-pass)
+    assert ratio <= 1.1, report  # the issue's bound; measured 0.981 (0.997 before the low-pass)
+    assert report["gap_closed"] >= 0.7, report  # the issue's bound; measured 0.962 (0.948 before the low-pass)
     assert adapted["samples"] == 4000 and adapted["tables_sent"] == 1000
     assert nominal["tables_sent"] == oracle["tables_sent"] == 0
 
