@@ -47,7 +47,7 @@ def test_demo_adapted_closes_the_gap_after_the_fault_and_costs_nothing_before(ar
     assert nominal["rms_after_fault_rad_s"] > 1.3 * oracle["rms_after_fault_rad_s"]
     gap = nominal["rms_after_fault_rad_s"] - oracle["rms_after_fault_rad_s"]
     closed = (nominal["rms_after_fault_rad_s"] - adapted["rms_after_fault_rad_s"]) / gap
-    assert closed >= 0.7, result  # the issue's requirement; measured 0.88
+    assert closed >= 0.7, result  # the issue's requirement; measured 0.875 (0.88 before the tables' low-pass)
     assert result["gap_closed"] == pytest.approx(closed, rel=1e-12)
     assert adapted["rms_before_fault_rad_s"] <= 1.1 * nominal["rms_before_fault_rad_s"], result
     # Nominal and oracle runs: the companion listened and sent nothing; the script loaded only its

@@ -242,8 +242,8 @@ def test_ardupilot_lua_tables_follow_the_protocol():
 def test_ardupilot_lua_closes_the_gap_on_a_weak_motor():
     """Motor 3 at 60 % from the start, soft rate gains, 30 deg/s square wave: over the last 15 s
     the adapted tables close at least 70 % of the RMS gap between nominal and oracle (the
-    issue's requirement; measured here: nominal 0.637, oracle 0.334, adapted 0.328 rad/s, 1.02
-    of the gap)."""
+    issue's requirement; measured here: nominal 0.637, oracle 0.334, adapted 0.329 rad/s, 1.02
+    of the gap; 0.328 before the tables' low-pass)."""
     scenario = load_scenario("ardupilot_hex_fault")
     lam = np.ones(6)
     lam[2] = 0.6
