@@ -25,10 +25,8 @@ quad_x at 2 deg/s flew 1.03-1.14 times nominal's RMS before the fault (seeds 0-6
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
-import multiprocessing
 import os
 import subprocess
 import sys
@@ -103,13 +101,8 @@ def fly(scenario: str, noise_deg_s: float, seed: int, run: str) -> dict[str, flo
 
 
 def compare(cases: list[tuple[str, float, int]]) -> dict[tuple[str, float, int], dict]:
-    """The three runs of each case, two at a time (the flights are independent and single-threaded)."""
-    jobs = [(case, run) for case in cases for run, _, _ in RUNS]
-    with concurrent.futures.ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
-        flown = list(pool.map(fly, *zip(*[(*case, run) for case, run in jobs], strict=True)))
-    results: dict[tuple[str, float, int], dict] = {case: {} for case in cases}
-    for (case, run), figures in zip(jobs, flown, strict=True):
-        results[case][run] = figures
+    """The three runs of each case, with the ratio before the fault and the gap closed after it."""
+    results: dict[tuple[str, float, int], dict] = {case: {run: fly(*case, run) for run, _, _ in RUNS} for case in cases}
     for runs in results.values():
         before = runs["adapted"]["before"] / runs["nominal"]["before"]
         gap = runs["nominal"]["after"] - runs["oracle"]["after"]
