@@ -102,10 +102,11 @@ def test_at_2_deg_s_the_default_tilts_less_than_px4() -> None:
     assert ratios(result, TILT)[0] <= 1.0  # grid: 0.16-0.18 (hex_x), 0.44-0.83 (paper hexacopter)
 
 
-@pytest.mark.xfail(strict=True, reason="measured at 2 deg/s: RMS 1.15 of PX4's on hex_x, 1.58-1.73 on the paper's "
-                                       "hexacopter (0.48 on the quad)")
+@pytest.mark.xfail(strict=True, reason="measured at 2 deg/s on the paper's hexacopter: RMS 1.68-1.73 of PX4's (grid), "
+                                       "1.14-1.17 on hex_x over 35 s (below 1 over the 15 s after the fault flown "
+                                       "here), 0.48 on the quad")
 def test_at_2_deg_s_rms_at_most_px4s() -> None:
-    assert ratios(flown("hover_motor_fault_hex_x", 2, 8, "2"), RMS)[0] <= 1.0
+    assert ratios(flown("hover_motor_fault", 2, 1, "2"), RMS)[0] <= 1.0
 
 
 def test_the_default_never_diverges_at_4_deg_s() -> None:
