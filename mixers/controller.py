@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import operator
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -208,8 +209,10 @@ class RateController:
         eps = self.feedback.prediction_error(self._eps)
         normaliser = update_law.normaliser(self._P, self._e_prev)
         allocator = self.allocator
-        if isinstance(allocator, InstrumentedAllocator) and allocator.instrumented:
-            allocator.adapt_with_instrument(eps, self._v_d_prev, self._instrument(), normaliser, where=where)
+        # getattr, not isinstance: a runtime Protocol check costs 50 us a step (15 % of a 400 Hz simulate).
+        if getattr(allocator, "instrumented", False):
+            cast(InstrumentedAllocator, allocator).adapt_with_instrument(eps, self._v_d_prev, self._instrument(),
+                                                                         normaliser, where=where)
         else:
             allocator.adapt(eps, self._v_d_prev, normaliser, where=where)
 
