@@ -243,10 +243,20 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .replay import replay_tlog
+    from .replay import recorded_scenario, replay_tlog
 
     config = _service_config(args)
-    report = replay_tlog(args.log, config, load_scenario(config.scenario))
+    named = None if args.scenario else recorded_scenario(args.log, config.component_id)
+    if named is None:
+        scenario = load_scenario(config.scenario)
+    else:  # the scenario the log was flown with, whatever the config says
+        try:
+            scenario = load_scenario(named)
+        except ConfigError as exc:
+            raise ConfigError(f"{args.log}: recorded with scenario '{named}', not found here ({exc}); "
+                              f"give it with --scenario") from exc
+        config = config.replace(scenario=named)
+    report = replay_tlog(args.log, config, scenario)
     if args.json:
         _print_json(report.as_dict())
     else:
@@ -417,7 +427,8 @@ def build_parser() -> argparse.ArgumentParser:
     replay = sub.add_parser("replay", help="feed a .tlog through the controller; exit 1 on any mismatch")
     replay.add_argument("log", metavar="LOG.tlog")
     replay.add_argument("--config", metavar="CONFIG.yaml")
-    replay.add_argument("--scenario", metavar="SCENARIO", help="scenario the log was flown with (default: config's)")
+    replay.add_argument("--scenario", metavar="SCENARIO",
+                        help="scenario to replay with (default: the one the log names, else the config's)")
     replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
                         help="output to recompute when the log does not name one (a log the companion wrote "
                              "names its output at the start)")

@@ -2,7 +2,8 @@
 
 On a log the companion recorded, every message its output sends (the output is
 named in the log's first STATUSTEXT: SET_ACTUATOR_CONTROL_TARGET for
-``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``) must equal
+``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``; the scenario in
+the next, :func:`recorded_scenario`) must equal
 the recorded one bit for bit (the float32 wire values), matched by key (the
 sample time each answers, plus the group or the table's sequence number). On a foreign log (e.g. a
 real ArduCopter flight) there is nothing to compare: the report gives counts,
@@ -12,6 +13,7 @@ gaps in the rate samples and what the companion would have commanded.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavio.codec import MavlinkCodec
+from mavio.statustext import CHUNK_BYTES
 from mavio.tlog import read_tlog
 from mixers.errors import ConfigError
 from mixers.scenario import Scenario
@@ -26,7 +29,7 @@ from mixers.scenario import Scenario
 from .config import ServiceConfig
 from .loop import STREAM_END_TEXT, build_loop
 from .outputs import OUTPUT_NAMES
-from .outputs.base import OUTPUT_TEXT_PREFIX
+from .outputs.base import OUTPUT_TEXT_PREFIX, SCENARIO_TEXT_PREFIX
 from .outputs.px4_actuator_control import Px4ActuatorControl
 
 _STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT
@@ -54,13 +57,43 @@ class ReplayReport:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
 
+def _companion_texts(path: str | Path, component_id: int) -> Iterator[str]:
+    """The companion's STATUSTEXTs in the log, in order, MAVLink 2 chunks joined (a chunk shorter
+    than the 50-byte field ends its text)."""
+    chunks: dict[int, list[str]] = {}
+    for _, msg in read_tlog(path):
+        if msg.get_srcComponent() != component_id or msg.get_msgId() != _STATUSTEXT_ID:
+            continue
+        if msg.id == 0:
+            yield msg.text
+            continue
+        if msg.chunk_seq == 0:
+            chunks[msg.id] = []
+        parts = chunks.get(msg.id)
+        if parts is None:
+            continue  # a chunk whose first one the log does not have
+        parts.append(msg.text)
+        if len(msg.text.encode("utf-8", errors="replace")) < CHUNK_BYTES:
+            yield "".join(chunks.pop(msg.id))
+
+
+def _recorded(path: str | Path, component_id: int, prefix: str) -> str | None:
+    for text in _companion_texts(path, component_id):
+        if text.startswith(prefix):
+            return text[len(prefix):]
+    return None
+
+
 def recorded_output(path: str | Path, component_id: int) -> str | None:
     """The output the companion named at the start of the log (STATUSTEXT), if any."""
-    for _, msg in read_tlog(path):
-        if (msg.get_srcComponent() == component_id and msg.get_msgId() == _STATUSTEXT_ID
-                and msg.text.startswith(OUTPUT_TEXT_PREFIX)):
-            return msg.text[len(OUTPUT_TEXT_PREFIX):]
-    return None
+    return _recorded(path, component_id, OUTPUT_TEXT_PREFIX)
+
+
+def recorded_scenario(path: str | Path, component_id: int) -> str | None:
+    """The scenario the companion named at the start of the log (STATUSTEXT after the output's): a
+    shipped scenario's name or a file's absolute path; None for a log that names none (a foreign
+    log, or one written before the companion named it)."""
+    return _recorded(path, component_id, SCENARIO_TEXT_PREFIX)
 
 
 def replay_tlog(path: str | Path, config: ServiceConfig, scenario: Scenario) -> ReplayReport:

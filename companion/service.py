@@ -55,7 +55,7 @@ from .config import ServiceConfig
 from .identity import Identity, check_can_fly, requires_signature
 from .loop import STREAM_END_TEXT, LoopState, build_loop
 from .notify import SystemdNotifier
-from .outputs.base import EstimateJob, TrajectoryRecorder
+from .outputs.base import EstimateJob, TrajectoryRecorder, scenario_text
 from .progress import ProgressWatchdog
 from .trajectory import Trajectory
 
@@ -162,6 +162,9 @@ class Service:
         self.identity = Identity(config, self.codec.mav, signed=requires_signature(config),
                                  track_address=parse_url(config.connect).scheme == "udpin")
         self.loop, _ = build_loop(config, scenario, self.codec.mav, self.identity)
+        # After the output's name: replay flies the log with the scenario it names (config.scenario, from which
+        # `companion run` loaded ``scenario``).
+        self.loop.events.append((mavlink.MAV_SEVERITY_INFO, scenario_text(config.scenario)))
         self.estimator = EstimateWorker()
         if record:
             self.loop.recorder = TrajectoryRecorder(max_rows=limits.max_steps or _MAX_RECORDED_STEPS)

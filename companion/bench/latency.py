@@ -201,12 +201,14 @@ def bench_rate(rate_hz: float, seconds: float, folder: Path, rounds: int) -> dic
         "answered": ours["answered"], "missed": ours["missed"], "cpu_percent": ours["cpu_percent"],
         "compared_windows": ours["windows"],
         "echo_p50_us": echo["p50_us"], "echo_p99_us": echo["p99_us"], "echo_max_us": echo["max_us"],
-        "echo_missed": echo["missed"], "echo_cpu_percent": echo["cpu_percent"],
+        "echo_answered": echo["answered"], "echo_missed": echo["missed"], "echo_cpu_percent": echo["cpu_percent"],
         "mavsdk_p50_us": callback["p50_us"], "mavsdk_p99_us": callback["p99_us"],
-        "mavsdk_max_us": callback["max_us"], "mavsdk_missed": callback["missed"],
+        "mavsdk_max_us": callback["max_us"], "mavsdk_answered": callback["answered"],
+        "mavsdk_missed": callback["missed"],
         "mavsdk_cpu_percent": callback["cpu_percent"],
         "mavsdk_asyncio_p50_us": asyncio_api["p50_us"], "mavsdk_asyncio_p99_us": asyncio_api["p99_us"],
-        "mavsdk_asyncio_max_us": asyncio_api["max_us"], "mavsdk_asyncio_missed": asyncio_api["missed"],
+        "mavsdk_asyncio_max_us": asyncio_api["max_us"], "mavsdk_asyncio_answered": asyncio_api["answered"],
+        "mavsdk_asyncio_missed": asyncio_api["missed"],
         "mavsdk_asyncio_cpu_percent": asyncio_api["cpu_percent"],
         "mavsdk_set_actuator_control_on_wire_percent": 100.0 * offboard["replies_139"] / samples,
         "thrust_p50_us": thrust["p50_us"], "thrust_p99_us": thrust["p99_us"], "thrust_max_us": thrust["max_us"],
@@ -238,8 +240,8 @@ def health_run(quick: bool) -> dict[str, dict[str, Any]]:
         on, off = _autopilot(peers, rate_hz, samples, rounds)
     row: dict[str, Any] = {"samples": samples, "health_rate_hz": HEALTH_TELEMETRY_HZ, "compared_windows": on["windows"]}
     for what, result in (("on", on), ("off", off)):
-        row.update({f"{what}_{key}": result[key] for key in ("p50_us", "p90_us", "p99_us", "max_us", "missed",
-                                                             "cpu_percent")})
+        row.update({f"{what}_{key}": result[key] for key in ("p50_us", "p90_us", "p99_us", "max_us", "answered",
+                                                             "missed", "cpu_percent")})
     row["p99_added_us"] = on["p99_us"] - off["p99_us"]
     return {str(rate_hz): row}
 

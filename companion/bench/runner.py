@@ -4,13 +4,17 @@ JSON keys (times in microseconds)::
 
     allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
     controller.<feedback law>.{step_us, peak_alloc_bytes}   (each law with its autopilot's allocator)
-    loop.<rate_hz>.{p50_us, p99_us, max_us, missed, cpu_percent, echo_p50_us, echo_p99_us,
-                    echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent,
-                    thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_missed, thrust_cpu_percent,
-                    ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us,
+    loop.<rate_hz>.{p50_us, p99_us, max_us, answered, missed, cpu_percent, echo_p50_us, echo_p99_us,
+                    echo_answered, echo_missed, echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us,
+                    mavsdk_answered, mavsdk_missed, mavsdk_cpu_percent,
+                    thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_answered, thrust_missed, thrust_cpu_percent,
+                    ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us, ardupilot_lua_due,
                     ardupilot_lua_missed, ardupilot_lua_cpu_percent, ardupilot_lua_answered, ...}
-    health.<rate_hz>.{on_p50_us, on_p90_us, on_p99_us, on_max_us, on_missed, on_cpu_percent, off_..., p99_added_us,
-                      health_rate_hz, samples, compared_windows}
+    health.<rate_hz>.{on_p50_us, on_p90_us, on_p99_us, on_max_us, on_answered, on_missed, on_cpu_percent, off_...,
+                      p99_added_us, health_rate_hz, samples, compared_windows}
+
+``answered + missed`` is the samples due an answer: every sample for the #139 rows, every 4th
+for ``ardupilot_lua_*`` (``ardupilot_lua_due``).
     sim.{linear_x_realtime, rigid_body_x_realtime, rigid_body_lockstep_x_realtime,
          rigid_body_lockstep_echo_x_realtime}
     machine.{...}  (versions, cores, load average, duration of the run)

@@ -12,12 +12,15 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.actuation import SquaredSpeeds
+from mixers.scenario import resolve_scenario_path
 
 #: STATUSTEXT prefix the service logs at start; replay reads the output's name from it.
 OUTPUT_TEXT_PREFIX = "companion: output "
@@ -26,6 +29,25 @@ OUTPUT_TEXT_PREFIX = "companion: output "
 def output_text(name: str) -> str:
     """The STATUSTEXT that names the output in the tlog (fits one 50-character chunk)."""
     return f"{OUTPUT_TEXT_PREFIX}{name}"
+
+
+#: STATUSTEXT prefix of the scenario the service flies, sent right after the output's; replay loads it.
+SCENARIO_TEXT_PREFIX = "companion: scenario "
+
+
+def scenario_text(name_or_path: str | Path) -> str:
+    """The STATUSTEXT that names the scenario in the tlog: a shipped scenario by its name, any other
+    file by its absolute path (MAVLink 2 chunks when longer than 50 characters).
+
+    Raises
+    ------
+    ConfigError
+        No such file and no such shipped scenario.
+    """
+    path = resolve_scenario_path(name_or_path).resolve()
+    shipped = resources.files("mixers.scenarios") / f"{path.stem}.yaml"
+    shipped_here = shipped.is_file() and Path(str(shipped)).resolve() == path
+    return f"{SCENARIO_TEXT_PREFIX}{path.stem if shipped_here else path}"
 
 
 def float32_bits(values: object) -> np.ndarray:

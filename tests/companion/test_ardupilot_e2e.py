@@ -63,9 +63,9 @@ def test_demo_adapted_closes_the_gap_after_the_fault_and_costs_nothing_before(ar
 @pytest.mark.timeout(600)
 def test_replay_of_the_demo_reproduces_every_table_bit_for_bit(ardupilot_demo):
     folder, result = ardupilot_demo
-    replay = subprocess.run([PYTHON, "-m", "companion", "replay", result["adapted"]["tlog"], "--scenario",
-                             result["scenario"], "--json"], capture_output=True, text=True, timeout=300, cwd=folder,
-                            check=False)
+    # As the README says it: no --scenario, the log names the one it was flown with.
+    replay = subprocess.run([PYTHON, "-m", "companion", "replay", result["adapted"]["tlog"], "--json"],
+                            capture_output=True, text=True, timeout=300, cwd=folder, check=False)
     assert replay.returncode == 0, replay.stdout + replay.stderr
     report = json.loads(replay.stdout)
     assert report["output"] == "ardupilot-lua"

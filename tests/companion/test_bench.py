@@ -469,17 +469,17 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
             assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (rate, key, row[key])
         samples = row["samples"]
         assert samples == round(1.5 * int(rate))  # --quick: 1.5 s per figure
-        assert row["answered"] + row["missed"] == samples
         assert row["compared_windows"] == 1  # --quick: one turn each
-        for prefix in ("echo_", "mavsdk_", "mavsdk_asyncio_"):
-            assert 0 <= row[f"{prefix}missed"] <= samples
+        # Every #139 peer is due an answer to every sample: each is answered or counted missed, once.
+        for prefix in ("", "echo_", "mavsdk_", "mavsdk_asyncio_", "thrust_"):
+            assert row[f"{prefix}missed"] >= 0 and row[f"{prefix}answered"] >= 0, (rate, prefix)
+            assert row[f"{prefix}answered"] + row[f"{prefix}missed"] == samples, (rate, prefix)
         for prefix in ("", "echo_", "mavsdk_", "mavsdk_asyncio_"):
             if row[f"{prefix}missed"] < samples:  # percentiles of what was answered, in order
                 assert row[f"{prefix}p50_us"] <= row[f"{prefix}p99_us"] <= row[f"{prefix}max_us"]
         assert 0.0 <= row["mavsdk_set_actuator_control_on_wire_percent"] <= 100.0 + 1e-9
         for key in THRUST_KEYS + ARDUPILOT_LUA_KEYS:
             assert isinstance(row[key], (int, float)) and math.isfinite(row[key]), (rate, key, row[key])
-        assert row["thrust_answered"] + row["thrust_missed"] == samples
         # One table per TABLE_EVERY_SAMPLES samples (one more if a lost sample moved the grid).
         assert row["ardupilot_lua_due"] in (samples // TABLE_EVERY_SAMPLES, samples // TABLE_EVERY_SAMPLES + 1)
         assert row["ardupilot_lua_answered"] + row["ardupilot_lua_missed"] == row["ardupilot_lua_due"]
@@ -492,7 +492,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
     row = results["health"]["400"]
     assert row["samples"] == 600 and row["health_rate_hz"] == 50.0 and row["compared_windows"] == 1
     for what in ("on", "off"):
-        assert row[f"{what}_missed"] <= row["samples"]
+        assert row[f"{what}_missed"] >= 0 and row[f"{what}_answered"] + row[f"{what}_missed"] == row["samples"]
         assert row[f"{what}_p50_us"] <= row[f"{what}_p90_us"] <= row[f"{what}_p99_us"] <= row[f"{what}_max_us"]
     assert row["p99_added_us"] == row["on_p99_us"] - row["off_p99_us"]
 

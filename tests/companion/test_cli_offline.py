@@ -134,8 +134,10 @@ def test_simulate_rigid_body_scenario(companion, tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["model"] == "rigid_body" and summary["steps"] == 2500
-    # Nonlinear plant with motor lag: tracking stays within a small fraction of the 10 deg/s command.
-    assert summary["rms_error_rad_s"] < 0.1 * np.deg2rad(10.0)
+    # Nonlinear plant with motor lag, the rigid body's default controller (INDI, adaptive): measured RMS
+    # 4.47e-3 rad/s, a quarter of a tenth of the 10 deg/s command; 1.5 times that.
+    assert summary["feedback"] == "indi" and summary["allocator"] == "adaptive"
+    assert summary["rms_error_rad_s"] < 6.7e-3
 
 
 @pytest.mark.timeout(60)
@@ -193,8 +195,10 @@ def test_simulate_json_reports_effectiveness_and_tilt(companion, tmp_path):
     assert np.array(summary["theta_hat"]).shape == (6, 4)
     estimate = np.array(summary["effectiveness_estimate"])
     assert estimate.shape == (6,) and int(np.argmin(estimate)) == 4
+    # The rigid body's default controller (INDI, adaptive, filtered law): measured EFF within 0.046 of the truth
+    # (the failed motor 5 reads 0.746 after 13 s), tilt 0.338 deg.
     assert_allclose(estimate, [1, 1, 1, 1, 0.7, 1], atol=0.05)
-    assert 0.0 < summary["max_tilt_deg"] < 2.0
+    assert 0.0 < summary["max_tilt_deg"] < 0.5
     # The linear model has no attitude: no max_tilt_deg, but EFF_i are reported for every run.
     linear = json.loads(companion("simulate", "paper", "--json").stdout)
     assert "max_tilt_deg" not in linear and len(linear["effectiveness_estimate"]) == 6

@@ -14,10 +14,13 @@ from mixers.errors import ConfigError
 from mixers.scenario import ControllerChoice, Fault, load_scenario, scenario_from_mapping
 
 NOISE_DEG_S = 0.2
-#: ||e|| of a perfect controller is the noise itself, sqrt(3) sigma (rad/s); the final-error targets are a
-#: multiple of it (measured 0.97-1.9 times in the hover test, 1.4 in the square fault).
+#: ||e|| of a perfect controller is the noise itself, sqrt(3) sigma (rad/s); the final-error bounds are a
+#: multiple of it, per frame (below).
 NOISE_FLOOR_RAD_S = np.sqrt(3.0) * np.deg2rad(NOISE_DEG_S)
-FLOOR_MULTIPLE = 3.0
+#: Hover, motor 1-6 at 65 %, seed 1 (test_hover_with_gyro_noise_each_motor): tilt (deg) and final ||e|| (times
+#: the floor) at about 1.5 times the largest measured, within issue 9's 2 deg target. Measured: tilt 0.66-0.81 deg,
+#: final 1.21-1.90 times the floor on paper_hexacopter; 1.08-1.60 deg, 0.97-1.17 times on hex_x.
+HOVER_BOUNDS = {"hover_motor_fault": (1.2, 2.8), "hover_motor_fault_hex_x": (2.0, 1.8)}
 
 
 #: The paper's reference model, which the hover scenarios had when these figures were measured.
@@ -69,24 +72,31 @@ def hover_with_noise(name, motor):
     return with_options(load(name), gyro_noise_deg_s=NOISE_DEG_S, faults=faults)
 
 
-def check_hover(summary, motor):
-    # Issue 9's tilt target; measured at most 0.81 deg (paper_hexacopter) and 1.63 deg (hex_x).
-    assert summary["max_tilt_deg"] < 2.0
-    assert summary["final_error_rad_s"] < FLOOR_MULTIPLE * NOISE_FLOOR_RAD_S
-    estimate = np.array(summary["effectiveness_estimate"])
-    assert int(np.argmin(estimate)) == motor - 1, f"EFF {np.round(estimate, 3).tolist()}"
+def check_flight(name, summary):
+    tilt_deg, floor_multiple = HOVER_BOUNDS[name]
+    assert summary["max_tilt_deg"] < tilt_deg
+    assert summary["final_error_rad_s"] < floor_multiple * NOISE_FLOOR_RAD_S
+
+
+def names_the_motor(summary, motor):
+    return int(np.argmin(summary["effectiveness_estimate"])) == motor - 1
+
+
+def check_hover(name, summary, motor):
+    check_flight(name, summary)
+    assert names_the_motor(summary, motor), f"EFF {np.round(summary['effectiveness_estimate'], 3).tolist()}"
 
 
 @pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
 def test_hover_with_gyro_noise_on_both_frames(name):
     """Motor 1 at 65 %, 0.2 deg/s of gyro noise, eta0: auto and the default (auto) robustness: the one-step law
-    diverged here (54 and 91 rad/s); measured tilt 0.72 / 1.42 deg, final 1.37 / 0.97 times the noise floor.
+    diverged here (54 and 91 rad/s); measured tilt 0.716 / 1.379 deg, final 1.37 / 0.97 times the noise floor.
     Seed 1; over seeds 1-8 hex_x reaches 2.005 deg (seed 3, attitude wander at the end of the run)."""
     scenario = hover_with_noise(name, 1)
     assert scenario.adaptation.eta0 == "auto" and scenario.adaptation.window_s == "auto"
     _, summary, controller = fly(scenario)
     assert isinstance(controller.allocator, AdaptiveAllocator) and controller.allocator.learning is not None
-    check_hover(summary, 1)
+    check_hover(name, summary, 1)
 
 
 # hex_x with noise: EFF_4 and EFF_6 lose to a neighbour by 0.009 and 0.008 (a noisy final theta_hat; averaging
@@ -97,23 +107,26 @@ MISNAMED = {("hover_motor_fault_hex_x", 4), ("hover_motor_fault_hex_x", 6)}
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
 @pytest.mark.parametrize("motor", range(1, 7))
-def test_hover_with_gyro_noise_each_motor(name, motor, request):
-    if (name, motor) in MISNAMED:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="EFF_i misnames the motor with noise (see MISNAMED)"))
+def test_hover_with_gyro_noise_each_motor(name, motor):
     _, summary, _ = fly(hover_with_noise(name, motor))
     print(f"{name} motor {motor}: tilt {summary['max_tilt_deg']:.3f} deg, "
           f"final {summary['final_error_rad_s']:.3g} rad/s, "
           f"EFF {np.round(summary['effectiveness_estimate'], 3).tolist()}")
-    check_hover(summary, motor)
+    check_flight(name, summary)  # every motor, MISNAMED too
+    if (name, motor) in MISNAMED:  # only the naming fails there: strict, so a fix shows
+        assert not names_the_motor(summary, motor), f"{(name, motor)} is named now: remove it from MISNAMED"
+        pytest.xfail("EFF_i misnames the motor with noise (see MISNAMED)")
+    assert names_the_motor(summary, motor), f"EFF {np.round(summary['effectiveness_estimate'], 3).tolist()}"
 
 
 @pytest.mark.parametrize("name", ["square_fault_rigid_body", "square_fault_rigid_body_hex_x"])
 def test_square_fault_with_gyro_noise(name):
-    """Issue 9's RMS target with 0.2 deg/s of noise (measured RMS 0.0082 and 0.0089 rad/s), final ||e|| at the
-    noise floor (measured 1.4 times it on both)."""
+    """0.2 deg/s of noise: measured RMS 0.00823 and 0.00883 rad/s, final ||e|| 1.37 and 1.44 times the noise
+    floor; bounds about 1.5 times that (issue 9's RMS target was 0.05)."""
     _, summary, _ = fly(with_options(load(name), gyro_noise_deg_s=NOISE_DEG_S))
-    assert summary["rms_error_rad_s"] < 0.05
-    assert summary["final_error_rad_s"] < FLOOR_MULTIPLE * NOISE_FLOOR_RAD_S
+    rms_bound = {"square_fault_rigid_body": 0.0125, "square_fault_rigid_body_hex_x": 0.0135}[name]
+    assert summary["rms_error_rad_s"] < rms_bound
+    assert summary["final_error_rad_s"] < 2.2 * NOISE_FLOOR_RAD_S
 
 
 @pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
@@ -122,18 +135,19 @@ def test_no_drift_over_a_long_noisy_hover(name):
     saturate and the vehicle spins up; the noise-robust law's stays below the norm the fault itself needs."""
     noisy = with_options(load(name), gyro_noise_deg_s=NOISE_DEG_S, faults=(), duration_s=60.0)
     _, one_step, _ = fly(plain(noisy))
-    assert one_step["final_error_rad_s"] > 10.0  # measured 107 and 177 rad/s
+    assert one_step["final_error_rad_s"] > 50.0  # measured 107 and 177 rad/s
     trajectory, robust, _ = fly(noisy)
     fault_trajectory, _, _ = fly(load(name))  # noise-free, motor 1 at 65 %
     needed = np.linalg.norm(fault_trajectory.theta_hat[-1])
-    # ||theta_hat||_F per 10 s: stationary noise, no trend (measured RMS 0.71-0.76 and 0.96-1.08 times the norm
-    # the fault needs in every segment, peaks 1.9-2.3 times it).
+    # ||theta_hat||_F per 10 s: stationary noise, no trend (measured RMS 0.71-0.76 and 0.97-1.08 times the norm
+    # the fault needs in every segment, largest over smallest 1.07 and 1.12; peaks 2.22 and 2.34 times it).
     segments = np.array_split(np.linalg.norm(trajectory.theta_hat, axis=(1, 2)), 6)
     rms = np.array([np.sqrt(np.mean(segment**2)) for segment in segments])
     assert rms.max() < 1.25 * rms.min()
     assert max(segment.max() for segment in segments) < 3.0 * needed
-    assert robust["final_error_rad_s"] < FLOOR_MULTIPLE * NOISE_FLOOR_RAD_S
-    assert robust["max_tilt_deg"] < 2.0
+    # Measured final 1.47 and 1.83 times the floor, tilt 0.366 and 1.33 deg.
+    assert robust["final_error_rad_s"] < 2.8 * NOISE_FLOOR_RAD_S
+    assert robust["max_tilt_deg"] < {"hover_motor_fault": 0.55, "hover_motor_fault_hex_x": 2.0}[name]
 
 
 def parameter_lyapunov(scenario, trajectory, controller):
@@ -167,7 +181,9 @@ def test_windowed_gain_step_never_increases_the_parameter_lyapunov_function(name
     trajectory, _, controller = fly(scenario)
     assert isinstance(controller.allocator, AdaptiveAllocator) and controller.allocator.learning is not None
     W, _, _ = parameter_lyapunov(scenario, trajectory, controller)
-    assert np.count_nonzero(np.diff(W)) > 10
+    # W moves once per window, at every update (measured 599 of 599 steps on paper, 199 with 3-step windows).
+    updates = (len(W) - 1) // scenario.noise_robustness().window_steps
+    assert abs(np.count_nonzero(np.diff(W)) - updates) <= 1
     assert np.diff(W).max() <= 1e-12 * W.max(), f"W rose by {np.diff(W).max():.3g}"
     assert W[-1] < W[0]
 
@@ -183,7 +199,9 @@ def test_leak_keeps_the_parameter_error_bounded(name, leak_time_s):
     rose = np.flatnonzero(np.diff(W) > 1e-12 * W.max())
     assert np.all(moments[rose + 1] < star * (1.0 + 1e-12))
     assert W.max() <= W[0] * (1.0 + 1e-12) or moments.max() < star
-    assert np.isfinite(summary["final_error_rad_s"]) and summary["final_error_rad_s"] < 0.05
+    # Measured final ||e|| 1.38e-4 and 1.21e-4 (paper), 4.25e-4 and 4.07e-4 (square_fault), 6.13e-4 (sine) rad/s.
+    bound = {"paper": 2e-4, "square_fault": 6.5e-4, "sine": 9e-4}[name]
+    assert np.isfinite(summary["final_error_rad_s"]) and summary["final_error_rad_s"] < bound
 
 
 BASE = {"vehicle": "paper_hexacopter", "rate_hz": 400, "duration_s": 1, "controller": {"feedback": "reference_model"},
@@ -200,8 +218,9 @@ def test_auto_is_the_paper_law_for_moments_and_robust_for_moments_and_thrust():
                                     "adaptation": {"law": "windowed"}})
     robust = thrust.noise_robustness()
     assert robust.window_steps == 2 and robust.leak_per_update == pytest.approx(2 / (400 * 0.3))
-    # sqrt of the authority ratio: roll and pitch near 1, yaw much lower (measured 0.93, 1.0, 0.28).
-    assert robust.axis_gain.max() == 1.0 and robust.axis_gain[2] < 0.5
+    # sqrt of the authority ratio: roll and pitch near 1, yaw much lower (docs/thrust_allocation.md: 0.93, 1, 0.28).
+    assert robust.axis_gain.max() == 1.0
+    np.testing.assert_allclose(robust.axis_gain, [0.9306, 1.0, 0.2835], rtol=0, atol=5e-5)
     assert thrust.controller(thrust.design()).allocator.learning is not None
 
 

@@ -380,16 +380,17 @@ def test_replay_of_an_ardupilot_lua_run_reproduces_every_table(processes, tmp_pa
     steps = 800
     tlog, tables = fly_over_udp(processes, tmp_path, scenario_path, steps, lam)
     assert len(tables) == steps // TABLE_EVERY_SAMPLES
-    replay = subprocess.run([sys.executable, "-m", "companion", "replay", str(tlog), "--scenario",
-                             str(scenario_path), "--json"], capture_output=True, text=True, timeout=120,
-                            check=False)
+    # No --scenario: the log names the scenario it was flown with (and the output).
+    replay = subprocess.run([sys.executable, "-m", "companion", "replay", str(tlog), "--json"], capture_output=True,
+                            text=True, timeout=120, check=False)
     assert replay.returncode == 0, replay.stdout + replay.stderr
     report = json.loads(replay.stdout)
     assert report["output"] == "ardupilot-lua"
     assert report["samples"] == steps
     assert report["commands_recorded"] == report["commands_compared"] == len(tables)
     assert report["mismatches"] == 0
-    # The comparison can fail: another learning rate (0.1 instead of 0.375) gives other tables.
+    # The comparison can fail: another learning rate (0.1 instead of 0.375) gives other tables (--scenario wins
+    # over the log's).
     slower = yaml.safe_load(scenario_path.read_text())
     slower["vehicle"] = "hex_x"
     slower["adaptation"]["eta0"] = 0.1

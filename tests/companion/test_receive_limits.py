@@ -67,8 +67,8 @@ def test_a_refusal_storm_is_a_few_statustexts_a_second(tmp_path: Path, monkeypat
     texts = statustexts(link)
     assert service.loop.counters.operator_rejected == 8000
     refused = [t for t in texts if t.startswith("companion: rate command")]  # first chunk of each
-    lock_on = [t for t in texts if t.startswith(("companion: output", "companion: locked onto"))]
-    assert len(lock_on) == 2
+    lock_on = [t for t in texts if t.startswith(("companion: output", "companion: scenario", "companion: locked onto"))]
+    assert len(lock_on) == 3
     assert len(refused) + len(lock_on) == STATUSTEXT_PER_S, "five texts in the second, whatever they say"
     summaries = [t for t in texts if "more messages suppressed" in t]
     # Reported as they happen, none is lost to the loop's bounded queue: every one not sent is counted.

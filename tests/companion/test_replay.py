@@ -2,23 +2,29 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.cli import main
 from companion.config import ServiceConfig
 from companion.loop import STREAM_END_TEXT, build_loop
-from companion.replay import replay_tlog
+from companion.outputs.base import scenario_text
+from companion.replay import recorded_output, recorded_scenario, replay_tlog
 from mavio.statustext import CHUNK_BYTES, StatustextEncoder
 from mavio.tlog import TlogWriter
-from mixers.scenario import load_scenario
+from mixers.scenario import load_scenario, resolve_scenario_path
 
 SAMPLES = 40
 
 
-def write_faithful_log(path, statustext: str | None, *, at_sample: int = SAMPLES // 2) -> int:
+def write_faithful_log(path, statustext: str | None, *, at_sample: int = SAMPLES // 2, scenario_name: str = "paper",
+                       named: str | None = None) -> int:
     """What the service records: the autopilot's packets in, the loop's commands out, and one
-    STATUSTEXT of the companion's half-way; returns the number of commands written."""
-    scenario = load_scenario("paper")
+    STATUSTEXT of the companion's half-way (``named``: the scenario text first, as the service sends
+    it); returns the number of commands written."""
+    scenario = load_scenario(scenario_name)
     companion = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
     loop, _ = build_loop(ServiceConfig(), scenario, companion)
     vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -35,6 +41,9 @@ def write_faithful_log(path, statustext: str | None, *, at_sample: int = SAMPLES
         def send(msg, time_us):
             tlog.write(msg.pack(companion), time_us)
 
+        if named is not None:
+            for chunk in statustexts.messages(mavlink.MAV_SEVERITY_INFO, named):
+                send(chunk, 0)
         receive(vehicle.heartbeat_encode(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0), 0)
         for k in range(SAMPLES):
             t_us = (k + 1) * period_us
@@ -65,3 +74,47 @@ def test_replay_ignores_what_was_recorded_after_the_stream_end(tmp_path):
     # replay must not feed them: the 30 commands before it are compared, the rest reported.
     assert report.commands_compared == 30
     assert report.mismatches == commands - 30
+
+
+def test_the_scenario_text_names_a_shipped_scenario_by_name_and_a_file_by_its_path(tmp_path):
+    assert scenario_text("sine") == "companion: scenario sine"
+    assert scenario_text(resolve_scenario_path("sine")) == "companion: scenario sine"
+    copy = tmp_path / "sine.yaml"  # the same name, not the shipped file
+    copy.write_text(resolve_scenario_path("sine").read_text())
+    assert scenario_text(copy) == f"companion: scenario {copy.resolve()}"
+
+
+def test_replay_flies_the_scenario_the_log_names(tmp_path, capsys):
+    """A log of `sine` (not the config's default `paper`) replays without --scenario; the name may span
+    STATUSTEXT chunks (a path)."""
+    scenario_file = tmp_path / ("a-scenario-file-whose-path-is-longer-than-one-chunk" * 2 + ".yaml")
+    scenario_file.write_text(resolve_scenario_path("sine").read_text())
+    path = tmp_path / "sine.tlog"
+    commands = write_faithful_log(path, None, scenario_name=str(scenario_file), named=scenario_text(scenario_file))
+    assert recorded_scenario(path, 191) == str(scenario_file.resolve())
+    assert recorded_output(path, 191) is None  # this log names no output: the config's (px4-actuator-control)
+    assert main(["replay", str(path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert (report["commands_compared"], report["mismatches"]) == (commands, 0)
+    # --scenario wins over the log's: the paper's reference is not the sine's, every command differs.
+    assert main(["replay", str(path), "--scenario", "paper", "--json"]) == 1
+    assert json.loads(capsys.readouterr().out)["mismatches"] == commands
+
+
+def test_a_log_naming_a_scenario_not_here_needs_scenario(tmp_path, capsys):
+    path = tmp_path / "elsewhere.tlog"
+    write_faithful_log(path, None, named="companion: scenario /nowhere/flown.yaml")
+    assert main(["replay", str(path)]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "recorded with scenario '/nowhere/flown.yaml', not found here" in error
+    assert "give it with --scenario" in error
+    assert main(["replay", str(path), "--scenario", "paper"]) == 0
+
+
+def test_a_log_naming_no_scenario_replays_with_the_configs(tmp_path, capsys):
+    """Logs written before the companion named its scenario (and foreign ones): the config's, as before."""
+    path = tmp_path / "old.tlog"
+    commands = write_faithful_log(path, None)
+    assert recorded_scenario(path, 191) is None
+    assert main(["replay", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["commands_compared"] == commands

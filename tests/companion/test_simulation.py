@@ -59,11 +59,12 @@ def test_adaptation_halves_error_on_square_wave_with_fault():
     adaptive = simulate(scenario)
     baseline = simulate(with_adaptation(scenario, enabled=False))
     assert np.all(baseline.theta_hat == 0)
+    # Measured 0.317 of the baseline's RMS over the run (README: 0.32), 0.302 after the fault (t >= 100 s):
+    # about 1.5 times that, so adaptation must still recover from the fault.
     ratio = rms(adaptive.error_norm_rad_s) / rms(baseline.error_norm_rad_s)
-    assert ratio <= 0.5, f"adaptive RMS error is {ratio:.3f} of the baseline's"
-    # After the fault too (t >= 100 s): adaptation must recover from it.
+    assert ratio <= 0.45, f"adaptive RMS error is {ratio:.3f} of the baseline's"
     after = adaptive.t_s >= 100.0
-    assert rms(adaptive.error_norm_rad_s[after]) <= 0.5 * rms(baseline.error_norm_rad_s[after])
+    assert rms(adaptive.error_norm_rad_s[after]) <= 0.45 * rms(baseline.error_norm_rad_s[after])
 
 
 def test_fault_changes_lambda_at_the_scheduled_step():

@@ -53,21 +53,25 @@ def test_hover_with_a_motor_at_65_percent(name, motor):
           f"{thrust['final_error_rad_s']:.3g} rad/s, EFF {np.round(thrust['effectiveness_estimate'], 4).tolist()}; "
           f"paper form tilt {paper['max_tilt_deg']:.1f} deg, final {paper['final_error_rad_s']:.3g}; "
           f"pseudo-inverse tilt {baseline['max_tilt_deg']:.1f} deg, final {baseline['final_error_rad_s']:.3g}")
-    # The rigid body's default (INDI, adaptive allocation, filtered law, priority desaturation): measured tilt
-    # 0.406 deg on paper_hexacopter and 0.511-0.619 on hex_x, final ||e|| at most 5.2e-6 and 8.1e-6 rad/s.
-    assert thrust["max_tilt_deg"] < 1.2
-    assert thrust["final_error_rad_s"] < 1.6e-5
-    # The diagnosis names the failed motor and is within 0.05 of the truth on every motor
-    # (measured within 0.0114 on paper_hexacopter and 0.0283 on hex_x with 0.05 m/s^2 accelerometer noise).
+    # The rigid body's default (INDI, adaptive allocation, filtered law, priority desaturation), every motor:
+    # measured tilt 0.406 deg on paper_hexacopter and 0.511-0.619 on hex_x, final ||e|| 4.0-5.2e-6 and
+    # 5.8-8.1e-6 rad/s; bounds about 1.5 times the largest.
+    tilt_bound, final_bound, eff_atol = {"hover_motor_fault": (0.6, 8e-6, 0.02),
+                                         "hover_motor_fault_hex_x": (0.9, 1.2e-5, 0.045)}[name]
+    assert thrust["max_tilt_deg"] < tilt_bound
+    assert thrust["final_error_rad_s"] < final_bound
+    # The diagnosis names the failed motor and is close to the truth on every motor (with 0.05 m/s^2
+    # accelerometer noise, measured within 0.0114 on paper_hexacopter and 0.0283 on hex_x).
     estimate = np.array(thrust["effectiveness_estimate"])
     truth = np.ones(6)
     truth[motor - 1] = 0.65
     assert int(np.argmin(estimate)) == motor - 1
-    np.testing.assert_allclose(estimate, truth, rtol=0, atol=0.05)
+    np.testing.assert_allclose(estimate, truth, rtol=0, atol=eff_atol)
     # Beside it, the paper's law (no integrator, the autopilot-bandwidth reference model) leaves the vehicle
-    # tilting 10.3-30.4 deg, and its pseudo-inverse flips it (168-174 deg).
-    assert paper["max_tilt_deg"] > 5.0
-    assert baseline["max_tilt_deg"] > 100.0
+    # tilting (measured 30.4 deg on paper_hexacopter, 10.3-12.6 deg on hex_x), and its pseudo-inverse
+    # flips it (168-174 deg).
+    assert paper["max_tilt_deg"] > {"hover_motor_fault": 20.0, "hover_motor_fault_hex_x": 7.0}[name]
+    assert baseline["max_tilt_deg"] > 120.0
 
 
 @pytest.mark.parametrize("name", ["square_fault_rigid_body", "square_fault_rigid_body_hex_x"])
@@ -78,9 +82,10 @@ def test_square_fault_on_the_rigid_body(name):
     # The default controller: measured RMS 9.16e-3 / final 4.7e-8 rad/s at 100 Hz, 5.82e-3 / 4.0e-8 on hex_x at
     # 400 Hz (the square command's steps through the -20 1/s model; the paper's law with the windowed rule
     # reached RMS 2.8e-3 there by learning the response, without an integrator).
-    bound = {"square_fault_rigid_body": 0.0183, "square_fault_rigid_body_hex_x": 0.0117}[name]
-    assert summary["rms_error_rad_s"] < bound
-    assert summary["final_error_rad_s"] < 1e-7
+    rms_bound, final_bound = {"square_fault_rigid_body": (0.0137, 7e-8),
+                              "square_fault_rigid_body_hex_x": (0.0087, 6e-8)}[name]
+    assert summary["rms_error_rad_s"] < rms_bound  # 1.5 times the measured RMS
+    assert summary["final_error_rad_s"] < final_bound  # 1.5 times the measured final error
     assert trajectory.theta_hat.shape[1:] == (6, 4)
 
 
@@ -109,7 +114,9 @@ def test_generalised_lyapunov_function_never_increases(name, gamma, lyapunov):
     increase = np.diff(V)
     assert increase.max() <= 1e-12 * np.abs(V).max(), f"V rose by {increase.max():.3g}"
     assert V[-1] < V[0]
-    assert trajectory.error_norm_rad_s[-1] < 1e-3  # measured 3.4e-6 (paper), 4.2e-5 (square_fault)
+    # Measured 3.39e-6 (paper), 3.04e-5 (square_fault), 8.81e-5 (sine) rad/s: about 1.5 times that.
+    bound = {"paper": 5e-6, "square_fault": 4.5e-5, "sine": 1.3e-4}[name]
+    assert trajectory.error_norm_rad_s[-1] < bound
 
 
 def test_paper_unchanged_from_its_printed_values():

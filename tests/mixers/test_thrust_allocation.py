@@ -96,8 +96,9 @@ def test_every_registered_allocator_reproduces_v_with_thrust(name, allocator):
     v = np.append(inputs.moment_scale * np.array([1.0, -2.0, 0.5]) * authority_Nm / 1.5,
                   inputs.thrust_scale_per_N * inputs.thrust_N)
     u = built.allocate(v, np.empty(frame.motor_count))
-    # WLS's regulariser ||c|| leaves a few 1e-9 of the demand (measured 4.4e-9 on paper_hexacopter)
-    rtol = 1e-8 if allocator.startswith("wls") else 1e-10
+    # Measured largest relative error over the frames: WLS's regulariser ||c|| leaves a few 1e-9 of the demand
+    # (4.4e-9 on paper_hexacopter), PX4's normalised mix 2.5e-13, the others 2.2e-14 (rounding).
+    rtol = 8e-9 if allocator.startswith("wls") else 5e-13 if allocator == "px4" else 5e-14
     assert_allclose(inputs.M_v @ u, v, rtol=rtol)
     # Absolute squared speeds: moments D^-1 v[:3], thrust v[3] / s.
     assert_allclose(thrust_vector(frame) @ u, inputs.thrust_N, rtol=rtol)
