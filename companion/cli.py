@@ -38,8 +38,8 @@ from mixers.virtual_inputs import thrust_inputs
 from .atomic import write_atomic
 from .baselines import first_fault_s, fly_baselines, true_rate_metrics
 from .bridge.command import add_bridge_parser
-from .config import ServiceConfig, SigningConfig, check_connect, load_config
-from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES
+from .config import ServiceConfig, SigningConfig, check_connect, check_output_keys, load_config
+from .outputs import DEFAULT_OUTPUT, OUTPUT_NAMES, outputs_help
 from .simulation import offline_loop, simulate
 from .trajectory import PlottingUnavailableError, plot_trajectory, require_plotting, run_summary
 
@@ -203,7 +203,10 @@ def _service_config(args: argparse.Namespace) -> ServiceConfig:
     if getattr(args, "signing_key", None):
         require = config.signing.require if config.signing is not None else True
         changes["signing"] = SigningConfig(key_file=Path(args.signing_key), require=require)
-    return config.replace(**changes)
+    config = config.replace(**changes)
+    if "output" in changes:  # the file's keys against the output the flag chose
+        check_output_keys(config, f"config '{args.config}'" if args.config else "config")
+    return config
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -243,20 +246,23 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .replay import recorded_scenario, replay_tlog
+    from .outputs import LOG_TLOG
+    from .replay import log_kind, recorded_scenario, replay_log
 
     config = _service_config(args)
-    named = None if args.scenario else recorded_scenario(args.log, config.component_id)
+    # The scenario the companion named in the .tlog (for a DDS record: in the same run's .tlog beside it).
+    named_in = args.log if log_kind(args.log) == LOG_TLOG else args.tlog
+    named = None if args.scenario or named_in is None else recorded_scenario(named_in, config.component_id)
     if named is None:
         scenario = load_scenario(config.scenario)
     else:  # the scenario the log was flown with, whatever the config says
         try:
             scenario = load_scenario(named)
         except ConfigError as exc:
-            raise ConfigError(f"{args.log}: recorded with scenario '{named}', not found here ({exc}); "
+            raise ConfigError(f"{named_in}: recorded with scenario '{named}', not found here ({exc}); "
                               f"give it with --scenario") from exc
         config = config.replace(scenario=named)
-    report = replay_tlog(args.log, config, scenario)
+    report = replay_log(args.log, config, scenario, tlog=args.tlog)
     if args.json:
         _print_json(report.as_dict())
     else:
@@ -272,6 +278,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.autopilot == "ardupilot":
         return _demo_ardupilot(args)
+    if args.autopilot == "px4":
+        return _demo_px4(args)
     from .demo import DemoError, run_demo
 
     try:
@@ -352,6 +360,32 @@ def _demo_ardupilot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demo_px4(args: argparse.Namespace) -> int:
+    from .demo import DemoError
+    from .px4_demo import DEFAULT_PX4_SCENARIO, PX4_RUNS, run_px4_demo
+
+    if args.trajectory or args.plot or args.tlog:
+        raise ConfigError("--trajectory, --plot and --tlog are for --autopilot px4-1.13; the PX4 demo writes DDS "
+                          "records (--record)")
+    try:
+        result = run_px4_demo(args.scenario or DEFAULT_PX4_SCENARIO, record=Path(args.record) if args.record else None,
+                              speedup=args.speedup)
+    except DemoError as exc:
+        print(f"companion: demo failed: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        _print_json(result)
+        return 0
+    print(f"demo: scenario {result['scenario']}, the stub's PX4 {result['release']} personality over DDS, "
+          f"first fault at {result['first_fault_s']:g} s")
+    for name, _, _ in PX4_RUNS:
+        run = result[name]
+        print(f"  {name:8s} rms rate before {run['rms_before_fault_rad_s']:.4f} rad/s, after "
+              f"{run['rms_after_fault_rad_s']:.4f} rad/s, max tilt after {run['max_tilt_after_fault_deg']:.2f} deg, "
+              f"max altitude error after {run['max_altitude_error_after_fault_m']:.3f} m  record: {run['record']}")
+    return 0
+
+
 def _positive(kind: type) -> Callable[[str], float | int]:
     """argparse type: a finite number > 0 of ``kind`` (int or float), errors naming the value."""
     return number_option(low=0.0, low_open=True, integer=kind is int)
@@ -407,9 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--connect", metavar="URL", help="link URL, e.g. udpin://0.0.0.0:14540 (overrides the config)")
     run.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
                      help=f"what the autopilot is sent (overrides the config key output; default {DEFAULT_OUTPUT}): "
-                          "px4-actuator-control = SET_ACTUATOR_CONTROL_TARGET #139 (PX4 <= 1.13 with a pass-through "
-                          "mixer, the SITL stub), ardupilot-lua = AAC_MIX factor tables for the ArduPilot Lua "
-                          "bridge (companion bridge ardupilot)")
+                          f"{outputs_help()}")
     run.add_argument("--tlog", metavar="PATH", help="record every packet in and out to this .tlog")
     run.add_argument("--checkpoint", metavar="PATH", help="theta_hat checkpoint file (overrides the config)")
     run.add_argument("--signing-key", metavar="PATH",
@@ -424,31 +456,40 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--summary-json", metavar="OUT.json", help="write the run's metrics at exit")
     run.set_defaults(func=cmd_run)
 
-    replay = sub.add_parser("replay", help="feed a .tlog through the controller; exit 1 on any mismatch")
-    replay.add_argument("log", metavar="LOG.tlog")
+    replay = sub.add_parser("replay", help="feed a .tlog or a DDS record (px4-dds) through the controller; exit 1 "
+                                           "on any mismatch")
+    replay.add_argument("log", metavar="LOG", help="a .tlog (the outputs on MAVLink) or a DDS record file (px4-dds)")
     replay.add_argument("--config", metavar="CONFIG.yaml")
     replay.add_argument("--scenario", metavar="SCENARIO",
                         help="scenario to replay with (default: the one the log names, else the config's)")
     replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
                         help="output to recompute when the log does not name one (a log the companion wrote "
                              "names its output at the start)")
+    replay.add_argument("--tlog", metavar="RUN.tlog",
+                        help="with a DDS record: the same run's .tlog, for the setpoints that came over MAVLink")
     replay.add_argument("--json", action="store_true", help="print the report as JSON")
     replay.set_defaults(func=cmd_replay)
 
     demo = sub.add_parser("demo", help="fly a scenario: SITL stub + companion on loopback")
-    demo.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
-                      help="px4 (default): the #139 stub in lockstep; ardupilot: the stub's ArduPilot personality "
-                           "running the Lua bridge, three runs (adapted, nominal, oracle)")
+    demo.add_argument("--autopilot", choices=("px4-1.13", "px4", "ardupilot"), default="px4-1.13",
+                      help="px4-1.13 (default): the #139 stub in lockstep; px4: the stub's PX4 1.16 personality "
+                           "over DDS, three runs (adapted: the companion flies it, px4: PX4's own controllers, "
+                           "oracle); ardupilot: the stub's ArduPilot personality running the Lua bridge, three "
+                           "runs (adapted, nominal, oracle)")
     demo.add_argument("--scenario", metavar="SCENARIO",
-                      help="default: paper (px4), ardupilot_hex_fault (ardupilot)")
+                      help="default: paper (px4-1.13), px4_hover_fault (px4), ardupilot_hex_fault (ardupilot)")
     demo.add_argument("--speedup", type=_positive(float), default=4.0, metavar="X",
-                      help="ardupilot: simulated seconds per wall second of the personality (default 4)")
+                      help="px4, ardupilot: simulated seconds per wall second of the personality (default 4; px4: "
+                           "at most, its adapted run in lockstep)")
     demo.add_argument("--json", action="store_true", help="print the summary as JSON")
     demo.add_argument("--trajectory", metavar="OUT.csv", help="t, x_i, xr_i, u_i per step")
     demo.add_argument("--plot", metavar="OUT.png", help="default: companion-demo/demo.png")
     demo.add_argument("--tlog", metavar="OUT.tlog",
                       help="default: companion-demo/demo.tlog (ardupilot: companion-demo/ardupilot.tlog for the "
                            "adapted run, beside it -nominal and -oracle)")
+    demo.add_argument("--record", metavar="OUT.ddsrec",
+                      help="px4: the companion's DDS record of the adapted run (default companion-demo/px4.ddsrec), "
+                           "beside it the personality's of -px4 and -oracle")
     demo.set_defaults(func=cmd_demo)
 
     add_bridge_parser(sub)

@@ -45,10 +45,11 @@ wrong by a factor of ten on any change of command.
    the trim moves into the allocation within 4 s and ``EFF_1`` reads the true 0.650).
 4. *Dead zone from the noise measured online*: ``y'_i = sign(y_i) max(|y_i| - d_i, 0)`` with
    ``d_i = kappa sigma_i g_F / B_ii``, where ``sigma_i`` is estimated from the second differences of
-   ``eps`` (white noise gives ``E[(Delta eps)^2] = 6 sigma^2``; smooth motion adds little), and
+   ``eps`` (white noise gives ``E[(Delta eps)^2] = 6 sigma^2``; smooth motion adds little; their mean over the
+   first ``noise_time_s``, an EWMA over ``noise_time_s`` after that), and
    ``g_F = ||Delta f||_2`` is the gain of F on differenced white noise (computed from F's impulse
    response). Noise alone moves theta_hat only on the ``2 Phi(-kappa)`` of steps where it exceeds
-   kappa sigma (0.27 % at kappa = 3), and then by at most its excess.
+   kappa sigma on an axis (0.27 % at kappa = 3), and then by at most its excess.
    The moment columns also leak towards 0 (``(1 - l)`` per step, time constant ``leak_time_s``).
 5. *Instrument for the moment columns*: ``zeta = F z_a`` with ``z(k) = [D B^-1 (x_d(k+1) - x_d(k)); s T]``,
    the virtual input the desired response alone asks for (the controller supplies it,
@@ -57,25 +58,30 @@ wrong by a factor of ten on any change of command.
    thrust entry is the regressor's. In hover the moment instrument is 0 and the moment columns only leak:
    learning them from the noise-driven commands diverged (INDI at 1 deg/s: theta_hat 1e6 within 7 s,
    attitude lost).
-6. *Settling*: after a (re)start (the first sample, a gap, a saturated step), no update for three filter
-   delays, while the filters' start transient lasts.
+6. *Settling*: after a (re)start (the first sample, a gap, a saturated step), no update while the filters'
+   start transient lasts: three filter delays, and until the noise of the first sample (``sqrt(2) sigma`` in
+   ``eps``, which the steady-state start holds and which fades as ``1 - s(k)``, s F's step response) is below
+   the filtered noise ``g_F sigma`` (at 4 Hz: 110 steps at 400 Hz, 4.9 delays; 375 at 1 kHz; the three
+   delays up to about 110 Hz).
 
 Guarantees (noise-free, constant theta_hat over the filter's memory, ``0 < Lambda <= I``, the
 instrument equal to the regressor — always true of the thrust column, true of the moment columns when the
-vehicle follows its desired response): with ``a = M Lambda theta_tilde phi``, ``W = tr(theta_tilde^T
-Lambda theta_tilde)`` (the parameter part of (15)), ``Gamma <= I``, ``lambda_max(M Lambda M^T) <=
-lambda_max(M M^T)`` and ``q = phi^T N^-1 phi``:
+vehicle follows its desired response): with ``a = M Lambda theta_tilde phi``, the parameter part of (15) in
+the preconditioned coordinates ``theta N^{1/2}``, ``W = tr(theta_tilde^T Lambda theta_tilde N)`` with the
+step's N, ``Gamma <= I``, ``lambda_max(M Lambda M^T) <= lambda_max(M M^T)`` and ``q = phi^T N^-1 phi``:
 
     W+ - W = -2 m a^T Gamma y' + m^2 q y'^T Gamma M Lambda M^T Gamma y'
            <= -m y'^T Gamma y' (2 - mu q / (1 + q))          (m = mu / (lambda_max (1 + q)))
 
 using ``a^T Gamma y' >= y'^T Gamma y'`` (the dead zone only shrinks |y| towards 0 without changing its
-sign; the preconditioner enters as a change of coordinates ``theta N^{1/2}``, in which the same argument
-holds). So for ``0 < mu < 2`` W never increases, whatever the regressor's size; with bounded noise
+sign). So for ``0 < mu < 2`` W never increases in a step, whatever the regressor's size; with bounded noise
 ``|n| <= n_bar`` and a dead zone above the noise's contribution to y, W never increases with noise
-either. The leak bounds the moment columns as in (10l). The assumption "theta_hat constant over the
-filter's memory" is why ``mu`` must be small: an update changes the allocation that the next samples'
-filtered signals still mix with the old one, a delay of about the filter's group delay. ``mu`` is
+either. The metric is the step's: N follows the regressor's mean square (over ``noise_time_s``), and the
+unweighted ``tr(theta_tilde^T Lambda theta_tilde)`` is no Lyapunov function of (10f) where N weighs the columns
+unequally (it grows on most of the steps with roll, pitch and yaw commands of 1, 0.01 and 0.1;
+``tests/mixers/allocation/test_learning.py``). The leak bounds the moment columns as in (10l). The assumption
+"theta_hat constant over the filter's memory" is why ``mu`` must be small: an update changes the allocation that
+the next samples' filtered signals still mix with the old one, a delay of about the filter's group delay. ``mu`` is
 therefore set from an adaptation time ``T_a = dt / mu`` well above the filter's delay and the feedback
 law's own response (:func:`auto_filtered_learning`: 1 s); measured on the rigid body at 400 Hz with a
 4 Hz filter, ``mu = 0.5`` (T_a = 5 ms) oscillates and diverges.
@@ -270,7 +276,7 @@ def butterworth_delay_s(cutoff_hz: float) -> float:
 
 def auto_filtered_learning(period_s: float, motor_time_constant_s: float, *,
                            axis_gain: np.ndarray | None = None) -> FilteredLearning:
-    """``adaptation.law: auto`` for a rigid body: a 4 Hz filter (capped below Nyquist/4 for slow loops),
+    """``adaptation.law: auto`` for a rigid body: a 4 Hz filter (at most Nyquist/4, rate / 8, for slow loops),
     ``T_a`` = :data:`AUTO_ADAPTATION_TIME_S` (at least 4 x the filter's delay), kappa = 3, noise estimate
     over 1 s, moment-column leak over 2 s, ``axis_gain`` (ones by default; the scenario gives
     :func:`~mixers.allocation.noise_robust.auto_axis_gain`, which slows the weak yaw axis: measured on hex_x at
@@ -322,6 +328,14 @@ class ButterworthFilter:
         """The filter's state arrays (for a caller that must undo a step for some members)."""
         return self._z0, self._z1, self._started
 
+    def start_transient_steps(self, tolerance: float, steps: int = 1 << 16) -> int:
+        """Steps after a start until what the start holds of its first sample stays within ``tolerance`` of it: the
+        first k with ``|1 - s(j)| <= tolerance`` for every j >= k, s the step response (the start at steady state on
+        x(0) gives ``x(0) + F(x - x(0))``, so an error in x(0) fades as ``1 - s(k)``)."""
+        step = scipy.signal.lfilter(self._b, self._a, np.ones(steps))
+        outside = np.flatnonzero(np.abs(1.0 - step) > tolerance)
+        return 0 if outside.size == 0 else int(outside[-1]) + 1
+
     def noise_gain_of_differences(self, steps: int = 4096) -> float:
         """``||Delta f||_2``: the RMS output for white unit input differenced once (``n(k+1) - n(k)``)."""
         impulse = scipy.signal.lfilter(self._b, self._a, np.r_[1.0, np.zeros(steps)])
@@ -361,8 +375,8 @@ class Filtered:
         self._eps_filter = ButterworthFilter(options.cutoff_hz, rate_hz, (*shape, n))
         self._v_filter = ButterworthFilter(options.cutoff_hz, rate_hz, (*shape, n_v))
         # Dead zone per axis in moment units, per unit of noise sigma (rad/s): kappa g_F / B_ii.
-        self._dead_per_sigma = (options.dead_zone_sigmas * self._eps_filter.noise_gain_of_differences()
-                                / np.abs(np.diag(B)))
+        noise_gain = self._eps_filter.noise_gain_of_differences()
+        self._dead_per_sigma = options.dead_zone_sigmas * noise_gain / np.abs(np.diag(B))
         self._noise_alpha = 1.0 - math.exp(-options.period_s / options.noise_time_s)
         self._v_lagged = np.zeros((*shape, n_v))
         self._v_average = np.zeros((*shape, n_v))
@@ -372,14 +386,18 @@ class Filtered:
         self._eps_lagged = np.zeros((*shape, n))
         self._eps_last = np.zeros((*shape, n))
         self._noise_var = np.zeros((*shape, n))
+        self._noise_samples = np.zeros(shape, dtype=np.int64)
         self._have_last = np.zeros(shape, dtype=bool)
         self._lag_started = np.zeros(shape, dtype=bool)
         self._y = np.zeros((*shape, n))
         self._power = np.zeros((*shape, n_v))
         self._scale = np.zeros((*shape, n_v))
         self._power_started = np.zeros(shape, dtype=bool)
-        # Steps after a (re)start without an update: the filters' start transient (3 group delays).
-        self._settle_steps = max(1, round(3.0 * butterworth_delay_s(options.cutoff_hz) / options.period_s))
+        # Steps after a (re)start without an update: the filters' start transient, 3 group delays, and until the
+        # noise of the first sample (sqrt(2) sigma in eps, held by the steady-state start) has faded below the
+        # filtered noise g_F sigma that the dead zone is set against (item 6).
+        self._settle_steps = max(1, round(3.0 * butterworth_delay_s(options.cutoff_hz) / options.period_s),
+                                 self._eps_filter.start_transient_steps(noise_gain / math.sqrt(2.0)))
         self._settling = np.full(shape, self._settle_steps, dtype=np.int64)
         self._row = np.empty((*shape, l))
         self._rank1 = np.empty((*shape, l, n_v))
@@ -409,7 +427,8 @@ class Filtered:
         """Every per-member state of the law (not theta_hat)."""
         filters = (self._eps_filter, self._v_filter, self._z_filter)
         return [*(array for f in filters for array in f.states()), self._v_lagged, self._z_lagged, self._eps_last,
-                self._noise_var, self._have_last, self._lag_started, self._power, self._power_started, self._settling]
+                self._noise_var, self._noise_samples, self._have_last, self._lag_started, self._power,
+                self._power_started, self._settling]
 
     def _update(self, theta: np.ndarray, eps: np.ndarray, v: np.ndarray, where: np.ndarray | None,
                 instrument: np.ndarray | None) -> None:
@@ -480,10 +499,14 @@ class Filtered:
         return average
 
     def _estimate_noise(self, eps: np.ndarray, where: np.ndarray | None) -> None:
-        """EWMA of ``(Delta eps)^2 / 6``: the white-noise variance per axis (module docstring, item 4)."""
+        """EWMA of ``(Delta eps)^2 / 6``: the white-noise variance per axis (module docstring, item 4), the plain
+        mean of the samples until there are ``1 / alpha`` of them (an EWMA from 0 would leave the dead zone too
+        narrow for the first ``noise_time_s``)."""
         difference = eps - self._eps_last
         valid = self._have_last if where is None else self._have_last & where
-        step = self._noise_alpha * (difference * difference / 6.0 - self._noise_var)
+        self._noise_samples += valid
+        weight = np.maximum(self._noise_alpha, 1.0 / np.maximum(self._noise_samples, 1))
+        step = weight[..., None] * (difference * difference / 6.0 - self._noise_var)
         self._noise_var += np.where(valid[..., None], step, 0.0)
         self._have_last[...] = True
         self._eps_last[...] = eps
