@@ -840,14 +840,17 @@ PIECES_OFF: dict[str, dict[str, Any]] = {
     "jitter": {"sample_jitter_s": 0},
     "filter": {"gyro_cutoff_hz": 0},
 }
-PIECE_ROWS: dict[str, tuple[tuple[str, ...], tuple[int, ...]]] = {  # row label -> pieces switched off, decimals printed (paper flight, band, hex_x flight, band)
+#: Row label -> the pieces switched off, the decimals printed (paper flight, band, hex_x flight, band). "Only"
+#: names the signal sources (turbulence, vibration, noise) kept: the sample jitter and the filter stay on unless
+#: the row says otherwise (vibration alone with the jitter off leaves hex_x's band at 0.000).
+PIECE_ROWS: dict[str, tuple[tuple[str, ...], tuple[int, ...]]] = {
     "all (`outdoor_hover`)": ((), (2, 2, 2, 2)),
-    "turbulence only": (("vibration", "noise", "jitter"), (2, 2, 2, 2)),
-    "vibration only": (("turbulence", "noise", "jitter"), (2, 3, 3, 3)),
-    "raw noise only": (("turbulence", "vibration", "jitter"), (3, 3, 3, 3)),
+    "turbulence only": (("vibration", "noise"), (2, 2, 2, 2)),
+    "vibration only": (("turbulence", "noise"), (2, 3, 3, 3)),
+    "raw noise only": (("turbulence", "vibration"), (3, 3, 3, 3)),
     "all, jitter off": (("jitter",), (2, 2, 2, 2)),
     "all, filter off": (("filter",), (2, 2, 2, 2)),
-    "vibration + noise, filter off": (("turbulence", "jitter", "filter"), (2, 2, 2, 2)),
+    "vibration + noise, filter off": (("turbulence", "filter"), (2, 2, 2, 2)),
 }
 
 
@@ -1030,6 +1033,8 @@ FIGURES: list[tuple[str, str, Source]] = [
     (THRUST, "it reads {:.2f}, {:.2f}, {:.2f}, {:.2f}, {:.2f}, {:.2f}.", square_fault_eff),
     (THRUST, "`hex_x` at 400 Hz tilts {:.2f} deg at `auto`, {:.1f} deg at 0.3 of it, {:.1f} deg at 0.1; "
              "`paper_hexacopter` at 100 Hz {:.2f} deg", lambda: eta0_fractions()[4:]),
+    (THRUST, "With the windowed law (10w) `hex_x` tilts {:.2f} deg at `auto`, {:.1f} deg at 0.3 of it, {:.0f} deg at "
+             "0.1 (it flips); `paper_hexacopter` {:.2f} deg", lambda: eta0_fractions()[:4]),
     (THRUST, "`paper_hexacopter` at 100 Hz tilted {:.2f} deg at 0.05 deg/s and diverged ({:.0f} rad/s) at 0.2 deg/s; "
              "`hex_x` at 400 Hz diverged at 0.05 deg/s ({:.0f} rad/s after 35 s)",
      lambda: one_step_with_noise()[:3]),

@@ -8,9 +8,10 @@ names in :meth:`~companion.outputs.base.AutopilotOutput.compared` (SET_ACTUATOR_
 VehicleThrustSetpoint for ``px4-dds``) must equal the recorded one bit for bit (the float32 wire
 values), matched by key (the sample time each answers, plus the group, the table's sequence number
 or the topic). A .tlog names its output in its first STATUSTEXT and the scenario it was flown with in
-the next (:func:`recorded_scenario`); a DDS record is px4-dds's, and the same run's .tlog beside it brings what came over MAVLink (operators' setpoints). On a
-foreign log (e.g. a real ArduCopter flight) there is nothing to compare: the report gives counts,
-gaps in the rate samples and what the companion would have commanded.
+the next (:func:`recorded_scenario`); a DDS record is px4-dds's, and the same run's .tlog beside it
+brings what came over MAVLink (operators' setpoints) and names the scenario. On a foreign log (e.g.
+a real ArduCopter flight) there is nothing to compare: the report gives counts, gaps in the rate
+samples and what the companion would have commanded.
 """
 
 from __future__ import annotations

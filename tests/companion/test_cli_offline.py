@@ -20,8 +20,10 @@ def test_design_json_keys_and_values(companion, target):
     result = companion("design", target, "--json")
     assert result.returncode == 0, result.stderr
     data = json.loads(result.stdout)
-    # The README's keys, spelled exactly (the JSON has more); each is checked by value below.
-    assert {"M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max"} <= set(data)
+    # The README's keys, spelled exactly, and no others (the first eight are checked by value below).
+    assert set(data) == {"M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max", "A", "B", "R", "period_s",
+                         "r_star", "x_r_star", "M_T", "moment_scale", "thrust_scale_per_N", "thrust_N",
+                         "thrust_star_N", "m_star_T", "eta0_max_T"}
     # Values as in docs/reference.md section 1, at the precision printed there (half a unit of
     # the last digit); the design itself is checked in tests/mixers/test_design.py.
     assert np.array(data["M"]).shape == (3, 6)

@@ -118,3 +118,56 @@ def test_a_log_naming_no_scenario_replays_with_the_configs(tmp_path, capsys):
     assert recorded_scenario(path, 191) is None
     assert main(["replay", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["commands_compared"] == commands
+
+
+def write_ardupilot_lua_log(path, scenario_name: str, samples: int = 80) -> int:
+    """What the service records for ``--output ardupilot-lua``: the output's and the scenario's STATUSTEXTs
+    first (as :class:`companion.service.Service` sends them), then AAC_SAMP in and AAC_MIX tables out;
+    returns the number of tables."""
+    scenario = load_scenario(scenario_name)
+    companion = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    loop, _ = build_loop(ServiceConfig(output="ardupilot-lua"), scenario, companion)
+    vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    statustexts = StatustextEncoder(mavlink)
+    motors = scenario.frame.motor_count
+    tables = 0
+    with TlogWriter(path) as tlog:
+
+        def receive(msg, time_us):
+            packet = msg.pack(vehicle)
+            tlog.write(packet, time_us)
+            return loop.handle(vehicle.decode(bytearray(packet)), time_us * 1e-6)
+
+        for severity, text in [*loop.events, (mavlink.MAV_SEVERITY_INFO, scenario_text(scenario_name))]:
+            for chunk in statustexts.messages(severity, text):
+                tlog.write(chunk.pack(companion), 0)
+        receive(vehicle.heartbeat_encode(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 0), 0)
+        seq = 0
+        for k in range(samples):
+            t_us = (k + 1) * 10_000
+            data = [0.0] * 58
+            data[0:3] = [0.05 * (k % 7 - 3), -0.02, 0.01]  # rates that move at every sample
+            data[3:7] = [0.01, -0.01, 0.0, 0.5]
+            data[7], data[8], data[9] = float(seq), 1.0 if seq else 0.0, -9.8
+            data[10:13] = [float("nan")] * 3
+            for command in receive(vehicle.debug_float_array_encode(t_us, b"AAC_SAMP", motors, data), t_us):
+                tlog.write(command.pack(companion), t_us)
+                seq = command.array_id
+                tables += 1
+    return tables
+
+
+def test_an_ardupilot_lua_log_replays_with_the_scenario_it_names(tmp_path, capsys):
+    """The README's `companion replay LOG.tlog` on an ArduPilot log: no --scenario, no --output (the config's
+    defaults are px4-actuator-control and `paper`, a different frame), every table recomputed."""
+    path = tmp_path / "ardupilot.tlog"
+    tables = write_ardupilot_lua_log(path, "ardupilot_hex_fault")
+    assert tables > 0
+    assert (recorded_output(path, 191), recorded_scenario(path, 191)) == ("ardupilot-lua", "ardupilot_hex_fault")
+    assert main(["replay", str(path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["output"] == "ardupilot-lua"
+    assert (report["commands_recorded"], report["commands_compared"], report["mismatches"]) == (tables, tables, 0)
+    # What it did before the log named its scenario: the config's `paper` (10 Hz) refuses the bridge's 100 Hz.
+    assert main(["replay", str(path), "--scenario", "paper"]) == 2
+    assert "disagrees with the autopilot's sample rate 100 Hz" in capsys.readouterr().err
