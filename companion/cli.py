@@ -246,10 +246,23 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .replay import replay_log
+    from .outputs import LOG_TLOG
+    from .replay import log_kind, recorded_scenario, replay_log
 
     config = _service_config(args)
-    report = replay_log(args.log, config, load_scenario(config.scenario), tlog=args.tlog)
+    # The scenario the companion named in the .tlog (for a DDS record: in the same run's .tlog beside it).
+    named_in = args.log if log_kind(args.log) == LOG_TLOG else args.tlog
+    named = None if args.scenario or named_in is None else recorded_scenario(named_in, config.component_id)
+    if named is None:
+        scenario = load_scenario(config.scenario)
+    else:  # the scenario the log was flown with, whatever the config says
+        try:
+            scenario = load_scenario(named)
+        except ConfigError as exc:
+            raise ConfigError(f"{named_in}: recorded with scenario '{named}', not found here ({exc}); "
+                              f"give it with --scenario") from exc
+        config = config.replace(scenario=named)
+    report = replay_log(args.log, config, scenario, tlog=args.tlog)
     if args.json:
         _print_json(report.as_dict())
     else:
@@ -447,7 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
                                            "on any mismatch")
     replay.add_argument("log", metavar="LOG", help="a .tlog (the outputs on MAVLink) or a DDS record file (px4-dds)")
     replay.add_argument("--config", metavar="CONFIG.yaml")
-    replay.add_argument("--scenario", metavar="SCENARIO", help="scenario the log was flown with (default: config's)")
+    replay.add_argument("--scenario", metavar="SCENARIO",
+                        help="scenario to replay with (default: the one the log names, else the config's)")
     replay.add_argument("--output", choices=OUTPUT_NAMES, metavar="NAME",
                         help="output to recompute when the log does not name one (a log the companion wrote "
                              "names its output at the start)")

@@ -7,10 +7,11 @@ names in :meth:`~companion.outputs.base.AutopilotOutput.compared` (SET_ACTUATOR_
 ``px4-actuator-control``, every AAC_MIX table for ``ardupilot-lua``, ActuatorMotors and
 VehicleThrustSetpoint for ``px4-dds``) must equal the recorded one bit for bit (the float32 wire
 values), matched by key (the sample time each answers, plus the group, the table's sequence number
-or the topic). A .tlog names its output in its first STATUSTEXT; a DDS record is px4-dds's, and the
-same run's .tlog beside it brings what came over MAVLink (operators' setpoints). On a
-foreign log (e.g. a real ArduCopter flight) there is nothing to compare: the report gives counts,
-gaps in the rate samples and what the companion would have commanded.
+or the topic). A .tlog names its output in its first STATUSTEXT and the scenario it was flown with in
+the next (:func:`recorded_scenario`); a DDS record is px4-dds's, and the same run's .tlog beside it
+brings what came over MAVLink (operators' setpoints) and names the scenario. On a foreign log (e.g.
+a real ArduCopter flight) there is nothing to compare: the report gives counts, gaps in the rate
+samples and what the companion would have commanded.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavio.codec import MavlinkCodec
+from mavio.statustext import CHUNK_BYTES
 from mavio.tlog import read_tlog
 from mixers.errors import ConfigError
 from mixers.scenario import Scenario
@@ -33,7 +35,7 @@ from mixers.scenario import Scenario
 from .config import ServiceConfig
 from .loop import STREAM_END_TEXT, ControlLoop, build_loop
 from .outputs import LOG_DDS_RECORD, LOG_TLOG, OUTPUT_NAMES, OUTPUTS
-from .outputs.base import OUTPUT_TEXT_PREFIX
+from .outputs.base import OUTPUT_TEXT_PREFIX, SCENARIO_TEXT_PREFIX
 
 _STATUSTEXT_ID = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 #: First bytes of a DDS record file (ddsio.record.MAGIC; not imported: the base install has no ddsio).
@@ -72,13 +74,43 @@ def log_kind(path: str | Path) -> str:
         return LOG_DDS_RECORD if file.read(len(_DDS_RECORD_MAGIC)) == _DDS_RECORD_MAGIC else LOG_TLOG
 
 
+def _companion_texts(path: str | Path, component_id: int) -> Iterator[str]:
+    """The companion's STATUSTEXTs in the log, in order, MAVLink 2 chunks joined (a chunk shorter
+    than the 50-byte field ends its text)."""
+    chunks: dict[int, list[str]] = {}
+    for _, msg in read_tlog(path):
+        if msg.get_srcComponent() != component_id or msg.get_msgId() != _STATUSTEXT_ID:
+            continue
+        if msg.id == 0:
+            yield msg.text
+            continue
+        if msg.chunk_seq == 0:
+            chunks[msg.id] = []
+        parts = chunks.get(msg.id)
+        if parts is None:
+            continue  # a chunk whose first one the log does not have
+        parts.append(msg.text)
+        if len(msg.text.encode("utf-8", errors="replace")) < CHUNK_BYTES:
+            yield "".join(chunks.pop(msg.id))
+
+
+def _recorded(path: str | Path, component_id: int, prefix: str) -> str | None:
+    for text in _companion_texts(path, component_id):
+        if text.startswith(prefix):
+            return text[len(prefix):]
+    return None
+
+
 def recorded_output(path: str | Path, component_id: int) -> str | None:
     """The output the companion named at the start of a .tlog (STATUSTEXT), if any."""
-    for _, msg in read_tlog(path):
-        if (msg.get_srcComponent() == component_id and msg.get_msgId() == _STATUSTEXT_ID
-                and msg.text.startswith(OUTPUT_TEXT_PREFIX)):
-            return msg.text[len(OUTPUT_TEXT_PREFIX):]
-    return None
+    return _recorded(path, component_id, OUTPUT_TEXT_PREFIX)
+
+
+def recorded_scenario(path: str | Path, component_id: int) -> str | None:
+    """The scenario the companion named at the start of the log (STATUSTEXT after the output's): a
+    shipped scenario's name or a file's absolute path; None for a log that names none (a foreign
+    log, or one written before the companion named it)."""
+    return _recorded(path, component_id, SCENARIO_TEXT_PREFIX)
 
 
 def _output_of(path: str | Path, kind: str, config: ServiceConfig) -> str:

@@ -4,13 +4,14 @@ JSON keys (times in microseconds)::
 
     allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
     controller.<feedback law>.{step_us, peak_alloc_bytes}   (each law with its autopilot's allocator)
-    loop.<rate_hz>.{p50_us, p99_us, max_us, missed, cpu_percent, echo_p50_us, echo_p99_us,
-                    echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us, mavsdk_cpu_percent,
-                    thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_missed, thrust_cpu_percent,
-                    ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us,
+    loop.<rate_hz>.{p50_us, p99_us, max_us, answered, missed, cpu_percent, echo_p50_us, echo_p99_us,
+                    echo_answered, echo_missed, echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us,
+                    mavsdk_answered, mavsdk_missed, mavsdk_cpu_percent,
+                    thrust_p50_us, thrust_p99_us, thrust_max_us, thrust_answered, thrust_missed, thrust_cpu_percent,
+                    ardupilot_lua_p50_us, ardupilot_lua_p99_us, ardupilot_lua_max_us, ardupilot_lua_due,
                     ardupilot_lua_missed, ardupilot_lua_cpu_percent, ardupilot_lua_answered, ...}
-    health.<rate_hz>.{on_p50_us, on_p90_us, on_p99_us, on_max_us, on_missed, on_cpu_percent, off_..., p99_added_us,
-                      health_rate_hz, samples, compared_windows}
+    health.<rate_hz>.{on_p50_us, on_p90_us, on_p99_us, on_max_us, on_answered, on_missed, on_cpu_percent, off_...,
+                      p99_added_us, health_rate_hz, samples, compared_windows}
     loop.<100|400>.{px4_139_p50_us, px4_139_p99_us, px4_139_max_us, px4_139_missed, px4_139_cpu_percent,
                     px4_dds_p50_us, px4_dds_p99_us, px4_dds_max_us, px4_dds_missed, px4_dds_cpu_percent,
                     px4_dds_added_p50_us, px4_dds_added_p99_us, px4_dds_added_cpu_percent, px4_dds_samples}
@@ -28,6 +29,9 @@ holds only these.
 
 ``health``: ``companion run`` with the thrust axis at 400 Hz, health telemetry at 50 Hz against
 none, taking turns (:func:`.latency.health_run`).
+
+``answered + missed`` is the samples due an answer: every sample for the #139 rows (``health``'s
+``on_``/``off_`` too), every 4th for ``ardupilot_lua_*`` (``ardupilot_lua_due``).
 
 ``--quick`` runs 1.5 s per latency figure and 20 simulated seconds per throughput figure
 (about a minute in all); the full run 60 s and 120 s.

@@ -20,8 +20,10 @@ def test_design_json_keys_and_values(companion, target):
     result = companion("design", target, "--json")
     assert result.returncode == 0, result.stderr
     data = json.loads(result.stdout)
-    # The README's keys, spelled exactly (the JSON has more); each is checked by value below.
-    assert {"M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max"} <= set(data)
+    # The README's keys, spelled exactly, and no others (the first eight are checked by value below).
+    assert set(data) == {"M", "A_r", "B_r", "K1", "K2", "P", "m_star", "eta0_max", "A", "B", "R", "period_s",
+                         "r_star", "x_r_star", "M_T", "moment_scale", "thrust_scale_per_N", "thrust_N",
+                         "thrust_star_N", "m_star_T", "eta0_max_T"}
     # Values as in docs/reference.md section 1, at the precision printed there (half a unit of
     # the last digit); the design itself is checked in tests/mixers/test_design.py.
     assert np.array(data["M"]).shape == (3, 6)
@@ -134,8 +136,10 @@ def test_simulate_rigid_body_scenario(companion, tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["model"] == "rigid_body" and summary["steps"] == 2500
-    # Nonlinear plant with motor lag: tracking stays within a small fraction of the 10 deg/s command.
-    assert summary["rms_error_rad_s"] < 0.1 * np.deg2rad(10.0)
+    # Nonlinear plant with motor lag, the rigid body's default controller (INDI, adaptive): measured RMS
+    # 4.47e-3 rad/s, a quarter of a tenth of the 10 deg/s command; 1.5 times that.
+    assert summary["feedback"] == "indi" and summary["allocator"] == "adaptive"
+    assert summary["rms_error_rad_s"] < 6.7e-3
 
 
 @pytest.mark.timeout(60)
@@ -193,8 +197,10 @@ def test_simulate_json_reports_effectiveness_and_tilt(companion, tmp_path):
     assert np.array(summary["theta_hat"]).shape == (6, 4)
     estimate = np.array(summary["effectiveness_estimate"])
     assert estimate.shape == (6,) and int(np.argmin(estimate)) == 4
+    # The rigid body's default controller (INDI, adaptive, filtered law): measured EFF within 0.046 of the truth
+    # (the failed motor 5 reads 0.746 after 13 s), tilt 0.338 deg.
     assert_allclose(estimate, [1, 1, 1, 1, 0.7, 1], atol=0.05)
-    assert 0.0 < summary["max_tilt_deg"] < 2.0
+    assert 0.0 < summary["max_tilt_deg"] < 0.5
     # The linear model has no attitude: no max_tilt_deg, but EFF_i are reported for every run.
     linear = json.loads(companion("simulate", "paper", "--json").stdout)
     assert "max_tilt_deg" not in linear and len(linear["effectiveness_estimate"]) == 6
