@@ -35,6 +35,7 @@ same flight, which holds manoeuvres, noise and trim changes, not the learner's o
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,11 +101,50 @@ class Estimate:
     history: np.ndarray
 
 
-def speed_squared(log: FlightLog, frame: Frame) -> np.ndarray:
-    """Squared rotor speeds ``w^2`` ((rad/s)^2, (N, l)) of the commands: ``c w_max^2`` (linear thrust) or
-    ``c^2 w_max^2`` (quadratic), the nominal model's thrust ``k_l w^2`` either way."""
+def commanded_speed_squared(log: FlightLog, frame: Frame) -> np.ndarray:
+    """Squared rotor speeds ``w^2`` ((rad/s)^2, (N, l)) the commands ask for: ``c w_max^2`` (linear thrust)
+    or ``c^2 w_max^2`` (quadratic), the nominal model's thrust ``k_l w^2`` either way."""
     c = log.motors_norm
     return (c if log.motor_thrust == "linear" else c * c) * frame.max_rotor_speed_rad_s**2
+
+
+def speed_squared(log: FlightLog, frame: Frame) -> np.ndarray:
+    """Mean squared rotor speed ((rad/s)^2, (N, l)) over each step k -> k+1 that the commands produce through
+    the motor lag: the speed follows ``w_cmd = sqrt(commanded w^2)`` at first order with the frame's
+    ``motor_time_constant_s`` T_m (the plant's model), ``w(t) = c + (w_k - c) e^(-t / T_m)``, so over a step
+    of ``dt`` the mean of ``w^2`` is ``c^2 + 2 c d a_1 + d^2 a_2``, ``d = w_k - c``,
+    ``a_n = T_m (1 - e^(-n dt / T_m)) / (n dt)``.
+
+    Thrust goes with the square of a speed that lags the command: where the commands swing (turbulence),
+    the lagged speed swings less and the mean thrust falls short of the commands' mean (the mean of the
+    squares loses the variance the lag removes). Read from the commands alone, that shortfall is a loss of
+    effectiveness: 0.07-0.12 on every motor of ``paper_hexacopter`` in the ``outdoor_hover`` profile
+    (docs/identify.md). A sample without outputs holds the last command (zero-order hold) and stays NaN;
+    the speed starts at the first command's.
+    """
+    commanded = commanded_speed_squared(log, frame)
+    known = np.all(np.isfinite(commanded), axis=1)
+    result = np.full_like(commanded, np.nan)
+    if not np.any(known):
+        return result
+    dt = np.diff(log.t_s)
+    dt = np.append(dt, np.median(dt) if dt.size else 0.0)
+    tm = frame.motor_time_constant_s
+    first = int(np.argmax(known))
+    speed = np.sqrt(np.fmax(commanded[first], 0.0))
+    target = speed
+    for k in range(first, commanded.shape[0]):
+        if known[k]:
+            target = np.sqrt(np.fmax(commanded[k], 0.0))
+        step = max(float(dt[k]), 1e-9)
+        decay = math.exp(-step / tm)
+        a1 = tm * (1.0 - decay) / step
+        a2 = tm * (1.0 - decay * decay) / (2.0 * step)
+        d = speed - target
+        if known[k]:
+            result[k] = target * target + 2.0 * a1 * target * d + a2 * d * d
+        speed = target + d * decay
+    return result
 
 
 def airborne(thrust_fraction: np.ndarray, t_s: np.ndarray) -> np.ndarray:

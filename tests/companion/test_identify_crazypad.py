@@ -4,7 +4,7 @@ Which flights are baselines and which are tested is fixed here, for every file a
 is the unit's first healthy flight (`normal_flight__E8_log00`, the earliest commit of the dataset);
 the tested flights are the nine cut flights and the two other healthy flights of the same session
 (logs 01 and 02). `normal_flight__E8_log03`, from a later session, is not a test case: against log 00
-it reads M3 at 0.937 and M4 at 0.924 (docs/identify.md, "Session drift"), as low as the 1.5 mm cut.
+it reads M3 at 0.938 and M4 at 0.923 (docs/identify.md, "Session drift"), as low as the 1.5 mm cut.
 """
 
 import gzip
@@ -26,7 +26,7 @@ CUTS = {1.5: "cut_propeller_M3_1.5mm_1.5mm_44mm", 2.5: "cut_propeller_M3_2.5mm_2
         4.0: "cut_propeller_M3_4mm_4mm_39mm"}
 # Motor 3's effectiveness against the baseline, measured per flight (logs 00, 01, 02) by
 # `companion identify LOG --baseline normal_flight__E8_log00.csv.gz --frame crazyflie21 --map ...`.
-MEASURED_M3 = {1.5: [0.924, 0.915, 0.943], 2.5: [0.827, 0.836, 0.833], 4.0: [0.770, 0.779, 0.778]}
+MEASURED_M3 = {1.5: [0.925, 0.914, 0.944], 2.5: [0.827, 0.835, 0.833], 4.0: [0.763, 0.778, 0.776]}
 
 
 def _flight(case: str, log: int) -> Path:
@@ -60,7 +60,7 @@ def test_each_cut_flight_names_motor_3(frame, size):
         assert report.weakest_motor == 3, (size, log, report.effectiveness)
         # 0.005: the three decimals the figures are quoted with, plus float differences between BLAS builds.
         assert_allclose(report.effectiveness[2], measured, rtol=0, atol=0.005)
-        # The other motors stay within 6 % of the baseline (measured: 0.960 .. 1.128, M2 the highest).
+        # The other motors stay within 6 % of the baseline (measured: 0.959 .. 1.129, M2 the highest).
         assert np.all(np.delete(report.effectiveness, 2) > 0.95)
 
 
@@ -68,7 +68,7 @@ def test_each_cut_flight_names_motor_3(frame, size):
 def test_the_estimate_falls_with_the_cut(frame):
     by_size = {size: [identify_logs(_flight(case, log), frame, baseline=BASELINE, map_path=MAP).effectiveness[2]
                       for log in range(3)] for size, case in CUTS.items()}
-    # Every flight of a smaller cut above every flight of a larger one (measured gaps 0.079 and 0.048).
+    # Every flight of a smaller cut above every flight of a larger one (measured gaps 0.079 and 0.049).
     assert min(by_size[1.5]) > max(by_size[2.5])
     assert min(by_size[2.5]) > max(by_size[4.0])
 
@@ -78,7 +78,7 @@ def test_the_estimate_falls_with_the_cut(frame):
 def test_healthy_against_healthy_names_no_motor(frame, log):
     report = identify_logs(_flight("normal_flight", log), frame, baseline=BASELINE, map_path=MAP)
     assert report.weakest_motor is None, report.effectiveness
-    # Measured: 0.996 .. 1.022 (log 01), 0.998 .. 1.014 (log 02); the rule needs a deficit above 0.05.
+    # Measured: 0.996 .. 1.022 (log 01), 0.998 .. 1.013 (log 02); the rule needs a deficit above 0.05.
     assert_allclose(report.effectiveness, 1.0, rtol=0, atol=0.03)
 
 

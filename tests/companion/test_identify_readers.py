@@ -15,6 +15,7 @@ The tlog reader is tested on the real ArduCopter tlogs of tests/data/flights (to
 from: exit 2 naming the rate) and, with the stub's own tlogs, in test_identify_stub.py.
 """
 
+import dataclasses
 import json
 import struct
 from pathlib import Path
@@ -26,11 +27,18 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.identify import identify_logs, read_log
 from mavio.tlog import TlogWriter
-from mixers.geometry import GRAVITY_M_S2, effectiveness_matrix, load_frame, thrust_vector
+from mixers.geometry import GRAVITY_M_S2, Frame, effectiveness_matrix, load_frame, thrust_vector
 
 FLIGHTS = Path(__file__).resolve().parents[1] / "data" / "flights"
 RATE_HZ = 200.0
 WEAK = 3  # motor 3 at 0.7 in the synthetic flight
+
+
+def lag_free_quad() -> Frame:
+    """quad_x with (almost) no motor lag: the synthetic flight's plant has none, and the replay models the
+    frame's lag (companion.identify.estimator.speed_squared), which this flight's per-sample swings would read as
+    a 2 % gain on the healthy motors."""
+    return dataclasses.replace(load_frame("quad_x"), motor_time_constant_s=1e-6)
 
 
 def synthetic_flight(duration_s: float = 20.0, seed: int = 1) -> dict[str, np.ndarray]:
@@ -90,7 +98,7 @@ def test_dataflash_reader_reads_what_pymavlink_wrote(tmp_path):
     assert_allclose(log.t_s, flight["t_s"], rtol=0, atol=1e-6)  # whole microseconds
     assert_allclose(log.rates_rad_s, flight["rates"], rtol=1e-6, atol=1e-9)  # float32
     assert_allclose(log.motors_norm, flight["commands"], rtol=0, atol=0.5 / 800)  # PWM whole us over 800 us
-    report = identify_logs(path, load_frame("quad_x"))
+    report = identify_logs(path, lag_free_quad())
     # 0.7 within 0.02 (measured 0.703; the others 0.997 .. 1.001): PWM rounding and the pairing of samples.
     assert report.weakest_motor == WEAK
     assert_allclose(report.effectiveness, [1, 1, 0.7, 1], rtol=0, atol=0.02)
@@ -141,7 +149,7 @@ def test_ulog_reader_reads_what_pyulog_wrote(tmp_path):
                            "specific_force": "sensor_combined.accelerometer_m_s2[2]"}
     assert_allclose(log.rates_rad_s, flight["rates"], rtol=1e-6, atol=1e-9)  # float32
     assert_allclose(log.motors_norm, flight["commands"], rtol=1e-6, atol=1e-9)
-    report = identify_logs(path, load_frame("quad_x"))
+    report = identify_logs(path, lag_free_quad())
     # Measured 0.703 (the others 0.997 .. 1.001), as the DataFlash flight: the same samples.
     assert report.weakest_motor == WEAK
     assert_allclose(report.effectiveness, [1, 1, 0.7, 1], rtol=0, atol=0.01)
@@ -235,7 +243,7 @@ def test_csv_map_and_gzip(tmp_path):
     flipped = _map(tmp_path, rates=["p", "-q", "r"])
     log = read_log(packed, motor_count=4, map_path=flipped)
     assert_allclose(log.rates_rad_s[:, 1], -flight["rates"][:, 1], rtol=1e-8)
-    report = identify_logs(plain, load_frame("quad_x"), map_path=_map(tmp_path))
+    report = identify_logs(plain, lag_free_quad(), map_path=_map(tmp_path))
     assert report.weakest_motor == WEAK  # measured 0.706 against 0.7
 
 
