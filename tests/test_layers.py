@@ -38,7 +38,7 @@ RULES = [
 
 _CHILD = r"""
 import importlib, json, os, sys
-import numpy, scipy.linalg, yaml, pymavlink.mavutil, pymavlink.dialects.v20.ardupilotmega
+import numpy, scipy.linalg, scipy.optimize, scipy.signal, yaml, pymavlink.mavutil, pymavlink.dialects.v20.ardupilotmega
 ours = {packages!r}
 watched = set(ours) | set({optional!r})
 assert not [m for m in sys.modules if m.split(".")[0] in watched], "parent already holds watched modules"

@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.actuation import MotorCommandMap, SquaredSpeeds
 from mixers.allocation import Allocator, PseudoInverseAllocator
-from mixers.controller import RateController
+from mixers.controller import ControlOutput, RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
 from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow, estimate_effectiveness
@@ -123,16 +123,21 @@ class Px4ActuatorControl(MavlinkOutput):
             # Body z from vertical for ZYX angles: R_zz = cos(roll) cos(pitch).
             self._tilt_rad = math.acos(max(-1.0, min(1.0, math.cos(msg.roll) * math.cos(msg.pitch))))
 
-    def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
-                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
-        self._observe(msg)
-        output = self.controller.step(x, r, adapt=adapt)
+    def _commands_for(self, output: ControlOutput) -> np.ndarray:
+        """The normalised motor commands of a step's ``output``; notes what it applied about hover
+        (the sample gate's prediction) and whether it saturated."""
         if output.speeds is SquaredSpeeds.ABSOLUTE:
             np.subtract(output.u, self.command_map.hover_speed_squared, out=self.applied_u)
         else:
             self.applied_u[...] = output.u
         self.saturated = bool(output.saturated)
-        commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
+        return self.command_map.to_normalised(output.u, self._commands, output.speeds)
+
+    def respond(self, msg: mavlink.MAVLink_message, *, t_s: float, x: np.ndarray, r: np.ndarray,
+                reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
+        self._observe(msg)
+        output = self.controller.step(x, r, adapt=adapt)
+        commands = self._commands_for(output)
         if self._highres:  # the thrust they produce is known only from HIGHRES_IMU's zacc
             self._window.add(commands * self.command_map.max_speed_squared, self._specific_force)
         if self.recorder is not None:

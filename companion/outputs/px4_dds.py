@@ -49,7 +49,6 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mixers.actuation import SquaredSpeeds
 from mixers.attitude import AttitudeController, level_attitude, px4_attitude_gains, thrust_axis, yaw_of
 from mixers.errors import ConfigError
 from mixers.geometry import GRAVITY_M_S2, thrust_vector
@@ -286,12 +285,7 @@ class Px4Dds(Px4ActuatorControl):
             self._rates[...] = self._attitude.rate_setpoint(q, q_d, yaw_rate)
         output = self.controller.step(x, self._rates, adapt=adapt, thrust_N=thrust * self._max_thrust_N)
         self._thrust_norm = thrust
-        if output.speeds is SquaredSpeeds.ABSOLUTE:
-            np.subtract(output.u, self.command_map.hover_speed_squared, out=self.applied_u)
-        else:
-            self.applied_u[...] = output.u
-        self.saturated = bool(output.saturated)
-        commands = self.command_map.to_normalised(output.u, self._commands, output.speeds)
+        commands = self._commands_for(output)
         if self.recorder is not None:
             tilt = math.nan if q is None else math.acos(max(-1.0, min(1.0, float(thrust_axis(q)[2]))))
             self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=self._rates, u=output.u,

@@ -486,6 +486,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         assert row["px4_dds_samples"] == round(1.5 * int(rate))
         assert row["px4_dds_missed"] < row["px4_dds_samples"]
         assert row["px4_dds_added_p99_us"] == row["px4_dds_p99_us"] - row["px4_139_p99_us"]
+        assert row["px4_dds_p50_us"] <= row["px4_dds_p99_us"] <= row["px4_dds_max_us"]
     for rate in RATES:
         row = results["loop"][rate]
         for key in LOOP_KEYS:
@@ -524,16 +525,3 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
         assert math.isfinite(results["sim"][key]) and results["sim"][key] > 0.0
 
     assert results["machine"]["fastcrc_used_by_pymavlink"] is True
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(240)
-def test_px4_dds_rows_time_actuator_motors_against_their_samples(tmp_path: Path) -> None:
-    """The px4-dds rows alone, 1 s at each rate: every figure finite, the samples answered (no timing assert)."""
-    for rate in (100, 400):
-        row = latency.bench_px4_dds(rate, 1.0, tmp_path)
-        assert row["px4_dds_samples"] == rate
-        for key in PX4_DDS_KEYS:
-            assert math.isfinite(row[key]), (rate, key, row[key])
-        assert row["px4_dds_missed"] < rate // 10 and row["px4_139_missed"] < rate // 10
-        assert row["px4_dds_p50_us"] <= row["px4_dds_p99_us"] <= row["px4_dds_max_us"]

@@ -7,6 +7,7 @@ the tested flights are the nine cut flights and the two other healthy flights of
 it reads M3 at 0.938 and M4 at 0.923 (docs/identify.md, "Session drift"), as low as the 1.5 mm cut.
 """
 
+import functools
 import gzip
 import hashlib
 import json
@@ -33,6 +34,12 @@ def _flight(case: str, log: int) -> Path:
     return DATA / f"{case}__E8_log{log:02d}.csv.gz"
 
 
+@functools.cache
+def _against_baseline(case: str, log: int):
+    """The report of flight ``log`` of ``case`` against the baseline (each is read once per session)."""
+    return identify_logs(_flight(case, log), load_frame("crazyflie21"), baseline=BASELINE, map_path=MAP)
+
+
 @pytest.fixture(scope="module")
 def frame():
     return load_frame("crazyflie21")
@@ -54,9 +61,9 @@ def test_shipped_logs_are_the_originals():
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("size", sorted(CUTS))
-def test_each_cut_flight_names_motor_3(frame, size):
+def test_each_cut_flight_names_motor_3(size):
     for log, measured in enumerate(MEASURED_M3[size]):
-        report = identify_logs(_flight(CUTS[size], log), frame, baseline=BASELINE, map_path=MAP)
+        report = _against_baseline(CUTS[size], log)
         assert report.weakest_motor == 3, (size, log, report.effectiveness)
         # 0.005: the three decimals the figures are quoted with, plus float differences between BLAS builds.
         assert_allclose(report.effectiveness[2], measured, rtol=0, atol=0.005)
@@ -65,9 +72,8 @@ def test_each_cut_flight_names_motor_3(frame, size):
 
 
 @pytest.mark.timeout(120)
-def test_the_estimate_falls_with_the_cut(frame):
-    by_size = {size: [identify_logs(_flight(case, log), frame, baseline=BASELINE, map_path=MAP).effectiveness[2]
-                      for log in range(3)] for size, case in CUTS.items()}
+def test_the_estimate_falls_with_the_cut():
+    by_size = {size: [_against_baseline(case, log).effectiveness[2] for log in range(3)] for size, case in CUTS.items()}
     # Every flight of a smaller cut above every flight of a larger one (measured gaps 0.079 and 0.049).
     assert min(by_size[1.5]) > max(by_size[2.5])
     assert min(by_size[2.5]) > max(by_size[4.0])
@@ -75,8 +81,8 @@ def test_the_estimate_falls_with_the_cut(frame):
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("log", [1, 2])
-def test_healthy_against_healthy_names_no_motor(frame, log):
-    report = identify_logs(_flight("normal_flight", log), frame, baseline=BASELINE, map_path=MAP)
+def test_healthy_against_healthy_names_no_motor(log):
+    report = _against_baseline("normal_flight", log)
     assert report.weakest_motor is None, report.effectiveness
     # Measured: 0.996 .. 1.022 (log 01), 0.998 .. 1.013 (log 02); the rule needs a deficit above 0.05.
     assert_allclose(report.effectiveness, 1.0, rtol=0, atol=0.03)

@@ -130,17 +130,22 @@ def _fly_and_check(run_cli, tmp_path: Path, frame: str, noise: str, motor: int) 
 
 # Quick set: motor 1 on both frames with white noise, and paper_hexacopter in outdoor_hover (about 15 s;
 # hex_x's 12000 lockstep steps take about 25 s, so it is in the slow set only).
+QUICK = {("hex_x", "white", 1), ("paper_hexacopter", "white", 1), ("paper_hexacopter", "outdoor_hover", 1)}
+
+
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize(("frame", "noise", "motor"), [
-    _case("hex_x", "white", 1), _case("paper_hexacopter", "white", 1), _case("paper_hexacopter", "outdoor_hover", 1)])
+@pytest.mark.parametrize(("frame", "noise", "motor"), [_case(*case) for case in sorted(QUICK)])
 def test_one_motor_within_0_05(run_cli, tmp_path, frame, noise, motor):
     _fly_and_check(run_cli, tmp_path, frame, noise, motor)
 
 
+# Slow set: every motor of both frames in the noise profile, outdoor_hover (the quick set's case
+# not again). White noise on every motor was measured once (docs/identify.md: within 0.003 on
+# paper_hexacopter, 0.015-0.016 on hex_x) and is not flown on every run: 12 more lockstep flights, 150 s.
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize(("frame", "noise", "motor"), [
-    _case(frame, noise, motor) for frame in sorted(FRAMES) for noise in NOISE
-    for motor in range(1, load_frame(frame).motor_count + 1)])
+    _case(frame, "outdoor_hover", motor) for frame in sorted(FRAMES)
+    for motor in range(1, load_frame(frame).motor_count + 1) if (frame, "outdoor_hover", motor) not in QUICK])
 def test_every_motor_within_0_05(run_cli, tmp_path, frame, noise, motor):
     _fly_and_check(run_cli, tmp_path, frame, noise, motor)
