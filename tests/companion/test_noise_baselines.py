@@ -51,9 +51,9 @@ def case_id(case: tuple) -> str:
 
 # (scenario, motor, seed, noise): both hexacopters and the quadrotor, white noise and outdoors.
 HALF_PX4_TILT = [
-    ("hover_motor_fault", 2, 6, "outdoor_hover"),  # measured tilt / PX4's 0.237, / INDI's 1.012
-    ("hover_motor_fault_hex_x", 3, 2, "outdoor_hover"),  # 0.105, 0.919 (35 s)
-    ("hover_motor_fault_quad_x", 2, 3, "1"),  # 0.074, 0.895 (35 s)
+    ("hover_motor_fault", 2, 6, "outdoor_hover"),  # measured tilt / PX4's 0.222, / INDI's 0.947
+    ("hover_motor_fault_hex_x", 3, 2, "outdoor_hover"),  # 0.105, 0.929 (20 s flown, SHORT_S)
+    ("hover_motor_fault_quad_x", 2, 3, "1"),  # 0.074, 0.895 (20 s)
 ]
 
 
@@ -77,7 +77,7 @@ def test_after_the_fault_half_px4s_tilt_at_1_deg_s_at_100_hz() -> None:
 
 def test_after_the_fault_rms_at_most_three_quarters_of_px4s_on_the_quad_at_1_deg_s() -> None:
     rms_px4, rms_indi = ratios(flown("hover_motor_fault_quad_x", 2, 3, "1"), RMS)
-    assert rms_px4 <= 0.75  # grid on the quad and hex_x up to 1 deg/s: 0.19-0.63
+    assert rms_px4 <= 0.75  # measured 0.247 (20 s); grid on hex_x up to 1 deg/s (35 s): 0.23-0.64
     assert rms_indi <= 1.01  # grid: 1.000-1.005 (the product is INDI plus the learnt allocation)
 
 
@@ -89,7 +89,7 @@ def test_after_the_fault_rms_at_most_three_quarters_of_px4s_outdoors() -> None:
     assert ratios(flown("hover_motor_fault", 2, 6, "outdoor_hover"), RMS)[0] <= 0.75
 
 
-@pytest.mark.xfail(strict=True, reason="measured 1.003 outdoors on hex_x (grid: 1.000-1.005 everywhere): the learnt "
+@pytest.mark.xfail(strict=True, reason="measured 1.002 outdoors on hex_x (grid: 1.000-1.005 everywhere): the learnt "
                                        "allocation adds nothing to INDI's RMS (INDI's increments already cancel the "
                                        "lost motor; the allocation's gain is in tilt, EFF_i and the fall-back)")
 def test_after_the_fault_rms_at_most_indis() -> None:
@@ -99,7 +99,7 @@ def test_after_the_fault_rms_at_most_indis() -> None:
 def test_at_2_deg_s_the_default_tilts_less_than_px4() -> None:
     result = flown("hover_motor_fault_hex_x", 2, 8, "2")
     assert not result["product"]["diverged"]
-    assert ratios(result, TILT)[0] <= 1.0  # grid: 0.16-0.18 (hex_x), 0.44-0.83 (paper hexacopter)
+    assert ratios(result, TILT)[0] <= 1.0  # measured 0.090 (20 s); grid (35 s): 0.17-0.21 hex_x, 0.44-0.83 paper hex
 
 
 @pytest.mark.xfail(strict=True, reason="measured at 2 deg/s on the paper's hexacopter: RMS 1.68-1.73 of PX4's (grid), "
@@ -117,7 +117,7 @@ def test_the_default_never_diverges_at_4_deg_s() -> None:
 
 def test_without_a_fault_outdoors_rms_within_1_1_of_px4s() -> None:
     result = flown("hover_motor_fault_hex_x", 1, 12, "outdoor_hover", fault=False)
-    assert ratios(result, "rms_rad_s")[0] <= 1.1  # measured 0.81 (seed 1, 35 s)
+    assert ratios(result, "rms_rad_s")[0] <= 1.1  # measured 0.77 (20 s)
 
 
 @pytest.mark.xfail(strict=True, reason="measured with 1 deg/s of white noise and no fault: RMS 3.8 times PX4's stock "
@@ -129,8 +129,8 @@ def test_without_a_fault_at_1_deg_s_rms_within_1_1_of_px4s() -> None:
 
 def test_a_centre_of_gravity_1_cm_off_is_no_worse_than_px4() -> None:
     result = flown("hover_motor_fault_hex_x", 1, 13, "outdoor_hover", fault=False, cg_offset_m=0.01)
-    assert ratios(result, "rms_rad_s")[0] <= 1.0  # measured 0.61 (0.09 noise-free)
-    assert ratios(result, "max_tilt_deg")[0] <= 1.0  # measured 0.03
+    assert ratios(result, "rms_rad_s")[0] <= 1.0  # measured 0.885 (20 s; 0.61 over 35 s, 0.09 noise-free)
+    assert ratios(result, "max_tilt_deg")[0] <= 1.0  # measured 0.107 (20 s; 0.03 over 35 s)
 
 
 @functools.cache
