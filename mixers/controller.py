@@ -209,7 +209,7 @@ class RateController:
         eps = self.feedback.prediction_error(self._eps)
         normaliser = update_law.normaliser(self._P, self._e_prev)
         allocator = self.allocator
-        # getattr, not isinstance: a runtime Protocol check costs 50 us a step (15 % of a 400 Hz simulate).
+        # getattr, not isinstance: a runtime Protocol check costs 30 us a step (0.3 us this way; timeit).
         if getattr(allocator, "instrumented", False):
             cast(InstrumentedAllocator, allocator).adapt_with_instrument(eps, self._v_d_prev, self._instrument(),
                                                                          normaliser, where=where)
