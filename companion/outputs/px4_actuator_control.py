@@ -210,7 +210,7 @@ class Px4ActuatorControl(MavlinkOutput):
 
     def effectiveness_estimate(self) -> np.ndarray:
         """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""
-        return self._window.estimate(self.controller.inputs, self.theta_hat, mass_kg=self._mass_kg)
+        return self.effectiveness_job()()  # the computation the worker runs, so both give the same figures
 
     @property
     def effectiveness_is_costly(self) -> bool:
