@@ -168,12 +168,20 @@ def airborne(thrust_fraction: np.ndarray, t_s: np.ndarray) -> np.ndarray:
 
 
 def usable_steps(log: FlightLog) -> np.ndarray:
-    """Steps k -> k+1 (N-1,) bool the learner may take: the outputs of k known, airborne and inside their
-    range (a clipped command's thrust is not what it says), finite rates at k and k+1, and the interval
-    within :data:`MAX_INTERVAL_FACTOR` of the median."""
+    """Steps k -> k+1 (N-1,) bool the learner may take: the outputs of k known, airborne and within their
+    range, bounds included, finite rates at k and k+1, and the interval within :data:`MAX_INTERVAL_FACTOR`
+    of the median.
+
+    An output at a bound is what the motor got (outputs logged after the mixer never leave the range), and
+    the replay's regressor is made from the outputs themselves (``v = G^+ w^2``), so such a step is as
+    exact as any other. (The live law skips the step after a clip because its regressor is the ``v_d`` it
+    wanted, not what the motors got.) Dropping those steps kept a sample of the flight that turbulence
+    selects, and biased the weak motor of ``paper_hexacopter`` in ``outdoor_hover`` by up to 0.057
+    (docs/identify.md). An output outside the range is a request logged before the mixer clipped it
+    (CrazyPAD's reconstructed commands); what the motor got is unknown there."""
     c = log.motors_norm
     thrust = c if log.motor_thrust == "linear" else c * c
-    outputs_ok = airborne(np.mean(thrust, axis=1), log.t_s) & np.all((c > 0.0) & (c < 1.0), axis=1)
+    outputs_ok = airborne(np.mean(thrust, axis=1), log.t_s) & np.all((c >= 0.0) & (c <= 1.0), axis=1)
     rates_ok = np.all(np.isfinite(log.rates_rad_s), axis=1)
     dt = np.diff(log.t_s)
     interval_ok = dt <= MAX_INTERVAL_FACTOR * np.median(dt)

@@ -38,7 +38,7 @@ class FlightLog:
     t_s : (N,)                       time of each rate sample (s), increasing
     rates_rad_s : (N, 3)             body rates p, q, r (rad/s, FRD)
     motors_norm : (N, l)             command of each motor in force from t_s[k] to t_s[k+1], in 0..1 of
-                                     its range (values outside mean the real command was clipped);
+                                     its range (values outside: a request the mixer clipped);
                                      NaN where the log has no output for that sample
     motor_thrust : str               one of :data:`MOTOR_THRUST_MODELS`
     specific_force_z_m_s2 : (N,) or None

@@ -12,7 +12,8 @@ hand, so the tests write them:
   pyulog parsing the same values back.
 
 The tlog reader is tested on the real ArduCopter tlogs of tests/data/flights (too slow to identify
-from: exit 2 naming the rate) and, with the stub's own tlogs, in test_identify_stub.py.
+from: exit 2 naming the rate), on ArduPilot's ATTITUDE and SERVO_OUTPUT_RAW written with pymavlink, and,
+with the stub's own tlogs (HIGHRES_IMU, ACTUATOR_OUTPUT_STATUS), in test_identify_stub.py.
 """
 
 import dataclasses
@@ -153,6 +154,30 @@ def test_ulog_reader_reads_what_pyulog_wrote(tmp_path):
     # Measured 0.703 (the others 0.997 .. 1.001), as the DataFlash flight: the same samples.
     assert report.weakest_motor == WEAK
     assert_allclose(report.effectiveness, [1, 1, 0.7, 1], rtol=0, atol=0.01)
+
+
+# --- tlog with ATTITUDE and SERVO_OUTPUT_RAW (ArduPilot's stream), written with pymavlink -------------
+
+@pytest.mark.timeout(120)
+def test_tlog_attitude_and_servo_output_raw_in_the_logs_pwm_range(tmp_path):
+    """ArduPilot's stream: rates from ATTITUDE, outputs as PWM (whole us) in SERVO_OUTPUT_RAW, its range from
+    the MOT_PWM_MIN and MOT_PWM_MAX the log's PARAM_VALUE messages give (1100..1900 here, not 1000..2000)."""
+    flight = synthetic_flight()
+    low_us, high_us = 1100.0, 1900.0
+    pwm = np.rint(low_us + flight["commands"] * (high_us - low_us)).astype(int)
+    messages = [mavlink.MAVLink_param_value_message(name.encode(), value, 9, 500, index)
+                for index, (name, value) in enumerate((("MOT_PWM_MIN", low_us), ("MOT_PWM_MAX", high_us)))]
+    for t, x, p in zip(flight["t_s"], flight["rates"], pwm, strict=True):
+        messages.append(mavlink.MAVLink_attitude_message(round(t * 1e3), 0, 0, 0, *x))
+        messages.append(mavlink.MAVLink_servo_output_raw_message(round(t * 1e6), 0, *p, *([0] * 4)))
+    path = tmp_path / "ardupilot.tlog"
+    _tlog(path, messages)
+    log = read_log(path, motor_count=4)
+    assert log.sources["rates"] == "ATTITUDE" and log.sources["outputs"] == "SERVO_OUTPUT_RAW"
+    assert_allclose(log.motors_norm, flight["commands"], rtol=0, atol=0.5 / (high_us - low_us) + 1e-12)
+    report = identify_logs(path, lag_free_quad())
+    assert report.weakest_motor == WEAK
+    assert_allclose(report.effectiveness, [1, 1, 0.7, 1], rtol=0, atol=0.01)  # measured 0.705 for motor 3
 
 
 # --- bad logs -------------------------------------------------------------------------------------

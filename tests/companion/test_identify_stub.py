@@ -29,20 +29,15 @@ TOLERANCE = 0.05  # the issue's bound; measured errors per case in docs/identify
 NOISE = {
     # Measured max error over motors: paper_hexacopter 0.003 (weak motor 0.653), hex_x 0.015-0.016 (0.665-0.666).
     "white": {"gyro_noise_deg_s": 0.2, "accel_noise_m_s2": 0.05},
-    # Measured max error over motors, with the motor lag modelled (companion/identify/estimator.py, speed_squared):
-    # paper_hexacopter 0.010-0.057 (weak motor 0.653-0.707), hex_x 0.013-0.022 (0.661-0.672); all named.
-    # Without the lag model paper_hexacopter read 0.70-0.75 for the weak motor and 0.88-1.00 for the others.
+    # Measured max error over motors, with the motor lag modelled (companion/identify/estimator.py, speed_squared)
+    # and steps with an output at a bound kept: paper_hexacopter 0.015-0.031 (weak motor 0.634-0.681), hex_x
+    # 0.013-0.020 (0.662-0.670); all named. Without the lag model paper_hexacopter read 0.70-0.75 for the weak
+    # motor and 0.88-1.00 for the others; with the steps at a bound dropped, motor 6 read 0.707 (error 0.057).
     "outdoor_hover": {"environment": "outdoor_hover"},
 }
-# Learnt steps of the flight's 30 s at least this fraction: all but the take-off edge and the burn-in, and in
-# outdoor_hover the steps with a command clipped at 0 or 1 (paper_hexacopter measured 2508-2550 of 3000,
-# hex_x 11565-11600 of 12000).
-MIN_SAMPLES = {"white": 0.9, "outdoor_hover": 0.8}
-# Cases measured outside the bound; strict, so a fix shows.
-OUT_OF_BOUND = {
-    ("paper_hexacopter", "outdoor_hover", 6): "measured 0.707 for motor 6 (error 0.057, named): steps with a command "
-    "clipped at 0 or 1 are dropped, and in turbulence which steps clip depends on the disturbance (docs/identify.md)",
-}
+# Learnt steps of the flight's 30 s at least this fraction: all but the take-off edge and the burn-in
+# (measured 2900 of 3000 on paper_hexacopter, 11600 of 12000 on hex_x, in both profiles).
+MIN_SAMPLES = 0.9
 
 
 def _scenario(tmp_path: Path, frame: str, motor: int, noise: str = "white") -> Path:
@@ -113,13 +108,11 @@ def _check(data: dict, frame: str, motor: int, noise: str) -> None:
     errors = [abs(a - b) for a, b in zip(data["effectiveness"], truth, strict=True)]
     assert max(errors) < TOLERANCE, (frame, noise, motor, data["effectiveness"])
     assert data["weakest_motor"] == motor
-    assert data["samples_used"] > MIN_SAMPLES[noise] * DURATION_S * FRAMES[frame]
+    assert data["samples_used"] > MIN_SAMPLES * DURATION_S * FRAMES[frame]
 
 
-def _case(frame: str, noise: str, motor: int, *marks):
-    reason = OUT_OF_BOUND.get((frame, noise, motor))
-    xfail = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
-    return pytest.param(frame, noise, motor, marks=[*marks, *xfail], id=f"{frame}-{noise}-motor{motor}")
+def _case(frame: str, noise: str, motor: int):
+    return pytest.param(frame, noise, motor, id=f"{frame}-{noise}-motor{motor}")
 
 
 def _fly_and_check(run_cli, tmp_path: Path, frame: str, noise: str, motor: int) -> None:
