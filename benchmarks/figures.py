@@ -49,7 +49,7 @@ from mixers.allocation.ardupilot_matrix import ardupilot_torque_units
 from mixers.allocation.noise_robust import auto_axis_gain, auto_noise_robustness
 from mixers.allocation.px4_mixer import px4_mix
 from mixers.fields import load_yaml_mapping
-from mixers.geometry import effectiveness_matrix, frame_from_mapping, hover_speed_squared, load_frame
+from mixers.geometry import effectiveness_matrix, hover_speed_squared, load_frame
 from mixers.plants import RigidBodyPlant
 from mixers.plants.environment import butterworth_low_pass, environment_profile
 from mixers.scenario import Scenario, load_scenario, resolve_scenario_path, scenario_from_mapping
@@ -369,26 +369,20 @@ def px4_alpha_filter() -> tuple[Any, ...]:
     return (dt / (dt + 1.0 / (2.0 * math.pi * 20.0)),)
 
 
-EXAMPLE_HEXA = {  # docs/reference.md section 8: the baselines' hexa-X (tests/mixers/conftest.py)
-    "name": "example_hexa_x", "inertia_kg_m2": [0.03, 0.03, 0.05], "mass_kg": 2.0, "arm_length_m": 0.275,
-    "thrust_coefficient": 6.5e-6, "drag_coefficient": 0.05 * 6.5e-6, "max_rotor_speed_rad_s": 1000.0,
-    "motor_time_constant_s": 0.03,
-    "rotors": [{"azimuth_deg": 90, "spin": "cw"}, {"azimuth_deg": -90, "spin": "ccw"},
-               {"azimuth_deg": -30, "spin": "cw"}, {"azimuth_deg": 150, "spin": "ccw"},
-               {"azimuth_deg": 30, "spin": "ccw"}, {"azimuth_deg": -150, "spin": "cw"}],
-}
+#: docs/reference.md section 8: the baselines' hexa-X, the frame file of examples/.
+EXAMPLE_HEXA = Path(__file__).resolve().parents[1] / "examples" / "example_hexa_x.yaml"
 
 
 @cheap
 def px4_units_of_the_example_hexa() -> tuple[Any, ...]:
     """N m per PX4 normalised torque unit (roll, yaw), the stock Kp (0.15) and I-limit (0.3) in N m."""
-    units = px4_mix(frame_from_mapping(dict(EXAMPLE_HEXA))).torque_units_Nm
+    units = px4_mix(load_frame(EXAMPLE_HEXA)).torque_units_Nm
     return units[0], units[2], 0.15 * units[0], 0.3 * units[0]
 
 
 @cheap
 def ardupilot_units_of_the_example_hexa() -> tuple[Any, ...]:
-    return tuple(ardupilot_torque_units(frame_from_mapping(dict(EXAMPLE_HEXA))))
+    return tuple(ardupilot_torque_units(load_frame(EXAMPLE_HEXA)))
 
 
 # --------------------------------------------------------------------------------------------- the thrust form

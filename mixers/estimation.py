@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -175,14 +176,18 @@ class EffectivenessWindow:
         thrust_N = -mass_kg * np.mean(self._forces, axis=0) if self._forces and mass_kg is not None else None
         return speed_squared, thrust_N
 
+    def thrust_data(self, *, mass_kg: float | None) -> dict[str, Any]:
+        """The keyword arguments :func:`estimate_effectiveness` takes from a single run's window."""
+        speed_squared, thrust_N = self.means(mass_kg=mass_kg)
+        return {"speed_squared": speed_squared, "thrust_N": None if thrust_N is None else float(thrust_N)}
+
     def estimate(self, inputs: VirtualInputs | Sequence[VirtualInputs], theta_hat: np.ndarray, *,
                  mass_kg: float | None) -> np.ndarray:
         """``EFF_i`` (..., l) from ``theta_hat`` (..., l, n_v) and the window's means (thrust ``-m f_z``);
         a batch gives each member's inputs."""
-        speed_squared, thrust_N = self.means(mass_kg=mass_kg)
         if isinstance(inputs, VirtualInputs):
-            return estimate_effectiveness(inputs, theta_hat, speed_squared=speed_squared,
-                                          thrust_N=None if thrust_N is None else float(thrust_N))
+            return estimate_effectiveness(inputs, theta_hat, **self.thrust_data(mass_kg=mass_kg))
+        speed_squared, thrust_N = self.means(mass_kg=mass_kg)
         if inputs[0].axis_count == inputs[0].M.shape[0]:
             return effectiveness_from_theta(inputs[0].M, theta_hat)
         return np.array([estimate_effectiveness(

@@ -220,10 +220,8 @@ class Px4ActuatorControl(MavlinkOutput):
         return inputs.axis_count != inputs.M.shape[0]
 
     def effectiveness_job(self) -> EstimateJob:
-        inputs = self.controller.inputs
-        speed_squared, thrust_N = self._window.means(mass_kg=self._mass_kg)
-        return EstimateJob(estimate_effectiveness, (inputs, self.theta_hat),
-                           {"speed_squared": speed_squared, "thrust_N": None if thrust_N is None else float(thrust_N)})
+        return EstimateJob(estimate_effectiveness, (self.controller.inputs, self.theta_hat),
+                           self._window.thrust_data(mass_kg=self._mass_kg))
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
                         effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:

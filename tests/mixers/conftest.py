@@ -1,23 +1,19 @@
 """Fixtures of the autopilot-baseline tests: the hexa-X of docs/baselines.md and rate designs."""
 
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from mixers.design import Design, make_design
 from mixers.geometry import Frame, effectiveness_matrix, frame_from_mapping, load_frame
 
 #: The example hexa-X of the baselines (L = 0.275 m, CT = k_l w_max^2 = 6.5 N, KM = k_d / k_l = 0.05 m),
-#: ArduPilot's hexa-X motor list (90 CW, -90 CCW, -30 CW, 150 CCW, 30 CCW, -150 CW).
-EXAMPLE_HEXA = {
-    "name": "example_hexa_x", "inertia_kg_m2": [0.03, 0.03, 0.05], "mass_kg": 2.0, "arm_length_m": 0.275,
-    "thrust_coefficient": 6.5e-6, "drag_coefficient": 0.05 * 6.5e-6, "max_rotor_speed_rad_s": 1000.0,
-    "motor_time_constant_s": 0.03,
-    "rotors": [{"azimuth_deg": 90, "spin": "cw"}, {"azimuth_deg": -90, "spin": "ccw"},
-               {"azimuth_deg": -30, "spin": "cw"}, {"azimuth_deg": 150, "spin": "ccw"},
-               {"azimuth_deg": 30, "spin": "ccw"}, {"azimuth_deg": -150, "spin": "cw"}],
-}
+#: ArduPilot's hexa-X motor list: the frame file examples/example_hexa_x.yaml, as a mapping.
+EXAMPLE_HEXA = yaml.safe_load((Path(__file__).resolve().parents[2] / "examples" / "example_hexa_x.yaml")
+                              .read_text(encoding="utf-8"))
 PAPER_A_C = np.array([[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]])
 
 
