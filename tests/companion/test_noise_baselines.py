@@ -28,7 +28,8 @@ BASELINES = ("px4_rate", "px4_rate_matched", "indi")
 
 
 #: The 400 Hz scenarios fly 20 s (15 s after the fault) here to keep the suite's time; the grid flies their 35 s.
-SHORT_S = {"hover_motor_fault_hex_x": 20.0, "hover_motor_fault_quad_x": 20.0}
+#: The square wave flies 140 s (40 s after its fault at 100 s, two flips of the command); the grid flies 200 s.
+SHORT_S = {"hover_motor_fault_hex_x": 20.0, "hover_motor_fault_quad_x": 20.0, "square_fault_rigid_body": 140.0}
 
 
 @functools.cache
@@ -107,6 +108,24 @@ def test_at_2_deg_s_the_default_tilts_less_than_px4() -> None:
                                        "here), 0.48 on the quad")
 def test_at_2_deg_s_rms_at_most_px4s() -> None:
     assert ratios(flown("hover_motor_fault", 2, 1, "2"), RMS)[0] <= 1.0
+
+
+def test_square_wave_noise_free_rms_at_most_three_quarters_of_px4s() -> None:
+    """The square-wave command (5 deg/s, flipping every 20 s) with motor 3 from 0.7 to 0.4 at 100 s; its tilt is the
+    commanded rotation (109 deg), not a measure here."""
+    result = flown("square_fault_rigid_body", 3, 1, "0")
+    assert not result["product"]["diverged"]
+    rms_px4, rms_indi = ratios(result, RMS)
+    assert rms_px4 <= 0.75  # measured 0.494 (140 s); grid (200 s, every motor, seeds 1-10): 0.45-0.54
+    assert rms_indi <= 1.01  # measured 1.000; grid 1.000-1.002
+
+
+@pytest.mark.xfail(strict=True, reason="measured 1.115 of PX4's matched gains (140 s; grid over 200 s, every motor, "
+                                       "seeds 1-10: 1.07-1.33 at 1 deg/s, 0.66-0.83 at 0.5 deg/s, 0.94-0.99 outdoors; "
+                                       "hex_x at 1 deg/s 0.62-0.82): at 100 Hz INDI's measured acceleration feeds the "
+                                       "gyro noise to the motors")
+def test_square_wave_at_1_deg_s_rms_at_most_three_quarters_of_px4s() -> None:
+    assert ratios(flown("square_fault_rigid_body", 3, 1, "1"), RMS)[0] <= 0.75
 
 
 def test_the_default_never_diverges_at_4_deg_s() -> None:
