@@ -292,3 +292,10 @@ def test_csv_without_map_and_unknown_format(run_cli, tmp_path):
     other = tmp_path / "flight.txt"
     other.write_text("x", encoding="utf-8")
     assert "unknown log format" in _error(run_cli, str(other))
+
+
+@pytest.mark.timeout(120)
+def test_frame_with_another_motor_count(run_cli, tmp_path):
+    path = _csv(tmp_path, synthetic_flight(2.0))
+    line = _error(run_cli, str(path), "--map", str(_map(tmp_path)), "--frame", "hex_x")
+    assert f"{path}: the map names 4 motor columns, the frame has 6 motors" in line
