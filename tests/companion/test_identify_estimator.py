@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.identify.estimator import usable_steps
+from companion.identify.estimator import EDGE_S, usable_steps
 from companion.identify.log import FlightLog
 
 RATE_HZ = 100.0
@@ -27,5 +27,5 @@ def test_outputs_at_a_bound_are_used_and_outside_it_are_not():
     steps = usable_steps(_hover_log(commands))
     assert steps[at_bound].all()
     assert not steps[outside].any()
-    edges = round(0.5 * RATE_HZ)  # EDGE_S at take-off and touch-down
+    edges = round(EDGE_S * RATE_HZ)  # dropped at take-off and touch-down
     assert steps.sum() == (400 - 2 * edges) - len(outside)

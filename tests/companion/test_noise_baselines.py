@@ -168,18 +168,19 @@ def test_outdoors_the_lowest_eff_names_the_failed_motor() -> None:
     assert abs(estimate[5] - 0.65) < 0.1  # measured 0.061 above (motors 1-5: 0.023-0.048)
 
 
-@pytest.mark.parametrize(("name", "motor", "reason"), [
-    ("hover_motor_fault_hex_x", 6, "measured 0.711 for 0.65 (motors 1-5 failed: 0.672-0.696; 0.02 noise-free)"),
-    ("hover_motor_fault", 1, "measured 0.804 for 0.65, motor 6 (healthy) 0.806 (motors 2-6 failed: 0.749-0.799, "
-                             "healthy motors down to 0.771)"),
-], ids=["hex_x-motor6", "paper_hexacopter-motor1"])
-def test_outdoors_eff_within_0_05_of_the_truth(name: str, motor: int, reason: str, request) -> None:
+@pytest.mark.parametrize(("name", "motor"), [
+    pytest.param("hover_motor_fault_hex_x", 6, id="hex_x-motor6", marks=pytest.mark.xfail(
+        strict=True, reason="measured 0.711 for 0.65 (motors 1-5 failed: 0.672-0.696; 0.02 noise-free)")),
+    pytest.param("hover_motor_fault", 1, id="paper_hexacopter-motor1", marks=pytest.mark.xfail(
+        strict=True, reason="measured 0.804 for 0.65, motor 6 (healthy) 0.806 (motors 2-6 failed: 0.749-0.799, "
+                            "healthy motors down to 0.771)")),
+])
+def test_outdoors_eff_within_0_05_of_the_truth(name: str, motor: int) -> None:
     """The EFF_i of the control law's theta_hat, whose (10f) learning (1 s adaptation time, a dead zone of 3 noise
     sigmas) leaves the weakly excited thrust column short of the truth after 30 s of turbulent hover. On the same
     trajectories companion identify's replay (moment columns held, the motor lag modelled, 0.5 s averaging, the
     flight's mean) reads every motor within 0.033 (docs/noise.md): the estimate for health, not the one for
     control, is what is missing."""
-    request.applymarker(pytest.mark.xfail(strict=True, reason=reason))
     truth = np.ones(6)
     truth[motor - 1] = 0.65
     assert np.max(np.abs(outdoor_estimate(name, motor) - truth)) <= 0.05

@@ -5,15 +5,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from mixers.design import Design, make_design
+from mixers.fields import load_yaml_mapping
 from mixers.geometry import Frame, effectiveness_matrix, frame_from_mapping, load_frame
 
 #: The example hexa-X of the baselines (L = 0.275 m, CT = k_l w_max^2 = 6.5 N, KM = k_d / k_l = 0.05 m),
 #: ArduPilot's hexa-X motor list: the frame file examples/example_hexa_x.yaml, as a mapping.
-EXAMPLE_HEXA = yaml.safe_load((Path(__file__).resolve().parents[2] / "examples" / "example_hexa_x.yaml")
-                              .read_text(encoding="utf-8"))
+EXAMPLE_HEXA = load_yaml_mapping(Path(__file__).resolve().parents[2] / "examples" / "example_hexa_x.yaml", "frame")
 PAPER_A_C = np.array([[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]])
 
 
