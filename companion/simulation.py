@@ -61,7 +61,7 @@ def offline_loop(scenario: Scenario, controller: RateController | None = None) -
         if command_map is None:
             raise ValueError(f"frame '{scenario.frame.name}': mass_kg is needed to map commands to rotor speeds")
         output = Px4ActuatorControl(controller=controller, command_map=command_map, telemetry=config.telemetry,
-                                    actuator_group=config.actuator_group, mass_kg=scenario.frame.mass_kg,
+                                    actuator_group=config.actuator_group, frame=scenario.frame,
                                     rate_hz=scenario.rate_hz)
         loop = ControlLoop(config=config, scenario=scenario, output=output, mav=mav)
     heartbeat = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0,

@@ -15,7 +15,9 @@ import numpy as np
 from mixers.actuation import SquaredSpeeds
 from mixers.controller import RateController
 from mixers.design import Design
-from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
+from mixers.estimation import effectiveness_from_theta
+from mixers.geometry import Frame
+from mixers.health import HealthEstimator
 from mixers.scenario import AXES, Scenario
 from mixers.virtual_inputs import VirtualInputs
 
@@ -64,24 +66,20 @@ class Trajectory:
         """||x(k) - x_r(k)|| for each k, shape (N,)."""
         return np.linalg.norm(self.x - self.x_r, axis=1)
 
-    def effectiveness_estimate(self, inputs: VirtualInputs, *, mass_kg: float | None,
-                               hover_speed_squared: np.ndarray | None) -> np.ndarray:
-        """``EFF_i`` at the end of the run, from the final theta_hat and the last
-        :data:`~mixers.estimation.ESTIMATE_WINDOW_S` of commanded absolute squared speeds and measured
-        thrust ``-m f_z`` (:class:`mixers.estimation.EffectivenessWindow`)."""
+    def effectiveness_estimate(self, inputs: VirtualInputs, frame: Frame) -> np.ndarray:
+        """``EFF_i`` at the end of the run, as the live loop reports it: for ``moments_and_thrust`` the
+        health learner of :class:`mixers.health.HealthEstimator` replayed over every step (measured rates,
+        commanded absolute squared speeds, measured ``f_z``); for ``moments`` read off the final
+        theta_hat (:func:`mixers.estimation.effectiveness_from_theta`)."""
+        if inputs.axis_count == inputs.M.shape[0]:
+            return effectiveness_from_theta(inputs.M, self.theta_hat[-1])
         steps = len(self.t_s)
         period_s = float(self.t_s[1] - self.t_s[0]) if steps > 1 else 1.0
-        window = EffectivenessWindow()
-        for k in range(steps - EffectivenessWindow.steps(ESTIMATE_WINDOW_S, 1.0 / period_s, steps), steps):
-            if self.speeds is SquaredSpeeds.ABSOLUTE:
-                speed_squared = self.u[k]
-            elif hover_speed_squared is not None:
-                speed_squared = self.u[k] + hover_speed_squared
-            else:
-                continue
-            force = None if self.specific_force_z_m_s2 is None else float(self.specific_force_z_m_s2[k])
-            window.add(speed_squared, force)
-        return window.estimate(inputs, self.theta_hat[-1], mass_kg=mass_kg)
+        health = HealthEstimator(inputs, frame, 1.0 / period_s)
+        force = self.specific_force_z_m_s2
+        for k in range(steps - 1):
+            health.step(self.x[k], self.x[k + 1], self.u[k], None if force is None else force[k])
+        return health.estimate()
 
     def summary(self, *, eta0: float | None, design: Design, inputs: VirtualInputs | None = None,
                 effectiveness_estimate: np.ndarray | None = None) -> dict[str, object]:
@@ -189,10 +187,6 @@ def plot_trajectory(trajectory: Trajectory, path: str | Path, *, title: str = ""
 def run_summary(trajectory: Trajectory, scenario: Scenario, controller: RateController) -> dict[str, object]:
     """``simulate --json`` / ``demo --json`` metrics of a run flown by ``controller``: its learning
     rate (0 for a static allocator), the bound for its inputs and the final ``EFF_i``."""
-    command_map = scenario.command_map()
-    estimate = trajectory.effectiveness_estimate(
-        controller.inputs, mass_kg=scenario.frame.mass_kg,
-        hover_speed_squared=None if command_map is None else command_map.hover_speed_squared,
-    )
+    estimate = trajectory.effectiveness_estimate(controller.inputs, scenario.frame)
     return trajectory.summary(eta0=controller.allocator.learning_rate, design=controller.design,
                               inputs=controller.inputs, effectiveness_estimate=estimate)

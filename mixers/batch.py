@@ -5,8 +5,8 @@ with the same objects built for a leading member axis: the controller
 (:class:`mixers.controller.RateController`, ``shape=(C,)``) with its feedback law and
 allocator, the references (:func:`mixers.references.stack_references`), the fault schedules
 (:func:`mixers.scenario.stack_fault_schedules`), the plant (:class:`mixers.plants.linear.LinearRatePlant`
-or :class:`mixers.plants.rigid_body.BatchRigidBodyPlant`) and the ``EFF_i`` window
-(:class:`mixers.estimation.EffectivenessWindow`). Nothing here is a law of its own: it stacks the
+or :class:`mixers.plants.rigid_body.BatchRigidBodyPlant`) and the ``EFF_i`` health learner
+(:class:`mixers.health.HealthEstimator`). Nothing here is a law of its own: it stacks the
 members and keeps the figures a campaign reports.
 
 Members differ in their reference amplitude and frequency, degradation, faults,
@@ -39,8 +39,9 @@ from .allocation.noise_robust import NoiseRobustness
 from .controller import RateController
 from .design import Design, check_learning_rate, make_design, reference_envelope, with_envelope
 from .errors import DesignError
-from .estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
+from .estimation import effectiveness_from_theta
 from .geometry import effectiveness_matrix
+from .health import HealthEstimator
 from .plants.linear import LinearRatePlant
 from .plants.rigid_body import BatchRigidBodyPlant
 from .references import stack_references
@@ -210,7 +211,6 @@ def run_batch(
     recovery_start_s: np.ndarray | None = None,
     recovery_threshold_rad_s: float = 0.0,
     recovery_hold_s: float = 0.0,
-    estimate_window_s: float = ESTIMATE_WINDOW_S,
     record: bool = False,
 ) -> BatchResult:
     """Simulate C scenarios that share :func:`group_key` together.
@@ -226,9 +226,6 @@ def run_batch(
         Recovery time = ``t(k* + 1) - start`` for the last step k* at or after ``start``
         with ``||e(k*)|| > threshold``; 0 if there is none; NaN (not recovered) if k* falls in
         the last ``recovery_hold_s`` of the run (at least the last step).
-    estimate_window_s : float
-        The ``EFF_i`` estimate of ``moments_and_thrust`` uses the mean commanded squared speeds
-        and measured thrust over the last this many seconds (:class:`mixers.estimation.EffectivenessWindow`).
     record : bool
         Keep x, x_r and u of every step (memory N x C x (2n + l) floats).
     """
@@ -276,10 +273,9 @@ def run_batch(
     trajectories: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]] | None = ([], [], []) if record else None
     t_s = np.arange(steps) / head.rate_hz
     r = np.zeros((count, AXES))
-    # Only the thrust form's EFF_i estimate needs the window means (absolute squared speeds, thrust).
-    thrust_form = inputs.axis_count > design.M.shape[0]
-    window = EffectivenessWindow()
-    window_start = steps - EffectivenessWindow.steps(estimate_window_s, head.rate_hz, steps) if thrust_form else steps
+    # The thrust form's EFF_i comes from the health learner beside the control law, as live.
+    health = HealthEstimator(members.inputs, head.frame, head.rate_hz) if inputs.axis_count > AXES else None
+    previous: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
     for k in range(steps):
         x = plant.rates_rad_s
         force = plant.specific_force_z_m_s2
@@ -298,8 +294,10 @@ def run_batch(
             trajectories[0].append(x.copy())
             trajectories[1].append(out.x_r.copy())
             trajectories[2].append(out.u.copy())
-        if k >= window_start:
-            window.add(out.u, force)  # the thrust form commands absolute squared speeds
+        if health is not None:  # the thrust form commands absolute squared speeds
+            if previous is not None:
+                health.step(previous[0], x, previous[1], previous[2])
+            previous = (x.copy(), out.u.copy(), None if force is None else np.array(force, dtype=float))
         plant.step(out.u, faults.effectiveness_at(float(t_s[k])), out.speeds)
     diverged = ~np.isfinite(squared_sum)
     max_error[diverged] = np.inf
@@ -310,7 +308,8 @@ def run_batch(
         final_error_rad_s=error,
         max_error_rad_s=max_error, peak_rate_rad_s=peak_rate, saturation_count=saturation_count,
         recovery_time_s=recovery, theta_hat=theta,
-        effectiveness_estimate=window.estimate(members.inputs, theta, mass_kg=head.frame.mass_kg),
+        effectiveness_estimate=(effectiveness_from_theta(inputs.M, theta) if health is None
+                                else health.estimate()),
         x=None if trajectories is None else np.array(trajectories[0]),
         x_r=None if trajectories is None else np.array(trajectories[1]),
         u=None if trajectories is None else np.array(trajectories[2]),

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
-from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
@@ -14,8 +13,8 @@ import scipy.optimize
 
 from .virtual_inputs import VirtualInputs
 
-#: ``EFF_i`` of ``moments_and_thrust`` averages the commanded squared speeds and the measured thrust
-#: over this last stretch of flight (s): the same for an offline run, a batch and the live loop.
+#: An ``EFF_i`` evaluation of ``moments_and_thrust`` averages the squared speeds and the measured thrust
+#: over this last stretch of flight (s): a window in identify's replay, a time constant in mixers.health.
 ESTIMATE_WINDOW_S = 1.0
 
 
@@ -140,56 +139,35 @@ def estimate_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, *, spee
 
 
 class EffectivenessWindow:
-    """What ``EFF_i`` of ``moments_and_thrust`` averages: the commanded absolute squared rotor speeds
-    and the measured body-z specific force over the last stretch of flight.
-
-    The offline runs add only the last :data:`ESTIMATE_WINDOW_S` of steps (their end is known; a
-    batch of C members adds arrays (C, l) and (C,)); the live loop gives ``capacity`` and adds every
-    sample, the oldest leaving as a new one comes.
+    """What an ``EFF_i`` evaluation of ``companion identify`` averages: the absolute squared rotor speeds
+    and the measured body-z specific force over the last :data:`ESTIMATE_WINDOW_S` of a log, the oldest
+    leaving as a new one comes. (The live loop, the simulator and the batch average exponentially over
+    the same time instead, in :class:`mixers.health.HealthEstimator`.)
 
     Parameters
     ----------
-    capacity : int, optional
-        Steps kept (live); None: everything added is averaged.
+    capacity : int
+        Steps kept.
     """
 
-    def __init__(self, capacity: int | None = None) -> None:
+    def __init__(self, capacity: int) -> None:
         self._speeds: deque[np.ndarray] = deque(maxlen=capacity)
-        self._forces: deque[np.ndarray] = deque(maxlen=capacity)
+        self._forces: deque[float] = deque(maxlen=capacity)
 
     @staticmethod
-    def steps(window_s: float, rate_hz: float, total_steps: int | None = None) -> int:
-        """Steps in a window of ``window_s`` at ``rate_hz`` (at least 1, at most ``total_steps``)."""
-        steps = max(1, round(window_s * rate_hz))
-        return steps if total_steps is None else min(steps, max(1, total_steps))
+    def steps(window_s: float, rate_hz: float) -> int:
+        """Steps in a window of ``window_s`` at ``rate_hz`` (at least 1)."""
+        return max(1, round(window_s * rate_hz))
 
-    def add(self, speed_squared: np.ndarray, specific_force_z_m_s2: float | np.ndarray | None = None) -> None:
-        """One step: absolute squared speeds ((rad/s)^2, (..., l)) and, if measured, ``f_z`` (m/s^2;
+    def add(self, speed_squared: np.ndarray, specific_force_z_m_s2: float | None = None) -> None:
+        """One step: absolute squared speeds ((rad/s)^2, (l,)) and, if measured, ``f_z`` (m/s^2;
         a non-finite reading is left out)."""
         self._speeds.append(np.array(speed_squared, dtype=float))
-        if specific_force_z_m_s2 is not None and np.all(np.isfinite(specific_force_z_m_s2)):
-            self._forces.append(np.array(specific_force_z_m_s2, dtype=float))
+        if specific_force_z_m_s2 is not None and math.isfinite(specific_force_z_m_s2):
+            self._forces.append(float(specific_force_z_m_s2))
 
-    def means(self, *, mass_kg: float | None) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """The window's mean squared speeds (..., l) and thrust ``-m f_z`` (N, (...)); None where there is none."""
+    def estimate(self, inputs: VirtualInputs, theta_hat: np.ndarray, *, mass_kg: float | None) -> np.ndarray:
+        """``EFF_i`` (l,) from ``theta_hat`` (l, n_v) and the window's means (thrust ``-m f_z``)."""
         speed_squared = np.mean(self._speeds, axis=0) if self._speeds else None
-        thrust_N = -mass_kg * np.mean(self._forces, axis=0) if self._forces and mass_kg is not None else None
-        return speed_squared, thrust_N
-
-    def thrust_data(self, *, mass_kg: float | None) -> dict[str, Any]:
-        """The keyword arguments :func:`estimate_effectiveness` takes from a single run's window."""
-        speed_squared, thrust_N = self.means(mass_kg=mass_kg)
-        return {"speed_squared": speed_squared, "thrust_N": None if thrust_N is None else float(thrust_N)}
-
-    def estimate(self, inputs: VirtualInputs | Sequence[VirtualInputs], theta_hat: np.ndarray, *,
-                 mass_kg: float | None) -> np.ndarray:
-        """``EFF_i`` (..., l) from ``theta_hat`` (..., l, n_v) and the window's means (thrust ``-m f_z``);
-        a batch gives each member's inputs."""
-        if isinstance(inputs, VirtualInputs):
-            return estimate_effectiveness(inputs, theta_hat, **self.thrust_data(mass_kg=mass_kg))
-        speed_squared, thrust_N = self.means(mass_kg=mass_kg)
-        if inputs[0].axis_count == inputs[0].M.shape[0]:
-            return effectiveness_from_theta(inputs[0].M, theta_hat)
-        return np.array([estimate_effectiveness(
-            member, theta_hat[c], speed_squared=None if speed_squared is None else speed_squared[c],
-            thrust_N=None if thrust_N is None else float(thrust_N[c])) for c, member in enumerate(inputs)])
+        thrust_N = -mass_kg * float(np.mean(self._forces)) if self._forces and mass_kg is not None else None
+        return estimate_effectiveness(inputs, theta_hat, speed_squared=speed_squared, thrust_N=thrust_N)

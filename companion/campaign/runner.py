@@ -41,7 +41,6 @@ import numpy as np
 
 from mixers.batch import BATCH_ALLOCATORS, BatchResult, recovery_times, run_batch
 from mixers.errors import ConfigError
-from mixers.estimation import ESTIMATE_WINDOW_S
 from mixers.scenario import Scenario
 
 from ..atomic import write_atomic
@@ -104,7 +103,7 @@ def run_chunk(spec: CampaignSpec, cases: np.ndarray) -> Table:
         result = run_batch([scenarios[i] for i in batched],
                            eta0_fraction=np.array([spec.eta0_fraction(int(cases[i])) for i in batched]),
                            recovery_start_s=start[batched], recovery_threshold_rad_s=metrics.recovery_threshold_rad_s,
-                           recovery_hold_s=metrics.recovery_hold_s, estimate_window_s=ESTIMATE_WINDOW_S)
+                           recovery_hold_s=metrics.recovery_hold_s)
         _put(figures, batched, batch_figures(result))
     for i in sorted(set(range(count)) - set(batched.tolist())):
         _put(figures, np.array([i]), single_figures(scenarios[i], recovery_start_s=float(start[i]),
@@ -166,10 +165,7 @@ def single_figures(scenario: Scenario, *, recovery_start_s: float = math.nan, re
     squared_sum = float(np.sum(error * error))
     above = np.flatnonzero((trajectory.t_s >= recovery_start_s) & ~(error <= recovery_threshold_rad_s))
     last_exceeded = np.array([above[-1] if len(above) else -1])
-    command_map = scenario.command_map()
-    estimate = trajectory.effectiveness_estimate(
-        controller.inputs, mass_kg=scenario.frame.mass_kg,
-        hover_speed_squared=None if command_map is None else command_map.hover_speed_squared)
+    estimate = trajectory.effectiveness_estimate(controller.inputs, scenario.frame)
     saturated = trajectory.saturated
     figures = {
         "eta0": controller.allocator.learning_rate,

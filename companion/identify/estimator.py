@@ -1,8 +1,9 @@
 """Per-motor effectiveness from a flight log, by the live loop's own learner.
 
-The flight is replayed through :class:`mixers.allocation.adaptive.AdaptiveAllocator` in the
-``moments_and_thrust`` form (:func:`mixers.virtual_inputs.thrust_inputs`), and ``EFF_i`` is read off
-with :class:`mixers.estimation.EffectivenessWindow`, as the live loop does (``docs/identify.md``).
+The flight is replayed through the health learner of :mod:`mixers.health` (the one the live loop runs
+beside its control law for ``EFF_i``) in the ``moments_and_thrust`` form
+(:func:`mixers.virtual_inputs.thrust_inputs`), and ``EFF_i`` is read off with
+:class:`mixers.estimation.EffectivenessWindow` (``docs/identify.md``).
 
 Replay (the prediction-error form of (10))
 ------------------------------------------
@@ -12,9 +13,9 @@ The log holds, per sample k, the rates ``x(k)`` and the outputs, i.e. the square
 step takes the virtual input under which the learner, with its present estimate, would have sent
 them::
 
-    v(k) = G(k)^+ w^2(k),     tau_d(k) = D^-1 v(k)[:3]
-    eps(k) = x(k+1) - x(k) - B tau_d(k)                      (plant_prediction_error, B = dt J^-1)
-    theta_hat(k+1) = theta_hat(k) - eta0 M^T B^-1 eps(k) v(k)^T / 1      (update law (10))
+    v(k) = G(k)^+ w^2(k)
+    eps(k) = x(k+1) - x(k) - B_v v(k)[:3]                    (B_v = dt J^-1 D^-1)
+    theta_hat(k+1) = theta_hat(k) - eta0 M^T B_v^-1 eps(k) v(k)^T / 1      (update law (10))
 
 For a quadrotor ``G`` is square and the replay is exactly a live run that produced these outputs.
 For more motors it is exact when ``w^2(k)`` lies in the range of ``G(k)``, which holds for outputs of a
@@ -35,19 +36,16 @@ same flight, which holds manoeuvres, noise and trim changes, not the learner's o
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from mixers.allocation.adaptive import AdaptiveAllocator
-from mixers.allocation.noise_robust import NoiseRobustness, auto_noise_robustness
 from mixers.design import make_design
 from mixers.errors import DesignError
 from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow
-from mixers.feedback.base import plant_prediction_error
 from mixers.geometry import GRAVITY_M_S2, Frame, effectiveness_matrix, thrust_vector
-from mixers.virtual_inputs import VirtualInputs, auto_learning_rate, thrust_inputs
+from mixers.health import MotorLag, learner_step, make_learner
+from mixers.virtual_inputs import thrust_inputs
 
 from .log import FlightLog, LogError
 
@@ -69,8 +67,6 @@ AIRBORNE_FRACTION = 0.5
 EDGE_S = 0.5
 #: A step is used only when the sample interval is within this factor of the median (dropped records).
 MAX_INTERVAL_FACTOR = 1.5
-#: Leak (10l) of the moment columns per update: at its limit, the moment columns held at nominal.
-MOMENT_COLUMN_LEAK = 1.0 - 1e-12
 #: Reference model of the shipped scenarios; in a log it only sizes the bound m* that eta0 auto uses.
 _REFERENCE_MODEL_A = np.array([[-0.5, -2.0, 0.0], [2.0, -0.5, 0.0], [0.0, 0.0, -0.1]])
 
@@ -110,40 +106,23 @@ def commanded_speed_squared(log: FlightLog, frame: Frame) -> np.ndarray:
 
 def speed_squared(log: FlightLog, frame: Frame) -> np.ndarray:
     """Mean squared rotor speed ((rad/s)^2, (N, l)) over each step k -> k+1 that the commands produce through
-    the motor lag: the speed follows ``w_cmd = sqrt(commanded w^2)`` at first order with the frame's
-    ``motor_time_constant_s`` T_m (the plant's model), ``w(t) = c + (w_k - c) e^(-t / T_m)``, so over a step
-    of ``dt`` the mean of ``w^2`` is ``c^2 + 2 c d a_1 + d^2 a_2``, ``d = w_k - c``,
-    ``a_n = T_m (1 - e^(-n dt / T_m)) / (n dt)``.
-
-    Thrust goes with the square of a speed that lags the command: where the commands swing (turbulence),
-    the lagged speed swings less and the mean thrust falls short of the commands' mean (the mean of the
-    squares loses the variance the lag removes). Read from the commands alone, that shortfall is a loss of
-    effectiveness: 0.07-0.12 on every motor of ``paper_hexacopter`` in the ``outdoor_hover`` profile
-    (docs/identify.md). A sample without outputs holds the last command (zero-order hold) and stays NaN;
-    the speed starts at the first command's.
+    the frame's motor lag (:class:`mixers.health.MotorLag`, the plant's first-order model): where the
+    commands swing, the lagged speed's mean thrust falls short of the commands' mean, a shortfall that read
+    from the commands alone is a loss of effectiveness (0.07-0.12 on every motor of ``paper_hexacopter``
+    in the ``outdoor_hover`` profile, docs/identify.md). A sample without outputs holds the last command
+    (zero-order hold) and stays NaN; the speed starts at the first command's.
     """
     commanded = commanded_speed_squared(log, frame)
     known = np.all(np.isfinite(commanded), axis=1)
     result = np.full_like(commanded, np.nan)
-    if not np.any(known):
-        return result
     dt = np.diff(log.t_s)
     dt = np.append(dt, np.median(dt) if dt.size else 0.0)
-    tm = frame.motor_time_constant_s
-    first = int(np.argmax(known))
-    speed = np.sqrt(np.fmax(commanded[first], 0.0))
-    target = speed
-    for k in range(first, commanded.shape[0]):
+    lag = MotorLag(frame.motor_time_constant_s)
+    for k in range(commanded.shape[0]):
         if known[k]:
-            target = np.sqrt(np.fmax(commanded[k], 0.0))
-        step = max(float(dt[k]), 1e-9)
-        decay = math.exp(-step / tm)
-        a1 = tm * (1.0 - decay) / step
-        a2 = tm * (1.0 - decay * decay) / (2.0 * step)
-        d = speed - target
-        if known[k]:
-            result[k] = target * target + 2.0 * a1 * target * d + a2 * d * d
-        speed = target + d * decay
+            result[k] = lag.step(commanded[k], float(dt[k]))
+        else:
+            lag.hold(float(dt[k]))
     return result
 
 
@@ -188,34 +167,6 @@ def usable_steps(log: FlightLog) -> np.ndarray:
     return outputs_ok[:-1] & rates_ok[:-1] & rates_ok[1:] & interval_ok
 
 
-def make_learner(inputs: VirtualInputs, frame: Frame, rate_hz: float) -> AdaptiveAllocator:
-    """The learner the replay drives: the live ``moments_and_thrust`` allocator with its noise-robust
-    defaults (:func:`mixers.allocation.noise_robust.auto_noise_robustness`) at the averaging rate.
-    The one place to change when the live learner's form changes."""
-    eta0 = auto_learning_rate(inputs) * min(1.0, 1.0 / (rate_hz * AVERAGING_TIME_S))
-    live = auto_noise_robustness(frame, rate_hz)
-    robustness = NoiseRobustness(window_steps=live.window_steps, axis_gain=live.axis_gain,
-                                 leak_per_update=MOMENT_COLUMN_LEAK)
-    return AdaptiveAllocator(inputs.M_v, M=inputs.M, B=inputs.B, eta0=eta0, learning=robustness)
-
-
-def learner_step(learner: AdaptiveAllocator, inputs: VirtualInputs, B: np.ndarray, x_prev: np.ndarray,
-                 x_now: np.ndarray, speed_squared_prev: np.ndarray, work: np.ndarray) -> None:
-    """One replayed step (module docstring): ``v = G^+ w^2``, ``eps`` of the rate plant, law (10).
-
-    Parameters
-    ----------
-    B : (3, 3)                   ``dt J^-1`` (unscaled moments)
-    x_prev, x_now : (3,)         rates at k and k+1 (rad/s)
-    speed_squared_prev : (l,)    outputs in force from k to k+1, as ``w^2`` ((rad/s)^2)
-    work : (3,)                  buffer for eps
-    """
-    G = np.linalg.pinv(inputs.M_v) + learner.theta_hat
-    v = np.linalg.lstsq(G, speed_squared_prev, rcond=None)[0]
-    tau_d = v[:3] / inputs.moment_scale
-    learner.adapt(plant_prediction_error(B, x_prev, x_now, tau_d, work), v, 1.0)
-
-
 def identify(log: FlightLog, frame: Frame) -> Estimate:
     """Replay ``log`` through the learner and estimate EFF_i against ``frame``'s nominal model.
 
@@ -255,7 +206,8 @@ def identify(log: FlightLog, frame: Frame) -> Estimate:
         inputs = thrust_inputs(design, frame, thrust_N=weight_N, thrust_star_N=max(weight_N, largest_N))
     except DesignError as exc:
         raise LogError(f"frame '{frame.name}': {exc}") from exc
-    learner = make_learner(inputs, frame, rate_hz)
+    learner = make_learner(inputs, frame, rate_hz, AVERAGING_TIME_S)
+    pinv_M_v = np.linalg.pinv(inputs.M_v)
     window = EffectivenessWindow(EffectivenessWindow.steps(ESTIMATE_WINDOW_S, rate_hz))
     force = log.specific_force_z_m_s2
     every = max(1, round(rate_hz / EVALUATION_HZ))
@@ -267,7 +219,7 @@ def identify(log: FlightLog, frame: Frame) -> Estimate:
         if not steps[k]:
             learner.interrupt()
             continue
-        learner_step(learner, inputs, design.B, log.rates_rad_s[k], log.rates_rad_s[k + 1], w2[k], work)
+        learner_step(learner, pinv_M_v, inputs.B, log.rates_rad_s[k], log.rates_rad_s[k + 1], w2[k], work)
         window.add(w2[k], None if force is None else force[k])
         learnt += 1
         if learnt > burn_in and learnt % every == 0:

@@ -7,10 +7,10 @@ one :meth:`mixers.controller.RateController.step` (adaptation (10), v_d (9), u (
 clipping), u mapped to normalised commands ``c`` in 0..1
 (:class:`mixers.actuation.MotorCommandMap`, about hover or absolute as the
 controller's output says), answered with ``time_usec`` = the sample's time.
-With HIGHRES_IMU telemetry the body-z specific force ``zacc`` (m/s^2) and the
-commanded squared speeds of the last :data:`mixers.estimation.ESTIMATE_WINDOW_S`
-feed the ``EFF_i`` estimate of ``moments_and_thrust``
-(:func:`mixers.estimation.estimate_effectiveness`). #139 carries 8 controls per group: motors 1-8 go in group
+In ``moments_and_thrust`` every interval between consecutive samples (the rates at both
+ends, the squared speeds commanded, with HIGHRES_IMU the body-z specific force ``zacc``,
+m/s^2) steps the health learner of ``EFF_i`` (:class:`mixers.health.HealthEstimator`);
+in ``moments`` ``EFF_i`` is read off theta_hat. #139 carries 8 controls per group: motors 1-8 go in group
 ``actuator_group``, motors 9-16 in the next group, and so on (a frame of more
 than 8 motors needs a mixer that reads the consecutive groups).
 """
@@ -29,8 +29,10 @@ from mixers.allocation import Allocator, PseudoInverseAllocator
 from mixers.controller import ControlOutput, RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
-from mixers.estimation import ESTIMATE_WINDOW_S, EffectivenessWindow, estimate_effectiveness
+from mixers.estimation import effectiveness_from_theta
 from mixers.feedback.base import FeedbackLaw
+from mixers.geometry import Frame
+from mixers.health import HealthEstimator, mean_effectiveness
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
@@ -40,6 +42,9 @@ if TYPE_CHECKING:
     from ..config import ServiceConfig
 
 CONTROLS_PER_GROUP = 8
+#: The health learner learns over an interval of at most this many control periods (a longer one
+#: spans a dropped sample, where the one-step model does not hold; identify's MAX_INTERVAL_FACTOR).
+HEALTH_GAP_FACTOR = 1.5
 #: SET_ACTUATOR_CONTROL_TARGET.group_mlx is a uint8.
 _MAX_GROUP = 255
 
@@ -55,16 +60,17 @@ class Px4ActuatorControl(MavlinkOutput):
         ``attitude`` or ``highres_imu``: the message that carries the samples.
     actuator_group : int
         ``group_mlx`` of motors 1-8.
-    mass_kg : float, optional
-        Vehicle mass, for the thrust ``-m zacc`` in the ``EFF_i`` estimate.
+    frame : Frame
+        The vehicle (motor lag, mass for the thrust ``-m zacc``): the ``EFF_i`` health learner's.
     rate_hz : float
-        Control rate, for the length of the estimate's window.
+        Control rate: the health learner's step, and the longest interval it learns over
+        (:data:`HEALTH_GAP_FACTOR` periods).
     """
 
     name: ClassVar[str] = "px4-actuator-control"
 
     def __init__(self, *, controller: RateController, command_map: MotorCommandMap, telemetry: str,
-                 actuator_group: int, mass_kg: float | None, rate_hz: float,
+                 actuator_group: int, frame: Frame, rate_hz: float,
                  fallback: tuple[Allocator, FeedbackLaw | None, str] | None = None) -> None:
         l = command_map.motor_count
         groups = -(-l // CONTROLS_PER_GROUP)
@@ -96,8 +102,12 @@ class Px4ActuatorControl(MavlinkOutput):
         self._actuator_group = actuator_group
         self._groups = [(actuator_group + g, [0.0] * CONTROLS_PER_GROUP) for g in range(groups)]
         self._commands = np.zeros(l)
-        self._mass_kg = mass_kg
-        self._window = EffectivenessWindow(EffectivenessWindow.steps(ESTIMATE_WINDOW_S, rate_hz))
+        inputs = controller.inputs
+        self._health = (HealthEstimator(inputs, frame, rate_hz) if inputs.axis_count > inputs.M.shape[0]
+                        else None)
+        self._longest_interval_s = HEALTH_GAP_FACTOR / rate_hz
+        #: The last sample's time, rates, squared speeds sent and zacc: the start of the next interval.
+        self._interval_start: tuple[float, np.ndarray, np.ndarray, float | None] | None = None
         self._specific_force: float | None = None
         self._tilt_rad = math.nan  # from ATTITUDE; HIGHRES_IMU carries no attitude
 
@@ -138,8 +148,8 @@ class Px4ActuatorControl(MavlinkOutput):
         self._observe(msg)
         output = self.controller.step(x, r, adapt=adapt)
         commands = self._commands_for(output)
-        if self._highres:  # the thrust they produce is known only from HIGHRES_IMU's zacc
-            self._window.add(commands * self.command_map.max_speed_squared, self._specific_force)
+        if self._health is not None:
+            self._step_health(t_s, x, commands * self.command_map.max_speed_squared)
         if self.recorder is not None:
             self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=r, u=output.u,
                                  theta_hat=self.theta_hat, tilt_rad=self._tilt_rad)
@@ -152,6 +162,16 @@ class Px4ActuatorControl(MavlinkOutput):
             messages.append(mavlink.MAVLink_set_actuator_control_target_message(
                 time_usec, group, target[0], target[1], controls))
         return messages
+
+    def _step_health(self, t_s: float, x: np.ndarray, speed_squared: np.ndarray) -> None:
+        """The interval from the last sample to this one; one that spans a dropped sample is not learnt."""
+        assert self._health is not None
+        start = self._interval_start
+        if start is not None:
+            t_prev, x_prev, speed_prev, force_prev = start
+            self._health.step(x_prev, x, speed_prev, force_prev,
+                              learn=0.0 < t_s - t_prev <= self._longest_interval_s)
+        self._interval_start = (t_s, x.copy(), speed_squared, self._specific_force)
 
     def settle(self) -> None:
         self.controller.settle()
@@ -209,19 +229,20 @@ class Px4ActuatorControl(MavlinkOutput):
         return msg.time_usec, first, np.asarray(msg.controls, dtype=np.float32)
 
     def effectiveness_estimate(self) -> np.ndarray:
-        """``EFF_i`` (shape (l,)) from theta_hat and, with HIGHRES_IMU, the last second's thrust."""
+        """``EFF_i`` (shape (l,)): the health learner's (``moments_and_thrust``), or from theta_hat (``moments``)."""
         return self.effectiveness_job()()  # the computation the worker runs, so both give the same figures
 
     @property
     def effectiveness_is_costly(self) -> bool:
-        """``moments_and_thrust``: the linear programme of :func:`mixers.estimation.effectiveness_from_thrust`
-        (1-2.5 ms); ``moments``: a 9 x l pseudo-inverse (tens of us)."""
-        inputs = self.controller.inputs
-        return inputs.axis_count != inputs.M.shape[0]
+        """``moments_and_thrust``: a linear programme of :func:`mixers.estimation.effectiveness_from_thrust`
+        (1-2.5 ms) per evaluation of the health learner's last :data:`mixers.health.MEAN_S`; ``moments``: a
+        9 x l pseudo-inverse (tens of us)."""
+        return self._health is not None
 
     def effectiveness_job(self) -> EstimateJob:
-        return EstimateJob(estimate_effectiveness, (self.controller.inputs, self.theta_hat),
-                           self._window.thrust_data(mass_kg=self._mass_kg))
+        if self._health is None:
+            return EstimateJob(effectiveness_from_theta, (self.controller.inputs.M, self.theta_hat), {})
+        return EstimateJob(mean_effectiveness, (self.controller.inputs, *self._health.evaluations()), {})
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
                         effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:
@@ -245,5 +266,5 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Actua
     controller = scenario.controller(design)
     return Px4ActuatorControl(controller=controller, command_map=command_map,
                               telemetry=config.telemetry, actuator_group=config.actuator_group,
-                              mass_kg=scenario.frame.mass_kg, rate_hz=scenario.rate_hz,
+                              frame=scenario.frame, rate_hz=scenario.rate_hz,
                               fallback=scenario.fallback(design, controller))

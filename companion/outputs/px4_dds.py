@@ -51,7 +51,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mixers.attitude import AttitudeController, level_attitude, px4_attitude_gains, thrust_axis, yaw_of
 from mixers.errors import ConfigError
-from mixers.geometry import GRAVITY_M_S2, thrust_vector
+from mixers.geometry import GRAVITY_M_S2, Frame, thrust_vector
 from mixers.scenario import Scenario
 
 from .base import float32_bits
@@ -99,12 +99,12 @@ def setpoint_topic(namespace: str) -> str:
 
 class Px4Dds(Px4ActuatorControl):
     """The px4-dds output (module docstring): the rate control of px4-actuator-control (fall-back,
-    theta_hat, EFF_i from theta_hat alone: DDS brings no accelerometer), under PX4's attitude
-    controller, with DDS samples in and out.
+    theta_hat, EFF_i from the health learner without the thrust equation: DDS brings no accelerometer),
+    under PX4's attitude controller, with DDS samples in and out.
 
     Parameters
     ----------
-    controller, command_map, mass_kg, rate_hz, fallback
+    controller, command_map, frame, rate_hz, fallback
         As :class:`~companion.outputs.px4_actuator_control.Px4ActuatorControl`.
     types : mapping
         The release's ``{base topic: (type, version)}`` (:func:`ddsio.px4_msgs.message_types`).
@@ -118,11 +118,11 @@ class Px4Dds(Px4ActuatorControl):
     name: ClassVar[str] = "px4-dds"
     operator_message_ids = frozenset({mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET})
 
-    def __init__(self, *, controller: RateController, command_map: MotorCommandMap, mass_kg: float, rate_hz: float,
+    def __init__(self, *, controller: RateController, command_map: MotorCommandMap, frame: Frame, rate_hz: float,
                  fallback: tuple[Allocator, FeedbackLaw | None, str] | None, types: MessageTypes, px4: Px4DdsConfig,
                  max_thrust_N: float, own_ids: tuple[int, int], px4_ids: tuple[int, int]) -> None:
         super().__init__(controller=controller, command_map=command_map, telemetry="attitude", actuator_group=0,
-                         mass_kg=mass_kg, rate_hz=rate_hz, fallback=fallback)
+                         frame=frame, rate_hz=rate_hz, fallback=fallback)
         self.sample_message_id = None  # samples come on the DDS link
         self.px4 = px4
         self._type: dict[str, Any] = {base: cls for base, (cls, _version) in types.items()}
@@ -147,7 +147,9 @@ class Px4Dds(Px4ActuatorControl):
         self._q: np.ndarray | None = None
         self._q_sampled_us = -1
         # The setpoint: (q_d, thrust 0..1, yaw-rate feed-forward rad/s) and the samples it stays fresh for.
-        self._thrust_norm = mass_kg * GRAVITY_M_S2 / max_thrust_N
+        if frame.mass_kg is None:
+            raise ConfigError(f"frame '{frame.name}': mass_kg is needed for the hover thrust")
+        self._thrust_norm = frame.mass_kg * GRAVITY_M_S2 / max_thrust_N
         self._setpoint: tuple[np.ndarray, float, float] | None = None
         self._fresh_left = 0
         self._holding = False
@@ -286,6 +288,8 @@ class Px4Dds(Px4ActuatorControl):
         output = self.controller.step(x, self._rates, adapt=adapt, thrust_N=thrust * self._max_thrust_N)
         self._thrust_norm = thrust
         commands = self._commands_for(output)
+        if self._health is not None:
+            self._step_health(t_s, x, commands * self.command_map.max_speed_squared)
         if self.recorder is not None:
             tilt = math.nan if q is None else math.acos(max(-1.0, min(1.0, float(thrust_axis(q)[2]))))
             self.recorder.record(reference_t_s, x=x, x_r=output.x_r, r=self._rates, u=output.u,
@@ -394,7 +398,7 @@ def build(config: ServiceConfig, scenario: Scenario, design: Design) -> Px4Dds:
     if command_map is None or frame.mass_kg is None:
         raise ConfigError(f"frame '{frame.name}': mass_kg is needed to map commands to rotor speeds")
     controller = scenario.controller(design)
-    return Px4Dds(controller=controller, command_map=command_map, mass_kg=frame.mass_kg, rate_hz=scenario.rate_hz,
+    return Px4Dds(controller=controller, command_map=command_map, frame=frame, rate_hz=scenario.rate_hz,
                   fallback=scenario.fallback(design, controller), types=message_types(px4.release), px4=px4,
                   max_thrust_N=float(thrust_vector(frame).sum()) * command_map.max_speed_squared,
                   own_ids=(config.system_id or 1, config.component_id),

@@ -99,11 +99,6 @@ def test_hover_with_gyro_noise_on_both_frames(name):
     check_hover(name, summary, 1)
 
 
-# hex_x with noise: EFF_4 and EFF_6 lose to a neighbour by 0.009 and 0.008 (a noisy final theta_hat; averaging
-# it over the last second, like the thrust, is the open fix).
-MISNAMED = {("hover_motor_fault_hex_x", 4), ("hover_motor_fault_hex_x", 6)}
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
 @pytest.mark.parametrize("motor", range(1, 7))
@@ -112,11 +107,11 @@ def test_hover_with_gyro_noise_each_motor(name, motor):
     print(f"{name} motor {motor}: tilt {summary['max_tilt_deg']:.3f} deg, "
           f"final {summary['final_error_rad_s']:.3g} rad/s, "
           f"EFF {np.round(summary['effectiveness_estimate'], 3).tolist()}")
-    check_flight(name, summary)  # every motor, MISNAMED too
-    if (name, motor) in MISNAMED:  # only the naming fails there: strict, so a fix shows
-        assert not names_the_motor(summary, motor), f"{(name, motor)} is named now: remove it from MISNAMED"
-        pytest.xfail("EFF_i misnames the motor with noise (see MISNAMED)")
-    assert names_the_motor(summary, motor), f"EFF {np.round(summary['effectiveness_estimate'], 3).tolist()}"
+    check_hover(name, summary, motor)
+    # The health learner (mixers.health) reads the weak motor, not only names it: issue 22's bound.
+    truth = np.ones(6)
+    truth[motor - 1] = 0.65
+    assert np.max(np.abs(np.array(summary["effectiveness_estimate"]) - truth)) <= 0.05
 
 
 @pytest.mark.parametrize("name", ["square_fault_rigid_body", "square_fault_rigid_body_hex_x"])

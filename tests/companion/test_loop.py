@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.config import ServiceConfig, config_from_mapping
 from companion.loop import LoopState, build_loop
 from mixers.errors import DesignError
+from mixers.health import MEAN_S, WINDOW_TIME_S
 from mixers.scenario import load_scenario
 
 
@@ -198,12 +199,14 @@ def test_thrust_form_commands_absolute_speeds_and_eff_uses_zacc():
     for k in range(1, 100):
         loop.handle(highres(vehicle, 10_000 * k, -g), 0.01 * k)
     assert_allclose(loop.output.effectiveness_estimate(), np.ones(6), rtol=0, atol=1e-9)
-    # 10 % less thrust than commanded: the estimate must explain exactly that thrust.
-    for k in range(100, 200):
+    # 10 % less thrust than commanded: once the health learner's means and its mean over MEAN_S have
+    # forgotten the full thrust (12 time constants), the estimate must explain exactly that thrust.
+    settled = 100 + round((MEAN_S + 12.0 * WINDOW_TIME_S) * 100)
+    for k in range(100, settled):
         loop.handle(highres(vehicle, 10_000 * k, -0.9 * g), 0.01 * k)
     estimate = loop.output.effectiveness_estimate()
     speed_squared = np.array(command.controls[:6]) * scenario.frame.max_rotor_speed_rad_s**2
     thrust_N = float(np.sum(estimate * 8.0e-5 * speed_squared))
     assert thrust_N == pytest.approx(0.9 * mass_kg * g, rel=1e-5)
-    names = {m.name: m.value for m in loop.health_messages(2000) if m.get_type() == "NAMED_VALUE_FLOAT"}
+    names = {m.name: m.value for m in loop.health_messages(settled * 10) if m.get_type() == "NAMED_VALUE_FLOAT"}
     assert_allclose([names[f"EFF_{i}"] for i in range(1, 7)], estimate, rtol=1e-6)

@@ -18,7 +18,6 @@ import pytest
 
 from companion.baselines import best_px4, compare, noise_case, ratio
 from companion.simulation import simulate
-from companion.trajectory import run_summary
 
 pytestmark = pytest.mark.slow
 
@@ -150,37 +149,3 @@ def test_a_centre_of_gravity_1_cm_off_is_no_worse_than_px4() -> None:
     result = flown("hover_motor_fault_hex_x", 1, 13, "outdoor_hover", fault=False, cg_offset_m=0.01)
     assert ratios(result, "rms_rad_s")[0] <= 1.0  # measured 0.885 (20 s; 0.61 over 35 s, 0.09 noise-free)
     assert ratios(result, "max_tilt_deg")[0] <= 1.0  # measured 0.107 (20 s; 0.03 over 35 s)
-
-
-@functools.cache
-def outdoor_estimate(name: str, motor: int) -> np.ndarray:
-    """Final ``EFF_i`` of hover ``name`` outdoors (seed 1) with motor ``motor`` at the scenario's fault."""
-    scenario = noise_case(name, motor=motor, seed=1, noise="outdoor_hover")
-    design = scenario.design()
-    controller = scenario.controller(design)
-    trajectory = simulate(scenario, design=design, controller=controller)
-    return np.array(run_summary(trajectory, scenario, controller)["effectiveness_estimate"])
-
-
-def test_outdoors_the_lowest_eff_names_the_failed_motor() -> None:
-    estimate = outdoor_estimate("hover_motor_fault_hex_x", 6)  # the worst of the six (seed 1): every one is named
-    assert int(np.argmin(estimate)) == 5
-    assert abs(estimate[5] - 0.65) < 0.1  # measured 0.061 above (motors 1-5: 0.023-0.048)
-
-
-@pytest.mark.parametrize(("name", "motor"), [
-    pytest.param("hover_motor_fault_hex_x", 6, id="hex_x-motor6", marks=pytest.mark.xfail(
-        strict=True, reason="measured 0.711 for 0.65 (motors 1-5 failed: 0.672-0.696; 0.02 noise-free)")),
-    pytest.param("hover_motor_fault", 1, id="paper_hexacopter-motor1", marks=pytest.mark.xfail(
-        strict=True, reason="measured 0.804 for 0.65, motor 6 (healthy) 0.806 (motors 2-6 failed: 0.749-0.799, "
-                            "healthy motors down to 0.771)")),
-])
-def test_outdoors_eff_within_0_05_of_the_truth(name: str, motor: int) -> None:
-    """The EFF_i of the control law's theta_hat, whose (10f) learning (1 s adaptation time, a dead zone of 3 noise
-    sigmas) leaves the weakly excited thrust column short of the truth after 30 s of turbulent hover. On the same
-    trajectories companion identify's replay (moment columns held, the motor lag modelled, 0.5 s averaging, the
-    flight's mean) reads every motor within 0.033 (docs/noise.md): the estimate for health, not the one for
-    control, is what is missing."""
-    truth = np.ones(6)
-    truth[motor - 1] = 0.65
-    assert np.max(np.abs(outdoor_estimate(name, motor) - truth)) <= 0.05

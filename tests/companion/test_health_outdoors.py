@@ -1,0 +1,56 @@
+"""Issue 22's EFF_i must-show: in hover with the ``outdoor_hover`` profile, the lowest ``EFF_i`` names the failed
+motor within 0.05 of its true effectiveness.
+
+``EFF_i`` is what ``companion simulate --json`` reports (``effectiveness_estimate``): the health learner of
+:mod:`mixers.health` replayed over the run, the same arithmetic the live loop steps per sample. Seed 1: the
+paper's hexacopter on every motor, hex X on motors 2 and 6, the quadrotor on motor 1; ``docs/noise.md`` has
+seeds 1-10 on every motor of the three. (The control law's theta_hat, which EFF_i was read off before, was
+0.02-0.15 off here.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.baselines import noise_case
+from companion.simulation import offline_loop, simulate
+from companion.trajectory import run_summary
+
+pytestmark = pytest.mark.slow
+
+
+def outdoor_estimate(name: str, motor: int) -> tuple[np.ndarray, np.ndarray]:
+    """(EFF_i, true effectiveness at the end) of hover ``name`` outdoors, seed 1, the fault on ``motor``."""
+    scenario = noise_case(name, motor=motor, seed=1, noise="outdoor_hover")
+    design = scenario.design()
+    controller = scenario.controller(design)
+    trajectory = simulate(scenario, design=design, controller=controller)
+    estimate = np.array(run_summary(trajectory, scenario, controller)["effectiveness_estimate"])
+    return estimate, trajectory.effectiveness[-1]
+
+
+@pytest.mark.parametrize(("name", "motor", "measured"), [
+    *((("hover_motor_fault", m, e) for m, e in zip(range(1, 7), (0.037, 0.023, 0.039, 0.033, 0.029, 0.027),
+                                                     strict=True))),
+    ("hover_motor_fault_hex_x", 2, 0.020),
+    ("hover_motor_fault_hex_x", 6, 0.023),
+    ("hover_motor_fault_quad_x", 1, 0.002),
+])
+def test_outdoors_the_lowest_eff_names_the_failed_motor_within_0_05(name: str, motor: int, measured: float) -> None:
+    estimate, truth = outdoor_estimate(name, motor)
+    assert int(np.argmin(estimate)) == motor - 1, estimate
+    error = float(np.max(np.abs(estimate - truth)))
+    assert error <= 0.05, estimate
+    assert error == pytest.approx(measured, abs=0.002)  # the figure docs/noise.md prints for this case
+
+
+def test_the_live_loop_reports_what_the_offline_replay_does() -> None:
+    """The loop's output steps the health learner per sample (px4-actuator-control); ``simulate --json`` replays
+    the trajectory. Same samples, same commands, same zacc: the same EFF_i."""
+    scenario = noise_case("hover_motor_fault", motor=4, seed=2, noise="outdoor_hover")
+    loop, controller = offline_loop(scenario)
+    trajectory = simulate(scenario, loop=(loop, controller))
+    replayed = np.array(run_summary(trajectory, scenario, controller)["effectiveness_estimate"])
+    assert int(np.argmin(replayed)) == 3
+    np.testing.assert_allclose(loop.output.effectiveness_estimate(), replayed, rtol=0, atol=1e-9)
