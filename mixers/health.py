@@ -147,7 +147,9 @@ def learner_step(learner: AdaptiveAllocator, pinv_M_v: np.ndarray, B_v: np.ndarr
     eps : (..., 3)             buffer for the prediction error
     """
     G = pinv_M_v + learner.theta_hat
-    v = np.matmul(np.linalg.pinv(G), speed_squared[..., None])[..., 0]
+    G_T = np.swapaxes(G, -1, -2)
+    # G^+ w^2 by the normal equations (G has full column rank): a 4 x 4 solve, a quarter of an SVD's time.
+    v = np.linalg.solve(G_T @ G, G_T @ speed_squared[..., None])[..., 0]
     np.subtract(x_now, x_prev, out=eps)
     eps -= matvec(B_v, v[..., : eps.shape[-1]], np.empty_like(eps))
     learner.adapt(eps, v, 1.0)
@@ -235,9 +237,11 @@ class HealthEstimator:
         self._speed = w2.copy() if self._speed is None else self._speed + weight * (w2 - self._speed)
         if specific_force_z_m_s2 is not None:
             force = np.asarray(specific_force_z_m_s2, dtype=float)
-            fresh = np.isfinite(force) & ~np.isfinite(self._force)
-            self._force = np.where(fresh, force, np.where(np.isfinite(force),
-                                                          self._force + weight * (force - self._force), self._force))
+            measured = np.isfinite(force)
+            # The first reading starts the mean; a missing one leaves it.
+            start = measured & ~np.isfinite(self._force)
+            self._force = np.where(measured, np.where(start, force, self._force + weight * (force - self._force)),
+                                   self._force)
         self._steps += 1
         if self._steps % self._every == 0:
             self._evaluations.append((self._theta.copy(), self._speed.copy(), self._force.copy()))
