@@ -35,7 +35,7 @@ def fly_case(case: dict) -> dict:
     return {**case, **compare(scenario, BASELINE_NAMES)}
 
 
-def _range(text: str) -> list[int]:
+def parse_range(text: str) -> list[int]:
     if "-" in text:
         low, high = text.split("-")
         return list(range(int(low), int(high) + 1))
@@ -89,7 +89,8 @@ def main(argv: list[str]) -> int:
     cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n, "fault": not args.no_fault,
               "cg_offset_m": args.cg_offset_m}
              for s in args.scenarios.split(",") for n in args.noise.split(",")
-             for m in _range(args.motors) if m <= load_scenario(s).frame.motor_count for seed in _range(args.seeds)]
+             for m in parse_range(args.motors) if m <= load_scenario(s).frame.motor_count
+             for seed in parse_range(args.seeds)]
     results = []
     out = args.jsonl.open("w", encoding="utf-8") if args.jsonl else None
     try:

@@ -20,9 +20,9 @@ from companion.trajectory import run_summary
 pytestmark = pytest.mark.slow
 
 
-def outdoor_estimate(name: str, motor: int) -> tuple[np.ndarray, np.ndarray]:
-    """(EFF_i, true effectiveness at the end) of hover ``name`` outdoors, seed 1, the fault on ``motor``."""
-    scenario = noise_case(name, motor=motor, seed=1, noise="outdoor_hover")
+def outdoor_estimate(name: str, motor: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(EFF_i, true effectiveness at the end) of hover ``name`` outdoors, the fault on ``motor``."""
+    scenario = noise_case(name, motor=motor, seed=seed, noise="outdoor_hover")
     design = scenario.design()
     controller = scenario.controller(design)
     trajectory = simulate(scenario, design=design, controller=controller)
@@ -43,6 +43,15 @@ def test_outdoors_the_lowest_eff_names_the_failed_motor_within_0_05(name: str, m
     error = float(np.max(np.abs(estimate - truth)))
     assert error <= 0.05, estimate
     assert error == pytest.approx(measured, abs=0.002)  # the figure docs/noise.md prints for this case
+
+
+@pytest.mark.xfail(strict=True, reason="measured 0.062 (the failed motor reads 0.712 for 0.65): 12 of the 160 cases of "
+                                       "benchmarks/health_grid.py are 0.051-0.062 off, 8 of them on seed 3 (both "
+                                       "hexacopters); a bias of the learner's regressor, not noise (docs/noise.md)")
+def test_outdoors_within_0_05_on_the_worst_seed() -> None:
+    estimate, truth = outdoor_estimate("hover_motor_fault", 3, seed=3)
+    assert int(np.argmin(estimate)) == 2  # named: in all 160 cases
+    assert float(np.max(np.abs(estimate - truth))) <= 0.05
 
 
 def test_the_live_loop_reports_what_the_offline_replay_does() -> None:

@@ -1,0 +1,100 @@
+"""EFF_i outdoors, the must-show of issue 22: every hover case of ``outdoor_hover``, scenario x motor x seed.
+
+Each case is a shipped hover scenario with its fault moved to the motor, flown by its default controller
+through the live chain (:func:`companion.baselines.noise_case`, :func:`companion.simulation.simulate`); its
+``EFF_i`` is what ``companion simulate --json`` reports (the health learner of :mod:`mixers.health`). Prints
+one JSON line per case (``--jsonl OUT``) and, at the end, the table docs/noise.md shows::
+
+    python benchmarks/health_grid.py [--scenarios hover_motor_fault,hover_motor_fault_hex_x,hover_motor_fault_quad_x]
+        [--motors 1-6] [--seeds 1-10] [--noise outdoor_hover] [--workers 2] [--jsonl OUT]
+    python benchmarks/health_grid.py --summarise OUT      # the table of an earlier run
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+from noise_grid import parse_range
+
+from companion.baselines import noise_case
+from companion.simulation import simulate
+from companion.trajectory import run_summary
+from mixers.scenario import load_scenario
+
+#: The issue's bound on |EFF_i - truth|.
+BOUND = 0.05
+
+
+def fly_case(case: dict) -> dict:
+    scenario = noise_case(case["scenario"], motor=case["motor"], seed=case["seed"], noise=case["noise"])
+    design = scenario.design()
+    controller = scenario.controller(design)
+    trajectory = simulate(scenario, design=design, controller=controller)
+    estimate = np.array(run_summary(trajectory, scenario, controller)["effectiveness_estimate"])
+    truth = trajectory.effectiveness[-1]
+    return {**case, "estimate": estimate.tolist(), "truth": truth.tolist(),
+            "error": float(np.max(np.abs(estimate - truth))), "named": int(np.argmin(estimate)) + 1 == case["motor"]}
+
+
+def summary(results: list[dict]) -> list[str]:
+    """Markdown rows: per scenario and noise, cases named, within the bound, the error and the estimates."""
+    rows = [f"| scenario | noise | cases | named | within {BOUND} | max error (median) | failed motor reads | "
+            "healthy motors read | cases above the bound (seed, motor, error) |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for result in results:
+        groups.setdefault((result["scenario"], result["noise"]), []).append(result)
+    for (scenario, noise), group in sorted(groups.items()):
+        errors = [r["error"] for r in group]
+        failed = [r["estimate"][r["motor"] - 1] for r in group]
+        healthy = [v for r in group for i, v in enumerate(r["estimate"]) if i != r["motor"] - 1]
+        above = ", ".join(f"({r['seed']}, {r['motor']}, {r['error']:.3f})" for r in group if r["error"] > BOUND)
+        rows.append(f"| {scenario} | {noise} | {len(group)} | {sum(r['named'] for r in group)} | "
+                    f"{sum(e <= BOUND for e in errors)} | {max(errors):.3f} ({statistics.median(errors):.3f}) | "
+                    f"{min(failed):.3f}-{max(failed):.3f} | {min(healthy):.3f}-{max(healthy):.3f} | {above or '-'} |")
+    return rows
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", default="hover_motor_fault,hover_motor_fault_hex_x,hover_motor_fault_quad_x")
+    parser.add_argument("--motors", default="1-6")
+    parser.add_argument("--seeds", default="1-10")
+    parser.add_argument("--noise", default="outdoor_hover")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--jsonl", type=Path)
+    parser.add_argument("--summarise", type=Path, metavar="JSONL",
+                        help="print the table of an earlier --jsonl; fly nothing")
+    args = parser.parse_args(argv)
+    if args.summarise is not None:
+        lines = args.summarise.read_text(encoding="utf-8").splitlines()
+        print("\n".join(summary([json.loads(line) for line in lines])))
+        return 0
+    cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n}
+             for s in args.scenarios.split(",") for n in args.noise.split(",")
+             for m in parse_range(args.motors) if m <= load_scenario(s).frame.motor_count
+             for seed in parse_range(args.seeds)]
+    results = []
+    out = args.jsonl.open("w", encoding="utf-8") if args.jsonl else None
+    try:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
+            for result in pool.map(fly_case, cases):
+                results.append(result)
+                if out is not None:
+                    out.write(json.dumps(result) + "\n")
+                    out.flush()
+    finally:
+        if out is not None:
+            out.close()
+    print("\n".join(summary(results)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
