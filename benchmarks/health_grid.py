@@ -13,14 +13,12 @@ one JSON line per case (``--jsonl OUT``) and, at the end, the table docs/noise.m
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
-import json
 import statistics
 import sys
 from pathlib import Path
 
 import numpy as np
-from noise_grid import parse_range
+from noise_grid import parse_range, read_jsonl, run_cases
 
 from companion.baselines import noise_case
 from companion.simulation import simulate
@@ -73,25 +71,13 @@ def main(argv: list[str]) -> int:
                         help="print the table of an earlier --jsonl; fly nothing")
     args = parser.parse_args(argv)
     if args.summarise is not None:
-        lines = args.summarise.read_text(encoding="utf-8").splitlines()
-        print("\n".join(summary([json.loads(line) for line in lines])))
+        print("\n".join(summary(read_jsonl(args.summarise))))
         return 0
     cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n}
              for s in args.scenarios.split(",") for n in args.noise.split(",")
              for m in parse_range(args.motors) if m <= load_scenario(s).frame.motor_count
              for seed in parse_range(args.seeds)]
-    results = []
-    out = args.jsonl.open("w", encoding="utf-8") if args.jsonl else None
-    try:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-            for result in pool.map(fly_case, cases):
-                results.append(result)
-                if out is not None:
-                    out.write(json.dumps(result) + "\n")
-                    out.flush()
-    finally:
-        if out is not None:
-            out.close()
+    results = run_cases(fly_case, cases, workers=args.workers, jsonl=args.jsonl)
     print("\n".join(summary(results)))
     return 0
 

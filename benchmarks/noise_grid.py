@@ -21,6 +21,7 @@ import concurrent.futures
 import json
 import statistics
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from companion.baselines import best_px4, compare, noise_case, ratio
@@ -69,6 +70,28 @@ def summary(results: list[dict]) -> list[str]:
     return rows
 
 
+def run_cases(fly: Callable[[dict], dict], cases: list[dict], *, workers: int, jsonl: Path | None) -> list[dict]:
+    """``fly`` every case in ``workers`` processes, in order; each result also a JSON line of ``jsonl`` as it comes."""
+    results = []
+    out = jsonl.open("w", encoding="utf-8") if jsonl else None
+    try:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=workers) as pool:
+            for result in pool.map(fly, cases):
+                results.append(result)
+                if out is not None:
+                    out.write(json.dumps(result) + "\n")
+                    out.flush()
+    finally:
+        if out is not None:
+            out.close()
+    return results
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """The results of an earlier ``--jsonl``."""
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", default="hover_motor_fault,hover_motor_fault_hex_x")
@@ -83,27 +106,14 @@ def main(argv: list[str]) -> int:
                         help="print the table of an earlier --jsonl; fly nothing")
     args = parser.parse_args(argv)
     if args.summarise is not None:
-        lines = args.summarise.read_text(encoding="utf-8").splitlines()
-        print("\n".join(summary([json.loads(line) for line in lines])))
+        print("\n".join(summary(read_jsonl(args.summarise))))
         return 0
     cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n, "fault": not args.no_fault,
               "cg_offset_m": args.cg_offset_m}
              for s in args.scenarios.split(",") for n in args.noise.split(",")
              for m in parse_range(args.motors) if m <= load_scenario(s).frame.motor_count
              for seed in parse_range(args.seeds)]
-    results = []
-    out = args.jsonl.open("w", encoding="utf-8") if args.jsonl else None
-    try:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
-            for result in pool.map(fly_case, cases):
-                results.append(result)
-                line = json.dumps(result)
-                if out is not None:
-                    out.write(line + "\n")
-                    out.flush()
-    finally:
-        if out is not None:
-            out.close()
+    results = run_cases(fly_case, cases, workers=args.workers, jsonl=args.jsonl)
     print("\n".join(summary(results)))
     return 0
 
