@@ -23,6 +23,10 @@ Feedback laws (:func:`bench_controller`): one :meth:`RateController.step` of eac
 the rates a 2 Hz oscillation about a zero command, within authority, so that every filter and
 integrator works without winding up (no plant answers);
 ``peak_alloc_bytes`` as above.
+
+Health learner (:func:`bench_health_learner`): one :meth:`mixers.health.HealthEstimator.step`, what the
+``moments_and_thrust`` outputs add per sample beside the controller step for ``EFF_i``, on the same
+scenario, rates and hover commands with the same oscillation.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from mixers.controller import RateController, make_controller
 from mixers.design import Design, make_design
 from mixers.feedback import FEEDBACK_LAWS
 from mixers.geometry import effectiveness_matrix, load_frame, thrust_vector
+from mixers.health import HealthEstimator
 from mixers.scenario import ControllerChoice, load_scenario
 
 SIZES = ("3x6", "4x6", "4x8", "6x12")
@@ -141,6 +146,25 @@ def bench_controller(feedback: str, calls: int) -> dict[str, float]:
     return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
 
 
+def bench_health_learner(calls: int) -> dict[str, float]:
+    """``{step_us, peak_alloc_bytes}`` of one health-learner step (module docstring)."""
+    scenario = load_scenario("hover_motor_fault_hex_x")
+    controller = scenario.controller(scenario.design())
+    command_map = scenario.command_map()
+    assert command_map is not None  # the shipped hover scenarios have a mass
+    health = HealthEstimator(controller.inputs, scenario.frame, scenario.rate_hz)
+    t_s = np.arange(round(scenario.rate_hz / 2.0)) / scenario.rate_hz
+    x = 0.02 * np.sin(2.0 * np.pi * 2.0 * t_s)[:, None] * np.array([1.0, -0.5, 0.2])
+    hover = command_map.hover_speed_squared
+    k = [0]
+
+    def step() -> None:
+        k[0] = (k[0] + 1) % (len(x) - 1)
+        health.step(x[k[0]], x[k[0] + 1], hover, -9.80665)
+
+    return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
+
+
 def run(quick: bool) -> dict[str, dict[str, float]]:
     calls = 2_000 if quick else 20_000
     return {size: bench_allocator(size, calls) for size in SIZES}
@@ -150,3 +174,8 @@ def run_controllers(quick: bool) -> dict[str, dict[str, float]]:
     """:func:`bench_controller` for every registered feedback law."""
     calls = 2_000 if quick else 20_000
     return {name: bench_controller(name, calls) for name in FEEDBACK_LAWS}
+
+
+def run_health_learner(quick: bool) -> dict[str, float]:
+    """:func:`bench_health_learner` with the controllers' number of calls."""
+    return bench_health_learner(2_000 if quick else 20_000)
