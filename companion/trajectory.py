@@ -68,7 +68,7 @@ class Trajectory:
 
     def effectiveness_estimate(self, inputs: VirtualInputs, frame: Frame) -> np.ndarray:
         """``EFF_i`` at the end of the run, as the live loop reports it: for ``moments_and_thrust`` the
-        health learner of :class:`mixers.health.HealthEstimator` replayed over every step (measured rates,
+        health estimate of :class:`mixers.health.HealthEstimator` replayed over every step (measured rates,
         commanded absolute squared speeds, measured ``f_z``); for ``moments`` read off the final
         theta_hat (:func:`mixers.estimation.effectiveness_from_theta`)."""
         if inputs.axis_count == inputs.M.shape[0]:

@@ -5,7 +5,7 @@ with the same objects built for a leading member axis: the controller
 (:class:`mixers.controller.RateController`, ``shape=(C,)``) with its feedback law and
 allocator, the references (:func:`mixers.references.stack_references`), the fault schedules
 (:func:`mixers.scenario.stack_fault_schedules`), the plant (:class:`mixers.plants.linear.LinearRatePlant`
-or :class:`mixers.plants.rigid_body.BatchRigidBodyPlant`) and the ``EFF_i`` health learner
+or :class:`mixers.plants.rigid_body.BatchRigidBodyPlant`) and the ``EFF_i`` health estimate
 (:class:`mixers.health.HealthEstimator`). Nothing here is a law of its own: it stacks the
 members and keeps the figures a campaign reports.
 
@@ -273,7 +273,7 @@ def run_batch(
     trajectories: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]] | None = ([], [], []) if record else None
     t_s = np.arange(steps) / head.rate_hz
     r = np.zeros((count, AXES))
-    # The thrust form's EFF_i comes from the health learner beside the control law, as live.
+    # The thrust form's EFF_i comes from the health estimate beside the control law, as live.
     health = HealthEstimator(members.inputs, head.frame, head.rate_hz) if inputs.axis_count > AXES else None
     previous: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
     for k in range(steps):

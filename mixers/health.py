@@ -1,48 +1,50 @@
-"""Per-motor effectiveness for health (``EFF_i``): a learner of its own beside the control law's.
+"""Per-motor effectiveness for health (``EFF_i``), from what the vehicle did, beside the control law.
 
 Why not the control law's ``theta_hat``: in ``moments_and_thrust`` it is learnt to fly safely through
 noise (the filtered (10f): 1 s adaptation time, a dead zone of three noise sigmas), and its weakly excited
 thrust column stays short of the truth; read through :func:`mixers.estimation.effectiveness_from_thrust`
-it was 0.02-0.15 off a 0.65 motor in the ``outdoor_hover`` profile (docs/noise.md). What the vehicle
-did tells more: the rates ``x(k)``, ``x(k+1)`` and the squared speeds ``w^2(k)`` the motors got. This
-module is the replay of ``companion identify`` (docs/identify.md) run as the samples come, the same
-arithmetic live, offline and in a batch.
+it was 0.02-0.15 off a 0.65 motor in the ``outdoor_hover`` profile (docs/noise.md).
 
-Learner (the prediction-error form of (10), as :mod:`companion.identify` replays a log)::
+With the thrust measured (the accelerometer's body-z specific force ``f_z``, HIGHRES_IMU ``zacc``)
+--------------------------------------------------------------------------------------------------
+Each sample is one equation linear in ``lambda``, the thrust balance::
 
-    w^2(k)     mean squared speed over k -> k+1 through the motor lag (MotorLag)
+    T(k) = -m f_z(k) = sum_i lambda_i k_i w_i^2(k) = phi(k) . lambda,     phi_i(k) = k_i w_i^2(k)
+
+with ``w^2(k)`` the mean squared speed over the step through the motor lag (:class:`MotorLag`). The
+normal equations ``R = sum phi phi^T``, ``r = sum phi T`` are summed over the last
+:data:`THRUST_FIT_WINDOW_S` (in blocks of :data:`THRUST_FIT_BLOCK_S`, so that the flight before a fault is
+forgotten exactly, not exponentially: with 5 s exponential means the quadrotor still read 0.12 off 20 s
+after its fault, with the 10 s window 0.001 from 10 s on), and :func:`effectiveness_from_thrust_fit`
+solves them: least squares along the
+directions the flight excites (eigenvalue at least :data:`DETERMINED_FRACTION` of the largest), the
+sparsest departure from nominal along the rest. In steady hover only the hover direction is excited and
+the sparse solution puts the whole shortfall on the motor commanded hardest, which after one motor's loss
+is that motor; turbulence and manoeuvres excite the rest, and then the fit is plain least squares. The
+controller never uses ``f_z``, so its noise is not fed back into the regressor: unlike the rate equations
+(``J dx/dt = M diag(w^2) lambda``, biased by the gyro low-pass and the loop's reaction to gyro noise:
+every motor read 0.8 times its truth outdoors, 1.9 with 1 deg/s of white noise, in a trial), the fit is
+unbiased. Measured, seeds 1-10, every motor (``benchmarks/health_grid.py``, docs/noise.md).
+
+Without it (ATTITUDE telemetry, px4-dds): the rates
+----------------------------------------------------
+The prediction-error form of (10) that ``companion identify`` replays a log with (docs/identify.md)::
+
     v(k)       = G(k)^+ w^2(k),   G(k) = M_T^+ + theta_hat(k)          (the input that sent w^2)
     eps(k)     = x(k+1) - x(k) - B_v v(k)[:3]                          (B_v = B D^-1, the rate plant (7))
     theta_hat  <- theta_hat - eta0 M^T B_v^-1 eps(k) v(k)^T            ((10w) with the moment columns held)
 
 ``eta0 = eta0_auto dt / T`` with ``T`` = :data:`AVERAGING_TIME_S`, inside (19') by the margin of
-``eta0: auto``. ``T`` is the time constant at the envelope's thrust ``T*`` with a one-step window; at
-hover thrust ``T_h`` the thrust column's is longer, about ``T (T* / T_h)^2`` times the window's steps
-(two at 400 Hz): measured, ``T`` = 1 s reads the outdoor cases best (``paper_hexacopter`` at 100 Hz
-within 0.039, ``hex_x`` at 400 Hz within 0.024; 2 s: 0.038 and 0.055; 0.5 s: 0.045, and on ``hex_x``
-motors 2, 4, 6 0.016). The moment columns are held at nominal (a leak of 1 per update,
-:data:`MOMENT_COLUMN_LEAK`): only the thrust column is learnt, the one
-:func:`~mixers.estimation.effectiveness_from_thrust` reads.
-
-What it cannot do: ``v = G^+ w^2`` drops the part of ``w^2`` outside the range of the learner's own
-``G``, and the control law's allocator (another ``theta_hat``) does not send its commands from that
-range. On a noise-free one-step plant flown by the nominal ``M_T^+`` with a 0.7 motor the estimate is
-0.028 high on it and 0.035 low on a neighbour (``tests/mixers/test_health.py``); a direct least-squares
-fit of ``Lambda`` to the rates and the thrust read the outdoor cases within 0.02 in a trial but failed
-without turbulence to excite it (docs/noise.md).
-
-Estimate: ``theta_hat``, ``w^2`` and the body-z specific force are averaged exponentially with time
-constant :data:`WINDOW_TIME_S` (the role of identify's window of :data:`mixers.estimation.ESTIMATE_WINDOW_S`);
-every ``1 / EVALUATION_HZ`` those means are kept, and ``EFF_i`` is the mean over the last
-:data:`MEAN_S` of :func:`~mixers.estimation.effectiveness_from_thrust` of each (thrust ``-m f_z``). The
-programme is evaluated on short means and its results averaged, not run once on long means: its sparse
-solution is piecewise linear in the data, and a long mean that still holds the flight before a fault
-reads the failed motor high (0.72 for 0.65 with 10 s means on ``paper_hexacopter`` outdoors, against 0.69
-this way). A fault shows fully after about ``AVERAGING_TIME_S + MEAN_S``.
-
-Measured on the shipped hover scenarios with the ``outdoor_hover`` profile (seed 1, every motor at the
-fault, docs/noise.md): within 0.04 of the truth on every motor of every vehicle, where the control law's
-``theta_hat`` read up to 0.15 off.
+``eta0: auto``; at hover thrust ``T_h`` the thrust column's time constant is longer than ``T``, about
+``T (T* / T_h)^2`` times the window's steps. The moment columns are held at nominal (a leak of 1 per
+update, :data:`MOMENT_COLUMN_LEAK`). ``theta_hat`` is averaged over :data:`WINDOW_TIME_S`, kept at
+:data:`EVALUATION_HZ`, and ``EFF_i`` is the mean over the last :data:`MEAN_S` of the moment equations of
+:func:`~mixers.estimation.estimate_effectiveness` (the learnt thrust column makes no moment) on each:
+the sparsest ``lambda`` they allow names the motor but not its level to better than a few hundredths.
+``v = G^+ w^2`` drops the part of ``w^2`` outside the range of the learner's own ``G``, and the control
+law's allocator does not command from that range: on a noise-free one-step plant flown by the nominal
+``M_T^+`` with a 0.7 motor, 0.028 high on it and 0.035 low on its neighbours (``tests/mixers/test_health.py``).
+Once a thrust was measured the learner is no longer stepped (it was most of the step's cost).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.optimize
 
 from .allocation.adaptive import AdaptiveAllocator
 from .allocation.noise_robust import NoiseRobustness, auto_noise_robustness
@@ -68,6 +71,12 @@ WINDOW_TIME_S = ESTIMATE_WINDOW_S
 EVALUATION_HZ = 2.0
 #: EFF_i is the mean of the evaluations over this last stretch of flight (s).
 MEAN_S = 10.0
+#: The thrust balance is fitted over this last stretch of flight (s), summed in blocks of THRUST_FIT_BLOCK_S.
+THRUST_FIT_WINDOW_S = 10.0
+#: ... blocks of this long (s): the window holds between THRUST_FIT_WINDOW_S and one block more.
+THRUST_FIT_BLOCK_S = 1.0
+#: Directions of the thrust balance fitted by least squares: eigenvalue at least this fraction of the largest.
+DETERMINED_FRACTION = 1e-3
 #: Leak (10l) of the moment columns per update: at its limit, the moment columns held at nominal.
 MOMENT_COLUMN_LEAK = 1.0 - 1e-12
 
@@ -155,29 +164,49 @@ def learner_step(learner: AdaptiveAllocator, pinv_M_v: np.ndarray, B_v: np.ndarr
     learner.adapt(eps, v, 1.0)
 
 
-def mean_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, speed_squared: np.ndarray | None,
-                       thrust_N: np.ndarray | None) -> np.ndarray:
-    """The mean of :func:`~mixers.estimation.estimate_effectiveness` over E evaluations.
+def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``lambda`` from the normal equations of the thrust balance (module docstring).
+
+    The eigen-directions of ``R`` with an eigenvalue of at least :data:`DETERMINED_FRACTION` of the largest are
+    fitted by least squares; along the others the estimate is the sparsest departure from nominal,
+    ``min sum |lambda_i - 1|`` subject to the fitted directions and ``0 <= lambda_i <= 1.5`` (as
+    :func:`~mixers.estimation.effectiveness_from_thrust`), the least-squares departure if that is infeasible.
 
     Parameters
     ----------
-    inputs : VirtualInputs
-    theta_hat : (E, l, n_v)
-    speed_squared : (E, l), optional     mean absolute squared speeds of each ((rad/s)^2)
-    thrust_N : (E,), optional            mean thrust ``-m f_z`` of each (N; NaN: none yet)
+    R : (l, l)    sum of ``phi phi^T``, ``phi_i = k_i w_i^2`` (N per unit of lambda)
+    r : (l,)      sum of ``phi T``, ``T = -m f_z`` (N)
 
     Returns
     -------
     ndarray, shape (l,)
     """
-    return np.mean([estimate_effectiveness(
-        inputs, theta_hat[e], speed_squared=None if speed_squared is None else speed_squared[e],
-        thrust_N=None if thrust_N is None or not math.isfinite(thrust_N[e]) else float(thrust_N[e]))
-        for e in range(len(theta_hat))], axis=0)
+    l = r.shape[0]
+    eigenvalues, vectors = np.linalg.eigh(R)
+    if not np.isfinite(eigenvalues[-1]) or eigenvalues[-1] <= 0.0:
+        return np.ones(l) if np.all(np.isfinite(R)) else np.full(l, np.nan)
+    fitted = eigenvalues >= DETERMINED_FRACTION * eigenvalues[-1]
+    basis = vectors[:, fitted]
+    departure = basis @ ((basis.T @ (r - R.sum(axis=1))) / eigenvalues[fitted])
+    A = basis.T
+    # lambda = 1 + p - q, p, q >= 0: minimise sum(p + q) subject to A (p - q) = A departure.
+    result = scipy.optimize.linprog(np.ones(2 * l), A_eq=np.hstack([A, -A]), b_eq=A @ departure,
+                                    bounds=[(0.0, 0.5)] * l + [(0.0, 1.0)] * l, method="highs")
+    return 1.0 + (result.x[:l] - result.x[l:] if result.success else departure)
+
+
+def health_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, R: np.ndarray | None = None,
+                         r: np.ndarray | None = None) -> np.ndarray:
+    """``EFF_i`` (l,) of one vehicle: :func:`effectiveness_from_thrust_fit` of ``R``, ``r`` where the thrust was
+    measured; otherwise the mean over E evaluations of ``theta_hat`` (E, l, n_v) of the moment equations of
+    :func:`~mixers.estimation.estimate_effectiveness`."""
+    if R is not None and r is not None:
+        return effectiveness_from_thrust_fit(R, r)
+    return np.mean([estimate_effectiveness(inputs, theta) for theta in theta_hat], axis=0)
 
 
 class HealthEstimator:
-    """``EFF_i`` from the rates and the squared speeds the motors got (module docstring).
+    """``EFF_i`` from the rates, the squared speeds the motors got and, if measured, the thrust (module docstring).
 
     Parameters
     ----------
@@ -201,18 +230,27 @@ class HealthEstimator:
         self._lag = MotorLag(frame.motor_time_constant_s)
         stack = (lambda name: np.array([getattr(m, name) for m in self._members])) if self._batch else (
             lambda name: getattr(self._members[0], name))
-        self._pinv = np.linalg.pinv(stack("M_v"))
+        M_v = stack("M_v")
+        self._pinv = np.linalg.pinv(M_v)
         self._B = stack("B")
+        # k_i (N per (rad/s)^2): the thrust row of M_T without its scale s.
+        self._k = M_v[..., 3, :] / np.asarray(stack("thrust_scale_per_N"))[..., None]
         shape = (len(self._members),) if self._batch else ()
+        l = self._k.shape[-1]
         self._eps = np.empty((*shape, self._B.shape[-1]))
         self._weight = 1.0 - math.exp(-self.period_s / WINDOW_TIME_S)
         self._theta = np.zeros((*shape, *self._pinv.shape[-2:]))
-        self._speed: np.ndarray | None = None
-        self._force = np.full(shape, np.nan)
+        # The thrust balance's normal equations: the block being summed and the last complete blocks.
+        self._R = np.zeros((*shape, l, l))
+        self._r = np.zeros((*shape, l))
+        self._blocks: deque[tuple[np.ndarray, np.ndarray]] = deque(
+            maxlen=max(1, round(THRUST_FIT_WINDOW_S / THRUST_FIT_BLOCK_S)))
+        self._block_steps = max(1, round(THRUST_FIT_BLOCK_S * rate_hz))
+        self._fit_steps = 0
+        self._fitted = np.zeros(shape, dtype=bool)
         self._every = max(1, round(rate_hz / EVALUATION_HZ))
         self._steps = 0
-        kept = max(1, round(MEAN_S * EVALUATION_HZ))
-        self._evaluations: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(maxlen=kept)
+        self._evaluations: deque[np.ndarray] = deque(maxlen=max(1, round(MEAN_S * EVALUATION_HZ)))
 
     def step(self, x_prev: np.ndarray, x_now: np.ndarray, speed_squared: np.ndarray,
              specific_force_z_m_s2: float | np.ndarray | None = None, *, learn: bool = True) -> None:
@@ -228,41 +266,50 @@ class HealthEstimator:
             the means advance, the learner forgets its window.
         """
         w2 = self._lag.step(np.asarray(speed_squared, dtype=float), self.period_s)
+        if specific_force_z_m_s2 is not None and self._mass_kg is not None:
+            self._fit_thrust(w2, -self._mass_kg * np.asarray(specific_force_z_m_s2, dtype=float))
+        if np.all(self._fitted):  # the thrust fit is the estimate: the learner is not needed
+            return
         if learn and np.all(np.isfinite(x_prev)) and np.all(np.isfinite(x_now)) and np.all(np.isfinite(w2)):
             learner_step(self.learner, self._pinv, self._B, x_prev, x_now, w2, self._eps)
         else:
             self.learner.interrupt()
-        weight = self._weight
-        self._theta += weight * (self.learner.theta_hat - self._theta)
-        self._speed = w2.copy() if self._speed is None else self._speed + weight * (w2 - self._speed)
-        if specific_force_z_m_s2 is not None:
-            force = np.asarray(specific_force_z_m_s2, dtype=float)
-            measured = np.isfinite(force)
-            # The first reading starts the mean; a missing one leaves it.
-            start = measured & ~np.isfinite(self._force)
-            self._force = np.where(measured, np.where(start, force, self._force + weight * (force - self._force)),
-                                   self._force)
+        self._theta += self._weight * (self.learner.theta_hat - self._theta)
         self._steps += 1
         if self._steps % self._every == 0:
-            self._evaluations.append((self._theta.copy(), self._speed.copy(), self._force.copy()))
+            self._evaluations.append(self._theta.copy())
 
-    def evaluations(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """What ``EFF_i`` is the mean of: ``theta_hat`` (E, ..., l, 4), ``w^2`` (E, ..., l) and thrust
-        ``-m f_z`` (E, ...; NaN: not measured), or None where nothing was given; before the first
-        evaluation, the present means."""
-        kept: list[tuple[np.ndarray, np.ndarray | None, np.ndarray]] = (
-            list(self._evaluations) or [(self._theta, self._speed, self._force)])
-        theta = np.array([e[0] for e in kept])
-        speed = None if kept[0][1] is None else np.array([e[1] for e in kept])
-        force = np.array([e[2] for e in kept])
-        thrust = None if self._mass_kg is None or not np.any(np.isfinite(force)) else -self._mass_kg * force
-        return theta, speed, thrust
+    def _fit_thrust(self, w2: np.ndarray, thrust_N: np.ndarray) -> None:
+        """One row ``T = phi . lambda``, ``phi = k w^2``, into the block's sums of ``phi phi^T`` and ``phi T``
+        (a member without a finite reading or squared speeds adds nothing); every block's worth of steps
+        the block joins the window."""
+        phi = self._k * w2
+        measured = np.isfinite(thrust_N) & np.all(np.isfinite(phi), axis=-1)
+        phi = np.where(measured[..., None], phi, 0.0)
+        thrust = np.where(measured, thrust_N, 0.0)
+        self._R += phi[..., :, None] * phi[..., None, :]
+        self._r += phi * thrust[..., None]
+        self._fitted |= measured
+        self._fit_steps += 1
+        if self._fit_steps % self._block_steps == 0:
+            self._blocks.append((self._R, self._r))
+            self._R = np.zeros_like(self._R)
+            self._r = np.zeros_like(self._r)
+
+    def snapshot(self, member: int = 0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The arguments after ``inputs`` of :func:`health_effectiveness` for one member: the evaluations of
+        ``theta_hat`` (E, l, n_v; before the first, the present mean) and the thrust fit's ``R``, ``r``
+        (None until a thrust was measured). Picklable, for a worker process."""
+        kept = list(self._evaluations) or [self._theta.copy()]
+        theta = np.array([e[member] if self._batch else e for e in kept])
+        fitted = bool(self._fitted[member] if self._batch else self._fitted)
+        if not fitted:
+            return theta, None, None
+        R = self._R + sum(block[0] for block in self._blocks)
+        r = self._r + sum(block[1] for block in self._blocks)
+        return theta, np.array(R[member] if self._batch else R), np.array(r[member] if self._batch else r)
 
     def estimate(self) -> np.ndarray:
         """``EFF_i`` (l,), or (C, l) for a batch: 1 everywhere before the first step."""
-        theta, speed, thrust = self.evaluations()
-        if not self._batch:
-            return mean_effectiveness(self._members[0], theta, speed, thrust)
-        return np.array([mean_effectiveness(member, theta[:, c], None if speed is None else speed[:, c],
-                                            None if thrust is None else thrust[:, c])
-                         for c, member in enumerate(self._members)])
+        results = [health_effectiveness(member, *self.snapshot(c)) for c, member in enumerate(self._members)]
+        return np.array(results) if self._batch else results[0]

@@ -24,9 +24,9 @@ the rates a 2 Hz oscillation about a zero command, within authority, so that eve
 integrator works without winding up (no plant answers);
 ``peak_alloc_bytes`` as above.
 
-Health learner (:func:`bench_health_learner`): one :meth:`mixers.health.HealthEstimator.step`, what the
-``moments_and_thrust`` outputs add per sample beside the controller step for ``EFF_i``, on the same
-scenario, rates and hover commands with the same oscillation.
+Health estimate (:func:`bench_health_estimate`): one :meth:`mixers.health.HealthEstimator.step` with a
+measured thrust, what the ``moments_and_thrust`` outputs add per sample beside the controller step for
+``EFF_i`` with HIGHRES_IMU, on the same scenario, rates and hover commands with the same oscillation.
 """
 
 from __future__ import annotations
@@ -146,8 +146,8 @@ def bench_controller(feedback: str, calls: int) -> dict[str, float]:
     return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
 
 
-def bench_health_learner(calls: int) -> dict[str, float]:
-    """``{step_us, peak_alloc_bytes}`` of one health-learner step (module docstring)."""
+def bench_health_estimate(calls: int) -> dict[str, float]:
+    """``{step_us, peak_alloc_bytes}`` of one health-estimate step (module docstring)."""
     scenario = load_scenario("hover_motor_fault_hex_x")
     controller = scenario.controller(scenario.design())
     command_map = scenario.command_map()
@@ -176,6 +176,6 @@ def run_controllers(quick: bool) -> dict[str, dict[str, float]]:
     return {name: bench_controller(name, calls) for name in FEEDBACK_LAWS}
 
 
-def run_health_learner(quick: bool) -> dict[str, float]:
-    """:func:`bench_health_learner` with the controllers' number of calls."""
-    return bench_health_learner(2_000 if quick else 20_000)
+def run_health_estimate(quick: bool) -> dict[str, float]:
+    """:func:`bench_health_estimate` with the controllers' number of calls."""
+    return bench_health_estimate(2_000 if quick else 20_000)

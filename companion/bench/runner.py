@@ -119,7 +119,7 @@ def run_bench(quick: bool) -> dict[str, Any]:
         "quick": quick,
         "allocator": allocator.run(quick),
         "controller": allocator.run_controllers(quick),
-        "health_learner": allocator.run_health_learner(quick),
+        "health_estimate": allocator.run_health_estimate(quick),
         "loop": latency.run(quick),
         "health": latency.health_run(quick),
         "sim": throughput.run(quick),
@@ -185,8 +185,8 @@ def format_table(results: dict[str, Any]) -> str:
     for name, row in results["controller"].items():
         lines.append(f"  {name:<40s} {FEEDBACK_LAWS[name].allocator:>10s} {row['step_us']:6.1f} "
                      f"{row['peak_alloc_bytes']:15.0f}")
-    row = results["health_learner"]
-    lines.append(f"  {'health learner (EFF_i, per sample)':<40s} {'-':>10s} {row['step_us']:6.1f} "
+    row = results["health_estimate"]
+    lines.append(f"  {'health estimate (EFF_i, per sample)':<40s} {'-':>10s} {row['step_us']:6.1f} "
                  f"{row['peak_alloc_bytes']:15.0f}")
     lines.append("")
     lines.append("loop round trip (us), CPU (%)       p50      p99      max  missed   CPU")

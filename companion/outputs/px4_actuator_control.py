@@ -9,7 +9,7 @@ clipping), u mapped to normalised commands ``c`` in 0..1
 controller's output says), answered with ``time_usec`` = the sample's time.
 In ``moments_and_thrust`` every interval between consecutive samples (the rates at both
 ends, the squared speeds commanded, with HIGHRES_IMU the body-z specific force ``zacc``,
-m/s^2) steps the health learner of ``EFF_i`` (:class:`mixers.health.HealthEstimator`);
+m/s^2) steps the health estimate of ``EFF_i`` (:class:`mixers.health.HealthEstimator`);
 in ``moments`` ``EFF_i`` is read off theta_hat. #139 carries 8 controls per group: motors 1-8 go in group
 ``actuator_group``, motors 9-16 in the next group, and so on (a frame of more
 than 8 motors needs a mixer that reads the consecutive groups).
@@ -32,7 +32,7 @@ from mixers.errors import ConfigError
 from mixers.estimation import effectiveness_from_theta
 from mixers.feedback.base import FeedbackLaw
 from mixers.geometry import Frame
-from mixers.health import HealthEstimator, mean_effectiveness
+from mixers.health import HealthEstimator, health_effectiveness
 from mixers.safe_adaptation import default_theta_radius
 from mixers.scenario import AXES, Scenario
 
@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from ..config import ServiceConfig
 
 CONTROLS_PER_GROUP = 8
-#: The health learner learns over an interval of at most this many control periods (a longer one
+#: The health estimate's rate learner learns over at most this many control periods (a longer one
 #: spans a dropped sample, where the one-step model does not hold; identify's MAX_INTERVAL_FACTOR).
 HEALTH_GAP_FACTOR = 1.5
 #: SET_ACTUATOR_CONTROL_TARGET.group_mlx is a uint8.
@@ -61,9 +61,9 @@ class Px4ActuatorControl(MavlinkOutput):
     actuator_group : int
         ``group_mlx`` of motors 1-8.
     frame : Frame
-        The vehicle (motor lag, mass for the thrust ``-m zacc``): the ``EFF_i`` health learner's.
+        The vehicle (motor lag, mass for the thrust ``-m zacc``): the ``EFF_i`` health estimate's.
     rate_hz : float
-        Control rate: the health learner's step, and the longest interval it learns over
+        Control rate: the health estimate's step, and the longest interval it learns over
         (:data:`HEALTH_GAP_FACTOR` periods).
     """
 
@@ -229,20 +229,20 @@ class Px4ActuatorControl(MavlinkOutput):
         return msg.time_usec, first, np.asarray(msg.controls, dtype=np.float32)
 
     def effectiveness_estimate(self) -> np.ndarray:
-        """``EFF_i`` (shape (l,)): the health learner's (``moments_and_thrust``), or from theta_hat (``moments``)."""
+        """``EFF_i`` (shape (l,)): the health estimate's (``moments_and_thrust``), or from theta_hat (``moments``)."""
         return self.effectiveness_job()()  # the computation the worker runs, so both give the same figures
 
     @property
     def effectiveness_is_costly(self) -> bool:
-        """``moments_and_thrust``: a linear programme of :func:`mixers.estimation.effectiveness_from_thrust`
-        (1-2.5 ms) per evaluation of the health learner's last :data:`mixers.health.MEAN_S`; ``moments``: a
-        9 x l pseudo-inverse (tens of us)."""
+        """``moments_and_thrust``: the health estimate's linear programme (1-2.5 ms; without a measured thrust,
+        one per evaluation of the last :data:`mixers.health.MEAN_S`); ``moments``: a 9 x l pseudo-inverse
+        (tens of us)."""
         return self._health is not None
 
     def effectiveness_job(self) -> EstimateJob:
         if self._health is None:
             return EstimateJob(effectiveness_from_theta, (self.controller.inputs.M, self.theta_hat), {})
-        return EstimateJob(mean_effectiveness, (self.controller.inputs, *self._health.evaluations()), {})
+        return EstimateJob(health_effectiveness, (self.controller.inputs, *self._health.snapshot()), {})
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
                         effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:

@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as ardupilot_mavlink
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.bench import latency
-from companion.bench.allocator import bench_controller, bench_health_learner
+from companion.bench.allocator import bench_controller, bench_health_estimate
 from companion.bench.ardupilot_side import FakeArdupilot, table_refusal
 from companion.bench.peers import FakeAutopilot, due_and_missed, percentile_us, reply_time_usec
 from companion.bench.runner import format_table
@@ -406,7 +406,7 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
                        f"{what}_missed": 0, f"{what}_cpu_percent": cpu_percent})
     return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}},
             "controller": {"px4_rate": {"step_us": 27.0, "peak_alloc_bytes": 1928.0}},
-            "health_learner": {"step_us": 61.5, "peak_alloc_bytes": 5120.0}, "loop": {"1000": row},
+            "health_estimate": {"step_us": 61.5, "peak_alloc_bytes": 5120.0}, "loop": {"1000": row},
             "health": {"400": health},
             "sim": dict.fromkeys((*SIM_KEYS, "rigid_body_lockstep_echo_x_realtime"), 50.0),
             "machine": {"cpu_model": "cpu", "platform": "linux", "cpu_count": 2, "load_average_1min": 0.1,
@@ -416,7 +416,7 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
 def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> None:
     table = format_table(results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87)))
     assert "  px4_rate" in table and "px4   27.0            1928" in table  # the law, its allocator, step, bytes
-    assert "  health learner (EFF_i, per sample)                -   61.5            5120" in table
+    assert "  health estimate (EFF_i, per sample)               -   61.5            5120" in table
     assert "    health at 50 Hz                    68      102      136      680       0   5.1" in table
     assert "    p99 added by health: 3.5 us" in table
     assert "added over the echo: p50 8.2 us (MAVSDK 72.8 us), p99 16.4 us, CPU 1.7 % (MAVSDK 7.5 %)" in table
@@ -448,8 +448,8 @@ def test_controller_step_of_every_feedback_law_has_its_figures(name: str) -> Non
     assert all(isinstance(value, float) and math.isfinite(value) and value > 0.0 for value in row.values())
 
 
-def test_health_learner_step_has_its_figures() -> None:
-    row = bench_health_learner(calls=20)
+def test_health_estimate_step_has_its_figures() -> None:
+    row = bench_health_estimate(calls=20)
     assert set(row) == set(CONTROLLER_KEYS)
     assert all(isinstance(value, float) and math.isfinite(value) and value > 0.0 for value in row.values())
 
@@ -487,7 +487,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
             assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (name, key, value)
 
     for key in CONTROLLER_KEYS:
-        value = results["health_learner"][key]
+        value = results["health_estimate"][key]
         assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (key, value)
 
     assert set(results["loop"]) == set(RATES) | set(PX4_DDS_RATES)

@@ -108,7 +108,7 @@ def test_hover_with_gyro_noise_each_motor(name, motor):
           f"final {summary['final_error_rad_s']:.3g} rad/s, "
           f"EFF {np.round(summary['effectiveness_estimate'], 3).tolist()}")
     check_hover(name, summary, motor)
-    # The health learner (mixers.health) reads the weak motor, not only names it: issue 22's bound.
+    # The health estimate (mixers.health) reads the weak motor, not only names it: issue 22's bound.
     truth = np.ones(6)
     truth[motor - 1] = 0.65
     assert np.max(np.abs(np.array(summary["effectiveness_estimate"]) - truth)) <= 0.05

@@ -1,11 +1,12 @@
 """Issue 22's EFF_i must-show: in hover with the ``outdoor_hover`` profile, the lowest ``EFF_i`` names the failed
 motor within 0.05 of its true effectiveness.
 
-``EFF_i`` is what ``companion simulate --json`` reports (``effectiveness_estimate``): the health learner of
-:mod:`mixers.health` replayed over the run, the same arithmetic the live loop steps per sample. Seed 1: the
-paper's hexacopter on every motor, hex X on motors 2 and 6, the quadrotor on motor 1; ``docs/noise.md`` has
-seeds 1-10 on every motor of the three. (The control law's theta_hat, which EFF_i was read off before, was
-0.02-0.15 off here.)
+``EFF_i`` is what ``companion simulate --json`` reports (``effectiveness_estimate``): the health estimate of
+:mod:`mixers.health` (the thrust balance fitted over the last 10 s) replayed over the run, the same arithmetic
+the live loop steps per sample. Seed 1: the paper's hexacopter on every motor, hex X on motors 2 and 6, the
+quadrotor on motor 1; and the two cases the estimators before it read worst. ``docs/noise.md`` has seeds
+1-10 on every motor of the three (``benchmarks/health_grid.py``: all within 0.018). The control law's
+theta_hat, which EFF_i was read off before, was 0.02-0.15 off here.
 """
 
 from __future__ import annotations
@@ -30,32 +31,26 @@ def outdoor_estimate(name: str, motor: int, seed: int = 1) -> tuple[np.ndarray, 
     return estimate, trajectory.effectiveness[-1]
 
 
-@pytest.mark.parametrize(("name", "motor", "measured"), [
-    *((("hover_motor_fault", m, e) for m, e in zip(range(1, 7), (0.037, 0.023, 0.039, 0.033, 0.029, 0.027),
-                                                     strict=True))),
-    ("hover_motor_fault_hex_x", 2, 0.020),
-    ("hover_motor_fault_hex_x", 6, 0.023),
-    ("hover_motor_fault_quad_x", 1, 0.002),
+@pytest.mark.parametrize(("name", "motor", "seed", "measured"), [
+    *((("hover_motor_fault", m, 1, e) for m, e in zip(range(1, 7), (0.005, 0.011, 0.004, 0.008, 0.014, 0.016),
+                                                        strict=True))),
+    ("hover_motor_fault_hex_x", 2, 1, 0.006),
+    ("hover_motor_fault_hex_x", 6, 1, 0.008),
+    ("hover_motor_fault_quad_x", 1, 1, 0.003),
+    ("hover_motor_fault", 3, 3, 0.008),  # the theta_hat learner beside the law read 0.062 here
+    ("hover_motor_fault_quad_x", 3, 9, 0.010),  # 5 s exponential means of the fit read 0.049 here
 ])
-def test_outdoors_the_lowest_eff_names_the_failed_motor_within_0_05(name: str, motor: int, measured: float) -> None:
-    estimate, truth = outdoor_estimate(name, motor)
+def test_outdoors_the_lowest_eff_names_the_failed_motor_within_0_05(name: str, motor: int, seed: int,
+                                                                    measured: float) -> None:
+    estimate, truth = outdoor_estimate(name, motor, seed)
     assert int(np.argmin(estimate)) == motor - 1, estimate
     error = float(np.max(np.abs(estimate - truth)))
     assert error <= 0.05, estimate
     assert error == pytest.approx(measured, abs=0.002)  # the figure docs/noise.md prints for this case
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.062 (the failed motor reads 0.712 for 0.65): 12 of the 160 cases of "
-                                       "benchmarks/health_grid.py are 0.051-0.062 off, 8 of them on seed 3 (both "
-                                       "hexacopters); a bias of the learner's regressor, not noise (docs/noise.md)")
-def test_outdoors_within_0_05_on_the_worst_seed() -> None:
-    estimate, truth = outdoor_estimate("hover_motor_fault", 3, seed=3)
-    assert int(np.argmin(estimate)) == 2  # named: in all 160 cases
-    assert float(np.max(np.abs(estimate - truth))) <= 0.05
-
-
 def test_the_live_loop_reports_what_the_offline_replay_does() -> None:
-    """The loop's output steps the health learner per sample (px4-actuator-control); ``simulate --json`` replays
+    """The loop's output steps the health estimate per sample (px4-actuator-control); ``simulate --json`` replays
     the trajectory. Same samples, same commands, same zacc: the same EFF_i."""
     scenario = noise_case("hover_motor_fault", motor=4, seed=2, noise="outdoor_hover")
     loop, controller = offline_loop(scenario)

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.config import ServiceConfig, config_from_mapping
 from companion.loop import LoopState, build_loop
 from mixers.errors import DesignError
-from mixers.health import MEAN_S, WINDOW_TIME_S
+from mixers.health import THRUST_FIT_BLOCK_S, THRUST_FIT_WINDOW_S
 from mixers.scenario import load_scenario
 
 
@@ -199,9 +199,9 @@ def test_thrust_form_commands_absolute_speeds_and_eff_uses_zacc():
     for k in range(1, 100):
         loop.handle(highres(vehicle, 10_000 * k, -g), 0.01 * k)
     assert_allclose(loop.output.effectiveness_estimate(), np.ones(6), rtol=0, atol=1e-9)
-    # 10 % less thrust than commanded: once the health learner's means and its mean over MEAN_S have
-    # forgotten the full thrust (12 time constants), the estimate must explain exactly that thrust.
-    settled = 100 + round((MEAN_S + 12.0 * WINDOW_TIME_S) * 100)
+    # 10 % less thrust than commanded: once the thrust fit's window has left the full thrust behind (its
+    # length and a block more), the estimate must explain exactly that thrust.
+    settled = 100 + round((THRUST_FIT_WINDOW_S + 2.0 * THRUST_FIT_BLOCK_S) * 100)
     for k in range(100, settled):
         loop.handle(highres(vehicle, 10_000 * k, -0.9 * g), 0.01 * k)
     estimate = loop.output.effectiveness_estimate()

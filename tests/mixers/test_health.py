@@ -1,5 +1,5 @@
-"""The health learner of EFF_i (mixers.health): the motor lag against its integral, the estimate on a plant
-whose effectiveness is known, a batch against its members."""
+"""The health estimate of EFF_i (mixers.health): the motor lag against its integral, the estimate on a plant
+whose effectiveness is known, with and without the accelerometer, a batch against its members."""
 
 from __future__ import annotations
 
@@ -61,11 +61,11 @@ def health_inputs():
     return thrust_inputs(rate_design(frame, RATE_HZ), frame, thrust_N=weight_N, thrust_star_N=2.0 * weight_N)
 
 
-def estimate(effectiveness: np.ndarray, **kwargs) -> np.ndarray:
+def estimate(effectiveness: np.ndarray, *, accelerometer: bool = True, **kwargs) -> np.ndarray:
     x, commands, forces = flight(effectiveness, **kwargs)
     health = HealthEstimator(health_inputs(), load_frame("hex_x"), RATE_HZ)
     for step in range(len(commands)):
-        health.step(x[step], x[step + 1], commands[step], forces[step])
+        health.step(x[step], x[step + 1], commands[step], forces[step] if accelerometer else None)
     return health.estimate()
 
 
@@ -75,15 +75,26 @@ def test_reads_the_weak_motor_of_a_known_plant(motor: int) -> None:
     truth[motor - 1] = 0.7
     found = estimate(truth)
     assert int(np.argmin(found)) == motor - 1
-    # Measured 0.028 high on the weak motor, 0.035 low on a neighbour: the learner's v = G^+ w^2 drops the
-    # part of the nominal allocator's w^2 outside the range of its own G (module docstring).
+    # Exact data, the thrust balance exact: the fit is exact to rounding (the theta_hat learner read this
+    # plant 0.028 high on the weak motor and 0.035 low on a neighbour).
+    assert_allclose(found, truth, rtol=0, atol=1e-9)
+
+
+def test_without_an_accelerometer_the_moment_equations_name_it() -> None:
+    """No thrust measured (ATTITUDE telemetry, px4-dds): the learnt thrust column's moment equations alone."""
+    truth = np.ones(6)
+    truth[3] = 0.7
+    found = estimate(truth, accelerometer=False)
+    assert int(np.argmin(found)) == 3
+    # Measured 0.028 high on the weak motor, 0.035 low on its neighbours: the learner's v = G^+ w^2 drops the
+    # part of the nominal allocator's w^2 outside the range of its own G (mixers/health.py).
     assert np.max(np.abs(found - truth)) < 0.05
 
 
 def test_healthy_reads_healthy_and_starts_at_one() -> None:
     frame = load_frame("hex_x")
     assert_allclose(HealthEstimator(health_inputs(), frame, RATE_HZ).estimate(), np.ones(6), atol=1e-9)
-    assert np.max(np.abs(estimate(np.ones(6)) - 1.0)) < 0.005
+    assert_allclose(estimate(np.ones(6)), np.ones(6), rtol=0, atol=1e-9)
 
 
 def test_a_batch_is_its_members() -> None:
