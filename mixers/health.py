@@ -63,11 +63,11 @@ from .geometry import Frame
 from .linalg import matvec
 from .virtual_inputs import VirtualInputs, auto_learning_rate
 
-#: The health learner's rate scale (s): eta0 = eta0_auto dt / T (module docstring).
+#: The rates' learner's rate scale (s): eta0 = eta0_auto dt / T (module docstring).
 AVERAGING_TIME_S = 1.0
-#: Time constant of the exponential means of theta_hat, w^2 and f_z one evaluation takes (s).
+#: Time constant of the exponential mean of the learner's theta_hat that one evaluation takes (s).
 WINDOW_TIME_S = ESTIMATE_WINDOW_S
-#: Evaluations per second of flight (5 times the worker's 1 per 10 changed no estimate by more than 0.001).
+#: Evaluations per second of flight (10 per second moved no estimate by more than 0.001).
 EVALUATION_HZ = 2.0
 #: EFF_i is the mean of the evaluations over this last stretch of flight (s).
 MEAN_S = 10.0
@@ -128,7 +128,7 @@ class MotorLag:
 
 def make_learner(inputs: VirtualInputs | Sequence[VirtualInputs], frame: Frame, rate_hz: float,
                  averaging_time_s: float) -> AdaptiveAllocator:
-    """The health learner: the ``moments_and_thrust`` allocator with its noise-robust window and axis gains
+    """The rates' learner: the ``moments_and_thrust`` allocator with its noise-robust window and axis gains
     (:func:`mixers.allocation.noise_robust.auto_noise_robustness`), the moment columns held, at
     ``eta0_auto dt / averaging_time_s``; a sequence of inputs gives a batch, one member each."""
     members = [inputs] if isinstance(inputs, VirtualInputs) else list(inputs)

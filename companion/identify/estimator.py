@@ -1,7 +1,7 @@
 """Per-motor effectiveness from a flight log, by the live loop's own learner.
 
-The flight is replayed through the health learner of :mod:`mixers.health` (the one the live loop runs
-beside its control law for ``EFF_i``) in the ``moments_and_thrust`` form
+The flight is replayed through the rates' learner of :mod:`mixers.health` (the one the live loop runs
+beside its control law for ``EFF_i`` when no thrust is measured) in the ``moments_and_thrust`` form
 (:func:`mixers.virtual_inputs.thrust_inputs`), and ``EFF_i`` is read off with
 :class:`mixers.estimation.EffectivenessWindow` (``docs/identify.md``).
 
