@@ -59,7 +59,7 @@ import scipy.optimize
 from .allocation.adaptive import AdaptiveAllocator
 from .allocation.noise_robust import NoiseRobustness, auto_noise_robustness
 from .estimation import ESTIMATE_WINDOW_S, estimate_effectiveness
-from .geometry import Frame
+from .geometry import GRAVITY_M_S2, Frame
 from .linalg import matvec
 from .virtual_inputs import VirtualInputs, auto_learning_rate
 
@@ -77,6 +77,10 @@ THRUST_FIT_WINDOW_S = 10.0
 THRUST_FIT_BLOCK_S = 1.0
 #: Directions of the thrust balance fitted by least squares: eigenvalue at least this fraction of the largest.
 DETERMINED_FRACTION = 1e-3
+#: A sample joins the thrust fit only while the commanded thrust is at least this fraction of the weight:
+#: on the ground the accelerometer reads -g with the motors idle, a balance no lambda explains
+#: (companion identify's AIRBORNE_FRACTION).
+AIRBORNE_WEIGHT_FRACTION = 0.5
 #: Leak (10l) of the moment columns per update: at its limit, the moment columns held at nominal.
 MOMENT_COLUMN_LEAK = 1.0 - 1e-12
 
@@ -281,10 +285,13 @@ class HealthEstimator:
 
     def _fit_thrust(self, w2: np.ndarray, thrust_N: np.ndarray) -> None:
         """One row ``T = phi . lambda``, ``phi = k w^2``, into the block's sums of ``phi phi^T`` and ``phi T``
-        (a member without a finite reading or squared speeds adds nothing); every block's worth of steps
-        the block joins the window."""
+        (a member without a finite reading or squared speeds, or commanding less than
+        :data:`AIRBORNE_WEIGHT_FRACTION` of its weight, adds nothing); every block's worth of steps the block
+        joins the window."""
         phi = self._k * w2
-        measured = np.isfinite(thrust_N) & np.all(np.isfinite(phi), axis=-1)
+        assert self._mass_kg is not None  # the caller fits only with a mass
+        airborne = phi.sum(axis=-1) >= AIRBORNE_WEIGHT_FRACTION * self._mass_kg * GRAVITY_M_S2
+        measured = np.isfinite(thrust_N) & np.all(np.isfinite(phi), axis=-1) & airborne
         phi = np.where(measured[..., None], phi, 0.0)
         thrust = np.where(measured, thrust_N, 0.0)
         self._R += phi[..., :, None] * phi[..., None, :]

@@ -29,12 +29,13 @@ def test_motor_lag_mean_is_the_integral_of_the_lagged_square() -> None:
     assert_allclose(settled, 600.0**2, rtol=1e-3)
 
 
-def flight(effectiveness: np.ndarray, *, seconds: float = 30.0,
-           seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def flight(effectiveness: np.ndarray, *, seconds: float = 30.0, seed: int = 0,
+           ground_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rates (N + 1, 3), commanded squared speeds (N, l) and f_z (N,) of a rate loop on the one-step plant
     ``x(k+1) = x(k) + dt J^-1 M Lambda w^2(k)`` (the lagged speeds of ``MotorLag``, ``f_z = -k^T Lambda w^2 / m``):
     moments ``-J x / 0.05 s`` plus white excitation of 0.05 N m, hover thrust, allocated by the nominal
-    ``M_T^+``."""
+    ``M_T^+``. ``ground_s``: first that long on the ground, armed at idle (a fifth of the hover
+    command, as ``MOT_SPIN_ARM`` leaves the motors turning), the accelerometer at ``-g``."""
     frame = load_frame("hex_x")
     M, k = effectiveness_matrix(frame), thrust_vector(frame)
     allocation = np.linalg.pinv(np.vstack([M, k]))
@@ -42,11 +43,14 @@ def flight(effectiveness: np.ndarray, *, seconds: float = 30.0,
     lag = MotorLag(frame.motor_time_constant_s)
     B = np.linalg.solve(frame.inertia_kg_m2, M) / RATE_HZ
     weight_N = frame.mass_kg * GRAVITY_M_S2
-    steps = round(seconds * RATE_HZ)
+    ground = round(ground_s * RATE_HZ)
+    steps = ground + round(seconds * RATE_HZ)
     x = np.zeros((steps + 1, 3))
-    commands = np.empty((steps, frame.motor_count))
-    forces = np.empty(steps)
-    for step in range(steps):
+    commands = np.tile(0.2 * allocation @ np.array([0.0, 0.0, 0.0, weight_N]), (steps, 1))
+    forces = np.full(steps, -GRAVITY_M_S2)
+    for step in range(ground):
+        lag.step(commands[step], 1.0 / RATE_HZ)
+    for step in range(ground, steps):
         moments = -frame.inertia_kg_m2 @ x[step] / 0.05 + 0.05 * rng.standard_normal(3)
         commands[step] = allocation @ np.append(moments, weight_N)
         w2 = lag.step(commands[step], 1.0 / RATE_HZ)
@@ -78,6 +82,23 @@ def test_reads_the_weak_motor_of_a_known_plant(motor: int) -> None:
     # Exact data, the thrust balance exact: the fit is exact to rounding (the theta_hat learner read this
     # plant 0.028 high on the weak motor and 0.035 low on a neighbour).
     assert_allclose(found, truth, rtol=0, atol=1e-9)
+
+
+def test_on_the_ground_nothing_is_fitted() -> None:
+    """Armed at idle, the accelerometer at -g: no lambda explains that balance; 5 s of it before the flight
+    (inside the fit's window) must not move the estimate."""
+    truth = np.ones(6)
+    truth[1] = 0.7
+    x, commands, forces = flight(truth, seconds=8.0, ground_s=5.0)
+    health = HealthEstimator(health_inputs(), load_frame("hex_x"), RATE_HZ)
+    ground = round(5.0 * RATE_HZ)
+    for step in range(ground):
+        health.step(x[step], x[step + 1], commands[step], forces[step])
+    assert_allclose(health.estimate(), np.ones(6), rtol=0, atol=1e-12)  # nothing fitted yet: nominal
+    for step in range(ground, len(commands)):
+        health.step(x[step], x[step + 1], commands[step], forces[step])
+    # Measured 1e-15; without the guard the ground's rows read 1.39, 1.00, 1.00, 0.09, 1.50, 1.00 (motor 2 missed).
+    assert_allclose(health.estimate(), truth, rtol=0, atol=1e-9)
 
 
 def test_without_an_accelerometer_the_moment_equations_name_it() -> None:
