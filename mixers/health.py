@@ -11,20 +11,30 @@ Each sample is one equation linear in ``lambda``, the thrust balance::
 
     T(k) = -m f_z(k) = sum_i lambda_i k_i w_i^2(k) = phi(k) . lambda,     phi_i(k) = k_i w_i^2(k)
 
-with ``w^2(k)`` the mean squared speed over the step through the motor lag (:class:`MotorLag`). The
-normal equations ``R = sum phi phi^T``, ``r = sum phi T`` are summed over the last
-:data:`THRUST_FIT_WINDOW_S` (in blocks of :data:`THRUST_FIT_BLOCK_S`, so that the flight before a fault is
-forgotten exactly, not exponentially: with 5 s exponential means the quadrotor still read 0.12 off 20 s
-after its fault, with the 10 s window 0.001 from 10 s on), and :func:`effectiveness_from_thrust_fit`
-solves them: least squares along the
-directions the flight excites (eigenvalue at least :data:`DETERMINED_FRACTION` of the largest), the
-sparsest departure from nominal along the rest. In steady hover only the hover direction is excited and
-the sparse solution puts the whole shortfall on the motor commanded hardest, which after one motor's loss
-is that motor; turbulence and manoeuvres excite the rest, and then the fit is plain least squares. The
-controller never uses ``f_z``, so its noise is not fed back into the regressor: unlike the rate equations
-(``J dx/dt = M diag(w^2) lambda``, biased by the gyro low-pass and the loop's reaction to gyro noise:
-every motor read 0.8 times its truth outdoors, 1.9 with 1 deg/s of white noise, in a trial), the fit is
-unbiased. Measured, seeds 1-10, every motor (``benchmarks/health_grid.py``, docs/noise.md).
+with ``w^2(k)`` the mean squared speed over the step through the motor lag (:class:`MotorLag`); and the
+window as a whole gives the moment balance, the rate plant summed over its samples::
+
+    sum_k M diag(w^2(k)) lambda = J sum_k (x(k+1) - x(k)) / dt          (3 equations, in N through the arm)
+
+The thrust rows' normal equations ``R = sum phi phi^T``, ``r = sum phi T`` and the balance's sums are kept
+over the last :data:`THRUST_FIT_WINDOW_S` (in blocks of :data:`THRUST_FIT_BLOCK_S`, so that the flight before
+a fault is forgotten exactly, not exponentially: with 5 s exponential means the quadrotor still read 0.12 off
+20 s after its fault, with the window 0.001 from 10 s on); the balance counts as much as all the thrust
+rows together (:data:`MOMENT_BALANCE_WEIGHT`). :func:`effectiveness_from_thrust_fit` solves them: least
+squares along the directions the flight determines (eigenvalue at least :data:`DETERMINED_FRACTION` of the
+largest), the sparsest departure from nominal along the rest.
+
+Why both. The controller never uses ``f_z``, so the thrust rows are unbiased where a per-sample regression
+of the rates is not (the gyro low-pass and the loop's reaction to gyro noise scaled every motor by 0.8
+outdoors, 1.9 with 1 deg/s of white noise, in a trial); summed over the window, the rates' noise cancels
+and the moment balance is unbiased too, but a mean disturbance torque over the window reads as the motors'.
+The thrust rows alone need the absolute thrust model to be right: on CrazyPAD's real flights the frame's
+model reads the Crazyflie's thrust 1.47 times too high, and the sparse prior put the whole shortfall on one
+motor (healthy flight: motor 3 at 0, motor 1 at 0.82); with the balance the shortfall stays spread (0.62,
+0.77, 0.62, 0.75) and every cut flight names motor 3, as ``companion identify`` reads it
+(``tests/companion/test_health_real_flights.py``). In the simulator, whose thrust model is exact, the
+balance costs accuracy: outdoors 159 of 160 cases within 0.05 (one at 0.058), against all within 0.018 with
+the thrust rows alone (``benchmarks/health_grid.py``, docs/noise.md).
 
 Without it (ATTITUDE telemetry, px4-dds): the rates
 ----------------------------------------------------
@@ -77,6 +87,8 @@ THRUST_FIT_WINDOW_S = 10.0
 THRUST_FIT_BLOCK_S = 1.0
 #: Directions of the thrust balance fitted by least squares: eigenvalue at least this fraction of the largest.
 DETERMINED_FRACTION = 1e-3
+#: Weight of the window's moment balance against its thrust rows (1: as much as all of them together).
+MOMENT_BALANCE_WEIGHT = 1.0
 #: A sample joins the thrust fit only while the commanded thrust is at least this fraction of the weight:
 #: on the ground the accelerometer reads -g with the motors idle, a balance no lambda explains
 #: (companion identify's AIRBORNE_FRACTION).
@@ -169,7 +181,7 @@ def learner_step(learner: AdaptiveAllocator, pinv_M_v: np.ndarray, B_v: np.ndarr
 
 
 def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``lambda`` from the normal equations of the thrust balance (module docstring).
+    """``lambda`` from the normal equations of the thrust and moment balances (module docstring).
 
     The eigen-directions of ``R`` with an eigenvalue of at least :data:`DETERMINED_FRACTION` of the largest are
     fitted by least squares; along the others the estimate is the sparsest departure from nominal,
@@ -178,8 +190,8 @@ def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    R : (l, l)    sum of ``phi phi^T``, ``phi_i = k_i w_i^2`` (N per unit of lambda)
-    r : (l,)      sum of ``phi T``, ``T = -m f_z`` (N)
+    R : (l, l)    sum of ``phi phi^T``, ``phi_i = k_i w_i^2`` (N per unit of lambda), and the balance's ``A^T A``
+    r : (l,)      sum of ``phi T``, ``T = -m f_z`` (N), and the balance's ``A^T b``
 
     Returns
     -------
@@ -237,8 +249,14 @@ class HealthEstimator:
         M_v = stack("M_v")
         self._pinv = np.linalg.pinv(M_v)
         self._B = stack("B")
-        # k_i (N per (rad/s)^2): the thrust row of M_T without its scale s.
+        # k_i (N per (rad/s)^2): the thrust row of M_T without its scale s; the moments per (rad/s)^2 (N m)
+        # without D, in N through the arm (the largest roll or pitch moment over the largest thrust).
         self._k = M_v[..., 3, :] / np.asarray(stack("thrust_scale_per_N"))[..., None]
+        moments = M_v[..., :3, :] / np.asarray(stack("moment_scale"))[..., :, None]
+        arm_m = np.max(np.abs(moments[..., :2, :]), axis=(-2, -1)) / np.max(self._k, axis=-1)
+        self._moments_N = moments / np.asarray(arm_m)[..., None, None]
+        # J / (dt arm): a rate change over one step as the moment that made it, in N.
+        self._rate_to_N = frame.inertia_kg_m2 / self.period_s / np.asarray(arm_m)[..., None, None]
         shape = (len(self._members),) if self._batch else ()
         l = self._k.shape[-1]
         self._eps = np.empty((*shape, self._B.shape[-1]))
@@ -247,7 +265,10 @@ class HealthEstimator:
         # The thrust balance's normal equations: the block being summed and the last complete blocks.
         self._R = np.zeros((*shape, l, l))
         self._r = np.zeros((*shape, l))
-        self._blocks: deque[tuple[np.ndarray, np.ndarray]] = deque(
+        self._speed_sum = np.zeros((*shape, l))
+        self._rate_change = np.zeros((*shape, 3))
+        self._count = np.zeros(shape)
+        self._blocks: deque[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(
             maxlen=max(1, round(THRUST_FIT_WINDOW_S / THRUST_FIT_BLOCK_S)))
         self._block_steps = max(1, round(THRUST_FIT_BLOCK_S * rate_hz))
         self._fit_steps = 0
@@ -271,7 +292,8 @@ class HealthEstimator:
         """
         w2 = self._lag.step(np.asarray(speed_squared, dtype=float), self.period_s)
         if specific_force_z_m_s2 is not None and self._mass_kg is not None:
-            self._fit_thrust(w2, -self._mass_kg * np.asarray(specific_force_z_m_s2, dtype=float))
+            self._fit_thrust(w2, -self._mass_kg * np.asarray(specific_force_z_m_s2, dtype=float),
+                             np.asarray(x_now, dtype=float) - x_prev)
         if np.all(self._fitted):  # the thrust fit is the estimate: the learner is not needed
             return
         if learn and np.all(np.isfinite(x_prev)) and np.all(np.isfinite(x_now)) and np.all(np.isfinite(w2)):
@@ -283,7 +305,7 @@ class HealthEstimator:
         if self._steps % self._every == 0:
             self._evaluations.append(self._theta.copy())
 
-    def _fit_thrust(self, w2: np.ndarray, thrust_N: np.ndarray) -> None:
+    def _fit_thrust(self, w2: np.ndarray, thrust_N: np.ndarray, rate_change: np.ndarray) -> None:
         """One row ``T = phi . lambda``, ``phi = k w^2``, into the block's sums of ``phi phi^T`` and ``phi T``
         (a member without a finite reading or squared speeds, or commanding less than
         :data:`AIRBORNE_WEIGHT_FRACTION` of its weight, adds nothing); every block's worth of steps the block
@@ -291,30 +313,47 @@ class HealthEstimator:
         phi = self._k * w2
         assert self._mass_kg is not None  # the caller fits only with a mass
         airborne = phi.sum(axis=-1) >= AIRBORNE_WEIGHT_FRACTION * self._mass_kg * GRAVITY_M_S2
-        measured = np.isfinite(thrust_N) & np.all(np.isfinite(phi), axis=-1) & airborne
+        measured = (np.isfinite(thrust_N) & np.all(np.isfinite(phi), axis=-1) & airborne
+                    & np.all(np.isfinite(rate_change), axis=-1))
         phi = np.where(measured[..., None], phi, 0.0)
         thrust = np.where(measured, thrust_N, 0.0)
         self._R += phi[..., :, None] * phi[..., None, :]
         self._r += phi * thrust[..., None]
+        self._speed_sum += np.where(measured[..., None], w2, 0.0)
+        self._rate_change += np.where(measured[..., None], rate_change, 0.0)
+        self._count += measured
         self._fitted |= measured
         self._fit_steps += 1
         if self._fit_steps % self._block_steps == 0:
-            self._blocks.append((self._R, self._r))
-            self._R = np.zeros_like(self._R)
-            self._r = np.zeros_like(self._r)
+            self._blocks.append((self._R, self._r, self._speed_sum, self._rate_change, self._count))
+            self._R, self._r = np.zeros_like(self._R), np.zeros_like(self._r)
+            self._speed_sum, self._rate_change = np.zeros_like(self._speed_sum), np.zeros_like(self._rate_change)
+            self._count = np.zeros_like(self._count)
 
     def snapshot(self, member: int = 0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The arguments after ``inputs`` of :func:`health_effectiveness` for one member: the evaluations of
-        ``theta_hat`` (E, l, n_v; before the first, the present mean) and the thrust fit's ``R``, ``r``
-        (None until a thrust was measured). Picklable, for a worker process."""
+        ``theta_hat`` (E, l, n_v; before the first, the present mean) and the window's normal equations
+        ``R``, ``r`` (None while the window holds no airborne sample with a thrust). Picklable, for a worker
+        process."""
         kept = list(self._evaluations) or [self._theta.copy()]
         theta = np.array([e[member] if self._batch else e for e in kept])
         fitted = bool(self._fitted[member] if self._batch else self._fitted)
         if not fitted:
             return theta, None, None
-        R = self._R + sum(block[0] for block in self._blocks)
-        r = self._r + sum(block[1] for block in self._blocks)
-        return theta, np.array(R[member] if self._batch else R), np.array(r[member] if self._batch else r)
+        pick = (lambda a: a[member]) if self._batch else (lambda a: a)
+        R = pick(self._R + sum(block[0] for block in self._blocks))
+        r = pick(self._r + sum(block[1] for block in self._blocks))
+        speed_sum = pick(self._speed_sum + sum(block[2] for block in self._blocks))
+        rate_change = pick(self._rate_change + sum(block[3] for block in self._blocks))
+        count = float(pick(self._count + sum(block[4] for block in self._blocks)))
+        if count <= 0.0:  # no airborne sample with a thrust left in the window (landed)
+            return theta, None, None
+        # The moment balance summed over the window, A lambda = b with A = M diag(sum w^2) / arm and
+        # b = J sum(dx) / (dt arm), weighted as the n rows of the mean balance: + (A^T A, A^T b) / n.
+        A = pick(self._moments_N) * speed_sum
+        b = pick(self._rate_to_N) @ rate_change
+        weight = MOMENT_BALANCE_WEIGHT / count
+        return theta, R + weight * A.T @ A, np.asarray(r + weight * A.T @ b)
 
     def estimate(self) -> np.ndarray:
         """``EFF_i`` (l,), or (C, l) for a batch: 1 everywhere before the first step."""
