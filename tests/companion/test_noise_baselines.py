@@ -121,7 +121,7 @@ def test_square_wave_noise_free_rms_at_most_three_quarters_of_px4s() -> None:
 
 @pytest.mark.xfail(strict=True, reason="measured 1.115 of PX4's matched gains (140 s; grid over 200 s, every motor, "
                                        "seeds 1-10: 1.07-1.33 at 1 deg/s, 0.66-0.83 at 0.5 deg/s, 0.94-0.99 outdoors; "
-                                       "hex_x at 1 deg/s 0.62-0.82): at 100 Hz INDI's measured acceleration feeds the "
+                                       "hex_x at 1 deg/s 0.60-0.82): at 100 Hz INDI's measured acceleration feeds the "
                                        "gyro noise to the motors")
 def test_square_wave_at_1_deg_s_rms_at_most_three_quarters_of_px4s() -> None:
     assert ratios(flown("square_fault_rigid_body", 3, 1, "1"), RMS)[0] <= 0.75
