@@ -12,18 +12,15 @@ one JSON line per case (``--jsonl OUT``) and, at the end, the table docs/noise.m
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
-from pathlib import Path
 
 import numpy as np
-from noise_grid import parse_range, read_jsonl, run_cases
+from noise_grid import grid_parser, run_grid
 
 from companion.baselines import noise_case
 from companion.simulation import simulate
 from companion.trajectory import run_summary
-from mixers.scenario import load_scenario
 
 #: The issue's bound on |EFF_i - truth|.
 BOUND = 0.05
@@ -60,26 +57,9 @@ def summary(results: list[dict]) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenarios", default="hover_motor_fault,hover_motor_fault_hex_x,hover_motor_fault_quad_x")
-    parser.add_argument("--motors", default="1-6")
-    parser.add_argument("--seeds", default="1-10")
-    parser.add_argument("--noise", default="outdoor_hover")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--jsonl", type=Path)
-    parser.add_argument("--summarise", type=Path, metavar="JSONL",
-                        help="print the table of an earlier --jsonl; fly nothing")
-    args = parser.parse_args(argv)
-    if args.summarise is not None:
-        print("\n".join(summary(read_jsonl(args.summarise))))
-        return 0
-    cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n}
-             for s in args.scenarios.split(",") for n in args.noise.split(",")
-             for m in parse_range(args.motors) if m <= load_scenario(s).frame.motor_count
-             for seed in parse_range(args.seeds)]
-    results = run_cases(fly_case, cases, workers=args.workers, jsonl=args.jsonl)
-    print("\n".join(summary(results)))
-    return 0
+    parser = grid_parser(__doc__.splitlines()[0], noise="outdoor_hover",
+                         scenarios="hover_motor_fault,hover_motor_fault_hex_x,hover_motor_fault_quad_x")
+    return run_grid(parser.parse_args(argv), fly_case, summary)
 
 
 if __name__ == "__main__":
