@@ -262,14 +262,10 @@ class HealthEstimator:
         self._eps = np.empty((*shape, self._B.shape[-1]))
         self._weight = 1.0 - math.exp(-self.period_s / WINDOW_TIME_S)
         self._theta = np.zeros((*shape, *self._pinv.shape[-2:]))
-        # The thrust balance's normal equations: the block being summed and the last complete blocks.
-        self._R = np.zeros((*shape, l, l))
-        self._r = np.zeros((*shape, l))
-        self._speed_sum = np.zeros((*shape, l))
-        self._rate_change = np.zeros((*shape, 3))
-        self._count = np.zeros(shape)
-        self._blocks: deque[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque(
-            maxlen=max(1, round(THRUST_FIT_WINDOW_S / THRUST_FIT_BLOCK_S)))
+        # The window's sums, each (..., shape): the thrust rows' phi phi^T and phi T, then the moment balance's
+        # w^2 and dx, and the samples; the block being summed and the last complete blocks.
+        self._sums = [np.zeros((*shape, *tail)) for tail in ((l, l), (l,), (l,), (3,), ())]
+        self._blocks: deque[list[np.ndarray]] = deque(maxlen=max(1, round(THRUST_FIT_WINDOW_S / THRUST_FIT_BLOCK_S)))
         self._block_steps = max(1, round(THRUST_FIT_BLOCK_S * rate_hz))
         self._fit_steps = 0
         self._fitted = np.zeros(shape, dtype=bool)
@@ -317,18 +313,17 @@ class HealthEstimator:
                     & np.all(np.isfinite(rate_change), axis=-1))
         phi = np.where(measured[..., None], phi, 0.0)
         thrust = np.where(measured, thrust_N, 0.0)
-        self._R += phi[..., :, None] * phi[..., None, :]
-        self._r += phi * thrust[..., None]
-        self._speed_sum += np.where(measured[..., None], w2, 0.0)
-        self._rate_change += np.where(measured[..., None], rate_change, 0.0)
-        self._count += measured
+        R, r, speed_sum, rate_sum, count = self._sums
+        R += phi[..., :, None] * phi[..., None, :]
+        r += phi * thrust[..., None]
+        speed_sum += np.where(measured[..., None], w2, 0.0)
+        rate_sum += np.where(measured[..., None], rate_change, 0.0)
+        count += measured
         self._fitted |= measured
         self._fit_steps += 1
         if self._fit_steps % self._block_steps == 0:
-            self._blocks.append((self._R, self._r, self._speed_sum, self._rate_change, self._count))
-            self._R, self._r = np.zeros_like(self._R), np.zeros_like(self._r)
-            self._speed_sum, self._rate_change = np.zeros_like(self._speed_sum), np.zeros_like(self._rate_change)
-            self._count = np.zeros_like(self._count)
+            self._blocks.append(self._sums)
+            self._sums = [np.zeros_like(total) for total in self._sums]
 
     def snapshot(self, member: int = 0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The arguments after ``inputs`` of :func:`health_effectiveness` for one member: the evaluations of
@@ -341,11 +336,9 @@ class HealthEstimator:
         if not fitted:
             return theta, None, None
         pick = (lambda a: a[member]) if self._batch else (lambda a: a)
-        R = pick(self._R + sum(block[0] for block in self._blocks))
-        r = pick(self._r + sum(block[1] for block in self._blocks))
-        speed_sum = pick(self._speed_sum + sum(block[2] for block in self._blocks))
-        rate_change = pick(self._rate_change + sum(block[3] for block in self._blocks))
-        count = float(pick(self._count + sum(block[4] for block in self._blocks)))
+        R, r, speed_sum, rate_change, total = (pick(now + sum(block[i] for block in self._blocks))
+                                               for i, now in enumerate(self._sums))
+        count = float(total)
         if count <= 0.0:  # no airborne sample with a thrust left in the window (landed)
             return theta, None, None
         # The moment balance summed over the window, A lambda = b with A = M diag(sum w^2) / arm and
