@@ -126,16 +126,25 @@ def bench_allocator(size: str, calls: int) -> dict[str, float]:
     }
 
 
+def _oscillating_rates(rate_hz: float) -> np.ndarray:
+    """Half a second of a 2 Hz, 0.02 rad/s rate oscillation (N, 3) at ``rate_hz``: no plant answers the law, so
+    a non-zero mean error would wind the integrating laws (PX4's I, INDI's increments) into saturation."""
+    t_s = np.arange(round(rate_hz / 2.0)) / rate_hz
+    return 0.02 * np.sin(2.0 * np.pi * 2.0 * t_s)[:, None] * np.array([1.0, -0.5, 0.2])
+
+
+def _figures(step: Callable[[], object], calls: int) -> dict[str, float]:
+    """``{step_us, peak_alloc_bytes}`` of ``step``."""
+    return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
+
+
 def bench_controller(feedback: str, calls: int) -> dict[str, float]:
     """``{step_us, peak_alloc_bytes}`` of one step of ``feedback`` with its own allocator (module docstring)."""
     base = load_scenario("hover_motor_fault_hex_x")
     scenario = dataclasses.replace(base, control=ControllerChoice(feedback=feedback),
                                    allocation=dataclasses.replace(base.allocation, allocator=None))
     controller = scenario.controller(scenario.design())
-    # a 2 Hz, 0.02 rad/s rate oscillation about the hover command: no plant answers the law, so a
-    # non-zero mean error would wind the integrating laws (PX4's I, INDI's increments) into saturation
-    t_s = np.arange(round(scenario.rate_hz / 2.0)) / scenario.rate_hz
-    x = 0.02 * np.sin(2.0 * np.pi * 2.0 * t_s)[:, None] * np.array([1.0, -0.5, 0.2])
+    x = _oscillating_rates(scenario.rate_hz)  # about the hover command
     r = np.zeros(3)
     k = [0]
 
@@ -143,7 +152,7 @@ def bench_controller(feedback: str, calls: int) -> dict[str, float]:
         k[0] = (k[0] + 1) % len(x)
         controller.step(x[k[0]], r)
 
-    return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
+    return _figures(step, calls)
 
 
 def bench_health_estimate(calls: int) -> dict[str, float]:
@@ -153,8 +162,7 @@ def bench_health_estimate(calls: int) -> dict[str, float]:
     command_map = scenario.command_map()
     assert command_map is not None  # the shipped hover scenarios have a mass
     health = HealthEstimator(controller.inputs, scenario.frame, scenario.rate_hz)
-    t_s = np.arange(round(scenario.rate_hz / 2.0)) / scenario.rate_hz
-    x = 0.02 * np.sin(2.0 * np.pi * 2.0 * t_s)[:, None] * np.array([1.0, -0.5, 0.2])
+    x = _oscillating_rates(scenario.rate_hz)
     hover = command_map.hover_speed_squared
     k = [0]
 
@@ -162,7 +170,7 @@ def bench_health_estimate(calls: int) -> dict[str, float]:
         k[0] = (k[0] + 1) % (len(x) - 1)
         health.step(x[k[0]], x[k[0] + 1], hover, -9.80665)
 
-    return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
+    return _figures(step, calls)
 
 
 def run(quick: bool) -> dict[str, dict[str, float]]:
