@@ -122,7 +122,11 @@ class Section:
         if key in self._mapping:
             return self._mapping[key]
         if default is _MISSING:
-            near = difflib.get_close_matches(key, [str(k) for k in self._mapping], n=1, cutoff=0.5)
+            # Only a key no reader has claimed can be the misspelt one ('reference_model' is no typo of
+            # 'reference'); a valid key read later cannot be told apart here, hence a cutoff that keeps
+            # one-letter slips and truncations ('effect', 0.63) but not mere likeness ('effectiveness', 0.55).
+            unclaimed = [str(k) for k in self._mapping if k not in self._known]
+            near = difflib.get_close_matches(key, unclaimed, n=1, cutoff=0.6)
             hint = f" (found unknown key '{near[0]}': a typo?)" if near else ""
             raise ConfigError(f"{self._name(key)}: missing (required){hint}")
         return default

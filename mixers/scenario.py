@@ -27,7 +27,7 @@ values are errors naming the key::
       feedback: reference_model        # a name in mixers.feedback.FEEDBACK_LAWS (reference_model, px4_rate,
                                        #   ardupilot_rate, indi)
       parameters: {MC_ROLLRATE_P: 0.2} # the law's parameters by their autopilot names (unknown names refused)
-    adaptation:
+    adaptation:                        # optional: every key below has its default
       enabled: true                    # false: the pseudo-inverse, whatever allocation.allocator defaults to
       eta0: 8.3585e5                   # or "max": just under the bound (19); "auto": the dead-beat rule
       eta0_override: false             # allow eta0 at or above the bound
@@ -456,7 +456,11 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     path = resolve_scenario_path(name_or_path)
-    return scenario_from_mapping(load_yaml_mapping(path, "scenario"), name=path.stem, base_dir=path.parent)
+    mapping = load_yaml_mapping(path, "scenario")
+    try:
+        return scenario_from_mapping(mapping, name=path.stem, base_dir=path.parent)
+    except ConfigError as exc:  # the field and value are in the message; the file is only known here
+        raise ConfigError(f"scenario file '{path}': {exc}") from None
 
 
 def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Path | None = None) -> Scenario:
@@ -483,7 +487,7 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     faults = tuple(_fault(item, f"scenario.faults[{i}]", l) for i, item in enumerate(s.sequence("faults", [])))
     allocation = _allocation(s.section("allocation", {}), model)
     control = _controller(s.section("controller", {}), model)
-    adaptation = _adaptation(s.section("adaptation"))
+    adaptation = _adaptation(s.section("adaptation", {}))
     if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
         raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
                           f"scenario.adaptation.enabled: false (which selects pseudo_inverse)")

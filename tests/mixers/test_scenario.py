@@ -1,6 +1,7 @@
 """Scenario files: loading, lookup and errors that name the key (mixers.scenario)."""
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -138,6 +139,34 @@ def test_bad_values_name_the_key(path, value, message):
 def test_missing_scenario_lists_known():
     with pytest.raises(ConfigError, match=r"scenario 'nope': no such file and no such shipped scenario .*paper"):
         load_scenario("nope")
+
+
+def test_an_error_in_a_file_names_the_file_the_field_and_the_value(tmp_path):
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump(with_change(("rate_hz",), -4)))
+    with pytest.raises(ConfigError, match=rf"^scenario file '{path}': scenario.rate_hz: must be > 0, found -4.0$"):
+        load_scenario(path)
+
+
+def test_a_typo_hint_never_names_a_key_already_read():
+    """'reference_model' is close to 'reference', but it is a valid key, read before."""
+    data = with_change(("reference",), KeyError)
+    data["referense"] = PAPER["reference"]
+    with pytest.raises(ConfigError, match=r"scenario.reference: missing \(required\) \(found unknown key "
+                                          r"'referense': a typo\?\)$"):
+        scenario_from_mapping(data)
+    with pytest.raises(ConfigError, match=r"^scenario.reference: missing \(required\)$"):
+        scenario_from_mapping(with_change(("reference",), KeyError))
+
+
+def test_adaptation_may_be_left_out():
+    """Every adaptation key has a default: no section is the empty one."""
+    given = scenario_from_mapping(with_change(("adaptation",), {}))
+    left_out = scenario_from_mapping(with_change(("adaptation",), KeyError))
+    for field in dataclasses.fields(given.adaptation):
+        name = field.name
+        assert np.array_equal(getattr(left_out.adaptation, name), getattr(given.adaptation, name)), name
+    assert left_out.adaptation.enabled
 
 
 def test_bad_yaml_file(tmp_path):
