@@ -67,12 +67,25 @@ def test_after_the_fault_the_default_tilts_at_most_half_as_much_as_px4(case) -> 
     assert tilt_indi <= 1.1  # grid: 0.61-1.29, median 0.9
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.67 (PX4's matched gains tilt 2.7 deg): with 1 deg/s of white noise "
-                                       "and a rate loop only, the tilt is mostly the random walk of the noise-driven "
-                                       "rate error, in which INDI's derivative term is no quieter than PX4's PID "
-                                       "(grid at 1 deg/s on this vehicle: 0.26-0.47)")
+@pytest.mark.xfail(strict=True, reason="measured 0.67 (1.56 deg against PX4's matched gains' 2.33): with 1 deg/s of "
+                                       "white noise and a rate loop only, the tilt is the random walk of the gyro noise "
+                                       "that every rate loop integrates, 1.65-1.68 deg on these draws without any "
+                                       "fault; half of PX4's is below it (next test; grid: 9 of 60 cases above 0.5)")
 def test_after_the_fault_half_px4s_tilt_at_1_deg_s_at_100_hz() -> None:
     assert ratios(flown("hover_motor_fault", 5, 4, "1"), TILT)[0] <= 0.5
+
+
+def test_with_white_noise_the_tilt_is_the_random_walk_every_rate_loop_shares() -> None:
+    """Why the case above is beyond any rate controller. Below its bandwidth a rate loop makes the measured rate
+    follow the command, so the true rate follows minus the gyro noise, and the tilt (no attitude loop) is the
+    noise's integral: the same for every loop on the same draws. The fault adds nothing to the default's tilt; the
+    issue's target, half of PX4's tilt with the fault, lies below that random walk."""
+    faulty, calm = flown("hover_motor_fault", 5, 4, "1"), flown("hover_motor_fault", 5, 4, "1", fault=False)
+    walk = [calm["product"]["max_tilt_deg"], *(calm["baselines"][name]["max_tilt_deg"] for name in BASELINES)]
+    print("no-fault tilts", walk, "default with the fault", faulty["product"][TILT])
+    assert max(walk) / min(walk) < 1.05  # measured 1.65-1.68 deg: the default, PX4 stock and matched, INDI
+    assert 0.85 < faulty["product"][TILT] / calm["product"]["max_tilt_deg"] < 1.1  # measured 1.56 / 1.67
+    assert 0.5 * float(best_px4(faulty["baselines"], TILT)[TILT]) < min(walk)  # measured 1.17 < 1.65
 
 
 def test_after_the_fault_rms_at_most_three_quarters_of_px4s_on_the_quad_at_1_deg_s() -> None:
