@@ -68,9 +68,10 @@ def test_after_the_fault_the_default_tilts_at_most_half_as_much_as_px4(case) -> 
 
 
 @pytest.mark.xfail(strict=True, reason="measured 0.67 (1.56 deg against PX4's matched gains' 2.33): with 1 deg/s of "
-                                       "white noise and a rate loop only, the tilt is the random walk of the gyro noise "
-                                       "that every rate loop integrates, 1.65-1.68 deg on these draws without any "
-                                       "fault; half of PX4's is below it (next test; grid: 9 of 60 cases above 0.5)")
+                                       "white noise and a rate loop only, the tilt is the random walk of the gyro "
+                                       "noise that every rate loop integrates, 1.65-1.68 deg on these draws without "
+                                       "any fault; half of PX4's is below it (next test; grid: 9 of 60 cases above "
+                                       "0.5)")
 def test_after_the_fault_half_px4s_tilt_at_1_deg_s_at_100_hz() -> None:
     assert ratios(flown("hover_motor_fault", 5, 4, "1"), TILT)[0] <= 0.5
 
