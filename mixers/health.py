@@ -14,15 +14,23 @@ Each sample is one equation linear in ``lambda``, the thrust balance::
 with ``w^2(k)`` the mean squared speed over the step through the motor lag (:class:`MotorLag`); and the
 window as a whole gives the moment balance, the rate plant summed over its samples::
 
-    sum_k M diag(w^2(k)) lambda = J sum_k (x(k+1) - x(k)) / dt          (3 equations, in N through the arm)
+    sum_k M diag(w^2(k)) lambda + C sum_k T(k) c = J sum_k (x(k+1) - x(k)) / dt    (3 equations, N through the arm)
+
+with ``c`` the centre of gravity's offset from the rotors' centre along body x and y as fractions of the arm
+and ``C`` (3 x 2) putting the thrust's moment about it on roll and pitch (``M`` takes the arms about the
+rotors' centre; the sign of ``c`` is whatever fits). A CG offset needs a trim moment from unequal thrusts
+in hover, which without ``c`` read as weak and strong motors (hex X, healthy, CG 5 mm forward: 0.927 and
+1.071; 2 cm: 0.864 and 1.197); it makes no yaw, whereas a weak motor takes its rotor's yaw reaction with
+it, so the yaw row and the thrust rows still name the motor.
 
 The thrust rows' normal equations ``R = sum phi phi^T``, ``r = sum phi T`` and the balance's sums are kept
 over the last :data:`THRUST_FIT_WINDOW_S` (in blocks of :data:`THRUST_FIT_BLOCK_S`, so that the flight before
 a fault is forgotten exactly, not exponentially: with 5 s exponential means the quadrotor still read 0.12 off
 20 s after its fault, with the window 0.001 from 10 s on); the balance counts as much as all the thrust
-rows together (:data:`MOMENT_BALANCE_WEIGHT`). :func:`effectiveness_from_thrust_fit` solves them: least
-squares along the directions the flight determines (eigenvalue at least :data:`DETERMINED_FRACTION` of the
-largest), the sparsest departure from nominal along the rest.
+rows together (:data:`MOMENT_BALANCE_WEIGHT`). :func:`effectiveness_from_thrust_fit` solves them for
+``lambda`` and ``c``: least squares along the directions the flight determines (eigenvalue at least
+:data:`DETERMINED_FRACTION` of the largest), along the rest the sparsest departure from nominal
+(``lambda = 1``, ``c = 0``), ``c`` weighted by :data:`CG_OFFSET_WEIGHT`.
 
 Why both. The controller never uses ``f_z``, so the thrust rows are unbiased where a per-sample regression
 of the rates is not (the gyro low-pass and the loop's reaction to gyro noise scaled every motor by 0.8
@@ -32,9 +40,10 @@ The thrust rows alone need the absolute thrust model to be right: on CrazyPAD's 
 model reads the Crazyflie's thrust 1.47 times too high, and the sparse prior put the whole shortfall on one
 motor (healthy flight: motor 3 at 0, motor 1 at 0.82); with the balance the shortfall stays spread (0.62,
 0.77, 0.62, 0.75) and every cut flight names motor 3, as ``companion identify`` reads it
-(``tests/companion/test_health_real_flights.py``). In the simulator, whose thrust model is exact, the
-balance costs accuracy: outdoors 159 of 160 cases within 0.05 (one at 0.058), against all within 0.018 with
-the thrust rows alone (``benchmarks/health_grid.py``, docs/noise.md).
+(``tests/companion/test_health_real_flights.py``). Outdoors in the simulator, whose thrust model is
+exact, all 160 cases are within 0.020, the thrust rows alone within 0.018. Before ``c`` joined the fit, the
+balance read one case 0.058 off, a mean roll moment over the window taken for the motors
+(``benchmarks/health_grid.py``, docs/noise.md).
 
 Without it (ATTITUDE telemetry, px4-dds): the rates
 ----------------------------------------------------
@@ -89,6 +98,11 @@ THRUST_FIT_BLOCK_S = 1.0
 DETERMINED_FRACTION = 1e-3
 #: Weight of the window's moment balance against its thrust rows (1: as much as all of them together).
 MOMENT_BALANCE_WEIGHT = 1.0
+#: Cost in the sparse prior of the centre of gravity's offset, per unit of arm, against a motor's departure
+#: from nominal per unit of lambda (module docstring; at 4 a 1 cm offset on the quadrotor read as motors again).
+CG_OFFSET_WEIGHT = 1.0
+#: Unknowns after the l lambdas: the centre of gravity's offset along body x and y, as fractions of the arm.
+CG_UNKNOWNS = 2
 #: A sample joins the thrust fit only while the commanded thrust is at least this fraction of the weight:
 #: on the ground the accelerometer reads -g with the motors idle, a balance no lambda explains
 #: (companion identify's AIRBORNE_FRACTION).
@@ -181,34 +195,41 @@ def learner_step(learner: AdaptiveAllocator, pinv_M_v: np.ndarray, B_v: np.ndarr
 
 
 def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``lambda`` from the normal equations of the thrust and moment balances (module docstring).
+    """``lambda`` from the normal equations of the thrust and moment balances in ``(lambda, c)`` (module docstring).
 
     The eigen-directions of ``R`` with an eigenvalue of at least :data:`DETERMINED_FRACTION` of the largest are
     fitted by least squares; along the others the estimate is the sparsest departure from nominal,
-    ``min sum |lambda_i - 1|`` subject to the fitted directions and ``0 <= lambda_i <= 1.5`` (as
-    :func:`~mixers.estimation.effectiveness_from_thrust`), the least-squares departure if that is infeasible.
+    ``min sum |lambda_i - 1| + w sum |c_j|`` (``w`` = :data:`CG_OFFSET_WEIGHT`) subject to the fitted directions
+    and ``0 <= lambda_i <= 1.5`` (as :func:`~mixers.estimation.effectiveness_from_thrust`), the least-squares
+    departure if that is infeasible.
 
     Parameters
     ----------
-    R : (l, l)    sum of ``phi phi^T``, ``phi_i = k_i w_i^2`` (N per unit of lambda), and the balance's ``A^T A``
-    r : (l,)      sum of ``phi T``, ``T = -m f_z`` (N), and the balance's ``A^T b``
+    R : (l + 2, l + 2)   sum of ``phi phi^T`` (``phi_i = k_i w_i^2``, N per unit of lambda; 0 for ``c``) and the
+                         balance's ``A^T A``
+    r : (l + 2,)         sum of ``phi T``, ``T = -m f_z`` (N), and the balance's ``A^T b``
 
     Returns
     -------
     ndarray, shape (l,)
     """
-    l = r.shape[0]
+    n = r.shape[0]
+    l = n - CG_UNKNOWNS
+    nominal = np.concatenate([np.ones(l), np.zeros(CG_UNKNOWNS)])
     eigenvalues, vectors = np.linalg.eigh(R)
     if not np.isfinite(eigenvalues[-1]) or eigenvalues[-1] <= 0.0:
         return np.ones(l) if np.all(np.isfinite(R)) else np.full(l, np.nan)
     fitted = eigenvalues >= DETERMINED_FRACTION * eigenvalues[-1]
     basis = vectors[:, fitted]
-    departure = basis @ ((basis.T @ (r - R.sum(axis=1))) / eigenvalues[fitted])
+    departure = basis @ ((basis.T @ (r - R @ nominal)) / eigenvalues[fitted])
     A = basis.T
-    # lambda = 1 + p - q, p, q >= 0: minimise sum(p + q) subject to A (p - q) = A departure.
-    result = scipy.optimize.linprog(np.ones(2 * l), A_eq=np.hstack([A, -A]), b_eq=A @ departure,
-                                    bounds=[(0.0, 0.5)] * l + [(0.0, 1.0)] * l, method="highs")
-    return 1.0 + (result.x[:l] - result.x[l:] if result.success else departure)
+    # (lambda, c) = nominal + p - q, p, q >= 0: minimise the weighted sum(p + q) subject to A (p - q) = A departure.
+    cost = np.concatenate([np.ones(l), np.full(CG_UNKNOWNS, CG_OFFSET_WEIGHT)])
+    free = [(0.0, None)] * CG_UNKNOWNS
+    result = scipy.optimize.linprog(np.concatenate([cost, cost]), A_eq=np.hstack([A, -A]), b_eq=A @ departure,
+                                    bounds=[(0.0, 0.5)] * l + free + [(0.0, 1.0)] * l + free, method="highs")
+    step = result.x[:n] - result.x[n:] if result.success else departure
+    return 1.0 + step[:l]
 
 
 def health_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, R: np.ndarray | None = None,
@@ -263,8 +284,8 @@ class HealthEstimator:
         self._weight = 1.0 - math.exp(-self.period_s / WINDOW_TIME_S)
         self._theta = np.zeros((*shape, *self._pinv.shape[-2:]))
         # The window's sums, each (..., shape): the thrust rows' phi phi^T and phi T, then the moment balance's
-        # w^2 and dx, and the samples; the block being summed and the last complete blocks.
-        self._sums = [np.zeros((*shape, *tail)) for tail in ((l, l), (l,), (l,), (3,), ())]
+        # w^2, dx and T, and the samples; the block being summed and the last complete blocks.
+        self._sums = [np.zeros((*shape, *tail)) for tail in ((l, l), (l,), (l,), (3,), (), ())]
         self._blocks: deque[list[np.ndarray]] = deque(maxlen=max(1, round(THRUST_FIT_WINDOW_S / THRUST_FIT_BLOCK_S)))
         self._block_steps = max(1, round(THRUST_FIT_BLOCK_S * rate_hz))
         self._fit_steps = 0
@@ -313,11 +334,12 @@ class HealthEstimator:
                     & np.all(np.isfinite(rate_change), axis=-1))
         phi = np.where(measured[..., None], phi, 0.0)
         thrust = np.where(measured, thrust_N, 0.0)
-        R, r, speed_sum, rate_sum, count = self._sums
+        R, r, speed_sum, rate_sum, thrust_sum, count = self._sums
         R += phi[..., :, None] * phi[..., None, :]
         r += phi * thrust[..., None]
         speed_sum += np.where(measured[..., None], w2, 0.0)
         rate_sum += np.where(measured[..., None], rate_change, 0.0)
+        thrust_sum += thrust
         count += measured
         self._fitted |= measured
         self._fit_steps += 1
@@ -327,26 +349,30 @@ class HealthEstimator:
 
     def snapshot(self, member: int = 0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The arguments after ``inputs`` of :func:`health_effectiveness` for one member: the evaluations of
-        ``theta_hat`` (E, l, n_v; before the first, the present mean) and the window's normal equations
-        ``R``, ``r`` (None while the window holds no airborne sample with a thrust). Picklable, for a worker
-        process."""
+        ``theta_hat`` (E, l, n_v; before the first, the present mean) and the window's normal equations ``R``,
+        ``r`` in ``(lambda, c)`` (None while the window holds no airborne sample with a thrust). Picklable, for a
+        worker process."""
         kept = list(self._evaluations) or [self._theta.copy()]
         theta = np.array([e[member] if self._batch else e for e in kept])
         fitted = bool(self._fitted[member] if self._batch else self._fitted)
         if not fitted:
             return theta, None, None
         pick = (lambda a: a[member]) if self._batch else (lambda a: a)
-        R, r, speed_sum, rate_change, total = (pick(now + sum(block[i] for block in self._blocks))
-                                               for i, now in enumerate(self._sums))
+        R, r, speed_sum, rate_change, thrust, total = (pick(now + sum(block[i] for block in self._blocks))
+                                                       for i, now in enumerate(self._sums))
         count = float(total)
         if count <= 0.0:  # no airborne sample with a thrust left in the window (landed)
             return theta, None, None
-        # The moment balance summed over the window, A lambda = b with A = M diag(sum w^2) / arm and
-        # b = J sum(dx) / (dt arm), weighted as the n rows of the mean balance: + (A^T A, A^T b) / n.
-        A = pick(self._moments_N) * speed_sum
+        # The moment balance summed over the window, A (lambda, c) = b with A = [M diag(sum w^2), C sum T] / arm
+        # and b = J sum(dx) / (dt arm), weighted as the n rows of the mean balance: + (A^T A, A^T b) / n; the
+        # thrust rows have no c.
+        A = np.hstack([pick(self._moments_N) * speed_sum, float(thrust) * np.eye(3, CG_UNKNOWNS)])
         b = pick(self._rate_to_N) @ rate_change
         weight = MOMENT_BALANCE_WEIGHT / count
-        return theta, R + weight * A.T @ A, np.asarray(r + weight * A.T @ b)
+        R_thrust = np.zeros((A.shape[1], A.shape[1]))
+        R_thrust[: R.shape[0], : R.shape[0]] = R
+        r_thrust = np.concatenate([r, np.zeros(CG_UNKNOWNS)])
+        return theta, R_thrust + weight * A.T @ A, r_thrust + weight * A.T @ b
 
     def estimate(self) -> np.ndarray:
         """``EFF_i`` (l,), or (C, l) for a batch: 1 everywhere before the first step."""

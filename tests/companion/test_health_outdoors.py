@@ -4,8 +4,9 @@ motor within 0.05 of its true effectiveness.
 ``EFF_i`` is what ``companion simulate --json`` reports (``effectiveness_estimate``): the health estimate of
 :mod:`mixers.health` (the thrust and moment balances fitted over the last 10 s) replayed over the run, the
 same arithmetic the live loop steps per sample. Seed 1: the paper's hexacopter on every motor, hex X on
-motors 2 and 6, the quadrotor on motor 1; the two cases the estimators before it read worst, and the one
-case of 160 it misses. ``docs/noise.md`` has seeds 1-10 on every motor of the three
+motors 2 and 6, the quadrotor on motor 1; the cases the estimators before it read worst (the last the one of 160
+outside 0.05 before the fit took the centre of gravity's offset); a healthy vehicle with its centre of gravity
+off the rotors' centre. ``docs/noise.md`` has seeds 1-10 on every motor of the three
 (``benchmarks/health_grid.py``). The control law's theta_hat, which EFF_i was read off before, was
 0.02-0.15 off here.
 """
@@ -33,13 +34,14 @@ def outdoor_estimate(name: str, motor: int, seed: int = 1) -> tuple[np.ndarray, 
 
 
 @pytest.mark.parametrize(("name", "motor", "seed", "measured"), [
-    *((("hover_motor_fault", m, 1, e) for m, e in zip(range(1, 7), (0.014, 0.013, 0.014, 0.015, 0.017, 0.015),
+    *((("hover_motor_fault", m, 1, e) for m, e in zip(range(1, 7), (0.013, 0.014, 0.006, 0.007, 0.018, 0.014),
                                                         strict=True))),
-    ("hover_motor_fault_hex_x", 2, 1, 0.005),
+    ("hover_motor_fault_hex_x", 2, 1, 0.002),
     ("hover_motor_fault_hex_x", 6, 1, 0.007),
-    ("hover_motor_fault_quad_x", 1, 1, 0.003),
-    ("hover_motor_fault", 3, 3, 0.017),  # the theta_hat learner beside the law read 0.062 here
-    ("hover_motor_fault_quad_x", 3, 9, 0.004),  # 5 s exponential means of the thrust fit read 0.049 here
+    ("hover_motor_fault_quad_x", 1, 1, 0.001),
+    ("hover_motor_fault", 3, 3, 0.009),  # the theta_hat learner beside the law read 0.062 here
+    ("hover_motor_fault_quad_x", 3, 9, 0.003),  # 5 s exponential means of the thrust fit read 0.049 here
+    ("hover_motor_fault", 1, 7, 0.003),  # without the fit's CG offset 0.058 (0.592 for 0.65), the worst of 160
 ])
 def test_outdoors_the_lowest_eff_names_the_failed_motor_within_0_05(name: str, motor: int, seed: int,
                                                                     measured: float) -> None:
@@ -50,15 +52,18 @@ def test_outdoors_the_lowest_eff_names_the_failed_motor_within_0_05(name: str, m
     assert error == pytest.approx(measured, abs=0.002)  # the figure docs/noise.md prints for this case
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.058 (0.592 for 0.65, motors 2 and 5 at 1.057): the one case of 160 "
-                                       "outside 0.05 (benchmarks/health_grid.py). The window's moment balance "
-                                       "(which keeps real flights with a wrong thrust model from blaming one "
-                                       "motor) is the difference: the thrust balance alone read it 0.002 off, "
-                                       "with the balance at a tenth of its weight 0.010 (docs/noise.md)")
-def test_outdoors_within_0_05_on_the_worst_case() -> None:
-    estimate, truth = outdoor_estimate("hover_motor_fault", 1, seed=7)
-    assert int(np.argmin(estimate)) == 0  # named: in all 160 cases
-    assert float(np.max(np.abs(estimate - truth))) <= 0.05
+@pytest.mark.parametrize(("name", "offset_m", "measured"), [
+    ("hover_motor_fault_hex_x", 0.005, 0.001),  # without the fit's CG offset 0.073 (motor 1 at 0.927)
+    ("hover_motor_fault_quad_x", 0.02, 0.001),  # without it 0.127 (0.898, 1.125, 1.127, 0.901)
+])
+def test_outdoors_a_healthy_vehicle_with_its_cg_off_centre_reads_healthy(name: str, offset_m: float,
+                                                                          measured: float) -> None:
+    scenario = noise_case(name, seed=1, noise="outdoor_hover", fault=False, cg_offset_m=offset_m)
+    design = scenario.design()
+    controller = scenario.controller(design)
+    trajectory = simulate(scenario, design=design, controller=controller)
+    estimate = np.array(run_summary(trajectory, scenario, controller)["effectiveness_estimate"])
+    assert float(np.max(np.abs(estimate - 1.0))) == pytest.approx(measured, abs=0.002), estimate
 
 
 def test_the_live_loop_reports_what_the_offline_replay_does() -> None:

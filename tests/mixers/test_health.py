@@ -29,10 +29,11 @@ def test_motor_lag_mean_is_the_integral_of_the_lagged_square() -> None:
     assert_allclose(settled, 600.0**2, rtol=1e-3)
 
 
-def flight(effectiveness: np.ndarray, *, seconds: float = 30.0, seed: int = 0,
-           ground_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def flight(effectiveness: np.ndarray, *, seconds: float = 30.0, seed: int = 0, ground_s: float = 0.0,
+           cg_offset_m: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rates (N + 1, 3), commanded squared speeds (N, l) and f_z (N,) of a rate loop on the one-step plant
-    ``x(k+1) = x(k) + dt J^-1 M Lambda w^2(k)`` (the lagged speeds of ``MotorLag``, ``f_z = -k^T Lambda w^2 / m``):
+    ``x(k+1) = x(k) + dt J^-1 (M Lambda w^2(k) + d x T(k))`` (the lagged speeds of ``MotorLag``, the thrust
+    ``T = k^T Lambda w^2 = -m f_z`` along -z at the rotors' centre, which is ``-d`` from the centre of gravity):
     moments ``-J x / 0.05 s`` plus white excitation of 0.05 N m, hover thrust, allocated by the nominal
     ``M_T^+``. ``ground_s``: first that long on the ground, armed at idle (a fifth of the hover
     command, as ``MOT_SPIN_ARM`` leaves the motors turning), the accelerometer at ``-g``."""
@@ -54,8 +55,10 @@ def flight(effectiveness: np.ndarray, *, seconds: float = 30.0, seed: int = 0,
         moments = -frame.inertia_kg_m2 @ x[step] / 0.05 + 0.05 * rng.standard_normal(3)
         commands[step] = allocation @ np.append(moments, weight_N)
         w2 = lag.step(commands[step], 1.0 / RATE_HZ)
-        x[step + 1] = x[step] + B @ (effectiveness * w2)
-        forces[step] = -(k @ (effectiveness * w2)) / frame.mass_kg
+        thrust_N = k @ (effectiveness * w2)
+        about_cg = np.cross(-np.array([*cg_offset_m, 0.0]), [0.0, 0.0, -thrust_N])
+        x[step + 1] = x[step] + B @ (effectiveness * w2) + np.linalg.solve(frame.inertia_kg_m2, about_cg) / RATE_HZ
+        forces[step] = -thrust_N / frame.mass_kg
     return x, commands, forces
 
 
@@ -82,6 +85,16 @@ def test_reads_the_weak_motor_of_a_known_plant(motor: int) -> None:
     # Exact data, the thrust balance exact: the fit is exact to rounding (the theta_hat learner read this
     # plant 0.028 high on the weak motor and 0.035 low on a neighbour).
     assert_allclose(found, truth, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("motor", [None, 2])
+def test_a_centre_of_gravity_off_the_rotors_centre_is_not_read_as_motors(motor: int | None) -> None:
+    """1 cm forward and 4 mm right: the trim moment of the thrust about it is the fit's c, not lambda (without c
+    the healthy vehicle read 0.822-1.127 here, and with motor 2 at 0.7: 0.641, motor 1 at 0.894)."""
+    truth = np.ones(6)
+    if motor is not None:
+        truth[motor - 1] = 0.7
+    assert_allclose(estimate(truth, cg_offset_m=(0.01, 0.004)), truth, rtol=0, atol=1e-9)
 
 
 def test_on_the_ground_nothing_is_fitted() -> None:
