@@ -64,10 +64,10 @@ the sparsest ``lambda`` they allow names the motor but not its level to better t
 law's allocator does not command from that range: on a noise-free one-step plant flown by the nominal
 ``M_T^+`` with a 0.7 motor, 0.028 high on it and 0.035 low on its neighbours (``tests/mixers/test_health.py``).
 These equations take no centre-of-gravity offset: without the thrust rows, ``c`` would leave the level to
-the yaw row alone. In a trial it read a healthy hex X with its CG 1 cm off as healthy (0.85 and 0.86 on
-motors 1 and 6 without ``c``), but faults 0.050-0.090 off instead of 0.027-0.037. The moment balance alone
-with ``c`` was 0.14 off on the paper's hexacopter. So without an accelerometer a CG offset still reads as
-motors.
+the yaw row alone. Tried, ``c`` made a healthy hex X with its CG 1 cm off read healthy (without it: 0.85 and
+0.86 on motors 1 and 6), but faults read 0.050-0.090 off instead of 0.027-0.037; the window's moment balance
+alone with ``c`` read the paper's hexacopter 0.14 off. So without an accelerometer a CG offset still reads
+as motors.
 Once a thrust was measured the learner is no longer stepped (it was most of the step's cost).
 """
 
