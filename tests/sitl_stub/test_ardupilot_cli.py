@@ -62,5 +62,5 @@ def test_the_personality_flies_the_scenario_environment(run_cli, tmp_path):
     result = run_cli("sitl-stub", "--autopilot", "ardupilot", "--scenario", str(path), "--oracle", timeout=60)
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines() == [
-        "sitl-stub: configuration error: scenario.simulation.gyro_cutoff_hz: must be below half of physics_rate_hz "
-        "(500 Hz), found 900.0"]
+        f"sitl-stub: configuration error: scenario file '{path}': scenario.simulation.gyro_cutoff_hz: must be below "
+        "half of physics_rate_hz (500 Hz), found 900.0"]
