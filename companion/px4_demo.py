@@ -37,7 +37,7 @@ from mixers.errors import ConfigError
 from mixers.scenario import load_scenario, resolve_scenario_path
 
 from .atomic import write_atomic
-from .demo import DEFAULT_OUTPUT_DIR, DemoError, _stop
+from .demo import DEFAULT_OUTPUT_DIR, DemoError, _stop, _wait_for_address
 
 DEFAULT_PX4_SCENARIO = "px4_hover_fault"
 #: The runs: (name, companion flies, the personality allocates with the true effectiveness).
@@ -68,7 +68,15 @@ def _run(*, scenario_path: Path, companion: bool, oracle: bool, record: Path, fo
             "px4_dds": {"domain_id": domain_id, "release": PX4_RELEASE, "record": str(record)}}))
         process = subprocess.Popen([sys.executable, "-m", "companion", "--log-level", log_level, "run", "--config",
                                     str(config), "--summary-json", str(folder / "px4-dds-summary.json")],
-                                   stdout=subprocess.DEVNULL, env=env)
+                                   stdout=subprocess.PIPE, text=True, env=env)
+        # The stub's clock starts with it, and the pilot's switch must come before the fault: start it only
+        # once the companion is up (imports, config, EFF worker) and about to discover PX4's topics. Started
+        # together, a loaded machine made the switch late (5.56 s for a fault at 5 s).
+        try:
+            _wait_for_address(process, time.monotonic() + _START_TIMEOUT_S)
+        except DemoError:
+            _stop(process)
+            raise
     stub_cmd = [sys.executable, "-m", "sitl_stub", "--log-level", log_level, "--autopilot", "px4", "--scenario",
                 str(scenario_path), "--release", PX4_RELEASE, "--domain-id", str(domain_id), "--loopback",
                 "--planner-hz", repr(PLANNER_HZ), "--speedup", repr(speedup), "--duration", repr(duration_s)]
