@@ -99,7 +99,8 @@ def setpoint_topic(namespace: str) -> str:
 
 class Px4Dds(Px4ActuatorControl):
     """The px4-dds output (module docstring): the rate control of px4-actuator-control (fall-back,
-    theta_hat, EFF_i from the health learner without the thrust equation: DDS brings no accelerometer),
+    theta_hat, EFF_i from the health learner without the thrust equation: sensor_combined, where PX4 puts the
+    accelerometer, is not read yet),
     under PX4's attitude controller, with DDS samples in and out.
 
     Parameters
