@@ -70,10 +70,7 @@ def summary(results: list[dict]) -> list[str]:
 def main(argv: list[str]) -> int:
     parser = grid_parser(__doc__.splitlines()[0], noise="outdoor_hover",
                          scenarios="hover_motor_fault,hover_motor_fault_hex_x,hover_motor_fault_quad_x")
-    parser.add_argument("--no-fault", action="store_true")
-    parser.add_argument("--cg-offset-m", type=float, default=0.0)
-    args = parser.parse_args(argv)
-    return run_grid(args, fly_case, summary, fault=not args.no_fault, cg_offset_m=args.cg_offset_m)
+    return run_grid(parser.parse_args(argv), fly_case, summary)
 
 
 if __name__ == "__main__":

@@ -93,13 +93,16 @@ def read_jsonl(path: Path) -> list[dict]:
 
 
 def grid_parser(description: str, *, scenarios: str, noise: str) -> argparse.ArgumentParser:
-    """The options every grid takes: which cases (``--scenarios``, ``--motors``, ``--seeds``, ``--noise``), how
-    (``--workers``, ``--jsonl``) or only the table of an earlier run (``--summarise``)."""
+    """The options every grid takes: which cases (``--scenarios``, ``--motors``, ``--seeds``, ``--noise``, without
+    the fault ``--no-fault``, a centre-of-gravity offset along x ``--cg-offset-m``), how (``--workers``,
+    ``--jsonl``) or only the table of an earlier run (``--summarise``)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--scenarios", default=scenarios)
     parser.add_argument("--motors", default="1-6")
     parser.add_argument("--seeds", default="1-10")
     parser.add_argument("--noise", default=noise)
+    parser.add_argument("--no-fault", action="store_true")
+    parser.add_argument("--cg-offset-m", type=float, default=0.0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--jsonl", type=Path)
     parser.add_argument("--summarise", type=Path, metavar="JSONL",
@@ -107,14 +110,13 @@ def grid_parser(description: str, *, scenarios: str, noise: str) -> argparse.Arg
     return parser
 
 
-def run_grid(args: argparse.Namespace, fly: Callable[[dict], dict], table: Callable[[list[dict]], list[str]],
-             **extra: object) -> int:
-    """Print ``table`` of ``--summarise``'s results, or of every case the options name (each case also
-    carries ``extra``) flown by ``fly``."""
+def run_grid(args: argparse.Namespace, fly: Callable[[dict], dict], table: Callable[[list[dict]], list[str]]) -> int:
+    """Print ``table`` of ``--summarise``'s results, or of every case the options name flown by ``fly``."""
     if args.summarise is not None:
         print("\n".join(table(read_jsonl(args.summarise))))
         return 0
-    cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n, **extra}
+    cases = [{"scenario": s, "motor": m, "seed": seed, "noise": n, "fault": not args.no_fault,
+              "cg_offset_m": args.cg_offset_m}
              for s in args.scenarios.split(",") for n in args.noise.split(",")
              for m in parse_range(args.motors) if m <= load_scenario(s).frame.motor_count
              for seed in parse_range(args.seeds)]
@@ -125,10 +127,7 @@ def run_grid(args: argparse.Namespace, fly: Callable[[dict], dict], table: Calla
 def main(argv: list[str]) -> int:
     parser = grid_parser(__doc__.splitlines()[0], scenarios="hover_motor_fault,hover_motor_fault_hex_x",
                          noise="0,0.5,1,2,outdoor_hover")
-    parser.add_argument("--no-fault", action="store_true")
-    parser.add_argument("--cg-offset-m", type=float, default=0.0)
-    args = parser.parse_args(argv)
-    return run_grid(args, fly_case, summary, fault=not args.no_fault, cg_offset_m=args.cg_offset_m)
+    return run_grid(parser.parse_args(argv), fly_case, summary)
 
 
 if __name__ == "__main__":
