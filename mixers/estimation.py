@@ -104,7 +104,6 @@ def effectiveness_from_thrust(inputs: VirtualInputs, theta_hat: np.ndarray, *, s
     """
     G = np.linalg.pinv(inputs.M_v) + theta_hat
     M = inputs.M
-    l = M.shape[1]
     rows = [M * G[:, 3]]  # (3, l): column i is m_i g_i
     targets = [np.zeros(M.shape[0])]
     if speed_squared is not None and thrust_N is not None and np.isfinite(thrust_N):
@@ -116,15 +115,35 @@ def effectiveness_from_thrust(inputs: VirtualInputs, theta_hat: np.ndarray, *, s
     scale = np.linalg.norm(A, axis=1)
     scale[scale == 0.0] = 1.0
     A, b = A / scale[:, None], b / scale
-    # lambda = 1 + p - q, p, q >= 0: minimise sum(p + q) subject to A (1 + p - q) = b.
-    result = scipy.optimize.linprog(
-        np.ones(2 * l), A_eq=np.hstack([A, -A]), b_eq=b - A.sum(axis=1),
-        bounds=[(0.0, 0.5)] * l + [(0.0, 1.0)] * l, method="highs",
-    )
-    if not result.success:  # inconsistent data beyond the bounds: the least-squares departure instead
+    departure = sparsest_departure(A, b - A.sum(axis=1))
+    if departure is None:  # inconsistent data beyond the bounds: the least-squares departure instead
         departure, *_ = np.linalg.lstsq(A, b - A.sum(axis=1), rcond=None)
-        return 1.0 + departure
-    return 1.0 + result.x[:l] - result.x[l:]
+    return 1.0 + departure
+
+
+def sparsest_departure(A: np.ndarray, b: np.ndarray, *, unbounded: int = 0,
+                       unbounded_cost: float = 1.0) -> np.ndarray | None:
+    """The departure ``d`` from nominal with the least weighted l1 norm that the equations allow (a linear
+    programme, HiGHS): ``min sum |d_i|`` subject to ``A d = b``, ``-1 <= d_i <= 0.5`` on the effectiveness
+    entries (lambda in [0, 1.5]); the last ``unbounded`` entries are other unknowns, free, each ``|d_j|`` at
+    ``unbounded_cost``. None when the equations cannot be met within the bounds.
+
+    Parameters
+    ----------
+    A : (m, n)   b : (m,)
+
+    Returns
+    -------
+    ndarray, shape (n,), or None
+    """
+    n = A.shape[1]
+    l = n - unbounded
+    cost = np.concatenate([np.ones(l), np.full(unbounded, unbounded_cost)])
+    free = [(0.0, None)] * unbounded
+    # d = p - q, p, q >= 0: minimise cost . (p + q) subject to A (p - q) = b.
+    result = scipy.optimize.linprog(np.concatenate([cost, cost]), A_eq=np.hstack([A, -A]), b_eq=b,
+                                    bounds=[(0.0, 0.5)] * l + free + [(0.0, 1.0)] * l + free, method="highs")
+    return result.x[:n] - result.x[n:] if result.success else None
 
 
 def estimate_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, *, speed_squared: np.ndarray | None = None,

@@ -78,11 +78,10 @@ from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.optimize
 
 from .allocation.adaptive import AdaptiveAllocator
 from .allocation.noise_robust import NoiseRobustness, auto_noise_robustness
-from .estimation import ESTIMATE_WINDOW_S, estimate_effectiveness
+from .estimation import ESTIMATE_WINDOW_S, estimate_effectiveness, sparsest_departure
 from .geometry import GRAVITY_M_S2, Frame
 from .linalg import matvec
 from .virtual_inputs import VirtualInputs, auto_learning_rate
@@ -205,7 +204,7 @@ def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
     The eigen-directions of ``R`` with an eigenvalue of at least :data:`DETERMINED_FRACTION` of the largest are
     fitted by least squares; along the others the estimate is the sparsest departure from nominal,
     ``min sum |lambda_i - 1| + w sum |c_j|`` (``w`` = :data:`CG_OFFSET_WEIGHT`) subject to the fitted directions
-    and ``0 <= lambda_i <= 1.5`` (as :func:`~mixers.estimation.effectiveness_from_thrust`), the least-squares
+    and ``0 <= lambda_i <= 1.5`` (:func:`~mixers.estimation.sparsest_departure`), the least-squares
     departure if that is infeasible.
 
     Parameters
@@ -218,8 +217,7 @@ def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (l,)
     """
-    n = r.shape[0]
-    l = n - CG_UNKNOWNS
+    l = r.shape[0] - CG_UNKNOWNS
     nominal = np.concatenate([np.ones(l), np.zeros(CG_UNKNOWNS)])
     eigenvalues, vectors = np.linalg.eigh(R)
     if not np.isfinite(eigenvalues[-1]) or eigenvalues[-1] <= 0.0:
@@ -227,14 +225,8 @@ def effectiveness_from_thrust_fit(R: np.ndarray, r: np.ndarray) -> np.ndarray:
     fitted = eigenvalues >= DETERMINED_FRACTION * eigenvalues[-1]
     basis = vectors[:, fitted]
     departure = basis @ ((basis.T @ (r - R @ nominal)) / eigenvalues[fitted])
-    A = basis.T
-    # (lambda, c) = nominal + p - q, p, q >= 0: minimise the weighted sum(p + q) subject to A (p - q) = A departure.
-    cost = np.concatenate([np.ones(l), np.full(CG_UNKNOWNS, CG_OFFSET_WEIGHT)])
-    free = [(0.0, None)] * CG_UNKNOWNS
-    result = scipy.optimize.linprog(np.concatenate([cost, cost]), A_eq=np.hstack([A, -A]), b_eq=A @ departure,
-                                    bounds=[(0.0, 0.5)] * l + free + [(0.0, 1.0)] * l + free, method="highs")
-    step = result.x[:n] - result.x[n:] if result.success else departure
-    return 1.0 + step[:l]
+    sparse = sparsest_departure(basis.T, basis.T @ departure, unbounded=CG_UNKNOWNS, unbounded_cost=CG_OFFSET_WEIGHT)
+    return 1.0 + (departure if sparse is None else sparse)[:l]
 
 
 def health_effectiveness(inputs: VirtualInputs, theta_hat: np.ndarray, R: np.ndarray | None = None,
