@@ -42,7 +42,7 @@ import numpy as np
 from mixers.controller import RateController, make_controller
 from mixers.design import Design, make_design
 from mixers.feedback import FEEDBACK_LAWS
-from mixers.geometry import effectiveness_matrix, load_frame, thrust_vector
+from mixers.geometry import GRAVITY_M_S2, effectiveness_matrix, load_frame, thrust_vector
 from mixers.health import HealthEstimator
 from mixers.scenario import ControllerChoice, load_scenario
 
@@ -168,7 +168,7 @@ def bench_health_estimate(calls: int) -> dict[str, float]:
 
     def step() -> None:
         k[0] = (k[0] + 1) % (len(x) - 1)
-        health.step(x[k[0]], x[k[0] + 1], hover, -9.80665)
+        health.step(x[k[0]], x[k[0] + 1], hover, -GRAVITY_M_S2)
 
     return _figures(step, calls)
 
