@@ -25,7 +25,7 @@ values are errors naming the key::
       axes: moments                    # moments (the paper) | moments_and_thrust
     controller:                        # optional
       feedback: reference_model        # a name in mixers.feedback.FEEDBACK_LAWS (reference_model, px4_rate,
-                                       #   ardupilot_rate, indi)
+                                       #   ardupilot_rate, indi, indi_on_demand)
       parameters: {MC_ROLLRATE_P: 0.2} # the law's parameters by their autopilot names (unknown names refused)
     adaptation:                        # optional: every key below has its default
       enabled: true                    # false: the pseudo-inverse, whatever allocation.allocator defaults to
@@ -104,7 +104,7 @@ MODELS = ("linear", "rigid_body")
 #: The feedback law a rigid-body scenario flies when it names none (with the adaptive allocation, thrust
 #: allocated, the filtered law and priority desaturation): measured best against PX4's rate controller
 #: and INDI with the noise a real vehicle has (docs/baselines.md).
-RIGID_BODY_FEEDBACK = "indi"
+RIGID_BODY_FEEDBACK = "indi_on_demand"
 #: ``allocation.desaturation``: clip a saturated command, or recompute it by priority; auto: priority on the
 #: rigid body (a real vehicle's motor limits), clip on the paper's linear model.
 DESATURATION_CHOICES = ("auto", "clip", "priority")

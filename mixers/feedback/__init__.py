@@ -8,9 +8,11 @@ by name with :func:`~mixers.feedback.registry.build_feedback`.
 from .ardupilot_rate import ArduPilotRateFeedback
 from .base import FeedbackLaw
 from .indi import IndiFeedback
+from .indi_on_demand import IndiOnDemandFeedback
 from .px4_rate import Px4RateFeedback
 from .reference_model import ReferenceModelFeedback
 from .registry import DEFAULT_FEEDBACK, FEEDBACK_LAWS, FeedbackEntry, FeedbackRequest, build_feedback
 
 __all__ = ["DEFAULT_FEEDBACK", "FEEDBACK_LAWS", "ArduPilotRateFeedback", "FeedbackEntry", "FeedbackLaw",
-           "FeedbackRequest", "IndiFeedback", "Px4RateFeedback", "ReferenceModelFeedback", "build_feedback"]
+           "FeedbackRequest", "IndiFeedback", "IndiOnDemandFeedback", "Px4RateFeedback", "ReferenceModelFeedback",
+           "build_feedback"]

@@ -217,6 +217,12 @@ class IndiFeedback:
         return self._wdot
 
     @property
+    def actuator_moment(self) -> np.ndarray:
+        """``tau_a`` (N m), the realised moment through the actuator model as of the last settle, shape (..., 3);
+        a view."""
+        return self._actuator
+
+    @property
     def filtered_moment(self) -> np.ndarray:
         """``tau_f`` (N m) the next step starts from, shape (..., 3); a view."""
         self.settle()
@@ -256,6 +262,13 @@ class IndiFeedback:
         self._realised[...] = out  # everything given unless observe() says otherwise
         self._settled = False
         return out
+
+    def sent(self, tau_Nm: np.ndarray) -> None:
+        """The moment actually sent at this step, (..., 3) N m, when another law's flew instead of this one's (a
+        supervisor, :mod:`mixers.feedback.indi_on_demand`): the actuator model and :meth:`observe` take it, so the
+        increments continue from what the vehicle got. Called after :meth:`step`, before :meth:`observe`."""
+        self._tau[...] = tau_Nm
+        self._realised[...] = tau_Nm
 
     def observe(self, unallocated_Nm: np.ndarray) -> None:
         """The moment realised at this step: ``tau_d - unallocated``."""

@@ -2,7 +2,7 @@
 
 Adding a law is one new module in this package and one line in :data:`FEEDBACK_LAWS`; nothing
 outside the law asks what kind it is. Each entry names the allocator its autopilot flies it with
-(``px4_rate`` -> ``px4``, ``ardupilot_rate`` -> ``ardupilot``, ``indi`` -> ``wls``, the paper's
+(``px4_rate`` -> ``px4``, ``ardupilot_rate`` -> ``ardupilot``, ``indi`` and ``indi_on_demand`` -> ``wls``, the paper's
 ``reference_model`` -> ``adaptive``), so naming only the feedback flies the autopilot as it is.
 
 Every factory gets the same :class:`FeedbackRequest`: the rate design, the frame, the control rate
@@ -25,6 +25,7 @@ from ..geometry import Frame
 from .ardupilot_rate import ARDUPILOT_RATE_DEFAULTS, ArduPilotRateFeedback, ardupilot_rate_gains
 from .base import FeedbackLaw
 from .indi import INDI_DEFAULTS, IndiFeedback, indi_parameters
+from .indi_on_demand import INDI_ON_DEMAND_DEFAULTS, IndiOnDemandFeedback, indi_on_demand
 from .px4_rate import PX4_RATE_DEFAULTS, Px4RateFeedback, px4_rate_parameters
 from .reference_model import ReferenceModelFeedback
 
@@ -76,6 +77,11 @@ def _indi(request: FeedbackRequest) -> FeedbackLaw:
                         request.shape)
 
 
+def _indi_on_demand(request: FeedbackRequest) -> FeedbackLaw:
+    return indi_on_demand(request.design, request.frame, px4_mix(request.frame).torque_units_Nm,
+                          request.parameters, request.shape)
+
+
 #: Feedback laws by the name a scenario gives under ``controller.feedback``.
 FEEDBACK_LAWS: Mapping[str, FeedbackEntry] = MappingProxyType({
     ReferenceModelFeedback.name: FeedbackEntry(build=_reference_model, defaults=MappingProxyType({}),
@@ -84,6 +90,8 @@ FEEDBACK_LAWS: Mapping[str, FeedbackEntry] = MappingProxyType({
     ArduPilotRateFeedback.name: FeedbackEntry(build=_ardupilot_rate, defaults=ARDUPILOT_RATE_DEFAULTS,
                                               allocator="ardupilot"),
     IndiFeedback.name: FeedbackEntry(build=_indi, defaults=INDI_DEFAULTS, allocator="wls"),
+    IndiOnDemandFeedback.name: FeedbackEntry(build=_indi_on_demand, defaults=INDI_ON_DEMAND_DEFAULTS,
+                                             allocator="wls"),
 })
 
 DEFAULT_FEEDBACK = ReferenceModelFeedback.name

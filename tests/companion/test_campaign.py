@@ -60,7 +60,7 @@ def test_table_has_a_column_per_swept_input_and_the_metrics(local_run):
     assert np.all(table["eta0"][table["allocator"] == "pseudo_inverse"] == 0.0)
     # No feedback axis: each model's base resolves its own (the linear model the paper's, the rigid body the
     # product default).
-    assert table["feedback"].tolist() == ["reference_model"] * 8 + ["indi"] * 8
+    assert table["feedback"].tolist() == ["reference_model"] * 8 + ["indi_on_demand"] * 8
     fraction = table["eta0"] / table["eta0_max"]
     adaptive = table["allocator"] == "adaptive"
     np.testing.assert_allclose(fraction[adaptive], table["eta0_fraction"][adaptive], rtol=1e-12)
@@ -226,8 +226,8 @@ def test_summary_and_plots(local_run, tmp_path, capsys):
     assert [row.split()[:6] for row in rows[:4]] == [
         ["hex_x", "linear", "moments", "adaptive", "reference_model", "4"],
         ["hex_x", "linear", "moments", "pseudo_inverse", "reference_model", "4"],
-        ["hex_x", "rigid_body", "moments", "adaptive", "indi", "4"],
-        ["hex_x", "rigid_body", "moments", "pseudo_inverse", "indi", "4"]]
+        ["hex_x", "rigid_body", "moments", "adaptive", "indi_on_demand", "4"],
+        ["hex_x", "rigid_body", "moments", "pseudo_inverse", "indi_on_demand", "4"]]
     adaptive_linear = (table["model"] == "linear") & (table["allocator"] == "adaptive")
     assert float(rows[0].split()[6]) == pytest.approx(np.median(table["rms_error_rad_s"][adaptive_linear]), rel=1e-3)
     assert "16 cases (0 computed now)" in printed
@@ -321,7 +321,7 @@ def test_feedback_column_without_the_axis_is_the_base_law(tmp_path):
     unnamed.write_text(FEEDBACK_SPEC.read_text().replace("  feedback: [reference_model, px4_rate, indi]\n", "")
                        .replace("    parameters: {MC_ROLLRATE_P: 0.18}\n", "    {}\n"))
     spec = load_campaign(unnamed)
-    assert spec.columns["feedback"].tolist() == ["indi"] * 3  # the rigid body's product default
+    assert spec.columns["feedback"].tolist() == ["indi_on_demand"] * 3  # the rigid body's product default
     assert "controller" not in spec.mapping(0) or "feedback" not in spec.mapping(0)["controller"]
 
 
@@ -339,7 +339,7 @@ def test_feedback_drawn_by_choice(tmp_path):
 
 @pytest.mark.parametrize(("edit", "message"), [
     (("feedback: [reference_model, px4_rate, indi]", "feedback: [reference_model, pid]"),
-     r"grid.feedback\[1\]: 'pid' is not one of reference_model, px4_rate, ardupilot_rate, indi"),
+     r"grid.feedback\[1\]: 'pid' is not one of reference_model, px4_rate, ardupilot_rate, indi, indi_on_demand"),
     (("feedback: [reference_model, px4_rate, indi]", "feedback: []"), r"grid.feedback: expected at least one value"),
     (("    fault_motor:", "    feedback: {choice: [indi, lqr]}\n    fault_motor:"),
      r"random.axes.feedback.choice\[1\]: 'lqr' is not one of reference_model"),

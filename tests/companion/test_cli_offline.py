@@ -138,7 +138,7 @@ def test_simulate_rigid_body_scenario(companion, tmp_path):
     assert summary["model"] == "rigid_body" and summary["steps"] == 2500
     # Nonlinear plant with motor lag, the rigid body's default controller (INDI, adaptive): measured RMS
     # 4.47e-3 rad/s, a quarter of a tenth of the 10 deg/s command; 1.5 times that.
-    assert summary["feedback"] == "indi" and summary["allocator"] == "adaptive"
+    assert summary["feedback"] == "indi_on_demand" and summary["allocator"] == "adaptive"
     assert summary["rms_error_rad_s"] < 6.7e-3
 
 

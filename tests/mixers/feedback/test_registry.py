@@ -11,12 +11,13 @@ from mixers.feedback.registry import check_parameters
 
 from ..conftest import rate_design
 
-NEW_LAWS = ("px4_rate", "ardupilot_rate", "indi")
+NEW_LAWS = ("px4_rate", "ardupilot_rate", "indi", "indi_on_demand")
 
 
 def test_the_autopilot_laws_are_registered_with_their_allocators():
     assert {name: FEEDBACK_LAWS[name].allocator for name in FEEDBACK_LAWS} == {
-        "reference_model": "adaptive", "px4_rate": "px4", "ardupilot_rate": "ardupilot", "indi": "wls"}
+        "reference_model": "adaptive", "px4_rate": "px4", "ardupilot_rate": "ardupilot", "indi": "wls",
+        "indi_on_demand": "wls"}
     assert all(entry.allocator in ALLOCATORS for entry in FEEDBACK_LAWS.values())
 
 
