@@ -79,7 +79,7 @@ def test_a_step_disturbance_switches_within_kappa_sigma_over_a(hex_x, accelerati
     """A 1 or 4 rad/s^2 roll disturbance at 2 s: INDI takes over after about 5 sigma / A (87 or 22 ms;
     the bound allows 3 times that) and flies from then on."""
     start = 800
-    law, taus = fly(hex_x, 1600, disturbance_rad_s2=lambda k: [acceleration_rad_s2 * (k >= start), 0.0, 0.0])
+    law, _ = fly(hex_x, 1600, disturbance_rad_s2=lambda k: [acceleration_rad_s2 * (k >= start), 0.0, 0.0])
     delay_s = float(law.switch_time_s) - start * 0.0025
     print(f"switched {delay_s * 1e3:.1f} ms after the step")
     assert law.disturbed and 0.0 <= delay_s <= 3.0 * 5.0 * NOISE_RAD_S / acceleration_rad_s2
@@ -116,7 +116,7 @@ def test_indi_continues_from_the_moments_sent(hex_x):
 
 
 def test_members_of_a_batch_switch_on_their_own(hex_x):
-    law, taus = fly(hex_x, 1200, shape=(2,), disturbance_rad_s2=lambda k: np.array(
+    law, _ = fly(hex_x, 1200, shape=(2,), disturbance_rad_s2=lambda k: np.array(
         [[0.0, 0.0, 0.0], [2.0 * (k >= 600), 0.0, 0.0]]))
     assert law.disturbed.tolist() == [False, True]
     assert math.isnan(law.switch_time_s[0]) and 1.5 <= law.switch_time_s[1] <= 1.6
