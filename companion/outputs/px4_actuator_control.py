@@ -96,6 +96,7 @@ class Px4ActuatorControl(MavlinkOutput):
         self.recorder: TrajectoryRecorder | None = None
         self.saturated = False
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # the loop replaces it with its own
+        self._flying: str | None = None  # the feedback law's own law flying, when it hands over (_announce_handover)
         self._highres = telemetry == "highres_imu"
         self.sample_message_id = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._highres
                                   else mavlink.MAVLINK_MSG_ID_ATTITUDE)
@@ -147,6 +148,7 @@ class Px4ActuatorControl(MavlinkOutput):
                 reference_t_s: float, target: tuple[int, int], adapt: bool = True) -> list[mavlink.MAVLink_message]:
         self._observe(msg)
         output = self.controller.step(x, r, adapt=adapt)
+        self._announce_handover(reference_t_s)
         commands = self._commands_for(output)
         if self._health is not None:
             self._step_health(t_s, x, commands * self.command_map.max_speed_squared)
@@ -162,6 +164,18 @@ class Px4ActuatorControl(MavlinkOutput):
             messages.append(mavlink.MAVLink_set_actuator_control_target_message(
                 time_usec, group, target[0], target[1], controls))
         return messages
+
+    def _announce_handover(self, reference_t_s: float) -> None:
+        """STATUSTEXT once when a feedback law that hands over mid-flight (``indi_on_demand``: PX4's loop, then
+        INDI) changes the law it flies; ``reference_t_s`` is the time since the first sample."""
+        feedback = self.controller.feedback
+        flying = getattr(getattr(feedback, "law", feedback), "flying", None)
+        if flying == self._flying:
+            return
+        if self._flying is not None and flying is not None:
+            self.events.append((mavlink.MAV_SEVERITY_NOTICE, f"companion: {flying} flies from {reference_t_s:.2f} s "
+                                f"on, after {self._flying}: a disturbance beyond the gyro noise"))
+        self._flying = flying
 
     def _step_health(self, t_s: float, x: np.ndarray, speed_squared: np.ndarray) -> None:
         """The interval from the last sample to this one; one that spans a dropped sample is not learnt."""

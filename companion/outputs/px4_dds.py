@@ -287,6 +287,7 @@ class Px4Dds(Px4ActuatorControl):
         else:
             self._rates[...] = self._attitude.rate_setpoint(q, q_d, yaw_rate)
         output = self.controller.step(x, self._rates, adapt=adapt, thrust_N=thrust * self._max_thrust_N)
+        self._announce_handover(reference_t_s)
         self._thrust_norm = thrust
         commands = self._commands_for(output)
         if self._health is not None:

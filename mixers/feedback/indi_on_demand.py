@@ -194,6 +194,11 @@ class IndiOnDemandFeedback:
         return self._disturbed
 
     @property
+    def flying(self) -> str:
+        """The law whose moment the last step sent: ``px4_rate``, or ``indi`` once every member has switched."""
+        return self.stiff.name if np.all(self._disturbed) else self.soft.name
+
+    @property
     def switch_time_s(self) -> np.ndarray:
         """When INDI took over (s from the first step; NaN while PX4's loop flies), shape ``shape``."""
         return np.where(self._switch_step >= 0, self._switch_step * self._dt, np.nan)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from companion.baselines import noise_case
 from companion.simulation import simulate
 from companion.trajectory import read_trajectory_csv
 from mixers.scenario import load_scenario
@@ -106,3 +107,15 @@ def test_csv_has_the_documented_columns(tmp_path, paper_run):
     assert_allclose(columns["x_2"], trajectory.x[:, 1], rtol=0, atol=0)  # repr() round-trips exactly
     assert_allclose(columns["u_6"], trajectory.u[:, 5], rtol=0, atol=0)
     assert not list(tmp_path.glob(".*.tmp")), "no temporary file left behind"
+
+
+def test_the_default_says_when_indi_takes_over():
+    """indi_on_demand flies PX4's loop through 1 deg/s of noise and hands over to INDI after the 5 s fault; the
+    live chain says so once (STATUSTEXT, here the summary's events)."""
+    trajectory = simulate(noise_case("hover_motor_fault", seed=1, noise=1.0, duration_s=6.0))
+    assert trajectory.chain is not None
+    handovers = [text for text in trajectory.chain["events"] if "flies from" in text]
+    assert len(handovers) == 1, trajectory.chain["events"]
+    words = handovers[0].split()
+    assert words[1:3] == ["indi", "flies"] and "after px4_rate" in handovers[0]
+    assert 5.0 < float(words[4]) < 5.3  # seconds since the first sample; measured 5.0x
