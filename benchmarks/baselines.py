@@ -44,7 +44,9 @@ FAULT_S = 5.0
 #: label -> (feedback (None: the scenario's default), allocator or None for the law's own, adaptation overrides,
 #: bandwidth-matched PX4 gains). The reference-model rows name their learning rule.
 CONTROLLERS: dict[str, tuple[str | None, str | None, dict[str, object], bool]] = {
-    "product (default): INDI + adaptive (10f), priority desaturation": (None, None, {"eta0": "auto"}, False),
+    "product (default): indi_on_demand + adaptive (10f), priority desaturation": (None, None, {"eta0": "auto"}, False),
+    "INDI + adaptive (10f): the default before indi_on_demand": ("indi", "adaptive",
+                                                                 {"eta0": "auto", "law": "filtered"}, False),
     "R0 reference model + pseudo-inverse (no integrator)": ("reference_model", "pseudo_inverse", {}, False),
     "reference model + adaptive (10w): the product before": ("reference_model", "adaptive",
                                                               {"eta0": "auto", "law": "windowed"}, False),

@@ -67,7 +67,11 @@ from .px4_rate import PX4_RATE_DEFAULTS, Px4RateFeedback, alpha_filter_coefficie
 __all__ = ["DETECTOR_DEFAULTS", "INDI_ON_DEMAND_DEFAULTS", "DetectorParameters", "IndiOnDemandFeedback",
            "detector_parameters"]
 
-#: The detector's parameters: cutoffs in Hz, thresholds in standard deviations, times in s.
+#: The detector's parameters: cutoffs in Hz, thresholds in standard deviations, times in s. The filtered
+#: differences of white noise are nearly white themselves (most of LP_a's output is ``a n(k)``), so each sample
+#: is a fresh look: at 5 sigmas a Gaussian sample crosses once in 1.7 million, about 2.5 times an hour at
+#: 400 Hz on three axes (measured on the rate plant at 1 deg/s: 0 of 12 20-s flights switched at 5, 2 of 12
+#: at 4.5; tests/mixers/feedback/test_indi_on_demand.py).
 DETECTOR_DEFAULTS: Mapping[str, float] = MappingProxyType({
     "DETECT_CUTOFF": 1.0,
     "DETECT_TRIM_CUTOFF": 0.1,
