@@ -486,7 +486,7 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
         raise ConfigError(str(exc)) from exc
     faults = tuple(_fault(item, f"scenario.faults[{i}]", l) for i, item in enumerate(s.sequence("faults", [])))
     allocation = _allocation(s.section("allocation", {}), model)
-    control = _controller(s.section("controller", {}), model)
+    control = _controller(s.section("controller", {}), model, frame)
     adaptation = _adaptation(s.section("adaptation", {}))
     if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
         raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
@@ -556,14 +556,14 @@ def _allocation(s: Section, model: str) -> Allocation:
     return allocation
 
 
-def _controller(s: Section, model: str) -> ControllerChoice:
+def _controller(s: Section, model: str, frame: Frame) -> ControllerChoice:
     named = s.string("feedback", None, choices=tuple(FEEDBACK_LAWS))
     feedback = named if named is not None else RIGID_BODY_FEEDBACK if model == "rigid_body" else DEFAULT_FEEDBACK
     raw = s.section("parameters", {})
     parameters = {key: raw.number(key) for key in list(raw.keys())}
     raw.finish()
     try:
-        check_parameters(feedback, parameters, "scenario.controller.parameters")
+        check_parameters(feedback, parameters, "scenario.controller.parameters", frame)
     except DesignError as exc:
         raise ConfigError(str(exc)) from exc
     shaping = s.boolean("shaping", True)

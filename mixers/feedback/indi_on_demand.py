@@ -61,11 +61,17 @@ from ..design import Design
 from ..errors import DesignError
 from ..geometry import Frame
 from .base import plant_prediction_error
-from .indi import INDI_DEFAULTS, IndiFeedback, indi_parameters
-from .px4_rate import PX4_RATE_DEFAULTS, Px4RateFeedback, alpha_filter_coefficient, px4_rate_parameters
+from .indi import INDI_DEFAULTS, IndiFeedback, IndiParameters, indi_parameters
+from .px4_rate import (
+    PX4_RATE_DEFAULTS,
+    Px4RateFeedback,
+    Px4RateParameters,
+    alpha_filter_coefficient,
+    px4_rate_parameters,
+)
 
 __all__ = ["DETECTOR_DEFAULTS", "INDI_ON_DEMAND_DEFAULTS", "DetectorParameters", "IndiOnDemandFeedback",
-           "detector_parameters"]
+           "check_indi_on_demand", "detector_parameters", "indi_on_demand"]
 
 #: The detector's parameters: cutoffs in Hz, thresholds in standard deviations, times in s. The filtered
 #: differences of white noise are nearly white themselves (most of LP_a's output is ``a n(k)``), so each sample
@@ -116,10 +122,10 @@ def detector_parameters(parameters: Mapping[str, float] | None = None) -> Detect
     """
     values = {name: float((parameters or {}).get(name, default)) for name, default in DETECTOR_DEFAULTS.items()}
     for name, value in values.items():
-        least = 0.0 if name == "DETECT_WARMUP" else math.nextafter(0.0, 1.0)
-        if not (math.isfinite(value) and value >= least):
+        zero_allowed = name == "DETECT_WARMUP"
+        if not (math.isfinite(value) and (value >= 0.0 if zero_allowed else value > 0.0)):
             raise DesignError(f"controller.parameters.{name}: expected a finite number "
-                              f"{'>= 0' if least == 0.0 else '> 0'}, found {value!r}")
+                              f"{'>= 0' if zero_allowed else '> 0'}, found {value!r}")
     if values["DETECT_TRIM_CUTOFF"] >= values["DETECT_CUTOFF"]:
         raise DesignError(f"controller.parameters.DETECT_TRIM_CUTOFF: expected below DETECT_CUTOFF "
                           f"({values['DETECT_CUTOFF']!r} Hz), found {values['DETECT_TRIM_CUTOFF']!r}")
@@ -283,15 +289,29 @@ class IndiOnDemandFeedback:
         self._switch_step[...] = -1
 
 
-def indi_on_demand(design: Design, frame: Frame, torque_units_Nm: np.ndarray, parameters: Mapping[str, float],
-                   shape: tuple[int, ...] = ()) -> IndiOnDemandFeedback:
-    """The law for ``frame`` with ``parameters`` (any of :data:`INDI_ON_DEMAND_DEFAULTS`' names) split between
-    PX4's loop, INDI and the detector; ``torque_units_Nm`` PX4's normalisation (3,)."""
+def check_indi_on_demand(parameters: Mapping[str, float], frame: Frame) -> tuple[
+        Px4RateParameters, IndiParameters, DetectorParameters]:
+    """``parameters`` (any of :data:`INDI_ON_DEMAND_DEFAULTS`' names) split between PX4's loop, INDI and the
+    detector, each checked.
+
+    Raises
+    ------
+    DesignError
+        An unknown name or a value one of the three does not take.
+    """
     unknown = sorted(set(parameters) - set(INDI_ON_DEMAND_DEFAULTS))
     if unknown:
         raise DesignError(f"controller.parameters.{unknown[0]}: not a parameter of indi_on_demand")
     px4 = {name: value for name, value in parameters.items() if name in PX4_RATE_DEFAULTS}
     indi = {name: value for name, value in parameters.items() if name in INDI_DEFAULTS}
-    soft = Px4RateFeedback(design, torque_units_Nm, px4_rate_parameters(px4), shape)
-    stiff = IndiFeedback(design, frame, indi_parameters(indi, frame), shape)
-    return IndiOnDemandFeedback(soft, stiff, design, detector_parameters(parameters), shape)
+    return px4_rate_parameters(px4), indi_parameters(indi, frame), detector_parameters(parameters)
+
+
+def indi_on_demand(design: Design, frame: Frame, torque_units_Nm: np.ndarray, parameters: Mapping[str, float],
+                   shape: tuple[int, ...] = ()) -> IndiOnDemandFeedback:
+    """The law for ``frame`` with ``parameters`` (:func:`check_indi_on_demand`); ``torque_units_Nm`` PX4's
+    normalisation (3,)."""
+    px4, indi, detector = check_indi_on_demand(parameters, frame)
+    soft = Px4RateFeedback(design, torque_units_Nm, px4, shape)
+    stiff = IndiFeedback(design, frame, indi, shape)
+    return IndiOnDemandFeedback(soft, stiff, design, detector, shape)

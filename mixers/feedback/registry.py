@@ -25,7 +25,7 @@ from ..geometry import Frame
 from .ardupilot_rate import ARDUPILOT_RATE_DEFAULTS, ArduPilotRateFeedback, ardupilot_rate_gains
 from .base import FeedbackLaw
 from .indi import INDI_DEFAULTS, IndiFeedback, indi_parameters
-from .indi_on_demand import INDI_ON_DEMAND_DEFAULTS, IndiOnDemandFeedback, indi_on_demand
+from .indi_on_demand import INDI_ON_DEMAND_DEFAULTS, IndiOnDemandFeedback, check_indi_on_demand, indi_on_demand
 from .px4_rate import PX4_RATE_DEFAULTS, Px4RateFeedback, px4_rate_parameters
 from .reference_model import ReferenceModelFeedback
 
@@ -48,14 +48,20 @@ class FeedbackRequest:
     shape: tuple[int, ...] = ()
 
 
+def _no_values(parameters: Mapping[str, float], frame: Frame) -> None:
+    """A law without parameters has no values to check."""
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class FeedbackEntry:
-    """A registered law: its factory, its parameters with their defaults (the names a scenario may set)
-    and the allocator its autopilot flies it with (used when a scenario names no ``allocation.allocator``)."""
+    """A registered law: its factory, its parameters with their defaults (the names a scenario may set),
+    the allocator its autopilot flies it with (used when a scenario names no ``allocation.allocator``) and the
+    check of its parameters' values for a frame (raises DesignError naming ``controller.parameters.NAME``)."""
 
     build: Callable[[FeedbackRequest], FeedbackLaw]
     defaults: Mapping[str, float]
     allocator: str
+    check_values: Callable[[Mapping[str, float], Frame], object] = _no_values
 
 
 def _reference_model(request: FeedbackRequest) -> FeedbackLaw:
@@ -86,24 +92,35 @@ def _indi_on_demand(request: FeedbackRequest) -> FeedbackLaw:
 FEEDBACK_LAWS: Mapping[str, FeedbackEntry] = MappingProxyType({
     ReferenceModelFeedback.name: FeedbackEntry(build=_reference_model, defaults=MappingProxyType({}),
                                                allocator="adaptive"),
-    Px4RateFeedback.name: FeedbackEntry(build=_px4_rate, defaults=PX4_RATE_DEFAULTS, allocator="px4"),
+    Px4RateFeedback.name: FeedbackEntry(build=_px4_rate, defaults=PX4_RATE_DEFAULTS, allocator="px4",
+                                        check_values=lambda parameters, frame: px4_rate_parameters(parameters)),
     ArduPilotRateFeedback.name: FeedbackEntry(build=_ardupilot_rate, defaults=ARDUPILOT_RATE_DEFAULTS,
-                                              allocator="ardupilot"),
-    IndiFeedback.name: FeedbackEntry(build=_indi, defaults=INDI_DEFAULTS, allocator="wls"),
+                                              allocator="ardupilot",
+                                              check_values=lambda parameters, frame: ardupilot_rate_gains(parameters)),
+    IndiFeedback.name: FeedbackEntry(build=_indi, defaults=INDI_DEFAULTS, allocator="wls",
+                                     check_values=indi_parameters),
     IndiOnDemandFeedback.name: FeedbackEntry(build=_indi_on_demand, defaults=INDI_ON_DEMAND_DEFAULTS,
-                                             allocator="wls"),
+                                             allocator="wls", check_values=check_indi_on_demand),
 })
 
 DEFAULT_FEEDBACK = ReferenceModelFeedback.name
 
 
-def check_parameters(name: str, parameters: Mapping[str, float], where: str = "controller.parameters") -> None:
-    """Refuse a parameter the law ``name`` does not have (the message lists the ones it has)."""
+def check_parameters(name: str, parameters: Mapping[str, float], where: str = "controller.parameters",
+                     frame: Frame | None = None) -> None:
+    """Refuse a parameter the law ``name`` does not have (the message lists the ones it has) and, given the
+    ``frame``, a value it does not take, before anything is built (a scenario file's errors name it)."""
     entry = _entry(name)
     for key in parameters:
         if key not in entry.defaults:
             known = ", ".join(entry.defaults) or "none"
             raise DesignError(f"{where}.{key}: not a parameter of feedback '{name}' (known: {known})")
+    if frame is None:
+        return
+    try:
+        entry.check_values(parameters, frame)
+    except DesignError as exc:  # the laws name their parameters controller.parameters.NAME
+        raise DesignError(str(exc).replace("controller.parameters.", f"{where}.", 1)) from None
 
 
 def build_feedback(name: str, request: FeedbackRequest) -> FeedbackLaw:

@@ -136,6 +136,24 @@ def test_bad_values_name_the_key(path, value, message):
         scenario_from_mapping(with_change(path, value))
 
 
+@pytest.mark.parametrize(("controller", "message"), [
+    ({"feedback": "indi", "parameters": {"STABILIZATION_INDI_FILT_CUTOFF": 0}},
+     "STABILIZATION_INDI_FILT_CUTOFF: expected a finite number > 0, found 0.0"),
+    ({"feedback": "indi_on_demand", "parameters": {"DETECT_SIGMAS": -1}},
+     "DETECT_SIGMAS: expected a finite number > 0, found -1.0"),
+    ({"feedback": "px4_rate", "parameters": {"MC_ROLLRATE_P": -1}},
+     "MC_ROLLRATE_P: expected a finite number >= 0, found -1.0"),
+    ({"feedback": "ardupilot_rate", "parameters": {"ATC_RAT_RLL_P": -1}},
+     "ATC_RAT_RLL_P: expected a finite number >= 0, found -1.0"),
+])
+def test_a_feedback_parameter_the_law_does_not_take_is_refused_when_the_file_loads(tmp_path, controller, message):
+    """Values are checked with the names, at load (they were only when the law was built, without the file)."""
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump({**with_change(("model",), "rigid_body"), "controller": controller}))
+    with pytest.raises(ConfigError, match=rf"^scenario file '{path}': scenario.controller.parameters.{message}$"):
+        load_scenario(path)
+
+
 def test_missing_scenario_lists_known():
     with pytest.raises(ConfigError, match=r"scenario 'nope': no such file and no such shipped scenario .*paper"):
         load_scenario("nope")
