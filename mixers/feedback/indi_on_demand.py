@@ -39,8 +39,8 @@ Guarantees: both laws step every period on the same rates, and INDI is told the 
 vehicle it had flown: at the switch it continues from the realised moment, without a jump from its state. The
 switch is one-way, so the command never chatters between the laws. What is not guaranteed: how often noise
 alone switches. The thresholds stand on white-noise statistics while the measured rates are filtered upstream;
-measured (docs/noise.md): no switch without a disturbance on the shipped hover scenarios at 0.5-2 deg/s, seeds
-listed there, and a switch within the warm-up outdoors. A false switch costs what INDI costs.
+measured (docs/noise.md): no switch without a disturbance on the three shipped hover scenarios at 0.5-2 deg/s,
+seeds 1-10 (90 runs of 35 s), and a switch at once outdoors. A false switch costs what INDI costs.
 
 Parameters: PX4's (:data:`~mixers.feedback.px4_rate.PX4_RATE_DEFAULTS`) and INDI's
 (:data:`~mixers.feedback.indi.INDI_DEFAULTS`) under their autopilot names, and the detector's
