@@ -103,8 +103,10 @@ DETERMINED_FRACTION = 1e-3
 #: Weight of the window's moment balance against its thrust rows (1: as much as all of them together).
 MOMENT_BALANCE_WEIGHT = 1.0
 #: Cost in the sparse prior of the centre of gravity's offset, per unit of arm, against a motor's departure
-#: from nominal per unit of lambda (module docstring; at 4 a 1 cm offset on the quadrotor read as motors again).
-CG_OFFSET_WEIGHT = 1.0
+#: from nominal per unit of lambda (module docstring). Chosen on 48 outdoor cases with the CG 1 cm off and a
+#: fault (42 within 0.05 at 1, 46 at 0.25; at 4 the quadrotor's offset read as its motors again) and checked
+#: on the sets it was not chosen on: no case got worse (docs/thrust_allocation.md).
+CG_OFFSET_WEIGHT = 0.25
 #: Unknowns after the l lambdas: the centre of gravity's offset along body x and y, as fractions of the arm.
 CG_UNKNOWNS = 2
 #: A sample joins the thrust fit only while the commanded thrust is at least this fraction of the weight:

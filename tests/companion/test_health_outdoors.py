@@ -34,10 +34,10 @@ def outdoor_estimate(name: str, motor: int, seed: int = 1) -> tuple[np.ndarray, 
 
 
 @pytest.mark.parametrize(("name", "motor", "seed", "measured"), [
-    *((("hover_motor_fault", m, 1, e) for m, e in zip(range(1, 7), (0.013, 0.014, 0.006, 0.007, 0.018, 0.014),
+    *((("hover_motor_fault", m, 1, e) for m, e in zip(range(1, 7), (0.009, 0.013, 0.007, 0.008, 0.017, 0.017),
                                                         strict=True))),
     ("hover_motor_fault_hex_x", 2, 1, 0.002),
-    ("hover_motor_fault_hex_x", 6, 1, 0.007),
+    ("hover_motor_fault_hex_x", 6, 1, 0.002),
     ("hover_motor_fault_quad_x", 1, 1, 0.001),
     ("hover_motor_fault", 3, 3, 0.009),  # the theta_hat learner beside the law read 0.062 here
     ("hover_motor_fault_quad_x", 3, 9, 0.003),  # 5 s exponential means of the thrust fit read 0.049 here
