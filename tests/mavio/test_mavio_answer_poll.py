@@ -203,8 +203,9 @@ def test_a_1_khz_stream_is_not_polled(runner) -> None:
     # Every sample arrives about 1 ms - latency after our answer, far outside 250 us: no spin.
     # A spin needs two samples in a row that arrive within 250 us of our answer, which a steady
     # stream gives only right after the receiver itself stalled for two periods (a loaded machine);
-    # an always-polling link would spin STREAM_SAMPLES times.
-    assert link.spins < STREAM_SAMPLES // 50
+    # an always-polling link would spin STREAM_SAMPLES times. The bound keeps a factor of 10 from that: a
+    # clean-clone CI run on the two-core machine measured 46 spins (2 %), over the earlier bound of 40.
+    assert link.spins < STREAM_SAMPLES // 10
 
 
 @pytest.mark.timeout(30)
