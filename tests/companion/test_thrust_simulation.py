@@ -37,6 +37,9 @@ def fly(scenario):
     return trajectory, run_summary(trajectory, scenario, controller)
 
 
+ABLATION_MOTORS = (1, 4)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["hover_motor_fault", "hover_motor_fault_hex_x"])
 @pytest.mark.parametrize("motor", range(1, 7))
@@ -47,12 +50,8 @@ def test_hover_with_a_motor_at_65_percent(name, motor):
     assert scenario.allocation.axes == "moments_and_thrust" and scenario.adaptation.eta0 == "auto"
     assert scenario.rate_hz == {"hover_motor_fault": 100.0, "hover_motor_fault_hex_x": 400.0}[name]
     _, thrust = fly(scenario)
-    _, paper = fly(configured(name, axes="moments", eta0=None, faults=faults, paper_feedback=True))
-    _, baseline = fly(configured(name, axes="moments", enabled=False, faults=faults, paper_feedback=True))
     print(f"{name} motor {motor}: thrust form tilt {thrust['max_tilt_deg']:.3f} deg, final "
-          f"{thrust['final_error_rad_s']:.3g} rad/s, EFF {np.round(thrust['effectiveness_estimate'], 4).tolist()}; "
-          f"paper form tilt {paper['max_tilt_deg']:.1f} deg, final {paper['final_error_rad_s']:.3g}; "
-          f"pseudo-inverse tilt {baseline['max_tilt_deg']:.1f} deg, final {baseline['final_error_rad_s']:.3g}")
+          f"{thrust['final_error_rad_s']:.3g} rad/s, EFF {np.round(thrust['effectiveness_estimate'], 4).tolist()}")
     # The rigid body's default (INDI, adaptive allocation, filtered law, priority desaturation), every motor:
     # measured tilt 0.406 deg on paper_hexacopter and 0.511-0.619 on hex_x, final ||e|| 4.0-5.2e-6 and
     # 5.8-8.1e-6 rad/s; bounds about 1.5 times the largest.
@@ -68,8 +67,16 @@ def test_hover_with_a_motor_at_65_percent(name, motor):
     assert int(np.argmin(estimate)) == motor - 1
     np.testing.assert_allclose(estimate, truth, rtol=0, atol=eff_atol)
     # Beside it, the paper's law (no integrator, the autopilot-bandwidth reference model) leaves the vehicle
-    # tilting (measured 30.4 deg on paper_hexacopter, 10.3-12.6 deg on hex_x), and its pseudo-inverse
-    # flips it (168-174 deg).
+    # tilting (measured 30.4 deg on paper_hexacopter, 10.3-12.6 deg on hex_x over every motor), and its
+    # pseudo-inverse flips it (168-174 deg). These two ablation rows are flown for a front and a rear motor
+    # only: on every motor they cost two thirds of this test's time (about 40 s of the suite) and moved by
+    # less than the bounds' margins from motor to motor.
+    if motor not in ABLATION_MOTORS:
+        return
+    _, paper = fly(configured(name, axes="moments", eta0=None, faults=faults, paper_feedback=True))
+    _, baseline = fly(configured(name, axes="moments", enabled=False, faults=faults, paper_feedback=True))
+    print(f"paper form tilt {paper['max_tilt_deg']:.1f} deg, final {paper['final_error_rad_s']:.3g}; "
+          f"pseudo-inverse tilt {baseline['max_tilt_deg']:.1f} deg, final {baseline['final_error_rad_s']:.3g}")
     assert paper["max_tilt_deg"] > {"hover_motor_fault": 20.0, "hover_motor_fault_hex_x": 7.0}[name]
     assert baseline["max_tilt_deg"] > 120.0
 
