@@ -37,7 +37,8 @@ trails. Without noise (sigma = 0) any departure switches: INDI is then the bette
 Guarantees: both laws step every period on the same rates, and INDI is told the moment sent
 (:meth:`~mixers.feedback.indi.IndiFeedback.sent`), so its filters, actuator model and increments are those of a
 vehicle it had flown: at the switch it continues from the realised moment, without a jump from its state. The
-switch is one-way, so the command never chatters between the laws. What is not guaranteed: how often noise
+switch is one-way, so the command never chatters between the laws (a return to PX4's loop once the fault is
+rejected flapped and cost tilt: docs/noise.md, "What was tried"). What is not guaranteed: how often noise
 alone switches. The thresholds stand on white-noise statistics while the measured rates are filtered upstream;
 measured (docs/noise.md): no switch without a disturbance on the three shipped hover scenarios at 0.5-2 deg/s,
 seeds 1-10 (90 runs of 35 s), and a switch at once outdoors. A false switch costs what INDI costs.
