@@ -63,7 +63,7 @@ def test_after_the_fault_the_default_tilts_at_most_half_as_much_as_px4(case) -> 
     assert not result["product"]["diverged"]
     tilt_px4, tilt_indi = ratios(result, TILT)
     print(case, f"tilt / PX4 {tilt_px4:.3f}, / INDI {tilt_indi:.3f}")
-    assert tilt_px4 <= 0.5  # grid (seeds 1-3, every motor): 0.07-0.30 outdoors and on hex_x and the quad
+    assert tilt_px4 <= 0.5  # grid (seeds 1-10, every motor): 0.07-0.36 outdoors and on hex_x and the quad
 
 
 @pytest.mark.parametrize("case", [pytest.param(HALF_PX4_TILT[0], marks=pytest.mark.xfail(
@@ -79,8 +79,8 @@ def test_after_the_fault_the_default_tilts_about_as_little_as_indi(case) -> None
 @pytest.mark.xfail(strict=True, reason="measured 0.67 (1.56 deg against PX4's matched gains' 2.33): with 1 deg/s of "
                                        "white noise and a rate loop only, the tilt is the random walk of the gyro "
                                        "noise that every rate loop integrates, 1.65-1.68 deg on these draws without "
-                                       "any fault; half of PX4's is below it (next test; grid: 9 of 60 cases above "
-                                       "0.5)")
+                                       "any fault; half of PX4's is below it (next test; grid, seeds 1-10: 11 of 60 "
+                                       "cases above 0.5, all on seeds 4 and 7)")
 def test_after_the_fault_half_px4s_tilt_at_1_deg_s_at_100_hz() -> None:
     assert ratios(flown("hover_motor_fault", 5, 4, "1"), TILT)[0] <= 0.5
 
@@ -105,16 +105,19 @@ def test_after_the_fault_rms_at_most_three_quarters_of_px4s_on_the_quad_at_1_deg
 
 
 @pytest.mark.xfail(strict=True, reason="measured: RMS 0.96-0.97 of the best PX4's on the paper's hexacopter outdoors "
-                                       "(0.76-0.82 on hex_x and the quad), 0.98-1.57 at 0.5-1 deg/s at 100 Hz: INDI's "
+                                       "(grid, seeds 1-10: 0.885-0.995; 0.728-0.864 on hex_x and the quad), "
+                                       "0.96-1.67 at 0.5-1 deg/s at 100 Hz: INDI's "
                                        "measured-acceleration term feeds the gyro noise to the motors; PX4's soft, "
                                        "filtered PID does not (docs/noise.md)")
 def test_after_the_fault_rms_at_most_three_quarters_of_px4s_outdoors() -> None:
     assert ratios(flown("hover_motor_fault", 2, 6, "outdoor_hover"), RMS)[0] <= 0.75
 
 
-@pytest.mark.xfail(strict=True, reason="measured 1.002 outdoors on hex_x (grid: 1.000-1.005 everywhere): the learnt "
-                                       "allocation adds nothing to INDI's RMS (INDI's increments already cancel the "
-                                       "lost motor; the allocation's gain is in tilt, EFF_i and the fall-back)")
+@pytest.mark.xfail(strict=True, reason="measured 1.002 outdoors on hex_x (grid, seeds 1-10: 0.986-1.069, at most 1 in "
+                                       "53 of 640 noisy cases): PX4's loop flies until the detector sees the fault, "
+                                       "and the learnt allocation adds nothing to INDI's RMS (INDI's increments "
+                                       "already cancel the lost motor; the allocation's gain is in tilt, EFF_i and "
+                                       "the fall-back)")
 def test_after_the_fault_rms_at_most_indis() -> None:
     assert ratios(flown("hover_motor_fault_hex_x", 3, 2, "outdoor_hover"), RMS)[1] <= 1.0
 
@@ -125,9 +128,9 @@ def test_at_2_deg_s_the_default_tilts_less_than_px4() -> None:
     assert ratios(result, TILT)[0] <= 1.0  # measured 0.090 (20 s); grid (35 s): 0.17-0.21 hex_x, 0.44-0.83 paper hex
 
 
-@pytest.mark.xfail(strict=True, reason="measured at 2 deg/s on the paper's hexacopter: RMS 1.68-1.73 of PX4's (grid), "
-                                       "1.14-1.17 on hex_x over 35 s (below 1 over the 15 s after the fault flown "
-                                       "here), 0.48 on the quad")
+@pytest.mark.xfail(strict=True, reason="measured at 2 deg/s on the paper's hexacopter: RMS 1.55-1.79 of PX4's (grid, "
+                                       "seeds 1-10), 1.08-1.25 on hex_x over 35 s (below 1 over the 15 s after "
+                                       "the fault flown here), 0.47-0.51 on the quad")
 def test_at_2_deg_s_rms_at_most_px4s() -> None:
     assert ratios(flown("hover_motor_fault", 2, 1, "2"), RMS)[0] <= 1.0
 
