@@ -49,9 +49,10 @@ from mixers.allocation.ardupilot_matrix import ardupilot_torque_units
 from mixers.allocation.noise_robust import auto_axis_gain, auto_noise_robustness
 from mixers.allocation.px4_mixer import px4_mix
 from mixers.fields import load_yaml_mapping
+from mixers.filters import prewarped_butterworth2
 from mixers.geometry import effectiveness_matrix, hover_speed_squared, load_frame
 from mixers.plants import RigidBodyPlant
-from mixers.plants.environment import butterworth_low_pass, environment_profile
+from mixers.plants.environment import environment_profile
 from mixers.scenario import Scenario, load_scenario, resolve_scenario_path, scenario_from_mapping
 from mixers.spectra import gyro_figures
 from mixers.virtual_inputs import thrust_inputs
@@ -760,7 +761,7 @@ def filter_lags() -> tuple[Any, ...]:
 
 
 def gain_at(cutoff_hz: float, sample_rate_hz: float, frequency_hz: float) -> float:
-    b, a = butterworth_low_pass(cutoff_hz, sample_rate_hz)
+    b, a = prewarped_butterworth2(cutoff_hz, sample_rate_hz)
     z = np.exp(-1j * 2 * math.pi * frequency_hz / sample_rate_hz * np.arange(3))
     return float(abs((b @ z) / (a @ z)))
 

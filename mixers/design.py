@@ -9,6 +9,7 @@ are spectral (2-norm), as in the paper.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -185,6 +186,10 @@ def check_learning_rate(eta0: float, eta0_max: float, *, override: bool = False)
         )
 
 
+#: Steps of the reference run held at once by :func:`reference_envelope` (bounds its memory for C references).
+_CHUNK_STEPS = 1024
+
+
 def reference_envelope(A_r: np.ndarray, B_r: np.ndarray, r: Iterable[np.ndarray],
                        x_r0: np.ndarray | None = None) -> tuple[float | np.ndarray, float | np.ndarray]:
     """``r* = max ||r(k)||`` and ``x_r* = max ||x_r(k)||`` along a reference run of (8).
@@ -202,10 +207,18 @@ def reference_envelope(A_r: np.ndarray, B_r: np.ndarray, r: Iterable[np.ndarray]
     x_r: np.ndarray | None = None if x_r0 is None else np.asarray(x_r0, dtype=float)
     r_star: float | np.ndarray = 0.0
     x_r_star: float | np.ndarray = 0.0 if x_r is None else np.linalg.norm(x_r, axis=-1)
-    for r_k in r:
-        x_r = (np.zeros(np.shape(r_k)) if x_r is None else x_r) @ A_r.T + r_k @ B_r.T
-        r_star = np.maximum(r_star, np.linalg.norm(r_k, axis=-1))
-        x_r_star = np.maximum(x_r_star, np.linalg.norm(x_r, axis=-1))
+    commands = iter(r)
+    # In chunks: the recursion steps one matrix product at a time, the norms and maxima once per chunk.
+    while len(chunk := np.array([np.array(r_k, dtype=float) for r_k in itertools.islice(commands, _CHUNK_STEPS)])):
+        forcing = chunk @ B_r.T
+        states = np.empty_like(forcing)
+        x = np.zeros(chunk.shape[1:]) if x_r is None else x_r
+        for k, force in enumerate(forcing):
+            x = x @ A_r.T + force
+            states[k] = x
+        x_r = x
+        r_star = np.maximum(r_star, np.linalg.norm(chunk, axis=-1).max(axis=0))
+        x_r_star = np.maximum(x_r_star, np.linalg.norm(states, axis=-1).max(axis=0))
     if np.ndim(r_star) == 0:
         return float(r_star), float(x_r_star)
     return np.asarray(r_star), np.asarray(x_r_star)

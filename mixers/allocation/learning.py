@@ -96,6 +96,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import DesignError
+from ..filters import biquad_response, prewarped_butterworth2
 from ..linalg import matvec
 from . import update_law
 from .noise_robust import NoiseRobustness
@@ -292,9 +293,7 @@ class ButterworthFilter:
     steady state on its first sample (per member); one instance per signal."""
 
     def __init__(self, cutoff_hz: float, rate_hz: float, shape: tuple[int, ...]) -> None:
-        import scipy.signal  # here, not at the top: its 0.4 s import is paid only when a filter is built
-
-        b, a = scipy.signal.butter(2, cutoff_hz / (0.5 * rate_hz))
+        b, a = prewarped_butterworth2(cutoff_hz, rate_hz)
         self._b, self._a = tuple(float(v) for v in b), tuple(float(v) for v in a)
         self._z0 = np.zeros(shape)
         self._z1 = np.zeros(shape)
@@ -333,17 +332,13 @@ class ButterworthFilter:
         """Steps after a start until what the start holds of its first sample stays within ``tolerance`` of it: the
         first k with ``|1 - s(j)| <= tolerance`` for every j >= k, s the step response (the start at steady state on
         x(0) gives ``x(0) + F(x - x(0))``, so an error in x(0) fades as ``1 - s(k)``)."""
-        import scipy.signal
-
-        step = scipy.signal.lfilter(self._b, self._a, np.ones(steps))
+        step = biquad_response(self._b, self._a, np.ones(steps))
         outside = np.flatnonzero(np.abs(1.0 - step) > tolerance)
         return 0 if outside.size == 0 else int(outside[-1]) + 1
 
     def noise_gain_of_differences(self, steps: int = 4096) -> float:
         """``||Delta f||_2``: the RMS output for white unit input differenced once (``n(k+1) - n(k)``)."""
-        import scipy.signal
-
-        impulse = scipy.signal.lfilter(self._b, self._a, np.r_[1.0, np.zeros(steps)])
+        impulse = biquad_response(self._b, self._a, np.r_[1.0, np.zeros(steps)])
         return float(math.sqrt(np.sum(np.diff(np.r_[0.0, impulse]) ** 2)))
 
 

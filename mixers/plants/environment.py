@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..filters import prewarped_butterworth2
 from ..geometry import Frame, hover_speed_squared
 
 #: Named environments a scenario's ``simulation.environment`` selects (docs/environment.md).
@@ -167,23 +168,6 @@ def cg_moment_matrix(cg_offset_m: np.ndarray, thrust_per_speed_squared: np.ndarr
     return np.outer([c[1], -c[0], 0.0], thrust_per_speed_squared)
 
 
-def butterworth_low_pass(cutoff_hz: float, sample_rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """2nd-order Butterworth low-pass ``(b, a)`` (``a[0] = 1``) as PX4's ``LowPassFilter2p``.
-
-    Bilinear transform pre-warped to the cutoff, ``w = tan(pi fc / fs)``:
-    ``b = w^2 [1, 2, 1] / c``, ``a = [1, 2 (w^2 - 1) / c, (1 - sqrt(2) w + w^2) / c]``,
-    ``c = 1 + sqrt(2) w + w^2``: unit gain at DC, exactly -3 dB and -90 deg at ``fc``.
-    """
-    if not 0.0 < cutoff_hz < 0.5 * sample_rate_hz:
-        raise ValueError(f"gyro_cutoff_hz: must be in (0, {0.5 * sample_rate_hz:g}) (half the physics rate), "
-                         f"found {cutoff_hz!r}")
-    w = math.tan(math.pi * cutoff_hz / sample_rate_hz)
-    c = 1.0 + math.sqrt(2.0) * w + w * w
-    b0 = w * w / c
-    a = np.array([1.0, 2.0 * (w * w - 1.0) / c, (1.0 - math.sqrt(2.0) * w + w * w) / c])
-    return np.array([b0, 2.0 * b0, b0]), a
-
-
 class NoiseStreams:
     """Samples of ``width`` per member and call, in each member's generator order: standard normal or,
     with ``uniform``, in [0, 1). Drawn in blocks of :data:`NOISE_BLOCK_STEPS` calls (a Generator fills
@@ -298,7 +282,8 @@ class RotorVibration:
 
 
 class GyroLowPass:
-    """:func:`butterworth_low_pass` on (C, n, 3) blocks of n raw samples, transposed direct form II.
+    """PX4's gyro low-pass (:func:`~mixers.filters.prewarped_butterworth2`) on (C, n, 3) blocks of n raw
+    samples, transposed direct form II.
 
     Per sample ``y = b0 x + s1``, ``s1 <- b1 x - a1 y + s2``, ``s2 <- b2 x - a2 y``; a block is linear in
     ``[s1, s2, x_1..x_n]``, so one (n + 2, n + 2) matrix (the recursion run on the unit vectors) gives
@@ -306,7 +291,7 @@ class GyroLowPass:
     """
 
     def __init__(self, cutoff_hz: float, sample_rate_hz: float, block: int, initial: np.ndarray) -> None:
-        (b0, b1, b2), (_, a1, a2) = butterworth_low_pass(cutoff_hz, sample_rate_hz)
+        (b0, b1, b2), (_, a1, a2) = prewarped_butterworth2(cutoff_hz, sample_rate_hz, "gyro_cutoff_hz")
         basis = np.eye(block + 2)
         s1, s2 = basis[0], basis[1]
         rows = []

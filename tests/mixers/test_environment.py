@@ -16,6 +16,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from companion.simulation import simulate
 from mixers.errors import ConfigError
 from mixers.fields import load_yaml_mapping
+from mixers.filters import prewarped_butterworth2
 from mixers.geometry import GRAVITY_M_S2, Rotor, effectiveness_matrix, hover_speed_squared, load_frame, thrust_vector
 from mixers.plants.environment import (
     NOISE_BLOCK_STEPS,
@@ -23,7 +24,6 @@ from mixers.plants.environment import (
     GyroLowPass,
     RotorVibration,
     Turbulence,
-    butterworth_low_pass,
     cg_moment_matrix,
     environment_profile,
     interpolate_at,
@@ -54,7 +54,7 @@ def test_butterworth_is_minus_3_db_and_a_quarter_period_late_at_the_cutoff():
     unit gain at DC, and a sine at fc through the filter blocks the plant runs comes out 1/sqrt(2) as large and
     1/(4 fc) = 6.25 ms late at 40 Hz (fit over 7 s: measured 1e-15 and 3e-18 s off)."""
     fs, fc = 1000.0, 40.0
-    b, a = butterworth_low_pass(fc, fs)
+    b, a = prewarped_butterworth2(fc, fs)
     h = response(b, a, fc, fs)
     assert abs(h) == pytest.approx(1.0 / math.sqrt(2.0), abs=1e-12)
     assert np.angle(h) == pytest.approx(-math.pi / 2.0, abs=1e-12)
@@ -71,8 +71,8 @@ def test_butterworth_is_minus_3_db_and_a_quarter_period_late_at_the_cutoff():
     assert math.hypot(s, c) == pytest.approx(1.0 / math.sqrt(2.0), abs=1e-9)
     lag_s = -math.atan2(c, s) / (2.0 * math.pi * fc)
     assert lag_s == pytest.approx(1.0 / (4.0 * fc), abs=1e-9)
-    with pytest.raises(ValueError, match="gyro_cutoff_hz"):
-        butterworth_low_pass(500.0, fs)
+    with pytest.raises(ValueError, match=r"^gyro_cutoff_hz: must be in"):
+        GyroLowPass(500.0, fs, block, np.zeros((1, 3)))
 
 
 def test_ou_torque_has_its_variance_and_correlation():
@@ -182,7 +182,7 @@ def test_rotor_vibration_aliases_at_the_control_rate(cutoff_hz):
         expected = amplitude * np.real(phasor * np.exp(1j * omega_h * t))
         assert_allclose(roll, expected, rtol=0, atol=1e-9 * amplitude)
         return
-    b, a = butterworth_low_pass(cutoff_hz, 1000.0)
+    b, a = prewarped_butterworth2(cutoff_hz, 1000.0)
     gain = response(b, a, rotor_hz, 1000.0)
     assert abs(gain) == pytest.approx(0.0933, abs=1e-4)
     expected = amplitude * np.real(gain * phasor * np.exp(1j * omega_h * t))
@@ -242,7 +242,7 @@ def test_raw_gyro_noise_through_the_low_pass_has_the_filter_s_noise_bandwidth(he
     sqrt(1.111 fc / (f / 2)) = 0.2981), within 5 standard
     errors (5 % for 5000 samples; measured at most 2.0 % off). Without the filter it is rho sqrt(f / 2) (1.1 %)."""
     rho = math.radians(0.02)
-    impulse = scipy.signal.lfilter(*butterworth_low_pass(40.0, 1000.0), np.eye(1, 2000)[0])
+    impulse = scipy.signal.lfilter(*prewarped_butterworth2(40.0, 1000.0), np.eye(1, 2000)[0])
     for cutoff_hz, bandwidth in ((40.0, math.sqrt(np.sum(impulse**2))), (0.0, 1.0)):
         plant = RigidBodyPlant(hex_x, control_period_s=0.01, seed=3,
                                environment=settings(gyro_noise_density_rad_s_rthz=rho, gyro_cutoff_hz=cutoff_hz))
