@@ -488,6 +488,9 @@ def scenario_from_mapping(mapping: dict, *, name: str = "scenario", base_dir: Pa
     allocation = _allocation(s.section("allocation", {}), model)
     control = _controller(s.section("controller", {}), model, frame)
     adaptation = _adaptation(s.section("adaptation", {}))
+    if not isinstance(adaptation.filter_hz, str) and adaptation.filter_hz >= 0.5 * rate_hz:
+        raise ConfigError(f"scenario.adaptation.filter_hz: must be below half of rate_hz ({0.5 * rate_hz:g} Hz), "
+                          f"found {adaptation.filter_hz!r}")
     if not adaptation.enabled and allocation.allocator not in (None, "pseudo_inverse"):
         raise ConfigError(f"scenario.allocation.allocator: {allocation.allocator!r} contradicts "
                           f"scenario.adaptation.enabled: false (which selects pseudo_inverse)")

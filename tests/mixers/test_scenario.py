@@ -9,7 +9,14 @@ import yaml
 from numpy.testing import assert_allclose
 
 from mixers.errors import ConfigError
-from mixers.scenario import Fault, FaultSchedule, load_scenario, scenario_from_mapping, shipped_scenarios
+from mixers.scenario import (
+    Fault,
+    FaultSchedule,
+    load_scenario,
+    resolve_scenario_path,
+    scenario_from_mapping,
+    shipped_scenarios,
+)
 
 PAPER = {
     "vehicle": "paper_hexacopter",
@@ -185,6 +192,20 @@ def test_adaptation_may_be_left_out():
         name = field.name
         assert np.array_equal(getattr(left_out.adaptation, name), getattr(given.adaptation, name)), name
     assert left_out.adaptation.enabled
+
+
+def test_a_learning_filter_above_half_the_rate_names_the_file_and_the_key(tmp_path):
+    """Refused when the scenario is read, not when its controller is built (where the file is not known)."""
+    data = yaml.safe_load(resolve_scenario_path("hover_motor_fault").read_text())
+    data["adaptation"]["filter_hz"] = 60
+    path = tmp_path / "fast_filter.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match=rf"^scenario file '{path}': scenario.adaptation.filter_hz: must be below "
+                                          r"half of rate_hz \(50 Hz\), found 60.0$"):
+        load_scenario(path)
+    data["adaptation"]["filter_hz"] = 49.5
+    path.write_text(yaml.safe_dump(data))
+    assert load_scenario(path).learning_rule().cutoff_hz == 49.5
 
 
 def test_bad_yaml_file(tmp_path):
