@@ -32,6 +32,12 @@ __all__ = ["BUTTERWORTH_Q", "Butterworth2LowPass", "biquad_response", "butterwor
 BUTTERWORTH_Q = 0.7071
 
 
+def _check_cutoff(cutoff_hz: float, nyquist_hz: float, field: str) -> None:
+    """Refuse a cutoff that is not a finite number in (0, Nyquist), naming ``field``."""
+    if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < nyquist_hz):
+        raise DesignError(f"{field}: expected a number in (0, {nyquist_hz:g}) Hz (below Nyquist), found {cutoff_hz!r}")
+
+
 def prewarped_butterworth2(cutoff_hz: float, sample_rate_hz: float,
                            field: str = "cutoff_hz") -> tuple[np.ndarray, np.ndarray]:
     """2nd-order Butterworth low-pass ``(b, a)`` (``a[0] = 1``) as PX4's ``LowPassFilter2p``.
@@ -49,9 +55,7 @@ def prewarped_butterworth2(cutoff_hz: float, sample_rate_hz: float,
     >>> round(float(b.sum() / a.sum()), 12)  # unit gain at DC
     1.0
     """
-    if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < 0.5 * sample_rate_hz):
-        raise DesignError(f"{field}: must be in (0, {0.5 * sample_rate_hz:g}) Hz (half the sample rate), "
-                          f"found {cutoff_hz!r}")
+    _check_cutoff(cutoff_hz, 0.5 * sample_rate_hz, field)
     w = math.tan(math.pi * cutoff_hz / sample_rate_hz)
     c = 1.0 + math.sqrt(2.0) * w + w * w
     b0 = w * w / c
@@ -85,9 +89,7 @@ def butterworth2_coefficients(cutoff_hz: float, dt_s: float) -> tuple[float, flo
     >>> round((b0 + b1 + b0) / (1.0 + a1 + a2), 12)  # unit gain at DC
     1.0
     """
-    if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < 0.5 / dt_s):
-        raise DesignError(f"cutoff_hz: expected a number in (0, {0.5 / dt_s:g}) Hz (below Nyquist), "
-                          f"found {cutoff_hz!r}")
+    _check_cutoff(cutoff_hz, 0.5 / dt_s, "cutoff_hz")
     K = math.pi * cutoff_hz * dt_s
     poly = K * K + K / BUTTERWORTH_Q + 1.0
     b0 = K * K / poly

@@ -71,7 +71,8 @@ def test_butterworth_is_minus_3_db_and_a_quarter_period_late_at_the_cutoff():
     assert math.hypot(s, c) == pytest.approx(1.0 / math.sqrt(2.0), abs=1e-9)
     lag_s = -math.atan2(c, s) / (2.0 * math.pi * fc)
     assert lag_s == pytest.approx(1.0 / (4.0 * fc), abs=1e-9)
-    with pytest.raises(ValueError, match=r"^gyro_cutoff_hz: must be in"):
+    with pytest.raises(ValueError,
+                       match=r"^gyro_cutoff_hz: expected a number in \(0, 500\) Hz \(below Nyquist\), found 500.0$"):
         GyroLowPass(500.0, fs, block, np.zeros((1, 3)))
 
 

@@ -59,7 +59,8 @@ def test_prewarped_coefficients_are_scipys_butterworth(cutoff_hz, rate_hz):
 
 @pytest.mark.parametrize("cutoff_hz", [0.0, -1.0, 50.0, 60.0, math.nan, math.inf])
 def test_prewarped_cutoff_outside_the_band_names_the_field(cutoff_hz):
-    with pytest.raises(DesignError, match=r"^filter_cutoff: must be in \(0, 50\) Hz"):
+    with pytest.raises(DesignError,
+                       match=r"^filter_cutoff: expected a number in \(0, 50\) Hz \(below Nyquist\), found "):
         prewarped_butterworth2(cutoff_hz, 100.0, "filter_cutoff")
 
 
