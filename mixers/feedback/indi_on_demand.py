@@ -34,6 +34,35 @@ gust's unmodelled acceleration ``A`` (rad/s^2) and crosses after about ``kappa_d
 whatever the cutoff; the tracking test catches what the prediction does not: a manoeuvre the soft loop
 trails. Without noise (sigma = 0) any departure switches: INDI is then the better law everywhere.
 
+Easing INDI once only noise is left (the quiet phase)
+-----------------------------------------------------
+INDI's noise is mostly its disturbance estimate: ``J wdot_f - tau_f`` with both filters at
+STABILIZATION_INDI_FILT_CUTOFF (``f_c``, 20 Hz) passes the differentiated gyro noise to the motors. Once the fault
+is rejected there is little left to estimate fast, so a second INDI with its synchronised filters at ``f_q`` =
+QUIET_CUTOFF steps beside the first, on the same rates and told the same moments sent, and the law sends::
+
+    tau_d = (1 - phi) tau_INDI(f_c) + phi tau_INDI(f_q)
+    P     = mean of (f - s)^2 over QUIET_TIME (a running mean first)
+    quiet = P < (QUIET_SIGMAS a sigma)^2 2 / (2 - a) and sigma >= QUIET_NOISE_FLOOR on every axis
+                                                (white noise alone: P = (a sigma)^2 2 / (2 - a))
+    phi  += dt / QUIET_RAMP        once quiet for QUIET_HOLD in a row
+    phi  -= 4 dt / QUIET_RAMP      while not (phi within [0, 1])
+    phi   = 0                      before the switch, at it, and whenever the tracking test fires (a manoeuvre)
+
+Both INDIs take the same moments into their actuator models, so each stays synchronised and holds the trim in
+its ``tau_f`` (both filters have unit gain at DC): the blend is an INDI whose disturbance estimate is the blend
+of the two estimates, and moving ``phi`` moves the command by ``phi`` times the difference of two estimates of
+the same disturbance, not by a jump of either law's state. ``P`` is the detector's own statistic averaged: it
+reads quiet when the slow part of the prediction error is as small as white noise of the measured ``sigma``
+makes it. In turbulence it never does and the law flies the stock INDI as before. Without noise ``sigma`` is the
+model's own mismatch, which the statistic cannot tell from noise (the paper's hexacopter read quiet 23 s after
+the fault and settled to 1.0e-5 rad/s instead of 5e-6): below QUIET_NOISE_FLOOR the law does not ease, so a
+noise-free simulation flies exactly as without the phase. A manoeuvre trails the eased law's estimate, so the
+tracking test hands it back to the stock INDI at once (noise-free square wave, before the floor: RMS 1.20 of
+INDI's without that, 1.00 with it). With white gyro
+noise it eases a few seconds after the fault and the RMS falls (docs/noise.md, "The quiet phase").
+QUIET_CUTOFF 0 switches the phase off.
+
 Guarantees: both laws step every period on the same rates, and INDI is told the moment sent
 (:meth:`~mixers.feedback.indi.IndiFeedback.sent`), so its filters, actuator model and increments are those of a
 vehicle it had flown: at the switch it continues from the realised moment, without a jump from its state. The
@@ -44,12 +73,14 @@ measured (docs/noise.md): no switch without a disturbance on the three shipped h
 seeds 1-10 (90 runs of 35 s), and a switch at once outdoors. A false switch costs what INDI costs.
 
 Parameters: PX4's (:data:`~mixers.feedback.px4_rate.PX4_RATE_DEFAULTS`) and INDI's
-(:data:`~mixers.feedback.indi.INDI_DEFAULTS`) under their autopilot names, and the detector's
-(:data:`DETECTOR_DEFAULTS`). Works for one vehicle or a batch (``shape`` leading axes, one switch per member).
+(:data:`~mixers.feedback.indi.INDI_DEFAULTS`) under their autopilot names, the detector's
+(:data:`DETECTOR_DEFAULTS`) and the quiet phase's (:data:`QUIET_DEFAULTS`). Works for one vehicle or a batch
+(``shape`` leading axes, one switch and one ``phi`` per member).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -71,8 +102,9 @@ from .px4_rate import (
     px4_rate_parameters,
 )
 
-__all__ = ["DETECTOR_DEFAULTS", "INDI_ON_DEMAND_DEFAULTS", "DetectorParameters", "IndiOnDemandFeedback",
-           "check_indi_on_demand", "detector_parameters", "indi_on_demand"]
+__all__ = ["DETECTOR_DEFAULTS", "INDI_ON_DEMAND_DEFAULTS", "QUIET_DEFAULTS", "DetectorParameters",
+           "IndiOnDemandFeedback", "QuietParameters", "check_indi_on_demand", "detector_parameters", "indi_on_demand",
+           "quiet_parameters"]
 
 #: The detector's parameters: cutoffs in Hz, thresholds in standard deviations, times in s. The filtered
 #: differences of white noise are nearly white themselves (most of LP_a's output is ``a n(k)``), so each sample
@@ -88,9 +120,27 @@ DETECTOR_DEFAULTS: Mapping[str, float] = MappingProxyType({
     "DETECT_NOISE_TIME": 3.0,
 })
 
+#: The quiet phase's parameters (module docstring): the eased INDI's synchronised-filter cutoff in Hz (0: no
+#: quiet phase), the noise test in white-noise standard deviations, its averaging time, the hold and the time
+#: to ease fully in s, and the least gyro noise (rad/s, 1 sigma per sample) it eases against: 5e-4 rad/s is
+#: 0.03 deg/s, the quietest real gyro's floor with the motors off (0.03-0.25 deg/s, docs/environment.md), so a
+#: noise-free simulation, whose sigma is the model's own mismatch, stays on the stock INDI. Chosen on 48 hover
+#: cases (seeds 1-2, motors 1-2) and checked on the 800 of the grid (docs/noise.md, "The quiet phase").
+QUIET_DEFAULTS: Mapping[str, float] = MappingProxyType({
+    "QUIET_CUTOFF": 3.0,
+    "QUIET_SIGMAS": 5.0,
+    "QUIET_TIME": 2.0,
+    "QUIET_HOLD": 1.0,
+    "QUIET_RAMP": 4.0,
+    "QUIET_NOISE_FLOOR": 5e-4,
+})
+
 #: Every parameter of the law, with its default.
 INDI_ON_DEMAND_DEFAULTS: Mapping[str, float] = MappingProxyType(
-    {**PX4_RATE_DEFAULTS, **INDI_DEFAULTS, **DETECTOR_DEFAULTS})
+    {**PX4_RATE_DEFAULTS, **INDI_DEFAULTS, **DETECTOR_DEFAULTS, **QUIET_DEFAULTS})
+
+#: The quiet phase eases back this many times faster than it eases in: a new disturbance gets the stiff INDI.
+_QUIET_RETURN_SPEEDUP = 4.0
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -135,6 +185,53 @@ def detector_parameters(parameters: Mapping[str, float] | None = None) -> Detect
                               warmup_s=values["DETECT_WARMUP"], noise_time_s=values["DETECT_NOISE_TIME"])
 
 
+@dataclass(frozen=True, kw_only=True, slots=True)
+class QuietParameters:
+    """The quiet phase's parameters (module docstring), SI.
+
+    Attributes
+    ----------
+    cutoff_hz : float      QUIET_CUTOFF, ``f_q`` (0: no quiet phase)
+    sigmas : float         QUIET_SIGMAS
+    time_s : float         QUIET_TIME
+    hold_s : float         QUIET_HOLD
+    ramp_s : float         QUIET_RAMP
+    noise_floor_rad_s : float  QUIET_NOISE_FLOOR
+    """
+
+    cutoff_hz: float
+    sigmas: float
+    time_s: float
+    hold_s: float
+    ramp_s: float
+    noise_floor_rad_s: float
+
+
+def quiet_parameters(parameters: Mapping[str, float] | None = None,
+                     stiff_cutoff_hz: float = INDI_DEFAULTS["STABILIZATION_INDI_FILT_CUTOFF"]) -> QuietParameters:
+    """:data:`QUIET_DEFAULTS` overridden by the ``QUIET_*`` entries of ``parameters``, checked.
+
+    Raises
+    ------
+    DesignError
+        A value that is not a finite number > 0 (>= 0 for QUIET_CUTOFF, QUIET_HOLD and QUIET_NOISE_FLOOR), or a
+        quiet cutoff not
+        below the stiff INDI's ``stiff_cutoff_hz``.
+    """
+    values = {name: float((parameters or {}).get(name, default)) for name, default in QUIET_DEFAULTS.items()}
+    for name, value in values.items():
+        zero_allowed = name in ("QUIET_CUTOFF", "QUIET_HOLD", "QUIET_NOISE_FLOOR")
+        if not (math.isfinite(value) and (value >= 0.0 if zero_allowed else value > 0.0)):
+            raise DesignError(f"controller.parameters.{name}: expected a finite number "
+                              f"{'>= 0' if zero_allowed else '> 0'}, found {value!r}")
+    if values["QUIET_CUTOFF"] >= stiff_cutoff_hz:
+        raise DesignError(f"controller.parameters.QUIET_CUTOFF: expected below STABILIZATION_INDI_FILT_CUTOFF "
+                          f"({stiff_cutoff_hz!r} Hz), found {values['QUIET_CUTOFF']!r}")
+    return QuietParameters(cutoff_hz=values["QUIET_CUTOFF"], sigmas=values["QUIET_SIGMAS"],
+                           time_s=values["QUIET_TIME"], hold_s=values["QUIET_HOLD"], ramp_s=values["QUIET_RAMP"],
+                           noise_floor_rad_s=values["QUIET_NOISE_FLOOR"])
+
+
 class IndiOnDemandFeedback:
     """PX4's rate loop until a disturbance, INDI after it (module docstring); tau_d in N m.
 
@@ -142,21 +239,25 @@ class IndiOnDemandFeedback:
     ----------
     soft : Px4RateFeedback
     stiff : IndiFeedback
-        Both built for ``design`` and ``shape``.
+    quiet : IndiFeedback or None
+        The eased INDI (its filters at QUIET_CUTOFF), ``None`` without a quiet phase; all built for ``design`` and
+        ``shape``.
     design : Design
         ``period_s`` and ``B = dt J^-1``.
     detector : DetectorParameters
+    easing : QuietParameters
     shape : tuple of int
         Leading member axes (``()`` for one vehicle).
     """
 
     name: ClassVar[str] = "indi_on_demand"
 
-    def __init__(self, soft: Px4RateFeedback, stiff: IndiFeedback, design: Design, detector: DetectorParameters,
-                 shape: tuple[int, ...] = ()) -> None:
+    def __init__(self, soft: Px4RateFeedback, stiff: IndiFeedback, quiet: IndiFeedback | None, design: Design,
+                 detector: DetectorParameters, easing: QuietParameters, shape: tuple[int, ...] = ()) -> None:
         dt = float(design.period_s)
         full = (*shape, 3)
-        self.soft, self.stiff, self.detector = soft, stiff, detector
+        self.soft, self.stiff, self.quiet, self.detector, self.easing = soft, stiff, quiet, detector, easing
+        self._laws = (soft, stiff) if quiet is None else (soft, stiff, quiet)
         self._B = design.B
         self._dt = dt
         a = alpha_filter_coefficient(dt, detector.cutoff_hz)
@@ -167,6 +268,17 @@ class IndiOnDemandFeedback:
         # thresholds per unit of sigma (module docstring)
         self._acceleration_per_sigma = detector.sigmas * a * math.sqrt(2.0 / (2.0 - a))
         self._tracking_per_sigma = detector.track_sigmas * math.sqrt(a / (2.0 - a))
+        # quiet phase: (f - s)^2 is quiet below (QUIET_SIGMAS a sqrt(2 / (2 - a)) sigma)^2
+        self._quiet_per_sigma_sq = (easing.sigmas * a) ** 2 * 2.0 / (2.0 - a)
+        self._quiet_weight = min(1.0, dt / easing.time_s)
+        self._hold_steps = math.ceil(easing.hold_s / dt - 1e-9)
+        self._ease_in = dt / easing.ramp_s
+        self._ease_out = _QUIET_RETURN_SPEEDUP * dt / easing.ramp_s
+        self._slow_power = np.zeros(full)
+        self._phi = np.zeros(shape)
+        self._step_phi = np.zeros(shape)
+        self._quiet_steps = np.zeros(shape, dtype=np.int64)
+        self._quiet_out = np.zeros(full)
         self._prediction = np.zeros(full)
         self._fast = np.zeros(full)
         self._slow = np.zeros(full)
@@ -210,20 +322,32 @@ class IndiOnDemandFeedback:
         return self.stiff.name if np.all(self._disturbed) else self.soft.name
 
     @property
+    def quiet_weight(self) -> np.ndarray:
+        """``phi``, the eased INDI's share of the moment (module docstring), shape ``shape``; a view."""
+        return self._phi
+
+    @property
     def switch_time_s(self) -> np.ndarray:
         """When INDI took over (s from the first step; NaN while PX4's loop flies), shape ``shape``."""
         return np.where(self._switch_step >= 0, self._switch_step * self._dt, np.nan)
 
     def step(self, x: np.ndarray, r: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """``tau_d(k)`` (N m) into ``out``: PX4's or, once disturbed, INDI's."""
+        """``tau_d(k)`` (N m) into ``out``: PX4's or, once disturbed, INDI's (eased by ``phi``)."""
         self.settle()
         if self._steps == 0:
             self._x_prev[...] = x
         self._detect(x, r)
         self.soft.step(x, r, self._soft_out)
         self.stiff.step(x, r, out)
+        if self.quiet is not None:
+            self.quiet.step(x, r, self._quiet_out)
+            self._quiet_out -= out
+            self._quiet_out *= self._phi[..., None]
+            out += self._quiet_out
         np.copyto(out, self._soft_out, where=~self._disturbed[..., None])
         self.stiff.sent(out)
+        if self.quiet is not None:
+            self.quiet.sent(out)
         self._x_now[...] = x
         self._tau[...] = out
         self._steps += 1
@@ -245,23 +369,44 @@ class IndiOnDemandFeedback:
         if self._steps < self._warmup_steps:
             return
         np.sqrt(self._noise_var, out=self._sigma)
+        trailing = np.any(np.abs(self._tracking) > self._tracking_per_sigma * self._sigma, axis=-1)
         loud = np.abs(self._fast - self._slow) > self._acceleration_per_sigma * self._sigma
-        loud |= np.abs(self._tracking) > self._tracking_per_sigma * self._sigma
-        switching = np.any(loud, axis=-1) & ~self._disturbed
+        switching = (np.any(loud, axis=-1) | trailing) & ~self._disturbed
         if np.any(switching):
             self._switch_step[switching] = self._steps
             self._disturbed |= switching
+        if self.quiet is not None:
+            self._ease(trailing | switching)
+
+    def _ease(self, startled: np.ndarray) -> None:
+        """The quiet phase's ``phi`` for this step (module docstring); ``startled``: the tracking test fired, or
+        the law switched to INDI at this step."""
+        np.subtract(self._fast, self._slow, out=self._work)
+        np.square(self._work, out=self._work)
+        self._work -= self._slow_power
+        self._work *= max(self._quiet_weight, 1.0 / (self._steps - self._warmup_steps + 1))  # a running mean first
+        self._slow_power += self._work
+        np.square(self._sigma, out=self._work)
+        self._work *= self._quiet_per_sigma_sq
+        quiet = np.all((self._slow_power < self._work) & (self._sigma >= self.easing.noise_floor_rad_s), axis=-1)
+        quiet &= ~startled
+        self._quiet_steps += 1
+        self._quiet_steps[~quiet] = 0
+        np.copyto(self._step_phi, np.where(self._quiet_steps > self._hold_steps, self._ease_in, -self._ease_out))
+        self._phi += self._step_phi
+        np.clip(self._phi, 0.0, 1.0, out=self._phi)
+        self._phi[startled | ~self._disturbed] = 0.0
 
     def observe(self, unallocated_Nm: np.ndarray) -> None:
-        self.soft.observe(unallocated_Nm)
-        self.stiff.observe(unallocated_Nm)
+        for law in self._laws:
+            law.observe(unallocated_Nm)
 
     def settle(self) -> None:
-        """Both laws settle; keep ``x(k)`` and the moment sent for the prediction error. Idempotent."""
+        """Every law settles; keep ``x(k)`` and the moment sent for the prediction error. Idempotent."""
         if self._settled:
             return
-        self.soft.settle()
-        self.stiff.settle()
+        for law in self._laws:
+            law.settle()
         self._x_prev[...] = self._x_now
         self._tau_prev[...] = self._tau
         self._settled = True
@@ -273,27 +418,29 @@ class IndiOnDemandFeedback:
     def resync(self, x: np.ndarray) -> None:
         """After a gap: both laws restart from ``x``; the detector's filters and the switch are kept."""
         self.settle()
-        self.soft.resync(x)
-        self.stiff.resync(x)
+        for law in self._laws:
+            law.resync(x)
         self._x_prev[...] = x
         self._x_now[...] = x
 
     def reset(self) -> None:
         self._settled = True
         self._steps = 0
-        self.soft.reset()
-        self.stiff.reset()
+        for law in self._laws:
+            law.reset()
         for array in (self._prediction, self._fast, self._slow, self._tracking, self._noise_var, self._sigma,
-                      self._soft_out, self._x_now, self._x_prev, self._tau, self._tau_prev):
+                      self._soft_out, self._x_now, self._x_prev, self._tau, self._tau_prev, self._slow_power,
+                      self._phi, self._quiet_out):
             array[...] = 0.0
         self._disturbed[...] = False
         self._switch_step[...] = -1
+        self._quiet_steps[...] = 0
 
 
 def check_indi_on_demand(parameters: Mapping[str, float], frame: Frame) -> tuple[
-        Px4RateParameters, IndiParameters, DetectorParameters]:
-    """``parameters`` (any of :data:`INDI_ON_DEMAND_DEFAULTS`' names) split between PX4's loop, INDI and the
-    detector, each checked.
+        Px4RateParameters, IndiParameters, DetectorParameters, QuietParameters]:
+    """``parameters`` (any of :data:`INDI_ON_DEMAND_DEFAULTS`' names) split between PX4's loop, INDI, the
+    detector and the quiet phase, each checked.
 
     Raises
     ------
@@ -305,14 +452,19 @@ def check_indi_on_demand(parameters: Mapping[str, float], frame: Frame) -> tuple
         raise DesignError(f"controller.parameters.{unknown[0]}: not a parameter of indi_on_demand")
     px4 = {name: value for name, value in parameters.items() if name in PX4_RATE_DEFAULTS}
     indi = {name: value for name, value in parameters.items() if name in INDI_DEFAULTS}
-    return px4_rate_parameters(px4), indi_parameters(indi, frame), detector_parameters(parameters)
+    stiff = indi_parameters(indi, frame)
+    return (px4_rate_parameters(px4), stiff, detector_parameters(parameters),
+            quiet_parameters(parameters, stiff.filter_cutoff_hz))
 
 
 def indi_on_demand(design: Design, frame: Frame, torque_units_Nm: np.ndarray, parameters: Mapping[str, float],
                    shape: tuple[int, ...] = ()) -> IndiOnDemandFeedback:
     """The law for ``frame`` with ``parameters`` (:func:`check_indi_on_demand`); ``torque_units_Nm`` PX4's
     normalisation (3,)."""
-    px4, indi, detector = check_indi_on_demand(parameters, frame)
+    px4, indi, detector, easing = check_indi_on_demand(parameters, frame)
     soft = Px4RateFeedback(design, torque_units_Nm, px4, shape)
     stiff = IndiFeedback(design, frame, indi, shape)
-    return IndiOnDemandFeedback(soft, stiff, design, detector, shape)
+    quiet = None
+    if easing.cutoff_hz > 0.0:
+        quiet = IndiFeedback(design, frame, dataclasses.replace(indi, filter_cutoff_hz=easing.cutoff_hz), shape)
+    return IndiOnDemandFeedback(soft, stiff, quiet, design, detector, easing, shape)
