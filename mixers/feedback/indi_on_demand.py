@@ -46,7 +46,7 @@ QUIET_CUTOFF steps beside the first, on the same rates and told the same moments
     quiet = P < (QUIET_SIGMAS a sigma)^2 2 / (2 - a) and sigma >= QUIET_NOISE_FLOOR on every axis
                                                 (white noise alone: P = (a sigma)^2 2 / (2 - a))
     phi  += dt / QUIET_RAMP        once quiet for QUIET_HOLD in a row
-    phi  -= 4 dt / QUIET_RAMP      while not (phi within [0, 1])
+    phi  -= 4 dt / QUIET_RAMP      otherwise (phi kept within [0, 1])
     phi   = 0                      before the switch, at it, and whenever the tracking test fires (a manoeuvre)
 
 Both INDIs take the same moments into their actuator models, so each stays synchronised and holds the trim in
@@ -59,9 +59,8 @@ model's own mismatch, which the statistic cannot tell from noise (the paper's he
 the fault and settled to 1.0e-5 rad/s instead of 5e-6): below QUIET_NOISE_FLOOR the law does not ease, so a
 noise-free simulation flies exactly as without the phase. A manoeuvre trails the eased law's estimate, so the
 tracking test hands it back to the stock INDI at once (noise-free square wave, before the floor: RMS 1.20 of
-INDI's without that, 1.00 with it). With white gyro
-noise it eases a few seconds after the fault and the RMS falls (docs/noise.md, "The quiet phase").
-QUIET_CUTOFF 0 switches the phase off.
+INDI's without that, 1.00 with it). With white gyro noise it eases a few seconds after the fault and the RMS
+falls (docs/noise.md, "The quiet phase"). QUIET_CUTOFF 0 switches the phase off.
 
 Guarantees: both laws step every period on the same rates, and INDI is told the moment sent
 (:meth:`~mixers.feedback.indi.IndiFeedback.sent`), so its filters, actuator model and increments are those of a
@@ -143,6 +142,25 @@ INDI_ON_DEMAND_DEFAULTS: Mapping[str, float] = MappingProxyType(
 _QUIET_RETURN_SPEEDUP = 4.0
 
 
+def _checked_values(defaults: Mapping[str, float], parameters: Mapping[str, float] | None,
+                    zero_allowed: tuple[str, ...]) -> dict[str, float]:
+    """``defaults`` overridden by the same names in ``parameters``, each a finite number > 0 (>= 0 for the
+    names in ``zero_allowed``).
+
+    Raises
+    ------
+    DesignError
+        A value that is not, named as ``controller.parameters.NAME``.
+    """
+    values = {name: float((parameters or {}).get(name, default)) for name, default in defaults.items()}
+    for name, value in values.items():
+        zero = name in zero_allowed
+        if not (math.isfinite(value) and (value >= 0.0 if zero else value > 0.0)):
+            raise DesignError(f"controller.parameters.{name}: expected a finite number "
+                              f"{'>= 0' if zero else '> 0'}, found {value!r}")
+    return values
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class DetectorParameters:
     """The disturbance detector's parameters (module docstring), SI.
@@ -171,12 +189,7 @@ def detector_parameters(parameters: Mapping[str, float] | None = None) -> Detect
     DesignError
         A value that is not a finite number > 0 (>= 0 for DETECT_WARMUP), or a trim cutoff not below the cutoff.
     """
-    values = {name: float((parameters or {}).get(name, default)) for name, default in DETECTOR_DEFAULTS.items()}
-    for name, value in values.items():
-        zero_allowed = name == "DETECT_WARMUP"
-        if not (math.isfinite(value) and (value >= 0.0 if zero_allowed else value > 0.0)):
-            raise DesignError(f"controller.parameters.{name}: expected a finite number "
-                              f"{'>= 0' if zero_allowed else '> 0'}, found {value!r}")
+    values = _checked_values(DETECTOR_DEFAULTS, parameters, zero_allowed=("DETECT_WARMUP",))
     if values["DETECT_TRIM_CUTOFF"] >= values["DETECT_CUTOFF"]:
         raise DesignError(f"controller.parameters.DETECT_TRIM_CUTOFF: expected below DETECT_CUTOFF "
                           f"({values['DETECT_CUTOFF']!r} Hz), found {values['DETECT_TRIM_CUTOFF']!r}")
@@ -215,15 +228,10 @@ def quiet_parameters(parameters: Mapping[str, float] | None = None,
     ------
     DesignError
         A value that is not a finite number > 0 (>= 0 for QUIET_CUTOFF, QUIET_HOLD and QUIET_NOISE_FLOOR), or a
-        quiet cutoff not
-        below the stiff INDI's ``stiff_cutoff_hz``.
+        quiet cutoff not below the stiff INDI's ``stiff_cutoff_hz``.
     """
-    values = {name: float((parameters or {}).get(name, default)) for name, default in QUIET_DEFAULTS.items()}
-    for name, value in values.items():
-        zero_allowed = name in ("QUIET_CUTOFF", "QUIET_HOLD", "QUIET_NOISE_FLOOR")
-        if not (math.isfinite(value) and (value >= 0.0 if zero_allowed else value > 0.0)):
-            raise DesignError(f"controller.parameters.{name}: expected a finite number "
-                              f"{'>= 0' if zero_allowed else '> 0'}, found {value!r}")
+    values = _checked_values(QUIET_DEFAULTS, parameters,
+                             zero_allowed=("QUIET_CUTOFF", "QUIET_HOLD", "QUIET_NOISE_FLOOR"))
     if values["QUIET_CUTOFF"] >= stiff_cutoff_hz:
         raise DesignError(f"controller.parameters.QUIET_CUTOFF: expected below STABILIZATION_INDI_FILT_CUTOFF "
                           f"({stiff_cutoff_hz!r} Hz), found {values['QUIET_CUTOFF']!r}")
@@ -276,7 +284,6 @@ class IndiOnDemandFeedback:
         self._ease_out = _QUIET_RETURN_SPEEDUP * dt / easing.ramp_s
         self._slow_power = np.zeros(full)
         self._phi = np.zeros(shape)
-        self._step_phi = np.zeros(shape)
         self._quiet_steps = np.zeros(shape, dtype=np.int64)
         self._quiet_out = np.zeros(full)
         self._prediction = np.zeros(full)
@@ -392,8 +399,7 @@ class IndiOnDemandFeedback:
         quiet &= ~startled
         self._quiet_steps += 1
         self._quiet_steps[~quiet] = 0
-        np.copyto(self._step_phi, np.where(self._quiet_steps > self._hold_steps, self._ease_in, -self._ease_out))
-        self._phi += self._step_phi
+        self._phi += np.where(self._quiet_steps > self._hold_steps, self._ease_in, -self._ease_out)
         np.clip(self._phi, 0.0, 1.0, out=self._phi)
         self._phi[startled | ~self._disturbed] = 0.0
 
