@@ -30,7 +30,7 @@ from mixers.controller import ControlOutput, RateController
 from mixers.design import Design
 from mixers.errors import ConfigError
 from mixers.estimation import effectiveness_from_theta
-from mixers.feedback.base import FeedbackLaw
+from mixers.feedback.base import FeedbackLaw, HandoverLaw, handover_law
 from mixers.geometry import Frame
 from mixers.health import HealthEstimator, health_effectiveness
 from mixers.safe_adaptation import default_theta_radius
@@ -97,6 +97,8 @@ class Px4ActuatorControl(MavlinkOutput):
         self.saturated = False
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # the loop replaces it with its own
         self._flying: str | None = None  # the feedback law's own law flying, when it hands over (_announce_handover)
+        self._handover_of: object = None  # the feedback whose handover_law is cached in _handover
+        self._handover: HandoverLaw | None = None
         self._highres = telemetry == "highres_imu"
         self.sample_message_id = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._highres
                                   else mavlink.MAVLINK_MSG_ID_ATTITUDE)
@@ -165,11 +167,19 @@ class Px4ActuatorControl(MavlinkOutput):
                 time_usec, group, target[0], target[1], controls))
         return messages
 
+    @property
+    def handover(self) -> HandoverLaw | None:
+        """The feedback law flying now when it hands over mid-flight (``indi_on_demand``), else None."""
+        feedback = self.controller.feedback
+        if feedback is not self._handover_of:  # a fall-back swaps it; the protocol check costs tens of us
+            self._handover_of, self._handover = feedback, handover_law(feedback)
+        return self._handover
+
     def _announce_handover(self, reference_t_s: float) -> None:
         """STATUSTEXT once when a feedback law that hands over mid-flight (``indi_on_demand``: PX4's loop, then
         INDI) changes the law it flies; ``reference_t_s`` is the time since the first sample."""
-        feedback = self.controller.feedback
-        flying = getattr(getattr(feedback, "law", feedback), "flying", None)
+        handover = self.handover
+        flying = None if handover is None else handover.flying
         if flying == self._flying:
             return
         if self._flying is not None and flying is not None:
@@ -260,7 +270,8 @@ class Px4ActuatorControl(MavlinkOutput):
 
     def health_messages(self, mav: mavlink.MAVLink, time_boot_ms: int,
                         effectiveness: np.ndarray | None = None) -> list[mavlink.MAVLink_message]:
-        """EFF_i, then THETA_i = the moment columns of row i (x, y, z)."""
+        """EFF_i, then THETA_i = the moment columns of row i (x, y, z); with a law that hands over
+        (``indi_on_demand``) INDI_ON (1 once INDI flies) and INDI_EASE (its quiet phase's ``phi``, 0..1)."""
         theta = self.theta_hat
         if effectiveness is None:
             effectiveness = self.effectiveness_estimate()
@@ -269,6 +280,11 @@ class Px4ActuatorControl(MavlinkOutput):
         usec = time_boot_ms * 1000
         messages += [mav.debug_vect_encode(f"THETA_{i + 1}".encode(), usec, *map(float, row[:AXES]))
                      for i, row in enumerate(theta)]
+        handover = self.handover
+        if handover is not None:
+            messages += [mav.named_value_float_encode(time_boot_ms, b"INDI_ON",
+                                                      float(not math.isnan(float(handover.switch_time_s)))),
+                         mav.named_value_float_encode(time_boot_ms, b"INDI_EASE", float(handover.quiet_weight))]
         return messages
 
 

@@ -73,6 +73,34 @@ class FeedbackLaw(Protocol):
         ...
 
 
+@runtime_checkable
+class HandoverLaw(Protocol):
+    """A feedback law that flies one law, then another, mid-flight (``indi_on_demand``): what it tells the
+    companion's telemetry of its state. Shapes as the law's members (``()`` for one vehicle)."""
+
+    @property
+    def flying(self) -> str:
+        """The name of the law whose moment the last step sent."""
+        ...
+
+    @property
+    def switch_time_s(self) -> np.ndarray:
+        """When the second law took over, s from the first step; NaN while the first flies."""
+        ...
+
+    @property
+    def quiet_weight(self) -> np.ndarray:
+        """The eased share of the second law's moment, 0..1 (0: the law as it took over)."""
+        ...
+
+
+def handover_law(feedback: object) -> HandoverLaw | None:
+    """``feedback``, or the law it shapes (:class:`~mixers.feedback.shaping.ShapedFeedback` ``.law``), when
+    that law hands over mid-flight; None otherwise."""
+    law = getattr(feedback, "law", feedback)
+    return law if isinstance(law, HandoverLaw) else None
+
+
 def plant_prediction_error(B: np.ndarray, x_prev: np.ndarray, x_now: np.ndarray, tau_prev: np.ndarray,
                            out: np.ndarray) -> np.ndarray:
     """``x(k+1) - x(k) - B tau_d(k)`` (..., n) into ``out``: the one-step prediction error of the rate

@@ -174,6 +174,23 @@ def test_health_messages_have_the_documented_names():
         msg.pack(loop.mav)  # every health message encodes
 
 
+def test_a_law_that_hands_over_reports_which_flies_and_its_quiet_weight():
+    """The rigid body's default (indi_on_demand) adds INDI_ON and INDI_EASE; noise-free, any departure hands
+    over to INDI once the detector's warm-up is over, with the quiet phase not eased."""
+    loop, vehicle = locked_loop("hover_motor_fault", telemetry="highres_imu")
+    g = 9.80665
+
+    def floats():
+        return {m.name: m.value for m in loop.health_messages(0) if m.get_type() == "NAMED_VALUE_FLOAT"}
+
+    loop.handle(highres(vehicle, 0, -g), 0.0)
+    assert floats()["INDI_ON"] == 0.0 and floats()["INDI_EASE"] == 0.0
+    for k in range(1, 20):
+        loop.handle(highres(vehicle, 10_000 * k, -g, p=0.01 * k), 0.01 * k)
+    assert floats()["INDI_ON"] == 1.0 and floats()["INDI_EASE"] == 0.0
+    assert any("indi flies from" in text for _, text in loop.events)
+
+
 def test_saturation_is_counted_and_commands_stay_in_range():
     loop, vehicle = locked_loop()
     [command] = loop.handle(vehicle.attitude(0, 30.0, -30.0, 30.0), 0.0)  # implausibly fast but below 2000 deg/s

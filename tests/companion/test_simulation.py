@@ -7,8 +7,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from companion.baselines import noise_case
-from companion.simulation import simulate
-from companion.trajectory import read_trajectory_csv
+from companion.simulation import offline_loop, simulate
+from companion.trajectory import read_trajectory_csv, run_summary
+from mixers.feedback.indi_on_demand import QUIET_DEFAULTS
 from mixers.scenario import load_scenario
 
 
@@ -119,3 +120,35 @@ def test_the_default_says_when_indi_takes_over():
     words = handovers[0].split()
     assert words[1:3] == ["indi", "flies"] and "after px4_rate" in handovers[0]
     assert 5.0 < float(words[4]) < 5.3  # seconds since the first sample; measured 5.0x
+
+
+def test_the_summary_and_the_telemetry_say_how_far_the_quiet_phase_eased_indi():
+    """After the 5 s fault at 1 deg/s, INDI flies and its quiet phase eases it (``phi`` to 1): simulate --json's
+    ``handover`` says when, and the live chain's health telemetry (INDI_ON, INDI_EASE) says where it is now."""
+    scenario = noise_case("hover_motor_fault", seed=1, noise=1.0)
+    loop = offline_loop(scenario)
+    trajectory = simulate(scenario, loop=loop)
+    handover = run_summary(trajectory, scenario, loop[1])["handover"]
+    [event] = [text for text in trajectory.chain["events"] if "flies from" in text]
+    assert handover["switch_at_s"] == pytest.approx(float(event.split()[4]), abs=0.005)  # the event's 2 decimals
+    phi = trajectory.quiet_weight
+    switch = round(handover["switch_at_s"] * scenario.rate_hz)
+    assert np.all(np.isnan(phi[:switch])) and not np.any(trajectory.handed_over[:switch])
+    assert np.all(trajectory.handed_over[switch:]) and np.all((phi[switch:] >= 0.0) & (phi[switch:] <= 1.0))
+    assert phi[switch] == 0.0  # the law as it took over
+    # phi rises no faster than dt / QUIET_RAMP once quiet for QUIET_HOLD: fully eased no sooner than both.
+    earliest_s = handover["switch_at_s"] + QUIET_DEFAULTS["QUIET_HOLD"] + QUIET_DEFAULTS["QUIET_RAMP"]
+    assert handover["fully_eased_at_s"] >= earliest_s - 1.0 / scenario.rate_hz
+    assert handover["fully_eased_at_s"] < scenario.duration_s  # measured: eased within the run
+    assert handover["quiet_weight_mean_after_switch"] == pytest.approx(float(np.mean(phi[switch:])), rel=1e-12)
+    assert handover["fully_eased_share_after_switch"] == pytest.approx(float(np.mean(phi[switch:] == 1.0)))
+    telemetry = {m.name: m.value for m in loop[0].health_messages(0) if m.get_type() == "NAMED_VALUE_FLOAT"}
+    assert telemetry["INDI_ON"] == 1.0
+    assert telemetry["INDI_EASE"] == pytest.approx(phi[-1], abs=1e-7)  # float32 on the wire
+    assert handover["quiet_weight_final"] == phi[-1]
+
+
+def test_a_law_that_never_hands_over_has_no_handover_report(paper_run):
+    scenario, design, trajectory = paper_run
+    assert trajectory.handed_over is None and trajectory.quiet_weight is None
+    assert "handover" not in run_summary(trajectory, scenario, scenario.controller(design))
