@@ -231,19 +231,38 @@ def with_envelope(design: Design, r_star: float, x_r_star: float) -> Design:
                                eta0_max=learning_rate_bound(design.M, m))
 
 
+#: Terms of :func:`worst_case_envelope`'s sum at most (a slow pole at a high rate needs many: -0.1 1/s at 400 Hz
+#: decays by 1e-12 only after 1.1e5 steps), and the terms computed at once.
+_ENVELOPE_TERMS = 100_000
+_ENVELOPE_BLOCK = 512
+
+
 def worst_case_envelope(A_r: np.ndarray, B_r: np.ndarray, r_star: float) -> float:
     """``x_r*`` for *any* command with ``||r(k)|| <= r*`` starting from rest.
 
-    ``||x_r(k)|| <= sum_j ||A_r^j B_r|| r*`` (the l1 norm of the impulse response),
-    for live operator commands whose trajectory is not known in advance.
+    ``||x_r(k)|| <= sum_j ||A_r^j B_r|| r*`` (the l1 norm of the impulse response, spectral norms),
+    for live operator commands whose trajectory is not known in advance. The sum stops at the first
+    term below 1e-12 of the sum so far, or after :data:`_ENVELOPE_TERMS` terms. Computed in blocks of
+    :data:`_ENVELOPE_BLOCK` terms, ``A_r^(i + b) B_r = A_r^b (A_r^i B_r)``, each block's spectral norms
+    in one batched SVD (a slow reference model at 400 Hz takes all 1e5 terms: 2 s one at a time).
     """
-    total, power = 0.0, np.eye(A_r.shape[0])
-    for _ in range(100_000):
-        term = float(np.linalg.norm(power @ B_r, 2))
-        total += term
-        if term < 1e-12 * total:
-            break
-        power = power @ A_r
+    n = A_r.shape[0]
+    head = np.empty((_ENVELOPE_BLOCK, n, B_r.shape[1]))  # A_r^i B_r for i < block
+    head[0] = B_r
+    for i in range(1, _ENVELOPE_BLOCK):
+        np.matmul(A_r, head[i - 1], out=head[i])
+    block_power = np.linalg.matrix_power(A_r, _ENVELOPE_BLOCK)
+    base = np.eye(n)  # A_r^(first term of the block)
+    total = 0.0
+    for first in range(0, _ENVELOPE_TERMS, _ENVELOPE_BLOCK):
+        count = min(_ENVELOPE_BLOCK, _ENVELOPE_TERMS - first)
+        terms = np.linalg.svd(base @ head[:count], compute_uv=False)[:, 0]
+        sums = total + np.cumsum(terms)
+        small = np.flatnonzero(terms < 1e-12 * sums)
+        if small.size:
+            return float(sums[small[0]]) * r_star
+        total = float(sums[-1])
+        base = base @ block_power
     return total * r_star
 
 
