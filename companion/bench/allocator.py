@@ -50,6 +50,8 @@ SIZES = ("3x6", "4x6", "4x8", "6x12")
 _BENCH_RATE_HZ = 250.0
 _ENVELOPE_RAD_S = 0.1
 _BATCHES = 7
+#: Calls per batch: the full run's and ``--quick``'s.
+_CALLS, _QUICK_CALLS = 20_000, 500
 
 
 def _with_thrust_row(frame_name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -174,16 +176,16 @@ def bench_health_estimate(calls: int) -> dict[str, float]:
 
 
 def run(quick: bool) -> dict[str, dict[str, float]]:
-    calls = 2_000 if quick else 20_000
+    calls = _QUICK_CALLS if quick else _CALLS
     return {size: bench_allocator(size, calls) for size in SIZES}
 
 
 def run_controllers(quick: bool) -> dict[str, dict[str, float]]:
     """:func:`bench_controller` for every registered feedback law."""
-    calls = 2_000 if quick else 20_000
+    calls = _QUICK_CALLS if quick else _CALLS
     return {name: bench_controller(name, calls) for name in FEEDBACK_LAWS}
 
 
 def run_health_estimate(quick: bool) -> dict[str, float]:
     """:func:`bench_health_estimate` with the controllers' number of calls."""
-    return bench_health_estimate(2_000 if quick else 20_000)
+    return bench_health_estimate(_QUICK_CALLS if quick else _CALLS)

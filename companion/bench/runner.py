@@ -33,8 +33,8 @@ none, taking turns (:func:`.latency.health_run`).
 ``answered + missed`` is the samples due an answer: every sample for the #139 rows (``health``'s
 ``on_``/``off_`` too), every 4th for ``ardupilot_lua_*`` (``ardupilot_lua_due``).
 
-``--quick`` runs 1.5 s per latency figure and 20 simulated seconds per throughput figure
-(about a minute in all); the full run 60 s and 120 s.
+``--quick`` runs 1.5 s per latency figure, 20 simulated seconds per throughput figure and batches of 500
+calls per step time (about 90 s in all); the full run 60 s, 120 s and 20 000 calls.
 """
 
 from __future__ import annotations

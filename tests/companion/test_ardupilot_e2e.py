@@ -161,6 +161,8 @@ def test_companion_killed_mid_flight_script_returns_to_nominal_and_vehicle_flies
         companion.wait(timeout=10)
         stdout, _ = stub.communicate(timeout=120)
         assert stub.returncode == 0
+        # The stub has flown to the end; on a loaded machine its last datagrams may still wait in the relay's socket.
+        relay.wait_for_time(duration_s - 0.05, timeout_s=10)
     finally:
         if stub is not None:
             processes.stop(stub)
