@@ -123,10 +123,13 @@ DETECTOR_DEFAULTS: Mapping[str, float] = MappingProxyType({
 #: quiet phase), the noise test in white-noise standard deviations, its averaging time, the hold and the time
 #: to ease fully in s, and the least gyro noise (rad/s, 1 sigma per sample) it eases against: 5e-4 rad/s is
 #: 0.03 deg/s, the quietest real gyro's floor with the motors off (0.03-0.25 deg/s, docs/environment.md), so a
-#: noise-free simulation, whose sigma is the model's own mismatch, stays on the stock INDI. Chosen on 48 hover
-#: cases (seeds 1-2, motors 1-2) and checked on the 800 of the grid (docs/noise.md, "The quiet phase").
+#: noise-free simulation, whose sigma is the model's own mismatch, stays on the stock INDI. The form was chosen on
+#: 48 hover cases (seeds 1-2, motors 1-2) with a 3 Hz cutoff; the cutoff then from 3, 2, 1.5, 1, 0.7 and 0.5 Hz on
+#: 138 cases with white noise (every motor; the paper's hexacopter seeds 1-3, hex X and the quadrotor seeds 1-2,
+#: the square wave seed 1): below 1.5 Hz the RMS fell little more and the tilt grew. Checked on the grid
+#: (docs/noise.md, "The quiet phase").
 QUIET_DEFAULTS: Mapping[str, float] = MappingProxyType({
-    "QUIET_CUTOFF": 3.0,
+    "QUIET_CUTOFF": 1.5,
     "QUIET_SIGMAS": 5.0,
     "QUIET_TIME": 2.0,
     "QUIET_HOLD": 1.0,

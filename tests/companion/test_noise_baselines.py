@@ -76,11 +76,11 @@ def test_after_the_fault_the_default_tilts_about_as_little_as_indi(case) -> None
     assert tilt_indi <= 1.1  # measured 1.068 (hex_x outdoors), 0.910 (the quad at 1 deg/s)
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.69 (1.60 deg against PX4's matched gains' 2.33): with 1 deg/s of "
+@pytest.mark.xfail(strict=True, reason="measured 0.76 (1.76 deg against PX4's matched gains' 2.33): with 1 deg/s of "
                                        "white noise and a rate loop only, the tilt is the random walk of the gyro "
                                        "noise that every rate loop integrates, 1.64-1.68 deg on these draws without "
-                                       "any fault; half of PX4's is below it (next test; grid, seeds 1-10: 11 of 60 "
-                                       "cases above 0.5, 0.51-0.85, on seeds 4, 5 and 7)")
+                                       "any fault; half of PX4's is below it (next test; grid, seeds 1-10: 10 of 60 "
+                                       "cases above 0.5, 0.50-0.94, on seeds 4-7)")
 def test_after_the_fault_half_px4s_tilt_at_1_deg_s_at_100_hz() -> None:
     assert ratios(flown("hover_motor_fault", 5, 4, "1"), TILT)[0] <= 0.5
 
@@ -94,20 +94,20 @@ def test_with_white_noise_the_tilt_is_the_random_walk_every_rate_loop_shares() -
     walk = [calm["product"]["max_tilt_deg"], *(calm["baselines"][name]["max_tilt_deg"] for name in BASELINES)]
     print("no-fault tilts", walk, "default with the fault", faulty["product"][TILT])
     assert max(walk) / min(walk) < 1.05  # measured 1.64-1.68 deg: the default, PX4 stock and matched, INDI
-    assert faulty["product"][TILT] / calm["product"]["max_tilt_deg"] < 1.1  # measured 1.60 / 1.64
+    assert faulty["product"][TILT] / calm["product"]["max_tilt_deg"] < 1.1  # measured 1.76 / 1.64 (1.60 at 3 Hz)
     assert 0.5 * float(best_px4(faulty["baselines"], TILT)[TILT]) < min(walk)  # measured 1.17 < 1.64
 
 
 def test_after_the_fault_rms_at_most_three_quarters_of_px4s_on_the_quad_at_1_deg_s() -> None:
     rms_px4, rms_indi = ratios(flown("hover_motor_fault_quad_x", 2, 3, "1"), RMS)
     assert rms_px4 <= 0.75  # measured 0.249 (20 s); grid on hex_x up to 1 deg/s (35 s): 0.23-0.57
-    assert rms_indi <= 1.02  # measured 1.011: PX4's loop flies the first 20-60 ms after the fault, until the switch,
+    assert rms_indi <= 1.02  # measured 1.010: PX4's loop flies the first 20-60 ms after the fault, until the switch,
     # and over these 15 s the quiet phase has barely begun
 
 
 @pytest.mark.xfail(strict=True, reason="measured: RMS 0.94 of the best PX4's on the paper's hexacopter outdoors "
                                        "(grid, seeds 1-10: 0.885-0.995; 0.728-0.864 on hex_x and the quad), "
-                                       "0.90-1.50 at 0.5-1 deg/s at 100 Hz: INDI's "
+                                       "0.76-1.21 at 0.5-1 deg/s at 100 Hz: INDI's "
                                        "measured-acceleration term feeds the gyro noise to the motors (less once "
                                        "the quiet phase eases it); PX4's soft, filtered PID does not (docs/noise.md)")
 def test_after_the_fault_rms_at_most_three_quarters_of_px4s_outdoors() -> None:
@@ -115,7 +115,7 @@ def test_after_the_fault_rms_at_most_three_quarters_of_px4s_outdoors() -> None:
 
 
 @pytest.mark.xfail(strict=True, reason="measured 1.002 outdoors on hex_x (grid, seeds 1-10: 1.001-1.006 outdoors; "
-                                       "with white noise the quiet phase wins, at most 1 in 447 of 480 cases): PX4's "
+                                       "with white noise the quiet phase wins, at most 1 in all 480 cases): PX4's "
                                        "loop flies until the detector sees the fault, turbulence keeps the stock "
                                        "INDI, and the learnt allocation adds nothing to its RMS (INDI's increments "
                                        "already cancel the lost motor; the allocation's gain is in tilt, EFF_i and "
@@ -127,12 +127,13 @@ def test_after_the_fault_rms_at_most_indis() -> None:
 def test_at_2_deg_s_the_default_tilts_less_than_px4() -> None:
     result = flown("hover_motor_fault_hex_x", 2, 8, "2")
     assert not result["product"]["diverged"]
-    assert ratios(result, TILT)[0] <= 1.0  # measured 0.130 (20 s); grid (35 s): 0.10-0.32 hex_x, 0.65 paper hex median
+    # Measured 0.201 (20 s; 0.130 with the quiet phase at 3 Hz); grid (35 s): 0.12-0.42 hex_x, 0.63 paper hex median.
+    assert ratios(result, TILT)[0] <= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="measured 1.53 at 2 deg/s on the paper's hexacopter (grid, seeds 1-10: "
-                                       "1.51-1.82 of PX4's RMS); hex_x within it in 59 of 60 grid cases (0.92 "
-                                       "median, 1.015 worst) and the quad in all 40 (0.42), since the quiet phase")
+@pytest.mark.xfail(strict=True, reason="measured 1.21 at 2 deg/s on the paper's hexacopter (grid, seeds 1-10: "
+                                       "1.19-1.34 of PX4's RMS; 1.51-1.82 before the quiet phase); hex_x within it in "
+                                       "all 60 grid cases (0.80 median, 0.911 worst) and the quad in all 40 (0.39)")
 def test_at_2_deg_s_rms_at_most_px4s() -> None:
     assert ratios(flown("hover_motor_fault", 2, 1, "2"), RMS)[0] <= 1.0
 
@@ -147,9 +148,10 @@ def test_square_wave_noise_free_rms_at_most_three_quarters_of_px4s() -> None:
     assert rms_indi <= 1.01  # measured 1.000; grid 1.000-1.002
 
 
-@pytest.mark.xfail(strict=True, reason="measured 0.950 of PX4's matched gains (140 s; 1.115 before the quiet phase; "
-                                       "grid over 200 s before it, every motor, seeds 1-10: 1.07-1.33 at 1 deg/s): at "
-                                       "100 Hz INDI's measured acceleration feeds the gyro noise to the motors")
+@pytest.mark.xfail(strict=True, reason="measured 0.798 of PX4's matched gains (140 s; 0.950 with the quiet phase at "
+                                       "3 Hz, 1.115 before it; grid over 200 s before it, every motor, seeds 1-10: "
+                                       "1.07-1.33 at 1 deg/s; 0.821 at 1.5 Hz on seed 1's six motors): at 100 Hz "
+                                       "INDI's measured acceleration feeds the gyro noise to the motors")
 def test_square_wave_at_1_deg_s_rms_at_most_three_quarters_of_px4s() -> None:
     assert ratios(flown("square_fault_rigid_body", 3, 1, "1"), RMS)[0] <= 0.75
 

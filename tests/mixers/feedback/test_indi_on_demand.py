@@ -145,7 +145,7 @@ def roll_fault(k):
 def test_quiet_parameters_default_and_are_checked(hex_x):
     p = quiet_parameters()
     assert (p.cutoff_hz, p.sigmas, p.time_s, p.hold_s, p.ramp_s, p.noise_floor_rad_s) == tuple(
-        QUIET_DEFAULTS.values()) == (3.0, 5.0, 2.0, 1.0, 4.0, 5e-4)
+        QUIET_DEFAULTS.values()) == (1.5, 5.0, 2.0, 1.0, 4.0, 5e-4)
     with pytest.raises(DesignError, match=r"^controller.parameters.QUIET_CUTOFF: expected below "
                                           r"STABILIZATION_INDI_FILT_CUTOFF \(20.0 Hz\), found 20.0$"):
         quiet_parameters({"QUIET_CUTOFF": 20.0})
@@ -154,10 +154,10 @@ def test_quiet_parameters_default_and_are_checked(hex_x):
         quiet_parameters({"QUIET_RAMP": 0.0})
     with pytest.raises(DesignError, match="QUIET_CUTOFF: expected below STABILIZATION_INDI_FILT_CUTOFF"):
         indi_on_demand(rate_design(hex_x), hex_x, px4_mix(hex_x).torque_units_Nm,
-                       {"STABILIZATION_INDI_FILT_CUTOFF": 2.0})
+                       {"STABILIZATION_INDI_FILT_CUTOFF": 1.0})
     off = indi_on_demand(rate_design(hex_x), hex_x, px4_mix(hex_x).torque_units_Nm, QUIET_OFF)
     assert off.quiet is None and indi_on_demand(rate_design(hex_x), hex_x, px4_mix(hex_x).torque_units_Nm,
-                                                {}).quiet.parameters.filter_cutoff_hz == 3.0
+                                                {}).quiet.parameters.filter_cutoff_hz == 1.5
 
 
 def test_after_a_fault_in_white_noise_it_eases_and_sends_less_noise(hex_x):
@@ -169,7 +169,7 @@ def test_after_a_fault_in_white_noise_it_eases_and_sends_less_noise(hex_x):
     last = slice(5600, None)
     noise, stock_noise = taus[last].std(axis=0), stock_taus[last].std(axis=0)
     print("moment std eased / stock", noise / stock_noise)
-    assert np.all(noise < 0.6 * stock_noise)  # measured 0.53, 0.48, 0.32 (roll, pitch, yaw)
+    assert np.all(noise < 0.6 * stock_noise)  # measured 0.52, 0.48, 0.31 (roll, pitch, yaw; 0.53, 0.48, 0.32 at 3 Hz)
     trim = hex_x.inertia_kg_m2[0, 0] * 4.0  # the moment that cancels the disturbance, N m
     assert_allclose(taus[last, 0].mean(), -trim, rtol=0.05)
     assert_allclose(stock_taus[last, 0].mean(), -trim, rtol=0.05)
