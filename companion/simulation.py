@@ -25,7 +25,7 @@ from mavio.codec import stamp_source
 from mixers.allocation.oracle import OracleAllocator
 from mixers.controller import RateController
 from mixers.design import Design
-from mixers.feedback.base import HandoverLaw, handover_law
+from mixers.feedback.base import handover_law
 from mixers.plants import RatePlant, make_plant
 from mixers.safe_adaptation import AdaptState
 from mixers.scenario import AXES, Scenario
@@ -113,10 +113,7 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
     command = np.zeros(l) if controller.inputs.speeds.value == "about_hover" else _hover(scenario)
     highres = chain is not None and chain.config.telemetry == "highres_imu"
     oracle = controller.allocator if isinstance(controller.allocator, OracleAllocator) else None
-    handed_over = np.zeros(steps, dtype=bool)
-    quiet_weight = np.full(steps, np.nan)
-    traced: object = None  # the feedback whose handover law is `handover` (a fall-back swaps it)
-    handover: HandoverLaw | None = None
+    quiet_weight = np.full(steps, np.nan)  # NaN while no law that hands over flies its second law
     hands_over = False  # some feedback flown was a law that hands over
     stuck_at_s = scenario.simulation.gyro_stuck_at_s
     reported = np.zeros(AXES)  # what the rate sensor says: frozen from gyro_stuck_at_s on
@@ -150,17 +147,14 @@ def simulate(scenario: Scenario, *, design: Design | None = None, controller: Ra
         u[k] = command
         saturated[k] = bool(output.saturated)
         theta[k] = controller.theta_hat
-        if controller.feedback is not traced:
-            traced, handover = controller.feedback, handover_law(controller.feedback)
-            hands_over |= handover is not None
+        handover = handover_law(controller.feedback)  # each step: a fall-back swaps the feedback
+        hands_over |= handover is not None
         if handover is not None and not math.isnan(float(handover.switch_time_s)):
-            handed_over[k] = True
             quiet_weight[k] = float(handover.quiet_weight)
         plant.step(u[k], effectiveness[k], output.speeds)
     return Trajectory(t_s=t_s, x=x, x_r=x_r, r=r, u=u, theta_hat=theta, effectiveness=effectiveness,
                       speeds=controller.inputs.speeds, specific_force_z_m_s2=specific_force, tilt_rad=tilt,
                       true_rates_rad_s=true_rates, saturated=saturated,
-                      handed_over=handed_over if hands_over else None,
                       quiet_weight=quiet_weight if hands_over else None,
                       chain=None if chain is None else _chain_summary(chain, steps / scenario.rate_hz))
 

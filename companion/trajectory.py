@@ -45,9 +45,9 @@ class Trajectory:
                         counters and events; None when the controller was stepped without it
     saturated : (N,) bool or None  the controller clipped (or could not allocate) some motor at step k
                         (:attr:`mixers.controller.ControlOutput.saturated`); None: not recorded
-    handed_over : (N,) bool or None  a feedback law that hands over mid-flight (``indi_on_demand``) flew its
-                        second law (INDI) at step k (:class:`mixers.feedback.base.HandoverLaw`); None: no such law
-    quiet_weight : (N,) or None  that law's quiet-phase weight ``phi`` at step k, 0..1 (NaN where another law flew)
+    quiet_weight : (N,) or None  a feedback law that hands over mid-flight (``indi_on_demand``,
+                        :class:`mixers.feedback.base.HandoverLaw`): its quiet-phase weight ``phi`` at step k, 0..1,
+                        NaN where its second law (INDI) did not fly; None: no such law
     """
 
     t_s: np.ndarray
@@ -63,8 +63,13 @@ class Trajectory:
     true_rates_rad_s: np.ndarray | None = None
     chain: dict[str, object] | None = None
     saturated: np.ndarray | None = None
-    handed_over: np.ndarray | None = None
     quiet_weight: np.ndarray | None = None
+
+    @property
+    def handed_over(self) -> np.ndarray | None:
+        """(N,) bool: the second law of a law that hands over flew at step k (``quiet_weight`` not NaN); None: no
+        such law."""
+        return None if self.quiet_weight is None else ~np.isnan(self.quiet_weight)
 
     @property
     def error_norm_rad_s(self) -> np.ndarray:
@@ -104,17 +109,17 @@ class Trajectory:
             summary["effectiveness_estimate"] = [float(v) for v in effectiveness_estimate]
         if self.tilt_rad is not None and np.all(np.isfinite(self.tilt_rad)):
             summary["max_tilt_deg"] = float(np.rad2deg(self.tilt_rad.max()))
-        if self.handed_over is not None and self.quiet_weight is not None:
-            summary["handover"] = self._handover_summary(self.handed_over, self.quiet_weight)
+        if self.quiet_weight is not None:
+            summary["handover"] = self._handover_summary(self.quiet_weight)
         summary["live_chain"] = self.chain if self.chain is not None else {
             "off": "the controller was stepped without the sample gate, the monitor and the projection radius"}
         return summary
 
-    def _handover_summary(self, handed_over: np.ndarray, quiet_weight: np.ndarray) -> dict[str, float | None]:
+    def _handover_summary(self, quiet_weight: np.ndarray) -> dict[str, float | None]:
         """When the second law took over (s; None: never), when its quiet phase first eased it fully
         (``phi`` = 1; None: never), and ``phi`` after the switch: at the end (None: the law no longer
         flies), the mean, and the share of those steps fully eased."""
-        after = np.flatnonzero(handed_over)
+        after = np.flatnonzero(~np.isnan(quiet_weight))
         if after.size == 0:
             return dict.fromkeys(("switch_at_s", "fully_eased_at_s", "quiet_weight_final",
                                   "quiet_weight_mean_after_switch", "fully_eased_share_after_switch"))

@@ -97,8 +97,6 @@ class Px4ActuatorControl(MavlinkOutput):
         self.saturated = False
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # the loop replaces it with its own
         self._flying: str | None = None  # the feedback law's own law flying, when it hands over (_announce_handover)
-        self._handover_of: object = None  # the feedback whose handover_law is cached in _handover
-        self._handover: HandoverLaw | None = None
         self._highres = telemetry == "highres_imu"
         self.sample_message_id = (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU if self._highres
                                   else mavlink.MAVLINK_MSG_ID_ATTITUDE)
@@ -170,10 +168,7 @@ class Px4ActuatorControl(MavlinkOutput):
     @property
     def handover(self) -> HandoverLaw | None:
         """The feedback law flying now when it hands over mid-flight (``indi_on_demand``), else None."""
-        feedback = self.controller.feedback
-        if feedback is not self._handover_of:  # a fall-back swaps it; the protocol check costs tens of us
-            self._handover_of, self._handover = feedback, handover_law(feedback)
-        return self._handover
+        return handover_law(self.controller.feedback)  # looked up each time: a fall-back swaps the feedback
 
     def _announce_handover(self, reference_t_s: float) -> None:
         """STATUSTEXT once when a feedback law that hands over mid-flight (``indi_on_demand``: PX4's loop, then

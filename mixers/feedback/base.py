@@ -12,7 +12,7 @@ as arrays of shape (C, n) through the same code as one scenario with shape (n,)
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol, runtime_checkable
+from typing import ClassVar, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -73,7 +73,6 @@ class FeedbackLaw(Protocol):
         ...
 
 
-@runtime_checkable
 class HandoverLaw(Protocol):
     """A feedback law that flies one law, then another, mid-flight (``indi_on_demand``): what it tells the
     companion's telemetry of its state. Shapes as the law's members (``()`` for one vehicle)."""
@@ -94,11 +93,17 @@ class HandoverLaw(Protocol):
         ...
 
 
+#: The members of :class:`HandoverLaw`, looked up on the class: cheap enough for every control step (a
+#: runtime-checkable protocol's ``isinstance`` took tens of microseconds).
+_HANDOVER_MEMBERS = ("flying", "switch_time_s", "quiet_weight")
+
+
 def handover_law(feedback: object) -> HandoverLaw | None:
     """``feedback``, or the law it shapes (:class:`~mixers.feedback.shaping.ShapedFeedback` ``.law``), when
     that law hands over mid-flight; None otherwise."""
     law = getattr(feedback, "law", feedback)
-    return law if isinstance(law, HandoverLaw) else None
+    kind = type(law)
+    return cast(HandoverLaw, law) if all(hasattr(kind, name) for name in _HANDOVER_MEMBERS) else None
 
 
 def plant_prediction_error(B: np.ndarray, x_prev: np.ndarray, x_now: np.ndarray, tau_prev: np.ndarray,
