@@ -16,13 +16,14 @@ never to clip, so the adaptive step adapts every time. ``adaptive_peak_alloc_byt
 peak of traced memory over 1000 adaptive steps: the temporaries one step makes.
 
 Feedback laws (:func:`bench_controller`): one :meth:`RateController.step` of each law of
-:data:`mixers.feedback.FEEDBACK_LAWS` with the allocator a scenario naming only that law flies
-(``reference_model`` + ``adaptive``, ``px4_rate`` + ``px4``, ``ardupilot_rate`` + ``ardupilot``,
-``indi`` + ``wls``), built as :meth:`mixers.scenario.Scenario.controller` builds it for
-``scenarios/hover_motor_fault_hex_x.yaml`` (hex X, 400 Hz, moments and thrust, the motor limits),
-the rates a 2 Hz oscillation about a zero command, within authority, so that every filter and
-integrator works without winding up (no plant answers);
-``peak_alloc_bytes`` as above.
+:data:`mixers.feedback.FEEDBACK_LAWS`, twice: with its autopilot's own allocator (``step_us``:
+``reference_model`` + ``adaptive``, ``px4_rate`` + ``px4``, ``ardupilot_rate`` + ``ardupilot``, ``indi`` + ``wls``),
+the baseline's cost, and with the product's adaptive allocation and its default learning rule, the filtered law
+(10f) (``adaptive_step_us``), what a scenario naming only that law flies. Both are built as
+:meth:`mixers.scenario.Scenario.controller` builds them for ``scenarios/hover_motor_fault_hex_x.yaml`` (hex X,
+400 Hz, moments and thrust, the motor limits), the rates a 2 Hz oscillation about a zero command, within authority,
+so that every filter and integrator works without winding up (no plant answers); ``peak_alloc_bytes`` and
+``adaptive_peak_alloc_bytes`` as above.
 
 Health estimate (:func:`bench_health_estimate`): one :meth:`mixers.health.HealthEstimator.step` with a
 measured thrust, what the ``moments_and_thrust`` outputs add per sample beside the controller step for
@@ -140,13 +141,18 @@ def _figures(step: Callable[[], object], calls: int) -> dict[str, float]:
     return {"step_us": median_call_us(step, calls), "peak_alloc_bytes": float(peak_traced_bytes(step, 1000))}
 
 
-def bench_controller(feedback: str, calls: int) -> dict[str, float]:
-    """``{step_us, peak_alloc_bytes}`` of one step of ``feedback`` with its own allocator (module docstring)."""
+def law_controller(feedback: str, allocator: str) -> RateController:
+    """The controller :func:`bench_controller` times: ``feedback`` behind ``allocator`` on the hex X hover scenario."""
     base = load_scenario("hover_motor_fault_hex_x")
     scenario = dataclasses.replace(base, control=ControllerChoice(feedback=feedback),
-                                   allocation=dataclasses.replace(base.allocation, allocator=None))
-    controller = scenario.controller(scenario.design())
-    x = _oscillating_rates(scenario.rate_hz)  # about the hover command
+                                   allocation=dataclasses.replace(base.allocation, allocator=allocator))
+    return scenario.controller(scenario.design())
+
+
+def _law_step(feedback: str, allocator: str, calls: int) -> dict[str, float]:
+    """``{step_us, peak_alloc_bytes}`` of one step of ``feedback`` behind ``allocator`` (module docstring)."""
+    controller = law_controller(feedback, allocator)
+    x = _oscillating_rates(round(1.0 / controller.design.period_s))  # about the hover command
     r = np.zeros(3)
     k = [0]
 
@@ -155,6 +161,16 @@ def bench_controller(feedback: str, calls: int) -> dict[str, float]:
         controller.step(x[k[0]], r)
 
     return _figures(step, calls)
+
+
+def bench_controller(feedback: str, calls: int) -> dict[str, float]:
+    """``{step_us, peak_alloc_bytes}`` of one step of ``feedback`` with its autopilot's allocator and
+    ``{adaptive_step_us, adaptive_peak_alloc_bytes}`` with the adaptive allocation (module docstring); a law whose
+    own allocator is the adaptive one is timed once."""
+    own = FEEDBACK_LAWS[feedback].allocator
+    row = _law_step(feedback, own, calls)
+    adaptive = row if own == "adaptive" else _law_step(feedback, "adaptive", calls)
+    return {**row, **{f"adaptive_{key}": value for key, value in adaptive.items()}}
 
 
 def bench_health_estimate(calls: int) -> dict[str, float]:

@@ -185,6 +185,9 @@ def format_table(results: dict[str, Any]) -> str:
     for name, row in results["controller"].items():
         lines.append(f"  {name:<40s} {FEEDBACK_LAWS[name].allocator:>10s} {row['step_us']:6.1f} "
                      f"{row['peak_alloc_bytes']:15.0f}")
+        if FEEDBACK_LAWS[name].allocator != "adaptive":
+            lines.append(f"  {name:<40s} {'adaptive':>10s} {row['adaptive_step_us']:6.1f} "
+                         f"{row['adaptive_peak_alloc_bytes']:15.0f}")
     row = results["health_estimate"]
     lines.append(f"  {'health estimate (EFF_i, per sample)':<40s} {'-':>10s} {row['step_us']:6.1f} "
                  f"{row['peak_alloc_bytes']:15.0f}")

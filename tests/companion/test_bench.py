@@ -25,19 +25,22 @@ from pymavlink.dialects.v20 import ardupilotmega as ardupilot_mavlink
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.bench import latency
-from companion.bench.allocator import bench_controller, bench_health_estimate
+from companion.bench.allocator import bench_controller, bench_health_estimate, law_controller
 from companion.bench.ardupilot_side import FakeArdupilot, table_refusal
 from companion.bench.peers import FakeAutopilot, due_and_missed, percentile_us, reply_time_usec
 from companion.bench.runner import format_table
 from companion.bridge.ardupilot.install import install_script
 from companion.outputs.ardupilot_lua import TABLE_EVERY_SAMPLES, table_payload
+from mixers.allocation import AdaptiveAllocator, ArduPilotMatrixAllocator, Px4Allocator, WlsAllocator
 from mixers.ardupilot import nominal_factor_table
 from mixers.feedback import FEEDBACK_LAWS
 from mixers.scenario import load_scenario
 
 ALLOCATOR_SIZES = ("3x6", "4x6", "4x8", "6x12")
 ALLOCATOR_KEYS = ("adaptive_us", "pinv_us", "floor_us")
-CONTROLLER_KEYS = ("step_us", "peak_alloc_bytes")
+STEP_KEYS = ("step_us", "peak_alloc_bytes")
+#: A feedback law's row: with its autopilot's allocator, and with the adaptive allocation.
+CONTROLLER_KEYS = (*STEP_KEYS, "adaptive_step_us", "adaptive_peak_alloc_bytes")
 RATES = ("100", "250", "1000")
 LOOP_KEYS = ("p50_us", "p99_us", "max_us", "missed", "cpu_percent", "echo_p50_us", "echo_p99_us",
              "echo_cpu_percent", "mavsdk_p50_us", "mavsdk_p99_us", "mavsdk_cpu_percent")
@@ -405,7 +408,8 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
                        f"{what}_max_us": 10.0 * p50_us,
                        f"{what}_missed": 0, f"{what}_cpu_percent": cpu_percent})
     return {"allocator": {"3x6": {"adaptive_us": 6.1, "pinv_us": 3.2, "floor_us": 0.7}},
-            "controller": {"px4_rate": {"step_us": 27.0, "peak_alloc_bytes": 1928.0}},
+            "controller": {"px4_rate": {"step_us": 27.0, "peak_alloc_bytes": 1928.0, "adaptive_step_us": 93.5,
+                                        "adaptive_peak_alloc_bytes": 2520.0}},
             "health_estimate": {"step_us": 61.5, "peak_alloc_bytes": 5120.0}, "loop": {"1000": row},
             "health": {"400": health},
             "sim": dict.fromkeys((*SIM_KEYS, "rigid_body_lockstep_echo_x_realtime"), 50.0),
@@ -416,6 +420,7 @@ def results_with_1khz(ours: tuple[float, float], echo: tuple[float, float], mavs
 def test_table_prints_the_added_figures_and_the_ratios_the_targets_compare() -> None:
     table = format_table(results_with_1khz(ours=(68.0, 5.07), echo=(59.8, 3.40), mavsdk=(132.6, 10.87)))
     assert "  px4_rate" in table and "px4   27.0            1928" in table  # the law, its allocator, step, bytes
+    assert "adaptive   93.5            2520" in table  # and behind the adaptive allocation
     assert "  health estimate (EFF_i, per sample)               -   61.5            5120" in table
     assert "    health at 50 Hz                    68      102      136      680       0   5.1" in table
     assert "    p99 added by health: 3.5 us" in table
@@ -448,9 +453,20 @@ def test_controller_step_of_every_feedback_law_has_its_figures(name: str) -> Non
     assert all(isinstance(value, float) and math.isfinite(value) and value > 0.0 for value in row.values())
 
 
+#: The allocator class each law's baseline row is timed behind (docs/baselines.md, the registry's pairs).
+OWN_ALLOCATOR = {"reference_model": AdaptiveAllocator, "px4_rate": Px4Allocator,
+                 "ardupilot_rate": ArduPilotMatrixAllocator, "indi": WlsAllocator, "indi_on_demand": WlsAllocator}
+
+
+@pytest.mark.parametrize("name", list(FEEDBACK_LAWS))
+def test_each_law_is_timed_behind_its_autopilots_allocator_and_behind_the_adaptive_one(name: str) -> None:
+    assert type(law_controller(name, FEEDBACK_LAWS[name].allocator).allocator) is OWN_ALLOCATOR[name]
+    assert type(law_controller(name, "adaptive").allocator) is AdaptiveAllocator
+
+
 def test_health_estimate_step_has_its_figures() -> None:
     row = bench_health_estimate(calls=20)
-    assert set(row) == set(CONTROLLER_KEYS)
+    assert set(row) == set(STEP_KEYS)
     assert all(isinstance(value, float) and math.isfinite(value) and value > 0.0 for value in row.values())
 
 
@@ -486,7 +502,7 @@ def test_quick_bench_writes_every_key_with_finite_figures(tmp_path: Path) -> Non
             value = results["controller"][name][key]
             assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (name, key, value)
 
-    for key in CONTROLLER_KEYS:
+    for key in STEP_KEYS:
         value = results["health_estimate"][key]
         assert isinstance(value, float) and math.isfinite(value) and value > 0.0, (key, value)
 
