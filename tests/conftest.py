@@ -1,5 +1,8 @@
 """Shared fixtures: the installed console scripts, MAVProxy and the real flight logs in tests/data."""
 
+import compileall
+import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -10,6 +13,25 @@ import pytest
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
+#: The packages the tests' processes import from the working tree (``python -m companion`` from the repository).
+PACKAGES = ("mixers", "mavio", "companion", "sitl_stub", "ddsio", "benchmarks")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Where Python may not write bytecode (``PYTHONDONTWRITEBYTECODE``, as on our CI machines), every process
+    a test starts compiled the working tree from source: about 0.3 s of each ``python -m companion`` start
+    (0.9 against 0.6 s for ``companion run --help``). Compile the tree once per session; the caches this
+    creates are removed at its end, so that the tree stays as the user keeps it. (A session-wide
+    ``PYTHONPYCACHEPREFIX`` would instead send numpy's, scipy's and pymavlink's bytecode lookups there too, and
+    they would compile from source in every process: measured twice as slow.)"""
+    if hasattr(config, "workerinput") or not sys.dont_write_bytecode:
+        return
+    created = [folder for package in PACKAGES for folder in (REPO / package).rglob("*")
+               if folder.is_dir() and folder.name != "__pycache__" and not (folder / "__pycache__").exists()]
+    created += [REPO / package for package in PACKAGES if not (REPO / package / "__pycache__").exists()]
+    config.add_cleanup(lambda: [shutil.rmtree(folder / "__pycache__", ignore_errors=True) for folder in created])
+    for package in PACKAGES:
+        compileall.compile_dir(REPO / package, quiet=1)
 
 
 def script(name: str) -> str:

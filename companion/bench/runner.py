@@ -3,7 +3,8 @@
 JSON keys (times in microseconds)::
 
     allocator.<n>x<l>.{adaptive_us, pinv_us, floor_us}
-    controller.<feedback law>.{step_us, peak_alloc_bytes}   (each law with its autopilot's allocator)
+    controller.<feedback law>.{step_us, peak_alloc_bytes, adaptive_step_us, adaptive_peak_alloc_bytes}
+        (each law with its autopilot's allocator, and with the adaptive allocation)
     loop.<rate_hz>.{p50_us, p99_us, max_us, answered, missed, cpu_percent, echo_p50_us, echo_p99_us,
                     echo_answered, echo_missed, echo_cpu_percent, mavsdk_p50_us, mavsdk_p99_us,
                     mavsdk_answered, mavsdk_missed, mavsdk_cpu_percent,
