@@ -1,7 +1,6 @@
 """Shared fixtures: the installed console scripts, MAVProxy and the real flight logs in tests/data."""
 
 import compileall
-import os
 import shutil
 import signal
 import subprocess
