@@ -62,7 +62,8 @@ tracking test hands it back to the stock INDI at once (noise-free square wave, b
 INDI's without that, 1.00 with it). With white gyro noise it eases a few seconds after the fault and the RMS
 falls (docs/noise.md, "The quiet phase"). QUIET_CUTOFF 0 switches the phase off.
 
-Guarantees: both laws step every period on the same rates, and INDI is told the moment sent
+Guarantees: both laws step every period on the same rates until the switch (after it PX4's loop, whose moment
+is never sent again, is no longer stepped), and INDI is told the moment sent
 (:meth:`~mixers.feedback.indi.IndiFeedback.sent`), so its filters, actuator model and increments are those of a
 vehicle it had flown: at the switch it continues from the realised moment, without a jump from its state. The
 switch is one-way, so the command never chatters between the laws (a return to PX4's loop once the fault is
@@ -269,6 +270,8 @@ class IndiOnDemandFeedback:
         full = (*shape, 3)
         self.soft, self.stiff, self.quiet, self.detector, self.easing = soft, stiff, quiet, detector, easing
         self._laws = (soft, stiff) if quiet is None else (soft, stiff, quiet)
+        # The laws that step: PX4's loop only until every member has switched (its moment is never sent after).
+        self._stepping = self._laws
         self._B = design.B
         self._dt = dt
         a = alpha_filter_coefficient(dt, detector.cutoff_hz)
@@ -308,13 +311,13 @@ class IndiOnDemandFeedback:
 
     @property
     def desired(self) -> np.ndarray:
-        """The setpoint ``r(k)`` of the last step (both laws get the same)."""
-        return self.soft.desired
+        """The setpoint ``r(k)`` of the last step (both laws get the same; INDI steps every period)."""
+        return self.stiff.desired
 
     @property
     def error(self) -> np.ndarray:
         """``x(k) - r(k)`` of the last step."""
-        return self.soft.error
+        return self.stiff.error
 
     @property
     def bandwidth_rad_s(self) -> np.ndarray:
@@ -347,14 +350,17 @@ class IndiOnDemandFeedback:
         if self._steps == 0:
             self._x_prev[...] = x
         self._detect(x, r)
-        self.soft.step(x, r, self._soft_out)
+        soft_flies = self._stepping[0] is self.soft
+        if soft_flies:
+            self.soft.step(x, r, self._soft_out)
         self.stiff.step(x, r, out)
         if self.quiet is not None:
             self.quiet.step(x, r, self._quiet_out)
             self._quiet_out -= out
             self._quiet_out *= self._phi[..., None]
             out += self._quiet_out
-        np.copyto(out, self._soft_out, where=~self._disturbed[..., None])
+        if soft_flies:
+            np.copyto(out, self._soft_out, where=~self._disturbed[..., None])
         self.stiff.sent(out)
         if self.quiet is not None:
             self.quiet.sent(out)
@@ -385,6 +391,8 @@ class IndiOnDemandFeedback:
         if np.any(switching):
             self._switch_step[switching] = self._steps
             self._disturbed |= switching
+            if np.all(self._disturbed):
+                self._stepping = self._laws[1:]
         if self.quiet is not None:
             self._ease(trailing | switching)
 
@@ -407,14 +415,14 @@ class IndiOnDemandFeedback:
         self._phi[startled | ~self._disturbed] = 0.0
 
     def observe(self, unallocated_Nm: np.ndarray) -> None:
-        for law in self._laws:
+        for law in self._stepping:
             law.observe(unallocated_Nm)
 
     def settle(self) -> None:
         """Every law settles; keep ``x(k)`` and the moment sent for the prediction error. Idempotent."""
         if self._settled:
             return
-        for law in self._laws:
+        for law in self._stepping:
             law.settle()
         self._x_prev[...] = self._x_now
         self._tau_prev[...] = self._tau
@@ -427,7 +435,7 @@ class IndiOnDemandFeedback:
     def resync(self, x: np.ndarray) -> None:
         """After a gap: both laws restart from ``x``; the detector's filters and the switch are kept."""
         self.settle()
-        for law in self._laws:
+        for law in self._stepping:
             law.resync(x)
         self._x_prev[...] = x
         self._x_now[...] = x
@@ -435,6 +443,7 @@ class IndiOnDemandFeedback:
     def reset(self) -> None:
         self._settled = True
         self._steps = 0
+        self._stepping = self._laws
         for law in self._laws:
             law.reset()
         for array in (self._prediction, self._fast, self._slow, self._tracking, self._noise_var, self._sigma,

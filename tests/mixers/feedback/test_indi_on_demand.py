@@ -29,9 +29,9 @@ NOISE_RAD_S = math.radians(1.0)
 
 
 def fly(frame, steps, *, noise_rad_s=NOISE_RAD_S, disturbance_rad_s2=None, command=None, shape=(), seed=0,
-        parameters=None, phis=None):
+        parameters=None, phis=None, after_step=None):
     """The law in the loop; returns (law, moments (steps, ..., 3)); ``phis``: a list that gets each step's
-    ``quiet_weight``."""
+    ``quiet_weight``; ``after_step(law)`` is called after each step's observe."""
     design = rate_design(frame)
     law = indi_on_demand(design, frame, px4_mix(frame).torque_units_Nm, parameters or {}, shape)
     rng = np.random.default_rng(seed)
@@ -43,6 +43,8 @@ def fly(frame, steps, *, noise_rad_s=NOISE_RAD_S, disturbance_rad_s2=None, comma
         r = np.zeros(3) if command is None else command(k)
         tau = law.step(x + rng.normal(scale=noise_rad_s, size=x.shape), r, taus[k])
         law.observe(np.zeros_like(tau))
+        if after_step is not None:
+            after_step(law)
         if phis is not None:
             phis.append(law.quiet_weight.copy())
         d = np.zeros(3) if disturbance_rad_s2 is None else disturbance_rad_s2(k)
@@ -122,6 +124,27 @@ def test_indi_continues_from_the_moments_sent(hex_x):
     law.settle()
     assert_allclose(law.stiff.actuator_moment, lag, rtol=1e-12, atol=1e-15)
     assert isinstance(law.stiff, IndiFeedback)
+
+
+def test_after_the_switch_px4s_loop_is_no_longer_stepped_and_nothing_it_holds_reaches_the_motors(hex_x):
+    """A 2 rad/s^2 roll disturbance at 1 s switches. A flight whose PX4 loop is filled with NaN right after the
+    switch sends the same moments to the bit, and its PX4 loop still holds the NaN at the end: it was not stepped
+    again."""
+    def disturbance(k):
+        return [2.0 * (k >= 400), 0.0, 0.0]
+
+    poisoned_at = []
+
+    def poison(law):
+        if law.disturbed and not poisoned_at:
+            law.soft.step(np.full(3, np.nan), np.zeros(3), np.empty(3))
+            poisoned_at.append(law)
+
+    law, taus = fly(hex_x, 1200, disturbance_rad_s2=disturbance)
+    poisoned, poisoned_taus = fly(hex_x, 1200, disturbance_rad_s2=disturbance, after_step=poison)
+    assert law.disturbed and 1.0 < float(law.switch_time_s) < 1.1
+    assert np.array_equal(poisoned_taus, taus)
+    assert np.isnan(poisoned.soft.error).all() and np.isfinite(law.soft.error).all()
 
 
 def test_members_of_a_batch_switch_on_their_own(hex_x):
