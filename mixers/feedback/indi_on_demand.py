@@ -269,7 +269,8 @@ class IndiOnDemandFeedback:
         dt = float(design.period_s)
         full = (*shape, 3)
         self.soft, self.stiff, self.quiet, self.detector, self.easing = soft, stiff, quiet, detector, easing
-        self._laws = (soft, stiff) if quiet is None else (soft, stiff, quiet)
+        laws: tuple[Px4RateFeedback | IndiFeedback, ...] = (soft, stiff) if quiet is None else (soft, stiff, quiet)
+        self._laws = laws
         # The laws that step: PX4's loop only until every member has switched (its moment is never sent after).
         self._stepping = self._laws
         self._B = design.B
