@@ -25,12 +25,12 @@ def pytest_configure(config: pytest.Config) -> None:
     they would compile from source in every process: measured twice as slow.)"""
     if hasattr(config, "workerinput") or not sys.dont_write_bytecode:
         return
-    created = [folder for package in PACKAGES for folder in (REPO / package).rglob("*")
+    roots = [REPO / package for package in PACKAGES]
+    created = [folder for root in roots for folder in (root, *root.rglob("*"))
                if folder.is_dir() and folder.name != "__pycache__" and not (folder / "__pycache__").exists()]
-    created += [REPO / package for package in PACKAGES if not (REPO / package / "__pycache__").exists()]
     config.add_cleanup(lambda: [shutil.rmtree(folder / "__pycache__", ignore_errors=True) for folder in created])
-    for package in PACKAGES:
-        compileall.compile_dir(REPO / package, quiet=1)
+    for root in roots:
+        compileall.compile_dir(root, quiet=1)
 
 
 def script(name: str) -> str:
